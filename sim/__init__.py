@@ -1,0 +1,1 @@
+"""Bundled ArduSub-style vehicle simulator. Imports nothing from selfosc_mav: it stands for firmware."""
