@@ -1,0 +1,156 @@
+"""The narrow interface between the companion and a vehicle.
+
+Everything above ``selfosc_mav.link`` talks to a vehicle only through :class:`VehicleLink`. There are two
+implementations: :class:`selfosc_mav.link.mavlink.MavlinkLink` (pymavlink, real UDP/TCP/serial) and
+:class:`selfosc_mav.link.fake.FakeLink` (in-process vehicle for unit tests). Wire-level rules are in
+``docs/contracts.md``.
+
+Conventions: vehicle time in seconds from the vehicle's own timestamps (``time_boot_ms``); timeouts in
+seconds of host monotonic time; SI units and radians; heave measured as height above the origin,
+**up positive** (= −depth). Nothing here returns ``None`` on timeout: it raises
+:class:`selfosc_mav.errors.LinkTimeoutError`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Literal, Protocol, runtime_checkable
+
+Axis = Literal["yaw", "heave"]
+
+#: ArduSub custom mode numbers (ArduSub/mode.h).
+MODE_STABILIZE = 0
+MODE_ACRO = 1
+MODE_ALT_HOLD = 2
+MODE_AUTO = 3
+MODE_GUIDED = 4
+MODE_SURFACE = 9
+MODE_POSHOLD = 16
+MODE_MANUAL = 19
+
+#: The MAVLink message each axis is measured from.
+SAMPLE_MESSAGE: dict[Axis, str] = {"yaw": "ATTITUDE", "heave": "GLOBAL_POSITION_INT"}
+
+PWM_NEUTRAL_US = 1500
+PWM_HALF_RANGE_US = 400
+
+
+def command_to_pwm(command: float) -> int:
+    """Normalized command u in [-1, 1] to RC PWM in µs (1500 + 400·u, rounded, clamped to 1100..1900)."""
+    clamped = max(-1.0, min(1.0, command))
+    return int(round(PWM_NEUTRAL_US + PWM_HALF_RANGE_US * clamped))
+
+
+def pwm_to_command(pwm_us: int) -> float:
+    """RC PWM in µs to the normalized command it stands for."""
+    return (pwm_us - PWM_NEUTRAL_US) / PWM_HALF_RANGE_US
+
+
+@dataclass(frozen=True)
+class VehicleIdentity:
+    """Who answered: MAVLink system/component id and what its HEARTBEAT says it is."""
+
+    system_id: int
+    component_id: int
+    mav_type: int
+    autopilot: int
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """The latest vehicle HEARTBEAT, as the link last saw it."""
+
+    armed: bool
+    custom_mode: int
+    system_status: int
+    heartbeat_age_s: float
+    """Host seconds since the last vehicle HEARTBEAT arrived."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One measurement of an axis, stamped with vehicle time.
+
+    For yaw: ``value`` is heading [rad] in (−π, π], ``rate`` the yaw rate [rad/s].
+    For heave: ``value`` is height [m] (up positive, = −depth), ``rate`` the vertical speed [m/s], up positive.
+    """
+
+    time_s: float
+    value: float
+    rate: float
+
+
+@runtime_checkable
+class VehicleLink(Protocol):
+    """What the experiment and the tuning pipeline need from a vehicle."""
+
+    @property
+    def identity(self) -> VehicleIdentity:
+        """The vehicle this link talks to (chosen when the link connected)."""
+        ...
+
+    def status(self) -> VehicleStatus:
+        """Latest heartbeat state; raises LinkTimeoutError if no heartbeat was ever seen."""
+        ...
+
+    def set_mode(self, custom_mode: int, timeout_s: float = 3.0) -> None:
+        """Change flight mode and wait until the HEARTBEAT shows it (CommandRejectedError if refused)."""
+        ...
+
+    def arm(self, timeout_s: float = 5.0) -> None:
+        """Arm and wait for the armed flag in HEARTBEAT (CommandRejectedError if refused)."""
+        ...
+
+    def disarm(self, timeout_s: float = 5.0) -> None:
+        """Disarm and wait for the armed flag to clear."""
+        ...
+
+    def request_rate(self, message: str, rate_hz: float) -> None:
+        """Ask for ``message`` at ``rate_hz`` (SET_MESSAGE_INTERVAL, falling back to REQUEST_DATA_STREAM)."""
+        ...
+
+    def measure_rate(self, message: str, duration_s: float) -> float:
+        """Count ``message`` arrivals over ``duration_s`` of vehicle time (wall-clock bounded); returns Hz."""
+        ...
+
+    def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
+        """Block until a sample with a newer vehicle timestamp than the last one returned for ``axis``.
+
+        Samples are queued (none dropped between calls, oldest first), so a caller that answers each one
+        keeps lock-step with the simulator.
+        """
+        ...
+
+    def send_override(self, channels: Mapping[int, int]) -> None:
+        """RC_CHANNELS_OVERRIDE with PWM [µs] for the given 1-based channels; others left as they are."""
+        ...
+
+    def release_override(self, channels: Iterable[int]) -> None:
+        """Send neutral on ``channels``, then 0 (release to the RC receiver). Never raises on a dead link."""
+        ...
+
+    def set_heading_target(self, heading_rad: float) -> None:
+        """Heading target for the hold modes (SET_ATTITUDE_TARGET, yaw only, THROTTLE_IGNORE); no ACK exists."""
+        ...
+
+    def set_depth_target(self, depth_m: float) -> None:
+        """Depth target in ALT_HOLD (SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m); no ACK exists."""
+        ...
+
+    def read_param(self, name: str, timeout_s: float = 3.0) -> float:
+        """Read one parameter (ParameterError if the vehicle does not have it)."""
+        ...
+
+    def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:
+        """Read the full parameter list (PARAM_REQUEST_LIST, re-requesting missing indices)."""
+        ...
+
+    def write_param(self, name: str, value: float, retries: int = 3, timeout_s: float = 2.0) -> float:
+        """PARAM_SET, wait for the PARAM_VALUE echo and compare within float32 tolerance; returns the stored
+        value. Retries, then raises ParameterError naming the parameter, the value sent and what came back."""
+        ...
+
+    def close(self) -> None:
+        """Release anything still overridden, stop the GCS heartbeat, close the connection."""
+        ...
