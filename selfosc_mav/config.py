@@ -1,0 +1,192 @@
+"""Vehicle profiles for the companion: what it may know about a vehicle, never the simulator's physics.
+
+A profile (``params/vehicles/<name>.toml``) gives the channel map, the full-scale moment/force if known (so
+reports can show physical units), the safety envelope, the parameter dialect to write, and the default relay
+experiments and model function for each axis. Human-facing files use degrees for headings (keys ending in
+``_deg``); everything is converted to radians on load. Unknown keys are errors that name the key and file.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from selfosc_mav.errors import ConfigError
+
+Dialect = Literal["auto", "ipd", "ardusub-4.6", "ardusub-4.7"]
+ModelFunctionKind = Literal["bessel", "butterworth"]
+
+PROFILE_DIR = Path(__file__).resolve().parent.parent / "params" / "vehicles"
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RelayExperimentSpec(_Strict):
+    """One relay experiment: hysteresis x_a and relay output C.
+
+    The hysteresis is in the axis's display unit (degrees for yaw, metres for heave). The relay output is
+    given either normalized (``amplitude``, full stick = 1) or physical (``amplitude_physical``, N·m or N),
+    the latter needing the axis's ``full_scale``.
+    """
+
+    hysteresis: float = Field(gt=0)
+    amplitude: float | None = Field(default=None, gt=0, le=1)
+    amplitude_physical: float | None = Field(default=None, gt=0)
+
+    @model_validator(mode="after")
+    def _one_amplitude(self) -> RelayExperimentSpec:
+        if (self.amplitude is None) == (self.amplitude_physical is None):
+            raise ValueError("give exactly one of 'amplitude' (normalized) or 'amplitude_physical' (N·m or N)")
+        return self
+
+
+class AxisProfile(_Strict):
+    """What the companion knows about one axis of a vehicle."""
+
+    channel: int = Field(ge=1, le=18)
+    full_scale: float | None = Field(default=None, gt=0)
+    """Moment [N·m] (yaw) or force [N] (heave) at full command, if known."""
+    experiments: list[RelayExperimentSpec] = Field(min_length=1, max_length=4)
+    model_function: ModelFunctionKind = "bessel"
+    omega0_rad_s: float = Field(gt=0)
+    settle_s: float = Field(default=2.0, ge=0)
+    max_duration_s: float = Field(default=60.0, gt=0)
+    min_cycles: int = Field(default=4, ge=2)
+    discard_cycles: int = Field(default=1, ge=0)
+    steady_tol: float = Field(default=0.05, gt=0, lt=1)
+
+    @model_validator(mode="after")
+    def _physical_needs_full_scale(self) -> AxisProfile:
+        for number, spec in enumerate(self.experiments, start=1):
+            if spec.amplitude_physical is not None:
+                if self.full_scale is None:
+                    raise ValueError(f"experiment {number} gives amplitude_physical but the axis has no full_scale")
+                if spec.amplitude_physical > self.full_scale:
+                    raise ValueError(
+                        f"experiment {number}: amplitude_physical {spec.amplitude_physical} exceeds "
+                        f"full_scale {self.full_scale}"
+                    )
+        return self
+
+    def relay_amplitude(self, spec: RelayExperimentSpec) -> float:
+        """Relay output C of ``spec`` in normalized command units."""
+        if spec.amplitude is not None:
+            return spec.amplitude
+        assert spec.amplitude_physical is not None and self.full_scale is not None  # checked on load
+        return spec.amplitude_physical / self.full_scale
+
+
+class YawProfile(AxisProfile):
+    """Yaw axis; hysteresis in degrees."""
+
+    channel: int = Field(default=4, ge=1, le=18)
+    max_excursion_deg: float = Field(default=90.0, gt=0, le=180)
+    """Abort when the heading leaves the setpoint by more than this."""
+
+    def hysteresis_si(self, spec: RelayExperimentSpec) -> float:
+        """Hysteresis x_a [rad]."""
+        return math.radians(spec.hysteresis)
+
+    @property
+    def max_excursion_rad(self) -> float:
+        return math.radians(self.max_excursion_deg)
+
+
+class HeaveProfile(AxisProfile):
+    """Heave axis; hysteresis in metres. The safety envelope is in depth (down positive) [m]."""
+
+    channel: int = Field(default=3, ge=1, le=18)
+    min_depth_m: float = 0.5
+    max_depth_m: float = 20.0
+    setpoint_depth_m: float | None = None
+    """Depth to oscillate about; None = the depth found when the experiment starts."""
+
+    @model_validator(mode="after")
+    def _envelope(self) -> HeaveProfile:
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError(f"min_depth_m {self.min_depth_m} must be below max_depth_m {self.max_depth_m}")
+        sp = self.setpoint_depth_m
+        if sp is not None and not self.min_depth_m < sp < self.max_depth_m:
+            raise ValueError(f"setpoint_depth_m {sp} is outside [{self.min_depth_m}, {self.max_depth_m}]")
+        return self
+
+    def hysteresis_si(self, spec: RelayExperimentSpec) -> float:
+        """Hysteresis x_a [m]."""
+        return spec.hysteresis
+
+
+class LinkProfile(_Strict):
+    """Telemetry and link-loss settings."""
+
+    telemetry_rate_hz: float = Field(default=200.0, gt=0, le=1000)
+    min_rate_fraction: float = Field(default=0.8, gt=0, le=1)
+    """Refuse to start when less than this fraction of the requested rate arrives."""
+    link_timeout_s: float = Field(default=3.0, gt=0)
+
+
+class VehicleProfile(_Strict):
+    """A vehicle as the companion sees it."""
+
+    name: str
+    description: str = ""
+    dialect: Dialect = "auto"
+    link: LinkProfile = LinkProfile()
+    yaw: YawProfile
+    heave: HeaveProfile
+
+
+def load_profile(name_or_path: str | Path) -> VehicleProfile:
+    """Load a vehicle profile by bundled name (``falcon``) or by path to a TOML file.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, not TOML, or does not validate; the message names the file and the key.
+    """
+    path = _resolve(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"cannot read vehicle profile {path}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"vehicle profile {path} is not valid TOML: {exc}") from exc
+    try:
+        return VehicleProfile.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(f"vehicle profile {path}: {_describe(exc)}") from exc
+
+
+def bundled_profiles() -> list[str]:
+    """Names of the profiles shipped in params/vehicles/."""
+    return sorted(p.stem for p in PROFILE_DIR.glob("*.toml"))
+
+
+def _resolve(name_or_path: str | Path) -> Path:
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.exists():
+        if not candidate.is_file():
+            raise ConfigError(f"vehicle profile file {candidate} does not exist")
+        return candidate
+    bundled = PROFILE_DIR / f"{name_or_path}.toml"
+    if not bundled.is_file():
+        raise ConfigError(
+            f"unknown vehicle profile {str(name_or_path)!r}: not a file, and not one of {bundled_profiles()}"
+        )
+    return bundled
+
+
+def _describe(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        key = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            parts.append(f"unknown key {key!r}")
+        else:
+            parts.append(f"{key}: {err['msg']} (got {err.get('input')!r})")
+    return "; ".join(parts)
