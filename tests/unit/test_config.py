@@ -60,7 +60,7 @@ def test_physical_amplitude_needs_full_scale(tmp_path: Path) -> None:
 
 
 def test_unknown_profile_name_lists_bundled() -> None:
-    with pytest.raises(ConfigError, match="unknown vehicle profile 'nope'.*falcon"):
+    with pytest.raises(ConfigError, match=r"unknown vehicle profile 'nope'.*falcon"):
         load_profile("nope")
 
 
