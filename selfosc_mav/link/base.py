@@ -39,7 +39,7 @@ PWM_HALF_RANGE_US = 400
 def command_to_pwm(command: float) -> int:
     """Normalized command u in [-1, 1] to RC PWM in µs (1500 + 400·u, rounded, clamped to 1100..1900)."""
     clamped = max(-1.0, min(1.0, command))
-    return int(round(PWM_NEUTRAL_US + PWM_HALF_RANGE_US * clamped))
+    return round(PWM_NEUTRAL_US + PWM_HALF_RANGE_US * clamped)
 
 
 def pwm_to_command(pwm_us: int) -> float:
@@ -91,7 +91,12 @@ class VehicleLink(Protocol):
         ...
 
     def status(self) -> VehicleStatus:
-        """Latest heartbeat state; raises LinkTimeoutError if no heartbeat was ever seen."""
+        """Latest heartbeat state.
+
+        Raises LinkTimeoutError if no heartbeat was ever seen, or if the last one is older than the link's
+        heartbeat timeout (MavlinkLink: ``heartbeat_timeout_s``, default 3 s; FakeLink: after an injected link
+        drop), so "the link is lost" has one signal whichever link is used.
+        """
         ...
 
     def set_mode(self, custom_mode: int, timeout_s: float = 3.0) -> None:
@@ -118,12 +123,22 @@ class VehicleLink(Protocol):
         """Block until a sample with a newer vehicle timestamp than the last one returned for ``axis``.
 
         Samples are queued (none dropped between calls, oldest first), so a caller that answers each one
-        keeps lock-step with the simulator.
+        keeps lock-step with the simulator. Queueing for an axis starts at the first ``next_sample`` or
+        ``flush_samples`` call for it; call :meth:`flush_samples` to drop a backlog (e.g. after a pause) and
+        start from the next sample to arrive. Raises LinkTimeoutError if none arrives within ``timeout_s``.
         """
         ...
 
+    def flush_samples(self, axis: Axis) -> int:
+        """Discard every queued sample of ``axis`` (and start queueing it); returns how many were dropped."""
+        ...
+
     def send_override(self, channels: Mapping[int, int]) -> None:
-        """RC_CHANNELS_OVERRIDE with PWM [µs] for the given 1-based channels; others left as they are."""
+        """RC_CHANNELS_OVERRIDE with PWM [µs] for the given 1-based channels (1..18); others left as they are.
+
+        A value of 0 releases that channel. While any channel is held the link keeps the override alive
+        (resends the last values when none went out for 0.5 s of wall time) and releases it on close().
+        """
         ...
 
     def release_override(self, channels: Iterable[int]) -> None:

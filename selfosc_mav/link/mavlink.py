@@ -1,0 +1,1007 @@
+"""VehicleLink over pymavlink: UDP, TCP or serial, MAVLink 2.
+
+Threads and locks
+-----------------
+* ``_io_lock`` serialises every use of the pymavlink connection object (pymavlink is not thread safe):
+  each send, and each non-blocking ``recv_msg`` of the receive thread. Waiting for data (``select``) happens
+  outside the lock, so sends are never held up by an idle link.
+* The **receive thread** parses messages and dispatches them, under ``_cond`` (one Condition guarding all
+  received state): vehicle candidates, latest heartbeat, per-axis sample queues, STATUSTEXT log, parameter
+  cache, and subscriptions (each a ``queue.Queue`` that command/parameter waiters read).
+* The **timer thread** sends the GCS HEARTBEAT at 1 Hz for the whole life of the link (from construction,
+  so a ``udpout:`` vehicle learns our address) and runs the RC override keep-alive
+  (:class:`~selfosc_mav.link.override.OverrideKeeper`, 0.5 s).
+* Lock order: OverrideKeeper lock → ``_io_lock``. ``_cond`` is never held while sending.
+
+Public API: :meth:`MavlinkLink.connect` (open + wait for a vehicle), or the constructor followed by
+:meth:`MavlinkLink.wait_vehicle`, then the :class:`~selfosc_mav.link.base.VehicleLink` methods.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, LinkTimeoutError, ParameterError
+from selfosc_mav.link.base import (
+    SAMPLE_MESSAGE,
+    Axis,
+    Sample,
+    VehicleIdentity,
+    VehicleStatus,
+)
+from selfosc_mav.link.override import DEFAULT_KEEPALIVE_S, OverrideKeeper, encode_override
+from selfosc_mav.link.params import PARAM_TYPE_REAL32, float32, is_integer_type, values_match
+
+log = logging.getLogger(__name__)
+vehicle_log = logging.getLogger("selfosc_mav.link.vehicle")
+
+#: Our default identity: ArduSub's GCS system id, onboard-computer component.
+DEFAULT_SOURCE_SYSTEM = 255
+DEFAULT_SOURCE_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+
+MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE  # 176
+CMD_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM  # 400
+CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
+#: ArduPilot answers SET_MODE with a COMMAND_ACK whose command field is the message id 11.
+SET_MODE_ACK_COMMAND = mavlink2.MAVLINK_MSG_ID_SET_MODE
+RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+RESULT_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
+RESULT_UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
+
+#: REQUEST_DATA_STREAM group carrying a message in ArduPilot (reference §5.3), for the fallback.
+DATA_STREAM_OF: dict[str, int] = {
+    "ATTITUDE": mavlink2.MAV_DATA_STREAM_EXTRA1,
+    "AHRS2": mavlink2.MAV_DATA_STREAM_EXTRA1,
+    "VFR_HUD": mavlink2.MAV_DATA_STREAM_EXTRA2,
+    "GLOBAL_POSITION_INT": mavlink2.MAV_DATA_STREAM_POSITION,
+    "LOCAL_POSITION_NED": mavlink2.MAV_DATA_STREAM_POSITION,
+    "RAW_IMU": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
+    "SCALED_PRESSURE": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
+    "SCALED_PRESSURE2": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
+    "SYS_STATUS": mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS,
+    "RC_CHANNELS": mavlink2.MAV_DATA_STREAM_RC_CHANNELS,
+    "SERVO_OUTPUT_RAW": mavlink2.MAV_DATA_STREAM_RC_CHANNELS,
+}
+
+_STATUSTEXT_LEVEL = {
+    0: logging.CRITICAL,
+    1: logging.CRITICAL,
+    2: logging.CRITICAL,
+    3: logging.ERROR,
+    4: logging.WARNING,
+    5: logging.INFO,
+    6: logging.INFO,
+    7: logging.DEBUG,
+}
+
+_TICK_S = 0.05
+_GCS_HEARTBEAT_PERIOD_S = 1.0
+#: A vehicle timestamp this far behind the last one returned is taken as a vehicle reboot, not a duplicate.
+_REBOOT_BACKSTEP_S = 5.0
+
+
+def result_name(result: int) -> str:
+    """MAV_RESULT number → name (e.g. 4 → ``MAV_RESULT_FAILED``)."""
+    entry = mavlink2.enums["MAV_RESULT"].get(int(result))
+    return str(entry.name) if entry is not None else f"MAV_RESULT({result})"
+
+
+def command_name(command: int) -> str:
+    """MAV_CMD number → name (11 → ``SET_MODE``, the message ArduPilot acknowledges under that number)."""
+    if command == SET_MODE_ACK_COMMAND:
+        return "SET_MODE"
+    entry = mavlink2.enums["MAV_CMD"].get(int(command))
+    return str(entry.name) if entry is not None else f"MAV_CMD({command})"
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to (−π, π]."""
+    wrapped = math.remainder(angle_rad, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def message_id(message: str) -> int:
+    """MAVLink message name → id (ConfigError if unknown)."""
+    mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{message.upper()}", None)
+    if mid is None:
+        raise ConfigError(f"unknown MAVLink message {message!r}")
+    return int(mid)
+
+
+def _vehicle_time_s(msg: Any) -> float | None:
+    t_ms = getattr(msg, "time_boot_ms", None)
+    if t_ms is not None:
+        return float(t_ms) / 1000.0
+    t_us = getattr(msg, "time_usec", None)
+    if t_us is not None:
+        return float(t_us) / 1e6
+    return None
+
+
+@dataclass
+class _Subscription:
+    types: frozenset[str]
+    predicate: Callable[[Any], bool] | None
+    queue: queue.Queue[Any]
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """One STATUSTEXT from the vehicle, stamped with host monotonic time."""
+
+    received_s: float
+    severity: int
+    text: str
+
+
+class MavlinkLink:
+    """:class:`~selfosc_mav.link.base.VehicleLink` over a pymavlink connection string.
+
+    Parameters
+    ----------
+    connection : str
+        pymavlink connection string: ``udpin:HOST:PORT`` (listen), ``udpout:HOST:PORT`` (send to a
+        listening vehicle), ``tcp:HOST:PORT``, or a serial device ``/dev/ttyACM0`` (with ``baud``).
+    source_system, source_component : int
+        Our MAVLink ids (default 255 = ArduSub's GCS id, 191 = onboard computer). RC overrides are only
+        accepted from the vehicle's GCS id (``MAV_GCS_SYSID`` / ``SYSID_MYGCS``).
+    baud : int
+        Serial baud rate.
+    heartbeat_timeout_s : float
+        :meth:`status` raises LinkTimeoutError when the last vehicle heartbeat is older than this.
+    keepalive_s : float
+        RC override keep-alive period [s of wall time].
+    sample_queue_max : int
+        Bound of each axis' sample queue (oldest dropped, with a warning, beyond it; 100 000 ≈ 17 min at
+        100 Hz).
+
+    The constructor opens the connection and starts the receive and timer threads but does not wait for a
+    vehicle: use :meth:`connect`, or call :meth:`wait_vehicle` next.
+    """
+
+    def __init__(
+        self,
+        connection: str,
+        *,
+        source_system: int = DEFAULT_SOURCE_SYSTEM,
+        source_component: int = DEFAULT_SOURCE_COMPONENT,
+        baud: int = 115200,
+        heartbeat_timeout_s: float = 3.0,
+        keepalive_s: float = DEFAULT_KEEPALIVE_S,
+        sample_queue_max: int = 100_000,
+    ) -> None:
+        self.connection = connection
+        self.source_system = source_system
+        self.source_component = source_component
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        try:
+            conn = mavutil.mavlink_connection(
+                connection, baud=baud, source_system=source_system, source_component=source_component
+            )
+        except Exception as exc:
+            raise LinkError(f"cannot open MAVLink connection {connection!r}: {exc}") from exc
+        # MAVLink 2 on our side without touching pymavlink's process-wide dialect/env state: give the
+        # connection its own v2.0 encoder/parser (which also parses v1 frames) and stop auto-switching.
+        conn.mav = mavlink2.MAVLink(conn, srcSystem=source_system, srcComponent=source_component)
+        conn.mav.robust_parsing = True
+        conn.WIRE_PROTOCOL_VERSION = "2.0"
+        conn.first_byte = False
+        self._conn: Any = conn
+        self._io_lock = threading.RLock()
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._closed = False
+        self._t0 = time.monotonic()
+
+        self._candidates: dict[tuple[int, int], tuple[VehicleIdentity, float]] = {}
+        self._vehicle: VehicleIdentity | None = None
+        self._last_hb: Any = None
+        self._last_hb_s = 0.0
+        self._queues: dict[Axis, deque[Sample]] = {"yaw": deque(), "heave": deque()}
+        self._collecting: dict[Axis, bool] = {"yaw": False, "heave": False}
+        self._last_returned: dict[Axis, float | None] = {"yaw": None, "heave": None}
+        self._queue_max = sample_queue_max
+        self._overflowed: dict[Axis, int] = {"yaw": 0, "heave": 0}
+        self._subs: list[_Subscription] = []
+        self._statustext: deque[StatusText] = deque(maxlen=200)
+        self._param_cache: dict[str, tuple[float, int]] = {}
+        self.gcs_heartbeats_sent = 0
+
+        self._keeper = OverrideKeeper(self._send_override_raw, keepalive_s=keepalive_s)
+        self._rx_thread = threading.Thread(target=self._rx_loop, name=f"mavlink-rx {connection}", daemon=True)
+        self._tick_thread = threading.Thread(target=self._tick_loop, name=f"mavlink-timer {connection}", daemon=True)
+        self._rx_thread.start()
+        self._tick_thread.start()
+        log.info("MAVLink connection %s open as %d/%d", connection, source_system, source_component)
+
+    # ---------------------------------------------------------------- construction / vehicle choice
+    @classmethod
+    def connect(
+        cls,
+        connection: str,
+        *,
+        timeout_s: float = 10.0,
+        system_id: int | None = None,
+        component_id: int | None = None,
+        discovery_s: float = 1.2,
+        **options: Any,
+    ) -> MavlinkLink:
+        """Open ``connection`` and wait for a vehicle HEARTBEAT (see :meth:`wait_vehicle`).
+
+        ``options`` go to the constructor (``source_system``, ``source_component``, ``baud`` ...).
+        The connection is closed again if no vehicle is chosen.
+        """
+        link = cls(connection, **options)
+        try:
+            link.wait_vehicle(
+                timeout_s=timeout_s, system_id=system_id, component_id=component_id, discovery_s=discovery_s
+            )
+        except BaseException:
+            link.close()
+            raise
+        return link
+
+    def wait_vehicle(
+        self,
+        timeout_s: float = 10.0,
+        system_id: int | None = None,
+        component_id: int | None = None,
+        discovery_s: float = 1.2,
+    ) -> VehicleIdentity:
+        """Wait for a vehicle HEARTBEAT and choose the vehicle this link talks to.
+
+        A vehicle is a heartbeat source that is not a GCS and whose autopilot is not MAV_AUTOPILOT_INVALID.
+        With ``system_id`` given, the first matching heartbeat wins (with several components of that
+        system and no ``component_id``, component 1 is preferred). With no ``system_id``, the link listens
+        ``discovery_s`` after the first vehicle heartbeat and raises LinkError listing them if more than
+        one vehicle answered.
+
+        Raises
+        ------
+        LinkTimeoutError
+            No matching heartbeat within ``timeout_s`` (names the connection string and the timeout).
+        LinkError
+            Several vehicles and none chosen.
+        """
+        start = time.monotonic()
+        deadline = start + timeout_s
+        first_seen: float | None = None
+        with self._cond:
+            while True:
+                now = time.monotonic()
+                matches = [
+                    ident
+                    for (ident, _) in self._candidates.values()
+                    if (system_id is None or ident.system_id == system_id)
+                    and (component_id is None or ident.component_id == component_id)
+                ]
+                chosen: VehicleIdentity | None = None
+                if matches and system_id is not None:
+                    if len(matches) == 1:
+                        chosen = matches[0]
+                    else:
+                        ones = [m for m in matches if m.component_id == 1]
+                        if len(ones) == 1:
+                            chosen = ones[0]
+                        else:
+                            raise LinkError(self._several_message(matches, "several components of that system"))
+                elif matches:
+                    if len(matches) > 1:
+                        raise LinkError(self._several_message(matches, "several vehicles"))
+                    if first_seen is None:
+                        first_seen = now
+                    if now - first_seen >= discovery_s or now >= deadline:
+                        chosen = matches[0]
+                if chosen is not None:
+                    self._vehicle = chosen
+                    _, seen = next(v for v in self._candidates.values() if v[0] == chosen)
+                    self._last_hb_s = seen
+                    break
+                if now >= deadline:
+                    heard = ", ".join(f"{i.system_id}/{i.component_id}" for i, _ in self._candidates.values())
+                    want = "" if system_id is None else f" from system {system_id}"
+                    if component_id is not None:
+                        want += f" component {component_id}"
+                    raise LinkTimeoutError(
+                        f"no vehicle HEARTBEAT{want} on {self.connection} within {timeout_s:g} s"
+                        + (f" (heard vehicles {heard})" if heard else "")
+                    )
+                wait = deadline - now
+                if first_seen is not None:
+                    wait = min(wait, first_seen + discovery_s - now)
+                self._cond.wait(max(0.01, min(wait, 0.2)))
+        log.info(
+            "vehicle %d/%d (type %d, autopilot %d) on %s",
+            chosen.system_id,
+            chosen.component_id,
+            chosen.mav_type,
+            chosen.autopilot,
+            self.connection,
+        )
+        return chosen
+
+    def _several_message(self, matches: list[VehicleIdentity], what: str) -> str:
+        listing = "; ".join(
+            f"system {m.system_id} component {m.component_id} (type {m.mav_type}, autopilot {m.autopilot})"
+            for m in sorted(matches, key=lambda m: (m.system_id, m.component_id))
+        )
+        return f"{what} on {self.connection}: {listing} — choose one by system_id/component_id"
+
+    @property
+    def identity(self) -> VehicleIdentity:
+        """The chosen vehicle (LinkError before :meth:`wait_vehicle` succeeded)."""
+        if self._vehicle is None:
+            raise LinkError(f"no vehicle chosen yet on {self.connection}")
+        return self._vehicle
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """(host, port) of our socket for UDP/TCP connections (e.g. after binding ``udpin:127.0.0.1:0``)."""
+        port = getattr(self._conn, "port", None)
+        getsockname = getattr(port, "getsockname", None)
+        if getsockname is None:
+            return None
+        host, p = getsockname()[:2]
+        return str(host), int(p)
+
+    # ---------------------------------------------------------------- threads
+    def _rx_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                with self._io_lock:
+                    msg = self._conn.recv_msg()
+            except Exception as exc:
+                if self._stop.is_set():
+                    break
+                log.warning("receive error on %s: %s", self.connection, exc)
+                time.sleep(0.05)
+                continue
+            if msg is None:
+                try:
+                    self._conn.select(_TICK_S)
+                except Exception:
+                    time.sleep(_TICK_S)
+                continue
+            try:
+                self._dispatch(msg)
+            except Exception:
+                log.exception("error dispatching %s", msg.get_type())
+
+    def _dispatch(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        now = time.monotonic()
+        with self._cond:
+            if (
+                mtype == "HEARTBEAT"
+                and msg.type != mavlink2.MAV_TYPE_GCS
+                and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+                and src != (self.source_system, self.source_component)
+            ):
+                ident = VehicleIdentity(src[0], src[1], int(msg.type), int(msg.autopilot))
+                self._candidates[src] = (ident, now)
+            vehicle = self._vehicle
+            if vehicle is None or src != (vehicle.system_id, vehicle.component_id):
+                if mtype == "HEARTBEAT":
+                    self._cond.notify_all()
+                return
+            if mtype == "HEARTBEAT":
+                self._last_hb = msg
+                self._last_hb_s = now
+            elif mtype == "ATTITUDE":
+                self._queue_sample("yaw", Sample(msg.time_boot_ms / 1000.0, wrap_pi(msg.yaw), float(msg.yawspeed)))
+            elif mtype == "GLOBAL_POSITION_INT":
+                self._queue_sample(
+                    "heave", Sample(msg.time_boot_ms / 1000.0, msg.relative_alt / 1000.0, -msg.vz / 100.0)
+                )
+            elif mtype == "STATUSTEXT":
+                text = str(msg.text)
+                self._statustext.append(StatusText(now, int(msg.severity), text))
+                vehicle_log.log(_STATUSTEXT_LEVEL.get(int(msg.severity), logging.INFO), "vehicle: %s", text)
+            elif mtype == "PARAM_VALUE":
+                self._param_cache[str(msg.param_id)] = (float(msg.param_value), int(msg.param_type))
+            for sub in self._subs:
+                if mtype in sub.types and (sub.predicate is None or sub.predicate(msg)):
+                    sub.queue.put(msg)
+            self._cond.notify_all()
+
+    def _queue_sample(self, axis: Axis, sample: Sample) -> None:
+        if not self._collecting[axis]:
+            return
+        q = self._queues[axis]
+        if len(q) >= self._queue_max:
+            q.popleft()
+            self._overflowed[axis] += 1
+            if self._overflowed[axis] in (1, 10, 100, 1000) or self._overflowed[axis] % 10000 == 0:
+                log.warning(
+                    "%s sample queue full (%d): dropped %d oldest", axis, self._queue_max, self._overflowed[axis]
+                )
+        q.append(sample)
+
+    def _tick_loop(self) -> None:
+        next_hb = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                try:
+                    self._send_gcs_heartbeat()
+                except Exception as exc:
+                    log.warning("GCS heartbeat send failed on %s: %s", self.connection, exc)
+                next_hb += _GCS_HEARTBEAT_PERIOD_S
+                if next_hb < now:
+                    next_hb = now + _GCS_HEARTBEAT_PERIOD_S
+            if self._vehicle is not None:
+                self._keeper.tick()
+            self._stop.wait(min(_TICK_S, max(0.0, next_hb - time.monotonic())))
+
+    # ---------------------------------------------------------------- sending
+    def _send(self, build: Callable[[Any], None]) -> None:
+        """Run ``build(mav)`` (a ``*_send`` call) under the I/O lock."""
+        if self._closed:
+            raise LinkError(f"link {self.connection} is closed")
+        try:
+            with self._io_lock:
+                build(self._conn.mav)
+        except LinkError:
+            raise
+        except Exception as exc:
+            raise LinkError(f"send failed on {self.connection}: {exc}") from exc
+
+    def _target(self) -> tuple[int, int]:
+        v = self.identity
+        return v.system_id, v.component_id
+
+    def _send_gcs_heartbeat(self) -> None:
+        self._send(
+            lambda mav: mav.heartbeat_send(
+                mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
+            )
+        )
+        self.gcs_heartbeats_sent += 1
+
+    def _send_override_raw(self, channels: Mapping[int, int]) -> None:
+        fields = encode_override(channels)
+        sysid, compid = self._target()
+        self._send(lambda mav: mav.rc_channels_override_send(sysid, compid, *fields))
+
+    def _command_long(self, command: int, params: Iterable[float], confirmation: int = 0) -> None:
+        sysid, compid = self._target()
+        p = [float(x) for x in params] + [0.0] * 7
+        self._send(lambda mav: mav.command_long_send(sysid, compid, command, confirmation, *p[:7]))
+
+    @contextmanager
+    def _subscribe(
+        self, types: Iterable[str], predicate: Callable[[Any], bool] | None = None
+    ) -> Iterator[queue.Queue[Any]]:
+        sub = _Subscription(frozenset(types), predicate, queue.Queue())
+        with self._cond:
+            self._subs.append(sub)
+        try:
+            yield sub.queue
+        finally:
+            with self._cond:
+                self._subs.remove(sub)
+
+    def _statustexts_since(self, since_s: float) -> list[str]:
+        with self._cond:
+            return [s.text for s in self._statustext if s.received_s >= since_s]
+
+    def statustexts(self) -> list[StatusText]:
+        """The last (up to 200) STATUSTEXT messages from the vehicle, oldest first."""
+        with self._cond:
+            return list(self._statustext)
+
+    # ---------------------------------------------------------------- VehicleLink: state and commands
+    def status(self) -> VehicleStatus:
+        with self._cond:
+            hb = self._last_hb
+            age = time.monotonic() - self._last_hb_s
+        if hb is None:
+            raise LinkTimeoutError(f"no vehicle HEARTBEAT seen yet on {self.connection}")
+        if age > self.heartbeat_timeout_s:
+            raise LinkTimeoutError(
+                f"vehicle HEARTBEAT lost on {self.connection}: last one {age:.1f} s ago "
+                f"(> {self.heartbeat_timeout_s:g} s)"
+            )
+        return VehicleStatus(
+            armed=bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+            custom_mode=int(hb.custom_mode),
+            system_status=int(hb.system_status),
+            heartbeat_age_s=age,
+        )
+
+    def _hb_state(self) -> tuple[bool, int] | None:
+        with self._cond:
+            hb = self._last_hb
+        if hb is None:
+            return None
+        return bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), int(hb.custom_mode)
+
+    def _run_command(
+        self,
+        what: str,
+        send: Callable[[int], None],
+        ack_commands: set[int],
+        done: Callable[[], bool],
+        timeout_s: float,
+        fallback: Callable[[], None] | None = None,
+        resend_s: float = 1.0,
+    ) -> None:
+        """Send a command until ``done()`` (heartbeat-confirmed) or a refusal or the deadline."""
+        if done():
+            log.debug("%s: already so", what)
+            return
+        started = time.monotonic()
+        deadline = started + timeout_s
+        acked = False
+        fallback_used = False
+        attempt = 0
+        vehicle = self.identity
+
+        def interesting(m: Any) -> bool:
+            if m.get_type() == "HEARTBEAT":
+                return True
+            return int(m.command) in ack_commands
+
+        with self._subscribe({"COMMAND_ACK", "HEARTBEAT"}, interesting) as q:
+            send(attempt)
+            next_resend = started + resend_s
+            while True:
+                if done():
+                    log.info("%s: confirmed by HEARTBEAT", what)
+                    return
+                now = time.monotonic()
+                if now >= deadline:
+                    state = self._hb_state()
+                    seen = "no heartbeat" if state is None else f"armed={state[0]} mode={state[1]}"
+                    raise LinkTimeoutError(
+                        f"{what}: not confirmed by HEARTBEAT within {timeout_s:g} s on {self.connection} "
+                        f"({'acknowledged' if acked else 'no COMMAND_ACK'}; vehicle shows {seen})"
+                    )
+                if now >= next_resend and not acked:
+                    if fallback is not None and not fallback_used:
+                        log.info("%s: no answer, trying the fallback", what)
+                        fallback()
+                        fallback_used = True
+                    else:
+                        attempt += 1
+                        send(attempt)
+                    next_resend = now + resend_s
+                try:
+                    msg = q.get(timeout=max(0.005, min(deadline, next_resend) - now))
+                except queue.Empty:
+                    continue
+                if msg.get_type() != "COMMAND_ACK":
+                    continue
+                result = int(msg.result)
+                if result == RESULT_ACCEPTED:
+                    acked = True
+                elif result == RESULT_IN_PROGRESS:
+                    next_resend = time.monotonic() + resend_s
+                elif result == RESULT_UNSUPPORTED and fallback is not None and not fallback_used:
+                    log.info("%s: %s unsupported, trying the fallback", what, command_name(int(msg.command)))
+                    fallback()
+                    fallback_used = True
+                    next_resend = time.monotonic() + resend_s
+                else:
+                    texts = self._statustexts_since(started - 0.5)
+                    why = f" (vehicle said: {' | '.join(texts)})" if texts else ""
+                    raise CommandRejectedError(
+                        f"{what}: vehicle {vehicle.system_id}/{vehicle.component_id} answered "
+                        f"{command_name(int(msg.command))} with {result_name(result)}{why}"
+                    )
+
+    def set_mode(self, custom_mode: int, timeout_s: float = 3.0) -> None:
+        """MAV_CMD_DO_SET_MODE (SET_MODE if unanswered or unsupported), confirmed by HEARTBEAT custom_mode."""
+        sysid, _ = self._target()
+        mode = int(custom_mode)
+
+        def send(attempt: int) -> None:
+            self._command_long(CMD_DO_SET_MODE, [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode], confirmation=attempt)
+
+        def fallback() -> None:
+            self._send(lambda mav: mav.set_mode_send(sysid, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode))
+
+        def done() -> bool:
+            state = self._hb_state()
+            return state is not None and state[1] == mode
+
+        self._run_command(f"set mode {mode}", send, {CMD_DO_SET_MODE, SET_MODE_ACK_COMMAND}, done, timeout_s, fallback)
+
+    def _arm_disarm(self, arm: bool, timeout_s: float) -> None:
+        def send(attempt: int) -> None:
+            self._command_long(CMD_ARM_DISARM, [1.0 if arm else 0.0], confirmation=attempt)
+
+        def done() -> bool:
+            state = self._hb_state()
+            return state is not None and state[0] == arm
+
+        self._run_command("arm" if arm else "disarm", send, {CMD_ARM_DISARM}, done, timeout_s)
+
+    def arm(self, timeout_s: float = 5.0) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1), confirmed by the armed bit of HEARTBEAT."""
+        self._arm_disarm(True, timeout_s)
+
+    def disarm(self, timeout_s: float = 5.0) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(0), confirmed by the armed bit clearing."""
+        self._arm_disarm(False, timeout_s)
+
+    def _command_ack(self, command: int, params: list[float], timeout_s: float, attempts: int = 2) -> int | None:
+        """Send a COMMAND_LONG and return the final MAV_RESULT, or None if never answered (internal)."""
+        with self._subscribe({"COMMAND_ACK"}, lambda m: int(m.command) == command) as q:
+            for attempt in range(attempts):
+                self._command_long(command, params, confirmation=attempt)
+                deadline = time.monotonic() + timeout_s
+                while True:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    try:
+                        msg = q.get(timeout=remaining)
+                    except queue.Empty:
+                        break
+                    if int(msg.result) == RESULT_IN_PROGRESS:
+                        deadline = time.monotonic() + timeout_s
+                        continue
+                    return int(msg.result)
+        return None
+
+    def request_rate(self, message: str, rate_hz: float, timeout_s: float = 1.0) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL; if refused or unanswered, REQUEST_DATA_STREAM for its stream group.
+
+        ``rate_hz`` ≤ 0 stops the message. Raises CommandRejectedError if the interval command was refused
+        and the message belongs to no known data stream. Whether the rate arrives is for
+        :meth:`measure_rate` to say (REQUEST_DATA_STREAM has no answer).
+        """
+        mid = message_id(message)
+        interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
+        result = self._command_ack(CMD_SET_MESSAGE_INTERVAL, [mid, interval_us], timeout_s=timeout_s)
+        if result == RESULT_ACCEPTED:
+            log.info("%s requested at %g Hz (SET_MESSAGE_INTERVAL)", message, rate_hz)
+            return
+        how = "unanswered" if result is None else result_name(result)
+        stream = DATA_STREAM_OF.get(message.upper())
+        if stream is None:
+            raise CommandRejectedError(
+                f"SET_MESSAGE_INTERVAL for {message} at {rate_hz:g} Hz {how}, and no REQUEST_DATA_STREAM "
+                f"group is known for {message}"
+            )
+        sysid, compid = self._target()
+        rate = max(1, round(rate_hz)) if rate_hz > 0 else 0
+        start = 1 if rate_hz > 0 else 0
+        self._send(lambda mav: mav.request_data_stream_send(sysid, compid, stream, rate, start))
+        log.warning(
+            "SET_MESSAGE_INTERVAL for %s %s; fell back to REQUEST_DATA_STREAM stream %d at %d Hz",
+            message,
+            how,
+            stream,
+            rate,
+        )
+
+    def measure_rate(self, message: str, duration_s: float, wall_timeout_s: float | None = None) -> float:
+        """Arrivals of ``message`` per second of vehicle time (time_boot_ms/time_usec; host time if the
+        message has neither), over ``duration_s`` of vehicle time or until ``wall_timeout_s`` (default
+        2·duration + 2 s) passes. Returns 0.0 if fewer than two arrived."""
+        name = message.upper()
+        message_id(name)
+        wall = 2.0 * duration_s + 2.0 if wall_timeout_s is None else wall_timeout_s
+        deadline = time.monotonic() + wall
+        stamps: list[float] = []
+        with self._subscribe({name}) as q:
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    break
+                try:
+                    msg = q.get(timeout=remaining)
+                except queue.Empty:
+                    break
+                t = _vehicle_time_s(msg)
+                stamps.append(time.monotonic() if t is None else t)
+                if stamps[-1] - stamps[0] >= duration_s:
+                    break
+        if len(stamps) < 2 or stamps[-1] <= stamps[0]:
+            log.warning("%s: %d arrivals in %.1f s of wall time", name, len(stamps), wall)
+            return 0.0
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        log.info("%s arrives at %.1f Hz (vehicle time, %d messages)", name, rate, len(stamps))
+        return rate
+
+    # ---------------------------------------------------------------- samples
+    def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
+        """Oldest queued sample of ``axis`` newer than the last one returned (see VehicleLink)."""
+        if axis not in self._queues:
+            raise ConfigError(f"unknown axis {axis!r} (yaw or heave)")
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            self._collecting[axis] = True
+            q = self._queues[axis]
+            while True:
+                while q:
+                    sample = q.popleft()
+                    last = self._last_returned[axis]
+                    if last is not None and sample.time_s <= last:
+                        if sample.time_s < last - _REBOOT_BACKSTEP_S:
+                            log.warning(
+                                "%s: vehicle time went back from %.3f to %.3f s (reboot?)", axis, last, sample.time_s
+                            )
+                        else:
+                            continue
+                    self._last_returned[axis] = sample.time_s
+                    return sample
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise LinkTimeoutError(
+                        f"no {SAMPLE_MESSAGE[axis]} sample for {axis} within {timeout_s:g} s on {self.connection}"
+                    )
+                self._cond.wait(remaining)
+
+    def flush_samples(self, axis: Axis) -> int:
+        """Drop the queued samples of ``axis`` and start queueing it; returns how many were dropped."""
+        with self._cond:
+            self._collecting[axis] = True
+            n = len(self._queues[axis])
+            self._queues[axis].clear()
+            return n
+
+    # ---------------------------------------------------------------- RC override and targets
+    def send_override(self, channels: Mapping[int, int]) -> None:
+        self.identity  # noqa: B018 - raises LinkError if no vehicle
+        self._keeper.send(channels)
+
+    def release_override(self, channels: Iterable[int]) -> None:
+        if self._vehicle is None or self._closed:
+            log.warning("release_override(%s): link not usable, nothing sent", list(channels))
+            return
+        self._keeper.release(channels)
+
+    @property
+    def held_overrides(self) -> dict[int, int]:
+        """Channels this link currently overrides, with the last PWM [µs]."""
+        return self._keeper.held
+
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
+
+    def set_heading_target(self, heading_rad: float) -> None:
+        sysid, compid = self._target()
+        half = 0.5 * wrap_pi(heading_rad)
+        q = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        mask = (
+            mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+            | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+        )
+        t = self._boot_ms()
+        self._send(lambda mav: mav.set_attitude_target_send(t, sysid, compid, mask, q, 0.0, 0.0, 0.0, 0.5))
+
+    def set_depth_target(self, depth_m: float) -> None:
+        sysid, compid = self._target()
+        # everything ignored but the Z position (bit 4 = Z ignore cleared)
+        mask = 0b0000_1101_1111_1011
+        t = self._boot_ms()
+        self._send(
+            lambda mav: mav.set_position_target_global_int_send(
+                t,
+                sysid,
+                compid,
+                mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mask,
+                0,
+                0,
+                -float(depth_m),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
+
+    # ---------------------------------------------------------------- parameters
+    def _heartbeat_fresh(self) -> bool:
+        with self._cond:
+            return self._last_hb_s > 0 and time.monotonic() - self._last_hb_s <= self.heartbeat_timeout_s
+
+    def cached_params(self) -> dict[str, float]:
+        """Every parameter value seen in any PARAM_VALUE so far."""
+        with self._cond:
+            return {k: v for k, (v, _) in self._param_cache.items()}
+
+    def read_param(self, name: str, timeout_s: float = 3.0, resend_s: float = 1.0) -> float:
+        """PARAM_REQUEST_READ by name (re-sent every ``resend_s``) until its PARAM_VALUE arrives.
+
+        Raises ParameterError if the vehicle answers PARAM_ERROR, or stays silent while its heartbeat is
+        fresh (ArduSub ≤ 4.6 ignores unknown names); LinkTimeoutError if the heartbeat is lost as well.
+        """
+        sysid, compid = self._target()
+        pid = name.encode("ascii")
+        deadline = time.monotonic() + timeout_s
+
+        def match(m: Any) -> bool:
+            return str(m.param_id) == name
+
+        with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+            while True:
+                self._send(lambda mav: mav.param_request_read_send(sysid, compid, pid, -1))
+                resend_at = min(deadline, time.monotonic() + resend_s)
+                while True:
+                    remaining = resend_at - time.monotonic()
+                    if remaining <= 0:
+                        break
+                    try:
+                        msg = q.get(timeout=remaining)
+                    except queue.Empty:
+                        break
+                    if msg.get_type() == "PARAM_ERROR":
+                        raise ParameterError(f"vehicle has no parameter {name} (PARAM_ERROR {int(msg.error)})")
+                    return float(msg.param_value)
+                if time.monotonic() >= deadline:
+                    break
+        if not self._heartbeat_fresh():
+            raise LinkTimeoutError(f"reading {name}: no PARAM_VALUE and no HEARTBEAT within {timeout_s:g} s")
+        raise ParameterError(f"vehicle has no parameter {name} (no PARAM_VALUE within {timeout_s:g} s)")
+
+    def read_all_params(
+        self, timeout_s: float = 30.0, idle_s: float = 0.5, batch: int = 20, attempts_per_index: int = 3
+    ) -> dict[str, float]:
+        """PARAM_REQUEST_LIST, collected by index; missing indices re-requested by index.
+
+        When nothing arrived for ``idle_s``, up to ``batch`` missing indices are requested again with
+        PARAM_REQUEST_READ(index); each index at most ``attempts_per_index`` times.
+
+        Raises
+        ------
+        LinkTimeoutError
+            Not a single PARAM_VALUE arrived.
+        ParameterError
+            Some indices never arrived (the message says which).
+        """
+        sysid, compid = self._target()
+        deadline = time.monotonic() + timeout_s
+        by_index: dict[int, tuple[str, float]] = {}
+        tries: dict[int, int] = {}
+        count: int | None = None
+        list_requests = 0
+        with self._subscribe({"PARAM_VALUE"}) as q:
+            self._send(lambda mav: mav.param_request_list_send(sysid, compid))
+            list_requests = 1
+            last_rx = time.monotonic()
+            while True:
+                if count is not None and len(by_index) >= count:
+                    break
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                try:
+                    msg = q.get(timeout=max(0.005, min(0.1, deadline - now)))
+                except queue.Empty:
+                    if time.monotonic() - last_rx < idle_s:
+                        continue
+                    if count is None:
+                        if list_requests < 3:
+                            self._send(lambda mav: mav.param_request_list_send(sysid, compid))
+                            list_requests += 1
+                        last_rx = time.monotonic()
+                        continue
+                    missing = [i for i in range(count) if i not in by_index and tries.get(i, 0) < attempts_per_index]
+                    if not missing:
+                        break
+                    for i in missing[:batch]:
+                        tries[i] = tries.get(i, 0) + 1
+                        self._request_param_index(sysid, compid, i)
+                    log.info("parameter list: re-requesting %d missing indices", min(batch, len(missing)))
+                    last_rx = time.monotonic()
+                    continue
+                last_rx = time.monotonic()
+                idx, n = int(msg.param_index), int(msg.param_count)
+                if 0 <= idx < n:
+                    count = n
+                    by_index[idx] = (str(msg.param_id), float(msg.param_value))
+        if count is None:
+            raise LinkTimeoutError(f"no PARAM_VALUE within {timeout_s:g} s on {self.connection}")
+        lost = sorted(set(range(count)) - set(by_index))
+        if lost:
+            shown = ", ".join(str(i) for i in lost[:20]) + (" ..." if len(lost) > 20 else "")
+            raise ParameterError(f"parameter list incomplete: {len(lost)} of {count} never arrived (indices {shown})")
+        log.info("read %d parameters", count)
+        return {name: value for name, value in by_index.values()}
+
+    def _request_param_index(self, sysid: int, compid: int, index: int) -> None:
+        self._send(lambda mav: mav.param_request_read_send(sysid, compid, b"", index))
+
+    def write_param(self, name: str, value: float, retries: int = 3, timeout_s: float = 2.0) -> float:
+        """PARAM_SET as float32, verified by the PARAM_VALUE echo of ``name``; ``retries`` more attempts.
+
+        Float parameters compare as float32 (2 ulp); integer parameters (type from the echo or the cache)
+        by value. Returns the stored value. Raises ParameterError naming the parameter, the value sent and
+        what came back (a different value, PARAM_ERROR, or "no echo").
+        """
+        if not math.isfinite(value):
+            raise ParameterError(f"refusing to write {name} = {value!r} (not finite)")
+        sysid, compid = self._target()
+        pid = name.encode("ascii")
+        with self._cond:
+            cached = self._param_cache.get(name)
+        ptype = cached[1] if cached is not None else PARAM_TYPE_REAL32
+        if is_integer_type(ptype) and float(value) != round(value):
+            raise ParameterError(f"{name} is an integer parameter; cannot store {value!r}")
+        sent = float32(value)
+        outcome = "no echo"
+
+        def match(m: Any) -> bool:
+            return str(m.param_id) == name
+
+        attempts = 1 + max(0, retries)
+        for attempt in range(1, attempts + 1):
+            with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+                self._send(lambda mav: mav.param_set_send(sysid, compid, pid, sent, ptype))
+                deadline = time.monotonic() + timeout_s
+                outcome = "no echo"
+                try:
+                    msg = q.get(timeout=max(0.0, deadline - time.monotonic()))
+                except queue.Empty:
+                    msg = None
+            if msg is None:
+                log.warning("write %s = %r: no echo (attempt %d/%d)", name, sent, attempt, attempts)
+                continue
+            if msg.get_type() == "PARAM_ERROR":
+                outcome = f"PARAM_ERROR {int(msg.error)}"
+                break
+            got, gtype = float(msg.param_value), int(msg.param_type)
+            if values_match(sent, got, gtype):
+                log.info("wrote %s = %r (verified)", name, got)
+                return got
+            outcome = f"vehicle stored {got!r}"
+            log.warning("write %s = %r: %s (attempt %d/%d)", name, sent, outcome, attempt, attempts)
+        raise ParameterError(
+            f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), "
+            f"got {outcome} after {attempts} attempt(s)"
+        )
+
+    # ---------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        """Release held overrides, stop the threads, close the connection. Idempotent."""
+        if self._closed:
+            return
+        self._keeper.close()
+        self._closed = True
+        self._stop.set()
+        for t in (self._tick_thread, self._rx_thread):
+            if t is not threading.current_thread():
+                t.join(timeout=2.0)
+        with self._io_lock:
+            try:
+                self._conn.close()
+            except Exception as exc:
+                log.debug("closing %s: %s", self.connection, exc)
+        log.info("MAVLink connection %s closed", self.connection)
+
+    def __enter__(self) -> MavlinkLink:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
