@@ -208,7 +208,7 @@ class MavlinkLink:
         self._closed = False
         self._t0 = time.monotonic()
 
-        self._candidates: dict[tuple[int, int], tuple[VehicleIdentity, float]] = {}
+        self._candidates: dict[tuple[int, int], tuple[VehicleIdentity, float, Any]] = {}
         self._vehicle: VehicleIdentity | None = None
         self._last_hb: Any = None
         self._last_hb_s = 0.0
@@ -286,7 +286,7 @@ class MavlinkLink:
                 now = time.monotonic()
                 matches = [
                     ident
-                    for (ident, _) in self._candidates.values()
+                    for (ident, _, _) in self._candidates.values()
                     if (system_id is None or ident.system_id == system_id)
                     and (component_id is None or ident.component_id == component_id)
                 ]
@@ -309,11 +309,12 @@ class MavlinkLink:
                         chosen = matches[0]
                 if chosen is not None:
                     self._vehicle = chosen
-                    _, seen = next(v for v in self._candidates.values() if v[0] == chosen)
+                    _, seen, hb = next(v for v in self._candidates.values() if v[0] == chosen)
                     self._last_hb_s = seen
+                    self._last_hb = hb
                     break
                 if now >= deadline:
-                    heard = ", ".join(f"{i.system_id}/{i.component_id}" for i, _ in self._candidates.values())
+                    heard = ", ".join(f"{i.system_id}/{i.component_id}" for i, _, _ in self._candidates.values())
                     want = "" if system_id is None else f" from system {system_id}"
                     if component_id is not None:
                         want += f" component {component_id}"
@@ -396,7 +397,7 @@ class MavlinkLink:
                 and src != (self.source_system, self.source_component)
             ):
                 ident = VehicleIdentity(src[0], src[1], int(msg.type), int(msg.autopilot))
-                self._candidates[src] = (ident, now)
+                self._candidates[src] = (ident, now, msg)
             vehicle = self._vehicle
             if vehicle is None or src != (vehicle.system_id, vehicle.component_id):
                 if mtype == "HEARTBEAT":
