@@ -161,6 +161,8 @@ DEFAULT_INT_PARAMS = frozenset(
 
 #: Heartbeat-like rate the fake reports for messages that are not a measurement message [Hz].
 _OTHER_MESSAGE_RATE_HZ = 10.0
+#: Vehicle-time comparisons tolerate float accumulation (0.1 added ten times is not 1.0).
+_TIME_EPS_S = 1e-9
 
 
 @dataclass
@@ -427,9 +429,9 @@ class FakeLink:
     def _advance(self, dt: float) -> None:
         """Advance vehicle time by ``dt``, applying scheduled pilot events at their times."""
         end = self.time_s + dt
-        while self._scheduled and self._scheduled[0][0] <= end:
+        while self._scheduled and self._scheduled[0][0] <= end + _TIME_EPS_S:
             t_ev, kind, value = self._scheduled.pop(0)
-            if t_ev > self.time_s:
+            if t_ev > self.time_s and t_ev < end:
                 self._step_plants(t_ev - self.time_s)
                 self.time_s = t_ev
             if kind == "mode":
@@ -515,7 +517,7 @@ class FakeLink:
             dt = 1.0 / rate
             if self._drop_after_samples is not None and self.samples_emitted >= self._drop_after_samples:
                 self._drop(f"after {self.samples_emitted} samples")
-            if self._drop_at_time_s is not None and self.time_s + dt > self._drop_at_time_s:
+            if self._drop_at_time_s is not None and self.time_s + dt > self._drop_at_time_s + _TIME_EPS_S:
                 self._drop(f"at vehicle time {self._drop_at_time_s:g} s")
             self._check_alive(f"next_sample {axis}")
             self._advance(dt)
