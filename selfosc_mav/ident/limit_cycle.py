@@ -28,7 +28,7 @@ __all__ = ["LimitCycle", "LimitCycleTracker", "analyze_limit_cycle", "is_steady"
 FloatArray = NDArray[np.float64]
 
 #: Half-width of the window (fraction of the half-period) in which a peak is refined by a parabola fit.
-PEAK_WINDOW_FRACTION = 0.1
+PEAK_WINDOW_FRACTION = 0.15
 
 
 def relative_spread(values: Sequence[float] | FloatArray) -> float:

@@ -73,7 +73,8 @@ class AffineModel:
     condition_number : float
         Condition number of the 2×2 system (large: the two experiments are too alike).
     plausible : bool
-        Both drags non-negative.
+        Both drags non-negative, to within 1e-3 of the larger experiment's equivalent damping (so that an
+        exactly zero drag solved with rounding error still counts as plausible).
     """
 
     alpha: float
@@ -151,12 +152,13 @@ def solve_affine(primary: Estimates, secondary: Estimates) -> AffineModel | None
     a = np.array([[1.0, QUAD_DF_FACTOR * v1], [1.0, QUAD_DF_FACTOR * v2]])
     b = np.array([primary.k_lin, secondary.k_lin])
     k_lin, k_quad = (float(v) for v in np.linalg.solve(a, b))
+    tol = 1e-3 * max(abs(primary.k_lin), abs(secondary.k_lin))
     return AffineModel(
         alpha=primary.alpha,
         k_lin=k_lin,
         k_quad=k_quad,
         condition_number=float(np.linalg.cond(a)),
-        plausible=k_lin >= 0.0 and k_quad >= 0.0,
+        plausible=k_lin >= -tol and QUAD_DF_FACTOR * k_quad * max(v1, v2) >= -tol,
     )
 
 
