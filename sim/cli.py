@@ -1,0 +1,125 @@
+"""``selfosc-sim`` / ``python3 -m sim``: run the bundled ArduSub-style vehicle simulator."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import socket
+import sys
+from pathlib import Path
+from types import FrameType
+
+from sim.control import AUTOPILOTS
+from sim.endpoint import SimOptions, Vehicle
+from sim.params import ParamStore, defaults_parm_text
+from sim.profile import ProfileError, load_profile
+
+log = logging.getLogger("sim")
+
+DEFAULT_LISTEN = "127.0.0.1:14551"
+
+
+def _addr(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    try:
+        value = int(port)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"bad port in {text!r}") from exc
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"bad port in {text!r}")
+    return host, value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="selfosc-sim",
+        description="ArduSub-style underwater vehicle simulator (MAVLink 2 over UDP) with the paper's plants.")
+    ap.add_argument("--profile", default="falcon",
+                    help="profile name in params/sim/ (falcon, videoray, bluerov2_heavy) or a TOML path")
+    ap.add_argument("--listen", type=_addr, default=None, metavar="HOST:PORT",
+                    help=f"bind here; answer whoever sends to it (default {DEFAULT_LISTEN}; port 0 = any)")
+    ap.add_argument("--out", type=_addr, default=None, metavar="HOST:PORT",
+                    help="also send to a listening GCS here (like a vehicle sending to 14550)")
+    ap.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall time (default 1)")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="while an RC override is active, wait for the GCS's override after every frame")
+    ap.add_argument("--lockstep-fallback", type=float, default=0.25, metavar="S",
+                    help="wall seconds to wait for a reply before advancing anyway (default 0.25)")
+    ap.add_argument("--rate-hz", type=float, default=400.0, help="physics rate, >= 200 (default 400)")
+    ap.add_argument("--seed", type=int, default=0, help="seed for noise and current phase")
+    ap.add_argument("--heading-noise-deg", type=float, default=None, help="override profile sensors")
+    ap.add_argument("--depth-noise-m", type=float, default=None, help="override profile sensors")
+    ap.add_argument("--latency-s", type=float, default=None, help="override profile measurement latency")
+    ap.add_argument("--current-amplitude", type=float, default=None, metavar="N_M",
+                    help="slowly varying current: yaw moment amplitude [N·m]")
+    ap.add_argument("--current-period", type=float, default=None, metavar="S", help="current period [s]")
+    ap.add_argument("--params-file", type=Path, default=None,
+                    help="parameter file (NAME VALUE): loaded at start, rewritten atomically on PARAM_SET")
+    ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="ipd", help="hold controller")
+    ap.add_argument("--override-expiry", choices=["neutral", "latch"], default="neutral",
+                    help="channel value after an override expires (default neutral 1500 µs)")
+    ap.add_argument("--log-level", default="WARNING", help="logging level on stderr (default WARNING)")
+    ap.add_argument("--dump-defaults", action="store_true", help="print the default parameter file and exit")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.dump_defaults:
+        sys.stdout.write(defaults_parm_text())
+        return 0
+    if args.rate_hz < 200.0 or args.speedup <= 0.0 or args.lockstep_fallback <= 0.0:
+        print("selfosc-sim: --rate-hz must be >= 200, --speedup and --lockstep-fallback > 0", file=sys.stderr)
+        return 2
+    try:
+        profile = load_profile(args.profile)
+        sensors = profile.sensors.model_copy(update={k: v for k, v in (
+            ("heading_noise_deg", args.heading_noise_deg), ("depth_noise_m", args.depth_noise_m),
+            ("latency_s", args.latency_s)) if v is not None})
+        current = profile.current.model_copy(update={k: v for k, v in (
+            ("yaw_amplitude_N_m", args.current_amplitude), ("period_s", args.current_period))
+            if v is not None})
+        profile = profile.model_validate({**profile.model_dump(), "sensors": sensors.model_dump(),
+                                          "current": current.model_dump()})
+    except (ProfileError, ValueError) as exc:
+        print(f"selfosc-sim: {exc}", file=sys.stderr)
+        return 2
+    try:
+        params = ParamStore(profile.param_defaults, args.params_file)
+    except (OSError, KeyError) as exc:
+        print(f"selfosc-sim: parameters: {exc}", file=sys.stderr)
+        return 2
+    for name in params.ignored_from_file:
+        log.warning("%s: unknown or non-finite parameter %s ignored", args.params_file, name)
+    listen = args.listen or (("127.0.0.1", 0) if args.out else _addr(DEFAULT_LISTEN))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind(listen)
+    except OSError as exc:
+        print(f"selfosc-sim: cannot bind {listen[0]}:{listen[1]}: {exc}", file=sys.stderr)
+        return 2
+    host, port = sock.getsockname()[:2]
+    options = SimOptions(rate_hz=args.rate_hz, speedup=args.speedup, lockstep=args.lockstep,
+                         lockstep_fallback_s=args.lockstep_fallback, seed=args.seed, autopilot=args.autopilot,
+                         override_expiry=args.override_expiry)
+    vehicle = Vehicle(profile, params, options, sock, out_addr=args.out)
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        vehicle.running = False
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    print(f"READY udp:{host}:{port}", flush=True)
+    try:
+        vehicle.run()
+    finally:
+        sock.close()
+        counts = dict(sorted(vehicle.stats.counts.items()))
+        log.warning("stopped at vehicle time %.3f s after %d frames; counters %s",
+                    vehicle.t_us / 1e6, vehicle.frames, counts)
+    return 0

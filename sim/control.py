@@ -1,0 +1,128 @@
+"""Onboard hold controllers. Pluggable: the vehicle asks :data:`AUTOPILOTS` for one by name.
+
+``ipd`` is the native I-PD law of docs/contracts.md (paper Fig. 3, eq. 8 with eqs. 10–14), in normalized
+command units:
+
+    u = KI·∫(x_ref − x)dt − KP·(x − x₀) − KD·ẋ + KNL·min(|ẋ|, RLIM)·ẋ + FF,  saturated to ±1,
+
+with conditional-integration anti-windup, x₀ the measurement when the hold engaged (heading unwrapped
+continuously from there) and the integrator initialised so u is continuous at engagement (bumpless). Heading
+errors are wrapped to (−π, π]. A later ``ardusub`` entry (ArduSub's cascade, IPD_ENABLE = 0) plugs in here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Protocol
+
+from sim.physics import wrap_pi
+
+
+@dataclass(frozen=True)
+class IpdGains:
+    """Gains in normalized units per axis unit (rad or m): see docs/contracts.md for units."""
+
+    ki: float
+    kp: float
+    kd: float
+    knl: float
+    rlim: float
+    ff: float
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float], axis: str) -> IpdGains:
+        p = f"IPD_{axis}_"
+        return cls(params[p + "KI"], params[p + "KP"], params[p + "KD"], params[p + "KNL"],
+                   params[p + "RLIM"], params[p + "FF"])
+
+
+class AxisHold(Protocol):
+    """One hold loop (heading or depth); x is heading [rad] or height = −depth [m]."""
+
+    engaged: bool
+    target: float
+
+    def engage(self, x: float, rate: float, u_prev: float) -> None: ...
+
+    def disengage(self) -> None: ...
+
+    def set_target(self, x_ref: float) -> None: ...
+
+    def update(self, x: float, rate: float, dt_s: float) -> float: ...
+
+    def configure(self, params: Mapping[str, float]) -> None: ...
+
+
+class IpdHold:
+    """The I-PD hold for one axis (``wrap`` True for heading)."""
+
+    def __init__(self, axis: str, wrap: bool, params: Mapping[str, float]) -> None:
+        self.axis = axis
+        self.wrap = wrap
+        self.gains = IpdGains.from_params(params, axis)
+        self.engaged = False
+        self.target = 0.0
+        self.x0 = 0.0
+        self.integ = 0.0
+        self._x_unwrapped = 0.0
+        self._x_last = 0.0
+
+    def configure(self, params: Mapping[str, float]) -> None:
+        self.gains = IpdGains.from_params(params, self.axis)
+
+    def _rest(self, rate: float) -> float:
+        g = self.gains
+        mag = abs(rate)
+        if g.rlim > 0.0 and mag > g.rlim:
+            mag = g.rlim
+        return -g.kd * rate + g.knl * mag * rate + g.ff
+
+    def engage(self, x: float, rate: float, u_prev: float) -> None:
+        """Start holding x; target = x, integrator chosen so that u = u_prev now."""
+        self.engaged = True
+        self.target = x
+        self.x0 = x
+        self._x_unwrapped = x
+        self._x_last = x
+        self.integ = u_prev - self._rest(rate)
+
+    def disengage(self) -> None:
+        self.engaged = False
+
+    def set_target(self, x_ref: float) -> None:
+        self.target = wrap_pi(x_ref) if self.wrap else x_ref
+
+    def update(self, x: float, rate: float, dt_s: float) -> float:
+        g = self.gains
+        if self.wrap:
+            self._x_unwrapped += wrap_pi(x - self._x_last)
+            self._x_last = x
+            e = wrap_pi(self.target - x)
+            xu = self._x_unwrapped
+        else:
+            e = self.target - x
+            xu = x
+        rest = self._rest(rate) - g.kp * (xu - self.x0)
+        integ = self.integ + g.ki * e * dt_s
+        u = integ + rest
+        # conditional integration: do not wind further into saturation
+        if (u > 1.0 and e > 0.0) or (u < -1.0 and e < 0.0):
+            u = self.integ + rest
+        else:
+            self.integ = integ
+        if u != u:
+            return 0.0
+        return 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+
+
+HoldFactory = Callable[[str, bool, Mapping[str, float]], AxisHold]
+
+#: Hold controllers by ``--autopilot`` name.
+AUTOPILOTS: dict[str, HoldFactory] = {"ipd": IpdHold}
+
+
+def finite(*values: float) -> bool:
+    """True if every value is a finite float."""
+    return all(math.isfinite(v) for v in values)

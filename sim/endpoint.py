@@ -1,0 +1,957 @@
+"""The MAVLink vehicle: an ArduSub-style endpoint around :class:`sim.physics.Plant`.
+
+Everything a ground station sees is emulated from ``shared/reference/ardusub-mavlink.md`` (section numbers
+below refer to it) with the wire rules of ``docs/contracts.md``. One UDP socket; the vehicle answers every
+peer that sent to it (plus an ``--out`` address). All timestamps are vehicle time; vehicle time runs paced
+by the wall clock × ``speedup``, or in lock-step with the GCS's RC overrides (contracts.md, "Lock-step").
+
+Deliberate, documented deviations (sim/README.md): an expired or released RC override reads neutral 1500 µs
+(ArduSub latches the last value when no RC receiver was ever seen — ``--override-expiry latch`` selects
+that); override expiry and the GCS failsafe fire only when *both* vehicle time and wall time since the last
+input exceed the timeout, so ``--speedup`` does not make a live GCS look lost; override PWM outside
+800..2200 µs is rejected (counted) instead of being clamped to full stick.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import socket
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.control import AUTOPILOTS, AxisHold
+from sim.params import ParamStore
+from sim.physics import Measurement, Plant, wrap_pi
+from sim.profile import VehicleProfile
+
+log = logging.getLogger(__name__)
+
+# ArduSub mode numbers (mode.h) and which need a position estimate (§1.2).
+MODES: dict[int, str] = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",
+                         9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
+MODE_STABILIZE, MODE_ACRO, MODE_ALT_HOLD, MODE_SURFACE, MODE_MANUAL = 0, 1, 2, 9, 19
+NEEDS_POSITION = {3, 4, 7, 16}
+GUIDED_FLAG_MODES = {3, 4, 7, 16}
+HEADING_HOLD_MODES = {MODE_STABILIZE, MODE_ALT_HOLD, MODE_SURFACE}
+
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+
+SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+
+HOME_LAT_E7 = 338103130  # ArduPilot autotest start location
+HOME_LON_E7 = -1183938670
+WATER_RHO_G = 1024.0 * 9.80665  # Pa per metre (SITL SimpleUnderWaterAtmosphere)
+
+MSG_HEARTBEAT = 0
+MSG_SYS_STATUS = 1
+MSG_SYSTEM_TIME = 2
+MSG_ATTITUDE = 30
+MSG_GLOBAL_POSITION_INT = 33
+MSG_SERVO_OUTPUT_RAW = 36
+MSG_RC_CHANNELS = 65
+MSG_VFR_HUD = 74
+MSG_SCALED_PRESSURE = 29
+MSG_SCALED_PRESSURE2 = 137
+MSG_AUTOPILOT_VERSION = 148
+MSG_HOME_POSITION = 242
+
+#: Periodic messages, their stream group (SR0_<group>, §5.3) and whether they carry vehicle time.
+STREAMED: dict[int, tuple[str, bool]] = {
+    MSG_SYS_STATUS: ("EXT_STAT", False),
+    MSG_SYSTEM_TIME: ("EXTRA3", True),
+    MSG_ATTITUDE: ("EXTRA1", True),
+    MSG_VFR_HUD: ("EXTRA2", False),
+    MSG_GLOBAL_POSITION_INT: ("POSITION", True),
+    MSG_SCALED_PRESSURE: ("RAW_SENS", True),
+    MSG_SCALED_PRESSURE2: ("RAW_SENS", True),
+    MSG_RC_CHANNELS: ("RC_CHAN", True),
+    MSG_SERVO_OUTPUT_RAW: ("RC_CHAN", True),
+}
+ON_REQUEST = {MSG_HEARTBEAT, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION} | set(STREAMED)
+#: REQUEST_DATA_STREAM ids → stream groups (MAV_DATA_STREAM_*).
+DATA_STREAMS: dict[int, tuple[str, ...]] = {
+    1: ("RAW_SENS",), 2: ("EXT_STAT",), 3: ("RC_CHAN",), 4: ("RAW_CTRL",), 6: ("POSITION",),
+    10: ("EXTRA1",), 11: ("EXTRA2",), 12: ("EXTRA3",),
+}
+DATA_STREAMS[0] = tuple(g for gs in DATA_STREAMS.values() for g in gs)
+
+# Vectored frame factors (§4.2): motor → (yaw, throttle, forward, lateral); roll/pitch not simulated.
+VECTORED = ((1, 0, -1, 1), (-1, 0, -1, -1), (-1, 0, 1, 1), (1, 0, 1, -1), (0, -1, 0, 0), (0, -1, 0, 0))
+
+FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7 official"
+
+
+@dataclass
+class SimOptions:
+    """Run-time options (the CLI fills these)."""
+
+    rate_hz: float = 400.0
+    speedup: float = 1.0
+    lockstep: bool = False
+    lockstep_fallback_s: float = 0.25
+    seed: int = 0
+    autopilot: str = "ipd"
+    override_expiry: str = "neutral"
+    peer_timeout_s: float = 30.0
+
+
+@dataclass
+class _Channel:
+    value: int = 0  # active override PWM, 0 = none
+    t_us: int = 0
+    wall: float = 0.0
+    latched: int = 0  # value kept after expiry in "latch" mode
+
+
+@dataclass
+class Stats:
+    """Counters of everything unusual; shown in SYS_STATUS errors_* and logged on exit."""
+
+    counts: Counter[str] = field(default_factory=Counter)
+
+    def add(self, what: str, n: int = 1) -> None:
+        self.counts[what] += n
+
+
+class _Writer:
+    """File-like sink for pymavlink: sends each packed message to every live peer."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        self.vehicle = vehicle
+
+    def write(self, buf: bytes) -> None:
+        self.vehicle._sendto_peers(buf)
+
+
+class Vehicle:
+    """An ArduSub-style vehicle on one UDP socket.
+
+    Parameters
+    ----------
+    profile : VehicleProfile
+        Plant truth.
+    params : ParamStore
+        The parameter table (already loaded from the params file, if any).
+    options : SimOptions
+    sock : socket.socket
+        Bound UDP socket (non-blocking is set here).
+    out_addr : (host, port) or None
+        A GCS address to send to from the start (``--out``).
+    """
+
+    def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions,
+                 sock: socket.socket, out_addr: tuple[str, int] | None = None) -> None:
+        self.profile = profile
+        self.params = params
+        self.opt = options
+        self.sock = sock
+        sock.setblocking(False)
+        self.out_addr = out_addr
+        self.peers: dict[tuple[str, int], float] = {}
+        self.stats = Stats()
+        self.dt_us = round(1e6 / options.rate_hz)
+        self.plant = Plant(profile, self.dt_us / 1e6, seed=options.seed)
+        self.t_us = 0
+        self.step_count = 0
+        self.boot_unix_us = int(time.time() * 1e6)
+        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=params.get_int("SYSID_THISMAV"), srcComponent=1)
+        self.mav.robust_parsing = True
+        self.armed = False
+        self.mode = MODE_MANUAL
+        self.channels = [_Channel() for _ in range(19)]  # 1-based
+        self.u_yaw = 0.0
+        self.u_heave = 0.0
+        factory = AUTOPILOTS[options.autopilot]
+        self.yaw_hold: AxisHold = factory("YAW", True, params.values)
+        self.z_hold: AxisHold = factory("Z", False, params.values)
+        self.yaw_centered_us = 0  # vehicle time since when the yaw stick is centred
+        self.z_centered_us = 0
+        self.gcs_seen = False
+        self.gcs_last_us = 0
+        self.gcs_last_wall = 0.0
+        self.failsafe = False
+        self.failsafe_text_us = -(10**12)
+        self.running = True
+        self.param_queue: list[int] = []
+        # telemetry schedule
+        self.explicit_interval_us: dict[int, int] = {}
+        self.interval_us: dict[int, int] = {}
+        self.next_due_us: dict[int, int] = {}
+        self.frame_interval_us = 0
+        self.next_frame_us = 0
+        self.next_heartbeat_us = 0
+        self.last_heartbeat_wall = 0.0
+        self._recompute_intervals()
+        # lock-step state
+        self.awaiting_reply = False
+        self.reply_received = False
+        self.frame_wall = 0.0
+        self.fallback_reported = False
+        self.lockstep_engagements = 0
+        self.frames = 0
+        self._lockstep_active = False
+        self.wall_anchor = time.monotonic()
+        self.veh_anchor_us = 0
+        self._rc_div = max(1, round(options.rate_hz / 50.0))
+        self._fs_div = max(1, round(options.rate_hz * 0.3))
+        self._ipd_warned = False
+        self._meas_cache: Measurement | None = None
+        self._refresh_config()
+
+    # ------------------------------------------------------------------ configuration
+    def _refresh_config(self) -> None:
+        p = self.params
+        self.gcs_sysid = p.get_int("SYSID_MYGCS")
+        self.mav.srcSystem = p.get_int("SYSID_THISMAV")
+        self.rcmap = {axis: p.get_int(f"RCMAP_{axis}") for axis in
+                      ("PITCH", "ROLL", "THROTTLE", "YAW", "FORWARD", "LATERAL")}
+        self.rc_cal = [(1100.0, 1500.0, 1900.0, 0.0)] + [
+            (p[f"RC{ch}_MIN"], p[f"RC{ch}_TRIM"], p[f"RC{ch}_MAX"], p[f"RC{ch}_DZ"]) if ch <= 8
+            else (1100.0, 1500.0, 1900.0, 0.0) for ch in range(1, 19)]
+        self.yaw_scale = p["ACRO_YAW_P"] / 3.375
+        self.yaw_hold.configure(p.values)
+        self.z_hold.configure(p.values)
+        if p.get_int("IPD_ENABLE") == 0 and "ardusub" not in AUTOPILOTS and not self._ipd_warned:
+            self._ipd_warned = True
+            self.statustext(SEV_WARNING, "IPD_ENABLE=0: no ArduSub cascade built; I-PD kept")
+
+    def _recompute_intervals(self) -> None:
+        p = self.params
+        old_frame = self.frame_interval_us
+        for msg_id, (group, _) in STREAMED.items():
+            if msg_id in self.explicit_interval_us:
+                iv = self.explicit_interval_us[msg_id]
+            else:
+                rate = p[f"SR0_{group}"]
+                iv = round(1e6 / rate) if rate > 0 else 0
+            if iv > 0:
+                iv = max(iv, self.dt_us)
+            if iv != self.interval_us.get(msg_id):
+                self.interval_us[msg_id] = iv
+                self.next_due_us[msg_id] = self.t_us + iv if iv > 0 else 0
+        stamped = [iv for m, iv in self.interval_us.items() if iv > 0 and STREAMED[m][1]]
+        self.frame_interval_us = min(stamped) if stamped else 0
+        if self.frame_interval_us != old_frame:
+            self.next_frame_us = self.t_us + self.frame_interval_us
+            for m, iv in self.interval_us.items():
+                if iv > 0 and STREAMED[m][1] and iv == self.frame_interval_us:
+                    self.next_due_us[m] = self.next_frame_us
+
+    # ------------------------------------------------------------------ output
+    def _sendto_peers(self, buf: bytes) -> None:
+        targets: Iterable[tuple[str, int]] = self.peers.keys()
+        if self.out_addr is not None and self.out_addr not in self.peers:
+            targets = [*self.peers.keys(), self.out_addr]
+        for addr in targets:
+            try:
+                self.sock.sendto(buf, addr)
+            except OSError:
+                self.stats.add("send_errors")
+
+    def statustext(self, severity: int, text: str) -> None:
+        log.info("STATUSTEXT %s", text)
+        self.mav.statustext_send(severity, text[:50].encode("ascii", "replace"))
+
+    @property
+    def _meas(self) -> Measurement:
+        """Sensor reading for the current vehicle time (computed once per step, when needed)."""
+        m = self._meas_cache
+        if m is None:
+            m = self._meas_cache = self.plant.measure()
+        return m
+
+    @property
+    def time_boot_ms(self) -> int:
+        return self.t_us // 1000
+
+    def send_heartbeat(self) -> None:
+        base = 1 | 16 | 64
+        if self.mode in GUIDED_FLAG_MODES:
+            base |= 8
+        if self.armed:
+            base |= 128
+        status = 5 if self.failsafe else (4 if self.armed else 3)
+        self.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                self.mode, status)
+        self.last_heartbeat_wall = time.monotonic()
+
+    def _send_message(self, msg_id: int) -> bool:
+        """Send one message now (vehicle time stamps); False if this vehicle does not produce it."""
+        if msg_id == MSG_ATTITUDE:
+            m = self._meas
+            self.mav.attitude_send(self.time_boot_ms, 0.0, 0.0, m.heading_rad, 0.0, 0.0, m.yaw_rate_rad_s)
+        elif msg_id == MSG_GLOBAL_POSITION_INT:
+            m = self._meas
+            alt_mm = round(-m.depth_m * 1000.0)
+            hdg = round(math.degrees(m.heading_rad) * 100.0) % 36000
+            self.mav.global_position_int_send(self.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
+                                              0, 0, round(-m.climb_m_s * 100.0), hdg)
+        elif msg_id == MSG_VFR_HUD:
+            m = self._meas
+            heading = round(math.degrees(m.heading_rad)) % 360
+            throttle = round((self.u_heave + 1.0) * 50.0)
+            self.mav.vfr_hud_send(0.0, 0.0, heading, throttle, -m.depth_m, m.climb_m_s)
+        elif msg_id in (MSG_SCALED_PRESSURE, MSG_SCALED_PRESSURE2):
+            depth = max(self._meas.depth_m, 0.0)
+            press_hpa = (101325.0 + WATER_RHO_G * depth) / 100.0
+            send = (self.mav.scaled_pressure_send if msg_id == MSG_SCALED_PRESSURE
+                    else self.mav.scaled_pressure2_send)
+            send(self.time_boot_ms, press_hpa, 0.0, 1500)
+        elif msg_id == MSG_RC_CHANNELS:
+            raw = [self.rc_value(ch) for ch in range(1, 19)]
+            self.mav.rc_channels_send(self.time_boot_ms, 16, *raw, 255)
+        elif msg_id == MSG_SERVO_OUTPUT_RAW:
+            self.mav.servo_output_raw_send(self.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
+        elif msg_id == MSG_SYS_STATUS:
+            sensors = 0x01 | 0x02 | 0x04 | 0x08 | 0x8000  # gyro, accel, mag, abs pressure, motor outputs
+            errors = self.stats.counts
+            self.mav.sys_status_send(sensors, sensors, sensors, 100, 16000, -1, -1, 0,
+                                     min(65535, errors["bad_data"] + errors["parse_errors"]),
+                                     min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
+                                     min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
+        elif msg_id == MSG_SYSTEM_TIME:
+            self.mav.system_time_send(self.boot_unix_us + self.t_us, self.time_boot_ms)
+        elif msg_id == MSG_HEARTBEAT:
+            self.send_heartbeat()
+        elif msg_id == MSG_AUTOPILOT_VERSION:
+            caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+            self.mav.autopilot_version_send(caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                            0, 0, 0x5E1F05C)
+        elif msg_id == MSG_HOME_POSITION:
+            self.mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                        0.0, 0.0, 0.0, self.t_us)
+        else:
+            return False
+        return True
+
+    def _servo_pwms(self) -> list[int]:
+        if not self.armed:
+            return [1500] * 6 + [0, 0]
+        fwd = self.rc_norm(self.rcmap["FORWARD"])
+        lat = self.rc_norm(self.rcmap["LATERAL"])
+        out = []
+        for yf, tf, ff, lf in VECTORED:
+            thrust = max(-1.0, min(1.0, yf * self.u_yaw + tf * self.u_heave + ff * fwd + lf * lat))
+            out.append(round(1500 + 400 * thrust))
+        return [*out, 0, 0]
+
+    # ------------------------------------------------------------------ RC input
+    def rc_value(self, ch: int) -> int:
+        c = self.channels[ch]
+        if c.value:
+            return c.value
+        if c.latched:
+            return c.latched
+        return 1500 if ch <= 8 else 0
+
+    def rc_norm(self, ch: int) -> float:
+        """ArduPilot norm_input (§4.1): ±1 around trim, no dead zone."""
+        pwm = self.rc_value(ch)
+        if pwm == 0:
+            return 0.0
+        lo, trim, hi, _ = self.rc_cal[ch]
+        if pwm > trim:
+            v = (pwm - trim) / (hi - trim) if hi > trim else 0.0
+        else:
+            v = (pwm - trim) / (trim - lo) if trim > lo else 0.0
+        return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+
+    def _stick_centred(self, ch: int) -> bool:
+        _, trim, _, dz = self.rc_cal[ch]
+        return abs(self.rc_value(ch) - trim) <= dz
+
+    def _throttle_centred(self) -> bool:
+        ch = self.rcmap["THROTTLE"]
+        lo, _trim, hi, dz = self.rc_cal[ch]
+        pwm = self.rc_value(ch)
+        span = hi - (lo + dz)
+        if span <= 0:
+            return True
+        control_in = 1000.0 * (pwm - (lo + dz)) / span
+        mid = 1000.0 * (1500 - (lo + dz)) / span
+        return abs(control_in - mid) <= self.params["THR_DZ"]
+
+    def override_active(self) -> bool:
+        return any(c.value for c in self.channels)
+
+    def _set_override(self, ch: int, value: int, wall: float) -> None:
+        c = self.channels[ch]
+        c.value = value
+        c.latched = 0
+        c.t_us = self.t_us
+        c.wall = wall
+
+    def _release(self, ch: int) -> None:
+        c = self.channels[ch]
+        c.value = 0
+        c.latched = 0
+
+    def _rc_tick(self) -> None:
+        """50 Hz: expire overrides (both vehicle and wall time past RC_OVERRIDE_TIME)."""
+        timeout = self.params["RC_OVERRIDE_TIME"]
+        if timeout <= 0.0:
+            return
+        limit_us = int(timeout * 1e6)
+        wall = time.monotonic()
+        for ch in range(1, 19):
+            c = self.channels[ch]
+            if c.value and self.t_us - c.t_us > limit_us and wall - c.wall > timeout:
+                self.stats.add("override_expired")
+                log.info("RC override on channel %d expired", ch)
+                c.latched = c.value if self.opt.override_expiry == "latch" else 0
+                c.value = 0
+
+    # ------------------------------------------------------------------ failsafe
+    def _failsafe_tick(self) -> None:
+        """~3.3 Hz GCS failsafe (§1.3), both vehicle time and wall time must exceed FS_GCS_TIMEOUT."""
+        action = self.params.get_int("FS_GCS_ENABLE")
+        if not self.gcs_seen or action == 0:
+            if self.failsafe and action == 0:
+                self.failsafe = False
+            return
+        timeout = self.params["FS_GCS_TIMEOUT"]
+        lost = (self.t_us - self.gcs_last_us > timeout * 1e6
+                and time.monotonic() - self.gcs_last_wall > timeout)
+        if lost:
+            if self.t_us - self.failsafe_text_us >= 30_000_000:
+                self.failsafe_text_us = self.t_us
+                self.statustext(SEV_CRITICAL, f"MYGCS: {self.gcs_sysid}, heartbeat lost")
+            if not self.failsafe:
+                self.failsafe = True
+                self.stats.add("gcs_failsafe")
+                if self.armed and action >= 2:
+                    changed = (action == 3 and self.set_mode(MODE_ALT_HOLD)) or (
+                        action == 4 and self.set_mode(MODE_SURFACE))
+                    if not changed:
+                        self.disarm()
+        elif self.failsafe:
+            self.failsafe = False
+            self.statustext(SEV_CRITICAL, "GCS Failsafe Cleared")
+
+    def _gcs_seen(self) -> None:
+        self.gcs_seen = True
+        self.gcs_last_us = self.t_us
+        self.gcs_last_wall = time.monotonic()
+
+    # ------------------------------------------------------------------ modes and arming
+    def set_mode(self, mode: int) -> bool:
+        """Sub::set_mode (§2.2): same mode succeeds silently; refusals are texted."""
+        if mode == self.mode:
+            return True
+        name = MODES.get(mode)
+        if name is None:
+            self.statustext(SEV_WARNING, f"Mode change failed: no such mode {mode}")
+            return False
+        if mode in NEEDS_POSITION:
+            self.statustext(SEV_WARNING, f"Mode change failed: {name} requires position")
+            return False
+        if mode == 21:
+            self.statustext(SEV_WARNING, "Mode change failed: SURFTRAK requires rangefinder")
+            return False
+        self.mode = mode
+        self.yaw_hold.disengage()
+        self.z_hold.disengage()
+        self.yaw_centered_us = self.z_centered_us = self.t_us - 10**9  # engage at once if centred
+        log.info("mode %s", name)
+        self.send_heartbeat()
+        return True
+
+    def arm(self) -> bool:
+        if self.armed:
+            return True
+        self.armed = True
+        self.statustext(SEV_INFO, "Arming motors")
+        self.send_heartbeat()
+        return True
+
+    def disarm(self) -> bool:
+        if not self.armed:
+            return True
+        self.armed = False
+        self.yaw_hold.disengage()
+        self.z_hold.disengage()
+        self.statustext(SEV_INFO, "Disarming motors")
+        self.send_heartbeat()
+        return True
+
+    # ------------------------------------------------------------------ control
+    def _control(self, dt_s: float) -> None:
+        if not self.armed:
+            self.u_yaw = self.u_heave = 0.0
+            return
+        yaw_ch = self.rcmap["YAW"]
+        thr_ch = self.rcmap["THROTTLE"]
+        stick_yaw = max(-1.0, min(1.0, self.rc_norm(yaw_ch) * self.yaw_scale))
+        stick_z = self.rc_norm(thr_ch)
+        mode = self.mode
+        if mode not in HEADING_HOLD_MODES:
+            self.u_yaw, self.u_heave = (0.0, 0.0) if mode == 20 else (stick_yaw, stick_z)
+            return
+        m = self.plant.measure()
+        # heading: hold when the stick has been centred for 250 ms, else pass the stick through
+        if self._stick_centred(yaw_ch):
+            if not self.yaw_hold.engaged and self.t_us - self.yaw_centered_us >= 250_000:
+                self.yaw_hold.engage(m.heading_rad, m.yaw_rate_rad_s, self.u_yaw)
+        else:
+            self.yaw_hold.disengage()
+            self.yaw_centered_us = self.t_us
+        self.u_yaw = (self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged
+                      else stick_yaw)
+        if mode == MODE_ALT_HOLD:
+            if self._throttle_centred():
+                if not self.z_hold.engaged and self.t_us - self.z_centered_us >= 250_000:
+                    self.z_hold.engage(-m.depth_m, m.climb_m_s, self.u_heave)
+            else:
+                self.z_hold.disengage()
+                self.z_centered_us = self.t_us
+            self.u_heave = (self.z_hold.update(-m.depth_m, m.climb_m_s, dt_s) if self.z_hold.engaged
+                            else stick_z)
+        elif mode == MODE_SURFACE:
+            self.u_heave = 0.5 if self.plant.depth_m > 0.05 else 0.0
+        else:
+            self.u_heave = stick_z
+
+    # ------------------------------------------------------------------ time stepping
+    def step(self) -> bool:
+        """One physics step (and the ticks due); returns True if a telemetry frame was emitted."""
+        self.step_count += 1
+        if self.step_count % self._rc_div == 0:
+            self._rc_tick()
+        if self.step_count % self._fs_div == 0:
+            self._failsafe_tick()
+        dt_s = self.dt_us / 1e6
+        self._control(dt_s)
+        self.plant.step(self.u_yaw, self.u_heave)
+        self.t_us += self.dt_us
+        half = self.dt_us // 2
+        if self.t_us + half >= self.next_heartbeat_us:
+            self.next_heartbeat_us += 1_000_000
+            self.send_heartbeat()
+        frame = False
+        self._meas_cache = None
+        for msg_id, iv in self.interval_us.items():
+            if iv <= 0 or STREAMED[msg_id][1]:
+                continue
+            if self.t_us + half >= self.next_due_us[msg_id]:
+                self._advance_due(msg_id, iv)
+                self._send_message(msg_id)
+        if self.frame_interval_us > 0 and self.t_us + half >= self.next_frame_us:
+            frame = True
+            self.frames += 1
+            self.next_frame_us += self.frame_interval_us
+            if self.next_frame_us <= self.t_us:
+                self.next_frame_us = self.t_us + self.frame_interval_us
+            for msg_id, iv in self.interval_us.items():
+                if iv > 0 and STREAMED[msg_id][1] and self.t_us + half >= self.next_due_us[msg_id]:
+                    self._advance_due(msg_id, iv)
+                    self._send_message(msg_id)
+        return frame
+
+    def _advance_due(self, msg_id: int, iv: int) -> None:
+        nxt = self.next_due_us[msg_id] + iv
+        if nxt <= self.t_us:
+            nxt = self.t_us + iv
+        self.next_due_us[msg_id] = nxt
+
+    def reanchor(self) -> None:
+        self.wall_anchor = time.monotonic()
+        self.veh_anchor_us = self.t_us
+
+    def run(self, stop: Callable[[], bool] | None = None) -> None:
+        """Serve until :attr:`running` is cleared (signal handler) or ``stop()`` returns True."""
+        self.statustext(SEV_INFO, "ArduSub V4.5.7 (selfosc-sim)")
+        self.statustext(SEV_INFO, f"Frame: VECTORED, profile {self.profile.name}")
+        self.send_heartbeat()
+        self.next_heartbeat_us = 1_000_000
+        self.reanchor()
+        speed = self.opt.speedup * 1e6  # vehicle µs per wall second
+        while self.running and not (stop is not None and stop()):
+            self._poll(0.0)
+            self._send_queued_params()
+            now = time.monotonic()
+            if now - self.last_heartbeat_wall > 1.0:
+                self.send_heartbeat()  # keep links alive while vehicle time waits
+            if self.awaiting_reply:
+                if self.reply_received:
+                    self.awaiting_reply = False
+                elif now - self.frame_wall >= self.opt.lockstep_fallback_s:
+                    self.awaiting_reply = False
+                    self.stats.add("lockstep_fallbacks")
+                    if not self.fallback_reported:
+                        self.fallback_reported = True
+                        self.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
+                else:
+                    self._poll(min(0.05, self.opt.lockstep_fallback_s - (now - self.frame_wall)))
+                    continue
+                self._advance_lockstep()
+                continue
+            if self.opt.lockstep and self.override_active():
+                if not self._lockstep_active:
+                    self._lockstep_active = True
+                    self.lockstep_engagements += 1
+                    self.plant.rng.seed(self.opt.seed * 1_000_003 + self.lockstep_engagements)
+                self._advance_lockstep()
+                continue
+            if self._lockstep_active:
+                self._lockstep_active = False
+                self.reanchor()
+            target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
+            if target_us - self.t_us > 0.25 * speed:
+                self.stats.add("overruns")
+                self.reanchor()
+                target_us = self.t_us + self.dt_us
+            n = 0
+            while self.t_us + self.dt_us <= target_us and n < 64:
+                self.step()
+                n += 1
+                if self.opt.lockstep and self.override_active():
+                    break
+            if n == 64 or (self.opt.lockstep and self.override_active()):
+                continue
+            # sleep until the next step is due (or a packet arrives)
+            wait = (self.t_us + self.dt_us - self.veh_anchor_us) / speed - (time.monotonic() - self.wall_anchor)
+            if wait > 0:
+                self._poll(min(wait, 0.05))
+
+    def _advance_lockstep(self) -> None:
+        """Step to the next frame, emit it, then wait for the GCS's reply (if an override is active)."""
+        for _ in range(100000):
+            if self.step():
+                break
+            if self.frame_interval_us == 0:
+                break
+        if self.override_active():
+            self.awaiting_reply = True
+            self.reply_received = False
+            self.frame_wall = time.monotonic()
+
+    # ------------------------------------------------------------------ input
+    def _poll(self, timeout: float) -> None:
+        if timeout > 0:
+            try:
+                ready, _, _ = select.select([self.sock], [], [], timeout)
+            except (OSError, ValueError):
+                return
+            if not ready:
+                return
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self.stats.add("recv_errors")
+                break
+            self._datagram(data, addr)
+
+    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        now = time.monotonic()
+        if addr not in self.peers and len(self.peers) >= 16:
+            oldest = min(self.peers, key=lambda a: self.peers[a])
+            del self.peers[oldest]
+        self.peers[addr] = now
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises MAVError and others on malformed input
+            self.stats.add("parse_errors")
+            msgs = []
+        if parser.buf_len() > 0:
+            self.stats.add("truncated")
+        for msg in msgs:
+            try:
+                self._handle(msg)
+            except Exception:
+                self.stats.add("handler_errors")
+                log.exception("error handling %s", msg.get_type())
+        stale = [a for a, t in self.peers.items() if now - t > self.opt.peer_timeout_s]
+        for a in stale:
+            del self.peers[a]
+
+    def _for_us(self, msg: Any) -> bool:
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.mav.srcSystem):
+            self.stats.add("wrong_target")
+            return False
+        return True
+
+    def _handle(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.stats.add("bad_data")
+            return
+        src = msg.get_srcSystem()
+        handler = getattr(self, "_on_" + mtype, None)
+        if handler is None:
+            self.stats.add("unhandled")
+            return
+        handler(msg, src)
+
+    def _on_HEARTBEAT(self, msg: Any, src: int) -> None:
+        if src == self.gcs_sysid:
+            self._gcs_seen()
+
+    def _on_RC_CHANNELS_OVERRIDE(self, msg: Any, src: int) -> None:
+        if src != self.gcs_sysid:
+            self.stats.add("wrong_sysid")
+            return
+        if not self._for_us(msg):
+            return
+        self._gcs_seen()
+        self.reply_received = True
+        self.stats.add("rc_override")
+        if self.params["RC_OVERRIDE_TIME"] == 0.0 or self.params.get_int("RC_OPTIONS") & 2:
+            return
+        wall = time.monotonic()
+        for ch in range(1, 19):
+            v = getattr(msg, f"chan{ch}_raw", 0)
+            if ch <= 8:
+                if v == 65535:
+                    continue
+                if v == 0:
+                    self._release(ch)
+                    continue
+            else:
+                if v in (0, 65535):
+                    continue
+                if v == 65534:
+                    self._release(ch)
+                    continue
+            if not 800 <= v <= 2200:
+                self.stats.add("bad_values")
+                continue
+            self._set_override(ch, v, wall)
+
+    def _on_MANUAL_CONTROL(self, msg: Any, src: int) -> None:
+        if src != self.gcs_sysid:
+            self.stats.add("wrong_sysid")
+            return
+        if msg.target != self.mav.srcSystem:
+            self.stats.add("wrong_target")
+            return
+        self._gcs_seen()
+        self.reply_received = True
+        g = min(1.0, max(0.1, self.params["JS_GAIN_DEFAULT"]))
+
+        def clamp(v: float) -> int:
+            return int(max(1100, min(1900, round(v))))
+
+        x, y, z, r = (max(-1000, min(1000, v)) for v in (msg.x, msg.y, msg.z, msg.r))
+        z = max(0, z)
+        wall = time.monotonic()
+        vals = {
+            self.rcmap["YAW"]: clamp(1500 + 0.4 * g * r),
+            self.rcmap["FORWARD"]: clamp(1500 + 0.4 * g * x),
+            self.rcmap["LATERAL"]: clamp(1500 + 0.4 * g * y),
+            self.rcmap["THROTTLE"]: clamp(1500 + 0.8 * g * self.params["JS_THR_GAIN"] * (z - 500)),
+            self.rcmap["PITCH"]: clamp(1500 + getattr(msg, "s", 0)),
+            self.rcmap["ROLL"]: clamp(1500 + getattr(msg, "t", 0)),
+        }
+        for ch, v in vals.items():
+            self._set_override(ch, v, wall)
+
+    def _on_SET_MODE(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        if not msg.base_mode & 1:
+            result = MAV_RESULT_UNSUPPORTED
+        else:
+            result = MAV_RESULT_ACCEPTED if self.set_mode(int(msg.custom_mode)) else MAV_RESULT_FAILED
+        self.mav.command_ack_send(11, result, 0, 0, src, 0)
+
+    def _on_COMMAND_LONG(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        self._command(msg.command, params, src, msg.get_srcComponent())
+
+    def _on_COMMAND_INT(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+        self._command(msg.command, params, src, msg.get_srcComponent())
+
+    def _command(self, cmd: int, p: list[float], src: int, src_comp: int) -> None:
+        after: int | None = None
+        if any(isinstance(v, float) and math.isnan(v) for v in p[:2]) and cmd in (400, 176, 511, 512):
+            self.stats.add("bad_values")
+            result = MAV_RESULT_DENIED
+        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                result = MAV_RESULT_ACCEPTED if self.arm() else MAV_RESULT_FAILED
+            elif p[0] == 0.0:
+                result = MAV_RESULT_ACCEPTED if self.disarm() else MAV_RESULT_FAILED
+            else:
+                result = MAV_RESULT_UNSUPPORTED
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            if not int(p[0]) & 1:
+                result = MAV_RESULT_UNSUPPORTED
+            else:
+                result = MAV_RESULT_ACCEPTED if self.set_mode(int(p[1])) else MAV_RESULT_FAILED
+        elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            result = MAV_RESULT_ACCEPTED if self.set_mode(MODE_SURFACE) else MAV_RESULT_FAILED
+        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_message_interval(int(p[0]), p[1])
+        elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(p[0])
+            if msg_id in STREAMED:
+                iv = self.interval_us[msg_id]
+                self.mav.message_interval_send(msg_id, iv if iv > 0 else -1)
+                result = MAV_RESULT_ACCEPTED
+            else:
+                result = MAV_RESULT_FAILED
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = int(p[0])
+            result = MAV_RESULT_ACCEPTED if msg_id in ON_REQUEST else MAV_RESULT_FAILED
+            if result == MAV_RESULT_ACCEPTED:
+                after = msg_id
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result, after = MAV_RESULT_ACCEPTED, MSG_AUTOPILOT_VERSION
+        elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
+            result, after = MAV_RESULT_ACCEPTED, MSG_HOME_POSITION
+        else:
+            self.stats.add("unsupported_commands")
+            result = MAV_RESULT_UNSUPPORTED
+        self.mav.command_ack_send(cmd, result, 0, 0, src, src_comp)
+        if after is not None:
+            self._send_message(after)
+
+    def _set_message_interval(self, msg_id: int, interval: float) -> int:
+        if msg_id not in STREAMED:
+            return MAV_RESULT_FAILED
+        if interval == 0.0:
+            self.explicit_interval_us.pop(msg_id, None)
+        elif interval < 0.0:
+            self.explicit_interval_us[msg_id] = 0
+        elif not math.isfinite(interval):
+            self.stats.add("bad_values")
+            return MAV_RESULT_DENIED
+        else:
+            self.explicit_interval_us[msg_id] = max(int(interval), self.dt_us)
+        self._recompute_intervals()
+        return MAV_RESULT_ACCEPTED
+
+    def _on_REQUEST_DATA_STREAM(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        groups = DATA_STREAMS.get(msg.req_stream_id)
+        if groups is None:
+            self.stats.add("bad_values")
+            return
+        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for g in groups:
+            self.params.set(f"SR0_{g}", rate, persist=False)
+        self._recompute_intervals()
+
+    def _on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        self.param_queue = list(range(len(self.params)))
+
+    def _send_queued_params(self) -> None:
+        if not self.param_queue:
+            return
+        batch, self.param_queue = self.param_queue[:40], self.param_queue[40:]
+        for i in batch:
+            self._send_param(i, i)
+
+    def _send_param(self, index: int, wire_index: int) -> None:
+        p = self.params.defs[index]
+        self.mav.param_value_send(p.name.encode("ascii"), self.params[p.name], p.ptype, len(self.params),
+                                  wire_index)
+
+    def _on_PARAM_REQUEST_READ(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.params):
+                self._send_param(msg.param_index, msg.param_index)
+            else:
+                self.stats.add("unknown_params")
+            return
+        name = _param_name(msg.param_id)
+        if name in self.params.index:
+            idx = self.params.index[name]
+            self._send_param(idx, idx)
+        else:
+            self.stats.add("unknown_params")
+            log.info("PARAM_REQUEST_READ for unknown %r ignored", name)
+
+    def _on_PARAM_SET(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        name = _param_name(msg.param_id)
+        value = float(msg.param_value)
+        if name not in self.params.index:
+            self.stats.add("unknown_params")
+            log.info("PARAM_SET for unknown %r ignored", name)
+            return
+        if not math.isfinite(value):
+            self.stats.add("bad_values")
+            log.warning("PARAM_SET %s to non-finite %r ignored", name, value)
+            return
+        try:
+            stored = self.params.set(name, value)
+        except OSError as exc:
+            self.stats.add("save_errors")
+            self.statustext(SEV_WARNING, f"param save failed: {exc.strerror}")
+            stored = self.params[name]
+        if stored is None:
+            return
+        idx = self.params.index[name]
+        self._send_param(idx, 65535)
+        self._refresh_config()
+        if name.startswith("SR0_"):
+            self._recompute_intervals()
+
+    def _on_SET_ATTITUDE_TARGET(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        if not msg.type_mask & 64 or msg.type_mask & 128:
+            self.stats.add("ignored_setpoints")
+            return
+        w, x, y, z = msg.q
+        if not all(math.isfinite(v) for v in (w, x, y, z)) or w * w + x * x + y * y + z * z < 1e-6:
+            self.stats.add("bad_values")
+            return
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        if self.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.yaw_hold.engaged:
+            self.yaw_hold.set_target(wrap_pi(yaw))
+        else:
+            self.stats.add("ignored_setpoints")
+
+    def _on_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any, src: int) -> None:
+        if not self._for_us(msg):
+            return
+        if msg.type_mask & 4:
+            self.stats.add("ignored_setpoints")
+            return
+        alt = float(msg.alt)
+        if not math.isfinite(alt):
+            self.stats.add("bad_values")
+            return
+        if self.mode == MODE_ALT_HOLD and self.z_hold.engaged:
+            depth = min(max(-alt, 0.0), self.profile.heave.floor_depth_m)
+            self.z_hold.set_target(-depth)
+        else:
+            self.stats.add("ignored_setpoints")
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0].strip()
