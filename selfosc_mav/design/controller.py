@@ -161,11 +161,18 @@ class IPDController:
         rest = -self.KP * (self._x_unwrapped - self._x0) + self._rate_terms(xdot) + self.feedforward
         i_new = self._i_term + self.KI * error * dt
         u = i_new + rest
-        if (u > self.u_max and error * self.KI > 0.0) or (u < self.u_min and error * self.KI < 0.0):
-            i_new = self._i_term  # anti-windup: do not integrate further into saturation
+        limited = False
+        # Anti-windup (conditional integration): integrate up to the limit, never further into saturation.
+        if u > self.u_max and error * self.KI > 0.0:
+            i_new = max(self._i_term, self.u_max - rest)
             u = i_new + rest
+            limited = True
+        elif u < self.u_min and error * self.KI < 0.0:
+            i_new = min(self._i_term, self.u_min - rest)
+            u = i_new + rest
+            limited = True
         self._i_term = i_new
         clipped = min(max(u, self.u_min), self.u_max)
-        self.saturated = clipped != u
+        self.saturated = limited or clipped != u
         self.last_output = clipped
         return clipped
