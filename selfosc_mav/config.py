@@ -74,6 +74,10 @@ class AxisProfile(_Strict):
                     )
         return self
 
+    def hysteresis_si(self, spec: RelayExperimentSpec) -> float:
+        """Hysteresis x_a in SI units (rad or m); the axis classes say which unit the file uses."""
+        raise NotImplementedError
+
     def relay_amplitude(self, spec: RelayExperimentSpec) -> float:
         """Relay output C of ``spec`` in normalized command units."""
         if spec.amplitude is not None:

@@ -1,0 +1,331 @@
+"""The relay (self-oscillation) experiment as a state machine, with safety aborts.
+
+precheck → settle → relay → (steady | time limit) → neutral → release → restore mode.
+
+Every sample of the measurement message is answered with one RC override (docs/contracts.md, lock-step
+rule), so against the lock-step simulator the loop delay is exactly one sample. Any abort releases the
+override at once, writes nothing to the vehicle, keeps the record, and raises
+:class:`selfosc_mav.errors.ExperimentAbort` whose ``record_path`` points at the saved record.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
+from selfosc_mav.experiment.record import RunRecord
+from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
+from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
+from selfosc_mav.link.base import (
+    MODE_MANUAL,
+    SAMPLE_MESSAGE,
+    Axis,
+    Sample,
+    VehicleLink,
+    command_to_pwm,
+    pwm_to_command,
+)
+from selfosc_mav.link.override import OverrideSession
+
+log = logging.getLogger(__name__)
+
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Where the vehicle may go during an experiment. Depths down positive [m]."""
+
+    max_excursion_rad: float = math.pi / 2
+    min_depth_m: float = 0.5
+    max_depth_m: float = 20.0
+
+
+@dataclass(frozen=True)
+class ExperimentPlan:
+    """One relay experiment on one axis (SI units; heading in rad, heave as height in m, up positive)."""
+
+    axis: Axis
+    channel: int
+    relay: RelaySettings
+    setpoint: float | None = None
+    """Heading [rad] or height [m] (= −depth) to oscillate about; None = where the vehicle is after settling."""
+    settle_s: float = 2.0
+    max_duration_s: float = 60.0
+    min_cycles: int = 4
+    discard_cycles: int = 1
+    steady_tol: float = 0.05
+    envelope: Envelope = Envelope()
+    telemetry_rate_hz: float = 200.0
+    min_rate_fraction: float = 0.8
+    link_timeout_s: float = 3.0
+    arm_if_disarmed: bool = False
+    rate_check_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Progress:
+    """What the experiment is doing, for a terminal line."""
+
+    phase: str
+    elapsed_s: float
+    cycles: int
+    amplitude: float | None
+    period_s: float | None
+    time_left_s: float
+
+
+@dataclass(frozen=True)
+class ExperimentResult:
+    """A finished experiment: its record (already saved) and the limit cycle found in it."""
+
+    record: RunRecord
+    record_path: Path | None
+    limit_cycle: LimitCycle
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap to (−π, π]."""
+    wrapped = math.remainder(angle_rad, 2.0 * math.pi)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+class RelayExperiment:
+    """Runs one :class:`ExperimentPlan` on a :class:`VehicleLink`."""
+
+    def __init__(
+        self,
+        link: VehicleLink,
+        plan: ExperimentPlan,
+        record_path: Path | None = None,
+        progress: ProgressCallback | None = None,
+    ) -> None:
+        self._link = link
+        self._plan = plan
+        self._record_path = record_path
+        self._progress = progress or (lambda _p: None)
+        self._session: OverrideSession | None = None
+        self._mode_before: int | None = None
+
+    def run(self) -> ExperimentResult:
+        plan, link = self._plan, self._link
+        record = RunRecord(
+            axis=plan.axis,
+            vehicle_system_id=link.identity.system_id,
+            hysteresis=plan.relay.hysteresis,
+            relay_amplitude=plan.relay.amplitude,
+            relay_offset=plan.relay.offset,
+            setpoint=plan.setpoint if plan.setpoint is not None else math.nan,
+            started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+        )
+        try:
+            self._precheck(record)
+            with OverrideSession(link, [plan.channel]) as session:
+                self._session = session
+                self._settle(record)
+                cycle = self._relay(record)
+            record.outcome = "complete"
+            record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}"
+            return ExperimentResult(record=record, record_path=self._record_path, limit_cycle=cycle)
+        except ExperimentAbort as abort:
+            self._mark_aborted(record, abort.reason, str(abort))
+            raise
+        except KeyboardInterrupt:
+            self._mark_aborted(record, "interrupted", "interrupted by the user (Ctrl-C or SIGTERM)")
+            raise
+        except LinkError as exc:
+            self._mark_aborted(record, "link_lost", f"link lost: {exc}")
+            raise ExperimentAbort("link_lost", f"link lost during the {plan.axis} experiment: {exc}") from exc
+        finally:
+            if self._session is not None:
+                self._session.release()  # idempotent; the session's exit already did it on every path
+            self._restore_mode(self._mode_before)
+            self._save(record)
+
+    # -- phases ---------------------------------------------------------------------------------------
+
+    def _precheck(self, record: RunRecord) -> None:
+        plan, link = self._plan, self._link
+        status = link.status()
+        self._mode_before = status.custom_mode
+        if not status.armed:
+            if not plan.arm_if_disarmed:
+                raise ExperimentAbort("disarmed", "the vehicle is disarmed; arm it (or pass --arm) and try again")
+            try:
+                link.arm()
+            except CommandRejectedError as exc:
+                raise ExperimentAbort("disarmed", f"the vehicle refused to arm: {exc}") from exc
+        if status.custom_mode != MODE_MANUAL:
+            try:
+                link.set_mode(MODE_MANUAL)
+            except CommandRejectedError as exc:
+                raise ExperimentAbort("mode_changed", f"the vehicle refused MANUAL mode: {exc}") from exc
+        message = SAMPLE_MESSAGE[plan.axis]
+        link.request_rate(message, plan.telemetry_rate_hz)
+        achieved = link.measure_rate(message, plan.rate_check_s)
+        record.telemetry_rate_hz = achieved
+        if achieved < plan.min_rate_fraction * plan.telemetry_rate_hz:
+            raise ExperimentAbort(
+                "telemetry_rate",
+                f"{message} arrives at {achieved:.1f} Hz, below {plan.min_rate_fraction:.0%} of the "
+                f"{plan.telemetry_rate_hz:.0f} Hz the experiment needs; use a faster link or lower "
+                "telemetry_rate_hz in the vehicle profile",
+            )
+        log.info("%s at %.1f Hz (asked %.0f Hz)", message, achieved, plan.telemetry_rate_hz)
+
+    def _settle(self, record: RunRecord) -> None:
+        plan = self._plan
+        self._link.flush_samples(plan.axis)  # start from fresh samples, not a backlog from the rate check
+        first = self._next()
+        start = first.time_s
+        sample = first
+        while True:
+            self._check(sample, reference=None)
+            pwm = command_to_pwm(0.0)
+            self._send(sample, pwm)
+            record.append(sample.time_s, sample.value, sample.rate, 0.0, 0.0)
+            elapsed = sample.time_s - start
+            self._progress(Progress("settle", elapsed, 0, None, None, max(plan.settle_s - elapsed, 0.0)))
+            if elapsed >= plan.settle_s:
+                break
+            sample = self._next()
+        if plan.setpoint is None:
+            record.setpoint = sample.value
+        record.relay_start_index = len(record.time_s)
+
+    def _relay(self, record: RunRecord) -> LimitCycle:
+        plan = self._plan
+        relay = HysteresisRelay(plan.relay)
+        setpoint = record.setpoint
+        start: float | None = None
+        switches = 0
+        last_sign = relay.sign
+        cycle: LimitCycle | None = None
+        needed_cycles = plan.min_cycles + plan.discard_cycles
+        while True:
+            sample = self._next()
+            self._check(sample, reference=setpoint)
+            error = self._error(setpoint, sample.value)
+            pwm = command_to_pwm(relay.update(error))
+            self._send(sample, pwm)
+            record.append(sample.time_s, sample.value, sample.rate, error, pwm_to_command(pwm))
+            if start is None:
+                start = sample.time_s
+            elapsed = sample.time_s - start
+            if relay.sign != last_sign:
+                last_sign = relay.sign
+                switches += 1
+                if switches >= 2 * needed_cycles + 1:
+                    cycle = self._analyze(record)
+                    if cycle is not None and cycle.steady:
+                        return cycle
+            self._progress(
+                Progress(
+                    "relay",
+                    elapsed,
+                    max(switches - 1, 0) // 2,
+                    cycle.amplitude if cycle else None,
+                    cycle.period_s if cycle else None,
+                    max(plan.max_duration_s - elapsed, 0.0),
+                )
+            )
+            if elapsed >= plan.max_duration_s:
+                cycle = self._analyze(record)
+                if cycle is None:
+                    raise ExperimentAbort(
+                        "timeout",
+                        f"no usable limit cycle after {elapsed:.1f} s of vehicle time ({switches} relay "
+                        "switches); try a larger relay amplitude or a smaller hysteresis",
+                    )
+                log.warning("time limit reached before the limit cycle was steady; using %d cycles", cycle.cycles_used)
+                return cycle
+
+    # -- helpers --------------------------------------------------------------------------------------
+
+    def _analyze(self, record: RunRecord) -> LimitCycle | None:
+        i0 = record.relay_start_index
+        try:
+            return analyze_limit_cycle(
+                record.time_s[i0:],
+                record.error[i0:],
+                record.command[i0:],
+                settings=self._plan.relay,
+                discard_cycles=self._plan.discard_cycles,
+                min_cycles=self._plan.min_cycles,
+                steady_tol=self._plan.steady_tol,
+            )
+        except IdentificationError:
+            return None
+
+    def _error(self, setpoint: float, value: float) -> float:
+        if self._plan.axis == "yaw":
+            return wrap_angle(setpoint - value)
+        return setpoint - value
+
+    def _next(self) -> Sample:
+        return self._link.next_sample(self._plan.axis, timeout_s=self._plan.link_timeout_s)
+
+    def _send(self, sample: Sample, pwm: int) -> None:
+        """Answer ``sample`` with one override (the lock-step rule of docs/contracts.md)."""
+        assert self._session is not None
+        self._session.answer(sample, {self._plan.channel: pwm})
+
+    def _check(self, sample: Sample, reference: float | None) -> None:
+        plan = self._plan
+        if plan.axis == "yaw" and reference is not None:
+            excursion = abs(wrap_angle(sample.value - reference))
+            if excursion > plan.envelope.max_excursion_rad:
+                raise ExperimentAbort(
+                    "excursion",
+                    f"heading left the setpoint by {math.degrees(excursion):.1f}°, more than the allowed "
+                    f"{math.degrees(plan.envelope.max_excursion_rad):.1f}°",
+                )
+        if plan.axis == "heave":
+            depth = -sample.value
+            if not plan.envelope.min_depth_m <= depth <= plan.envelope.max_depth_m:
+                raise ExperimentAbort(
+                    "excursion",
+                    f"depth {depth:.2f} m is outside the allowed [{plan.envelope.min_depth_m}, "
+                    f"{plan.envelope.max_depth_m}] m",
+                )
+        status = self._link.status()
+        if status.heartbeat_age_s > plan.link_timeout_s:
+            raise ExperimentAbort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
+        if not status.armed:
+            raise ExperimentAbort("disarmed", "the vehicle was disarmed during the experiment")
+        if status.custom_mode != MODE_MANUAL:
+            raise ExperimentAbort(
+                "mode_changed",
+                f"the vehicle left MANUAL (now mode {status.custom_mode}); the pilot has control",
+            )
+
+    def _restore_mode(self, mode_before: int | None) -> None:
+        """Put back the mode the experiment found, unless the pilot took over (then leave theirs)."""
+        if mode_before is None or mode_before == MODE_MANUAL:
+            return
+        try:
+            status = self._link.status()
+            if status.custom_mode == MODE_MANUAL:
+                self._link.set_mode(mode_before)
+        except (LinkError, CommandRejectedError) as exc:
+            log.warning("could not restore mode %d: %s", mode_before, exc)
+
+    def _mark_aborted(self, record: RunRecord, reason: str, message: str) -> None:
+        record.outcome = "aborted"
+        record.abort_reason = reason
+        record.message = message
+
+    def _save(self, record: RunRecord) -> None:
+        if self._record_path is None:
+            return
+        try:
+            record.save(self._record_path)
+        except OSError as exc:
+            log.error("could not save the run record to %s: %s", self._record_path, exc)

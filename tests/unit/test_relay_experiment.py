@@ -1,0 +1,177 @@
+"""The relay experiment state machine on the FakeLink: limit cycle, safety aborts, nothing lost."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from selfosc_mav.errors import ExperimentAbort
+from selfosc_mav.experiment.record import RunRecord
+from selfosc_mav.experiment.relay_run import Envelope, ExperimentPlan, Progress, RelayExperiment
+from selfosc_mav.ident.estimators import estimate_parameters
+from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.link.base import MODE_MANUAL, MODE_STABILIZE
+from selfosc_mav.link.fake import FakeLink, FakePlant
+
+# FALCON yaw, paper Table 1 (I_r 80, k_r 300), through a 600 N·m full-scale yaw command.
+FALCON_YAW = {"alpha": 80.0, "k_lin": 300.0, "full_scale": 600.0}
+RATE_HZ = 200.0
+
+
+def falcon_link(**kwargs: object) -> FakeLink:
+    return FakeLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=True, **kwargs)  # type: ignore[arg-type]
+
+
+def yaw_plan(**overrides: object) -> ExperimentPlan:
+    base: dict[str, object] = {
+        "axis": "yaw",
+        "channel": 4,
+        # Paper Table 2 experiment 1: x_a = 10°, C = 300 N·m = 0.5 of 600 N·m.
+        "relay": RelaySettings(hysteresis=math.radians(10.0), amplitude=0.5),
+        "settle_s": 0.5,
+        "max_duration_s": 30.0,
+        "telemetry_rate_hz": RATE_HZ,
+    }
+    base.update(overrides)
+    return ExperimentPlan(**base)  # type: ignore[arg-type]
+
+
+def test_falcon_yaw_limit_cycle_and_estimates(tmp_path: Path) -> None:
+    link = falcon_link()
+    path = tmp_path / "yaw.record.json"
+    progress: list[Progress] = []
+    result = RelayExperiment(link, yaw_plan(), path, progress.append).run()
+    cycle = result.limit_cycle
+    assert cycle.steady
+    # Paper Table 2: X_m = 14° (printed rounded), ω = 3.722 rad/s; a 200 Hz sampled relay lands within 3%.
+    assert math.degrees(cycle.amplitude) == pytest.approx(14.0, rel=0.03)
+    assert cycle.omega_rad_s == pytest.approx(3.722, rel=0.03)
+    relay = RelaySettings(hysteresis=math.radians(10.0), amplitude=0.5)
+    est = estimate_parameters(cycle, relay, delay_s=0.5 / RATE_HZ)
+    # Table 2: Ĩ_r = 78.97, k̃_r = 298.48 [N·m units] = normalized × 600.
+    assert est.alpha * 600.0 == pytest.approx(78.97, rel=0.03)
+    assert est.k_lin * 600.0 == pytest.approx(298.48, rel=0.03)
+    # Done quickly: the steady-state test stopped it well before the time limit.
+    assert result.record.relay_duration_s() < 12.0
+    saved = RunRecord.load(path)
+    assert saved.outcome == "complete"
+    assert len(saved.time_s) == len(result.record.time_s) > 100
+    assert link.was_released([4])
+    assert link.status().custom_mode == MODE_MANUAL
+    assert {p.phase for p in progress} == {"settle", "relay"}
+    assert progress[-1].cycles >= 5
+
+
+def test_every_sample_is_answered_once() -> None:
+    link = falcon_link()
+    result = RelayExperiment(link, yaw_plan()).run()
+    answers = [o for o in link.overrides if o.channels.get(4) not in (0, None)]
+    # Lock-step rule (docs/contracts.md): one override per sample, then the release (1500, 0).
+    assert len(answers) == len(result.record.time_s) + 1
+
+
+def test_link_drop_aborts_releases_and_keeps_record(tmp_path: Path) -> None:
+    link = falcon_link()
+    link.inject_link_drop(after_samples=600)
+    path = tmp_path / "drop.record.json"
+    with pytest.raises(ExperimentAbort) as info:
+        RelayExperiment(link, yaw_plan(), path).run()
+    assert info.value.reason == "link_lost"
+    saved = RunRecord.load(path)
+    assert saved.outcome == "aborted" and saved.abort_reason == "link_lost"
+    assert len(saved.time_s) > 400
+    assert link.was_released([4])
+
+
+def test_pilot_mode_change_aborts(tmp_path: Path) -> None:
+    link = falcon_link()
+    link.inject_mode_change(at_time_s=3.0, mode=MODE_STABILIZE)
+    with pytest.raises(ExperimentAbort) as info:
+        RelayExperiment(link, yaw_plan(), tmp_path / "r.json").run()
+    assert info.value.reason == "mode_changed"
+    assert link.was_released([4])
+    # The pilot's mode is left alone.
+    assert link.status().custom_mode == MODE_STABILIZE
+
+
+def test_pilot_disarm_aborts(tmp_path: Path) -> None:
+    link = falcon_link()
+    link.inject_disarm(at_time_s=3.0)
+    with pytest.raises(ExperimentAbort) as info:
+        RelayExperiment(link, yaw_plan(), tmp_path / "r.json").run()
+    assert info.value.reason == "disarmed"
+    assert link.was_released([4])
+
+
+def test_heading_excursion_aborts(tmp_path: Path) -> None:
+    link = falcon_link()
+    plan = yaw_plan(envelope=Envelope(max_excursion_rad=math.radians(12.0)))  # the cycle reaches ~14°
+    with pytest.raises(ExperimentAbort, match=r"more than the allowed 12\.0°") as info:
+        RelayExperiment(link, plan, tmp_path / "r.json").run()
+    assert info.value.reason == "excursion"
+    assert link.was_released([4])
+
+
+def test_depth_envelope_aborts() -> None:
+    # FALCON heave sinks (δ = W − B = 10 N, Table 3); a shallow floor of the envelope stops it.
+    link = FakeLink(heave=FakePlant(alpha=130.0, k_lin=200.0, delta=10.0, full_scale=400.0, x0=-2.0),
+                    sample_rate_hz=100.0, armed=True)
+    plan = ExperimentPlan(axis="heave", channel=3, relay=RelaySettings(hysteresis=0.5, amplitude=0.5),
+                          setpoint=-5.0, settle_s=0.0, telemetry_rate_hz=100.0,
+                          envelope=Envelope(min_depth_m=1.0, max_depth_m=4.0))
+    with pytest.raises(ExperimentAbort, match=r"depth 4\.0\d m is outside") as info:
+        RelayExperiment(link, plan).run()
+    assert info.value.reason == "excursion"
+    assert link.was_released([3])
+
+
+def test_disarmed_vehicle_is_not_touched() -> None:
+    link = FakeLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=False)
+    with pytest.raises(ExperimentAbort, match="disarmed") as info:
+        RelayExperiment(link, yaw_plan()).run()
+    assert info.value.reason == "disarmed"
+    assert link.overrides == []
+
+
+def test_arm_on_request() -> None:
+    link = FakeLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=False)
+    result = RelayExperiment(link, yaw_plan(arm_if_disarmed=True)).run()
+    assert result.record.outcome == "complete"
+
+
+def test_slow_telemetry_is_refused_before_any_override() -> None:
+    link = falcon_link()
+    link.inject_telemetry_rate_limit(20.0)
+    with pytest.raises(ExperimentAbort, match=r"20\.0 Hz, below 80% of the 200 Hz") as info:
+        RelayExperiment(link, yaw_plan()).run()
+    assert info.value.reason == "telemetry_rate"
+    assert link.overrides == []
+
+
+def test_ctrl_c_releases_and_saves(tmp_path: Path) -> None:
+    link = falcon_link()
+
+    def interrupt(p: Progress) -> None:
+        if p.phase == "relay" and p.elapsed_s > 2.0:
+            raise KeyboardInterrupt
+
+    path = tmp_path / "int.record.json"
+    with pytest.raises(KeyboardInterrupt):
+        RelayExperiment(link, yaw_plan(), path, interrupt).run()
+    assert link.was_released([4])
+    saved = RunRecord.load(path)
+    assert (saved.outcome, saved.abort_reason) == ("aborted", "interrupted")
+
+
+def test_no_oscillation_times_out(tmp_path: Path) -> None:
+    # A relay too weak to leave the hysteresis band never switches: abort with advice, record kept.
+    link = FakeLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, delta=200.0, full_scale=600.0),
+                    sample_rate_hz=RATE_HZ, armed=True)
+    plan = yaw_plan(relay=RelaySettings(hysteresis=math.radians(10.0), amplitude=0.1), max_duration_s=5.0,
+                    envelope=Envelope(max_excursion_rad=math.pi))
+    with pytest.raises(ExperimentAbort, match="no usable limit cycle") as info:
+        RelayExperiment(link, plan, tmp_path / "r.json").run()
+    assert info.value.reason == "timeout"
+    assert RunRecord.load(tmp_path / "r.json").abort_reason == "timeout"
