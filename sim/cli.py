@@ -48,6 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="while an RC override is active, wait for the GCS's override after every frame")
     ap.add_argument("--lockstep-fallback", type=float, default=0.25, metavar="S",
                     help="wall seconds to wait for a reply before advancing anyway (default 0.25)")
+    ap.add_argument("--start-paused", action="store_true",
+                    help="vehicle time stays at 0 until the first RC override arrives (reproducible runs)")
     ap.add_argument("--rate-hz", type=float, default=400.0, help="physics rate, >= 200 (default 400)")
     ap.add_argument("--seed", type=int, default=0, help="seed for noise and current phase")
     ap.add_argument("--heading-noise-deg", type=float, default=None, help="override profile sensors")
@@ -106,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     host, port = sock.getsockname()[:2]
     options = SimOptions(rate_hz=args.rate_hz, speedup=args.speedup, lockstep=args.lockstep,
                          lockstep_fallback_s=args.lockstep_fallback, seed=args.seed, autopilot=args.autopilot,
-                         override_expiry=args.override_expiry)
+                         override_expiry=args.override_expiry, start_paused=args.start_paused)
     vehicle = Vehicle(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:

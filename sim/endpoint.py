@@ -102,6 +102,8 @@ class SimOptions:
     seed: int = 0
     autopilot: str = "ipd"
     override_expiry: str = "neutral"
+    start_paused: bool = False
+    """Vehicle time stays at 0 until the first RC override (reproducible lock-step runs from boot)."""
     peer_timeout_s: float = 30.0
 
 
@@ -197,7 +199,7 @@ class Vehicle:
         self.reply_received = False
         self.frame_wall = 0.0
         self.fallback_reported = False
-        self.lockstep_engagements = 0
+        self.paused = options.start_paused
         self.frames = 0
         self._lockstep_active = False
         self.wall_anchor = time.monotonic()
@@ -598,11 +600,14 @@ class Vehicle:
                     continue
                 self._advance_lockstep()
                 continue
+            if self.paused:
+                if not self.override_active():
+                    self._poll(0.05)
+                    continue
+                self.paused = False
+                self.reanchor()
             if self.opt.lockstep and self.override_active():
-                if not self._lockstep_active:
-                    self._lockstep_active = True
-                    self.lockstep_engagements += 1
-                    self.plant.rng.seed(self.opt.seed * 1_000_003 + self.lockstep_engagements)
+                self._lockstep_active = True
                 self._advance_lockstep()
                 continue
             if self._lockstep_active:

@@ -222,6 +222,16 @@ class Plant:
         delay_steps = round(sens.latency_s / dt_s)
         self._history: deque[tuple[float, float, float, float]] = deque(maxlen=delay_steps + 1)
         self._history.append((self.psi, self.r, self.z, self.w))
+        self._noise_psi = 0.0
+        self._noise_depth = 0.0
+        self._draw_noise()
+
+    def _draw_noise(self) -> None:
+        # one draw per step (not per reading), so the noise sequence depends on vehicle time only
+        if self.heading_noise > 0.0:
+            self._noise_psi = self.rng.gauss(0.0, self.heading_noise)
+        if self.depth_noise > 0.0:
+            self._noise_depth = self.rng.gauss(0.0, self.depth_noise)
 
     def yaw_bias(self, t: float) -> float:
         """δ_ψ(t) [N·m]: constant bias plus the slowly varying current, if any."""
@@ -244,6 +254,8 @@ class Plant:
         self.z, self.w = z, w
         self.time_s += dt
         self._history.append((self.psi, self.r, z, w))
+        if self.heading_noise > 0.0 or self.depth_noise > 0.0:
+            self._draw_noise()
 
     @property
     def heading_unwrapped_rad(self) -> float:
@@ -256,11 +268,6 @@ class Plant:
         return -self.z
 
     def measure(self) -> Measurement:
-        """Sensor readings: the state ``latency_s`` ago, plus Gaussian noise if configured."""
+        """Sensor readings: the state ``latency_s`` ago, plus this step's Gaussian noise if configured."""
         psi, r, z, w = self._history[0]
-        if self.heading_noise > 0.0:
-            psi += self.rng.gauss(0.0, self.heading_noise)
-        depth = -z
-        if self.depth_noise > 0.0:
-            depth += self.rng.gauss(0.0, self.depth_noise)
-        return Measurement(wrap_pi(psi), r, depth, w)
+        return Measurement(wrap_pi(psi + self._noise_psi), r, -z + self._noise_depth, w)
