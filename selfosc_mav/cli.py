@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from selfosc_mav import __version__
-from selfosc_mav.errors import ConfigError, SelfOscError
+from selfosc_mav.cli_vehicle import add_connection_arguments, add_vehicle_commands, run_handler
 
 EXIT_OK = 0
 EXIT_VERDICT = 1
@@ -147,10 +147,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Relay (self-oscillation) identification and I-PD autotuning for underwater vehicles.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    add_connection_arguments(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_ArgumentParser)
     sub.required = True
     for add in _SUBCOMMANDS:
         add(sub)
+    add_vehicle_commands(sub)
     return parser
 
 
@@ -162,11 +164,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:  # --help, --version, usage errors
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     handler: Handler = args.handler
-    try:
-        return handler(args)
-    except SelfOscError as exc:
-        print(f"selfosc-mav {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE if isinstance(exc, ConfigError) else EXIT_VERDICT
+    return run_handler(handler, args)
 
 
 if __name__ == "__main__":

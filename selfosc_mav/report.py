@@ -123,10 +123,11 @@ def human_summary(report: TuneReport) -> str:
     d = report.design
     stab = d.get("stability", {})
     verdict = "stable" if stab.get("stable") else "NOT stable"
+    limit = d.get("rate_limit")
+    limit_text = f", |ẋ| limit {limit:.4g}" if limit is not None else ""
     lines.append(
-        f"  I-PD: KI {d['KI']:.4g}, KP {d['KP']:.4g}, KD {d['KD']:.4g}, k_nl {d['k_nl']:.4g}; "
-        f"condition ({stab.get('condition')}): {stab.get('lhs', math.nan):.4g} < {stab.get('rhs', math.nan):.4g} "
-        f"→ {verdict}"
+        f"  I-PD: KI {d['KI']:.4g}, KP {d['KP']:.4g}, KD {d['KD']:.4g}, k_nl {d['k_nl']:.4g}{limit_text}; "
+        f"condition ({stab.get('condition')}): {stab.get('statement', '')} → {verdict}"
     )
     if report.written:
         lines.append(f"  wrote {len(report.params_written)} parameters ({report.dialect}), read back equal")

@@ -442,7 +442,7 @@ def tune(
             report.notes.append("design rejected by the stability check: nothing written (use --force to override)")
             raise UnstableDesignError(
                 f"the {axis} design fails stability condition ({design.stability.condition}): "
-                f"{design.stability.lhs:.4g} is not < {design.stability.rhs:.4g}; nothing was written"
+                f"{design.stability.statement}; nothing was written"
             )
         if options.dry_run:
             report.notes.append("dry run: nothing written")
