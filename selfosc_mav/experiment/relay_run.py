@@ -19,7 +19,7 @@ from pathlib import Path
 
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
+from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze_limit_cycle
 from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
 from selfosc_mav.link.base import (
     MODE_MANUAL,
@@ -203,49 +203,46 @@ class RelayExperiment:
     def _relay(self, record: RunRecord) -> LimitCycle:
         plan = self._plan
         relay = HysteresisRelay(plan.relay)
+        tracker = LimitCycleTracker(plan.relay, plan.min_cycles, plan.steady_tol, plan.discard_cycles)
         setpoint = record.setpoint
         start: float | None = None
-        switches = 0
-        last_sign = relay.sign
-        cycle: LimitCycle | None = None
-        needed_cycles = plan.min_cycles + plan.discard_cycles
         while True:
             sample = self._next()
             self._check(sample, reference=setpoint)
             error = self._error(setpoint, sample.value)
             pwm = command_to_pwm(relay.update(error))
             self._send(sample, pwm)
-            record.append(sample.time_s, sample.value, sample.rate, error, pwm_to_command(pwm))
+            command = pwm_to_command(pwm)
+            record.append(sample.time_s, sample.value, sample.rate, error, command)
             if start is None:
                 start = sample.time_s
             elapsed = sample.time_s - start
-            if relay.sign != last_sign:
-                last_sign = relay.sign
-                switches += 1
-                if switches >= 2 * needed_cycles + 1:
-                    cycle = self._analyze(record)
-                    if cycle is not None and cycle.steady:
-                        return cycle
+            # The tracker's cheap test says when a full analysis is worth running; the analysis decides.
+            if tracker.add(sample.time_s, error, command) and tracker.steady:
+                cycle = self._analyze(record)
+                if cycle is not None and cycle.steady:
+                    return cycle
             self._progress(
                 Progress(
                     "relay",
                     elapsed,
-                    max(switches - 1, 0) // 2,
-                    cycle.amplitude if cycle else None,
-                    cycle.period_s if cycle else None,
+                    tracker.cycles,
+                    tracker.amplitudes[-1] if tracker.cycles else None,
+                    tracker.periods[-1] if tracker.cycles else None,
                     max(plan.max_duration_s - elapsed, 0.0),
                 )
             )
             if elapsed >= plan.max_duration_s:
-                cycle = self._analyze(record)
-                if cycle is None:
+                limit_cycle = self._analyze(record)
+                if limit_cycle is None:
                     raise ExperimentAbort(
                         "timeout",
-                        f"no usable limit cycle after {elapsed:.1f} s of vehicle time ({switches} relay "
-                        "switches); try a larger relay amplitude or a smaller hysteresis",
+                        f"no usable limit cycle after {elapsed:.1f} s of vehicle time ({tracker.switch_count} "
+                        "relay switches); try a larger relay amplitude or a smaller hysteresis",
                     )
-                log.warning("time limit reached before the limit cycle was steady; using %d cycles", cycle.cycles_used)
-                return cycle
+                log.warning("time limit reached before the limit cycle was steady; using %d cycles",
+                            limit_cycle.cycles_used)
+                return limit_cycle
 
     # -- helpers --------------------------------------------------------------------------------------
 

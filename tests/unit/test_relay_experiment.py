@@ -61,7 +61,8 @@ def test_falcon_yaw_limit_cycle_and_estimates(tmp_path: Path) -> None:
     assert link.was_released([4])
     assert link.status().custom_mode == MODE_MANUAL
     assert {p.phase for p in progress} == {"settle", "relay"}
-    assert progress[-1].cycles >= 5
+    assert progress[-1].cycles >= 4  # min_cycles (4) full cycles seen before the final switch
+    assert progress[-1].amplitude == pytest.approx(cycle.amplitude, rel=0.02)
 
 
 def test_every_sample_is_answered_once() -> None:
