@@ -664,10 +664,14 @@ class Vehicle:
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         now = time.monotonic()
-        if addr not in self.peers and len(self.peers) >= 16:
+        new_peer = addr not in self.peers
+        if new_peer and len(self.peers) >= 16:
             oldest = min(self.peers, key=lambda a: self.peers[a])
             del self.peers[oldest]
         self.peers[addr] = now
+        if new_peer:
+            log.info("new peer %s:%d", *addr)
+            self.send_heartbeat()  # greet at once instead of up to 1 s later
         parser = mavlink.MAVLink(None)
         parser.robust_parsing = True
         try:

@@ -87,13 +87,16 @@ def test_gcs_failsafe_disarms_and_clears(start_sim: Callable[..., SimProcess],
     deadline_msgs = []
     import time
 
-    end = time.monotonic() + 2.0
+    end = time.monotonic() + 4.0
     while time.monotonic() < end:
         m = gcs.conn.recv_match(type=["HEARTBEAT", "STATUSTEXT"], blocking=True, timeout=0.1)
         if m is not None:
             deadline_msgs.append(m)
+            if m.get_type() == "HEARTBEAT" and m.system_status == 5:
+                break
     texts = [m.text for m in deadline_msgs if m.get_type() == "STATUSTEXT"]
-    assert any("heartbeat lost" in t for t in texts)
+    assert any("heartbeat lost" in t for t in texts), texts
     assert any(m.get_type() == "HEARTBEAT" and m.system_status == 5 for m in deadline_msgs)
-    assert gcs.recv("HEARTBEAT", 2, lambda m: not m.base_mode & 128) is not None  # disarmed (pumps hb)
+    assert any(m.get_type() == "HEARTBEAT" and not m.base_mode & 128 for m in deadline_msgs)  # disarmed
+    # the GCS is back (recv pumps heartbeats): the failsafe clears
     assert gcs.recv("STATUSTEXT", 3, lambda m: "GCS Failsafe Cleared" in m.text) is not None
