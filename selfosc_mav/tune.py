@@ -296,15 +296,19 @@ def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicl
 def write_verified(link: VehicleLink, params: Mapping[str, float], backup: Mapping[str, float]) -> dict[str, float]:
     """Write each parameter with read-back verification; on any failure put back what was changed.
 
-    Returns the values the vehicle stored. Raises ParameterError (after the rollback) naming the parameter.
+    The parameter whose write failed is put back too: a PARAM_SET whose echo was lost may still have been
+    applied. Returns the values the vehicle stored. Raises ParameterError (after the rollback) naming the
+    parameter; an interruption (Ctrl-C, SIGTERM) rolls back the same way and is re-raised.
     """
     written: dict[str, float] = {}
+    attempted: list[str] = []
     try:
         for name, value in params.items():
+            attempted.append(name)
             written[name] = link.write_param(name, value)
     except BaseException as exc:
         restored, failed = [], []
-        for name in written:
+        for name in attempted:
             try:
                 link.write_param(name, backup[name])
                 restored.append(name)

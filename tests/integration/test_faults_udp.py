@@ -1,0 +1,212 @@
+"""Fault paths over real UDP (issue 4): every one ends with the override released, vehicle parameters
+unchanged or restored, a clear message, a non-zero exit and the run record saved."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from sim.testing import SimProcess
+from tests.integration.conftest import ROOT, Observer, run_cli
+
+IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
+RELAY_PWM = (1300, 1700)  # C = 0.5 of full stick on RC 4 (FALCON yaw profile)
+
+
+def watch_rc(obs: Observer) -> None:
+    """Ask for RC_CHANNELS at 20 Hz so the observer sees overrides quickly."""
+    obs.conn.mav.command_long_send(1, 1, 511, 0, 65, 50_000, 0, 0, 0, 0, 0)
+
+
+def relay_active(obs: Observer, timeout_s: float = 30.0) -> None:
+    obs.wait(lambda m: m.chan4_raw in RELAY_PWM, "RC_CHANNELS", timeout_s)
+
+
+def released(obs: Observer, timeout_s: float = 10.0) -> None:
+    obs.wait(lambda m: m.chan4_raw == 1500, "RC_CHANNELS", timeout_s)
+
+
+def start_tune(sim: SimProcess, out: Path, *extra: str, profile: str = "falcon") -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{sim.address}", "--profile", profile,
+           "tune-yaw", "--arm", "--quiet", "--out", str(out), *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def records(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted(out.glob("*.record.json"))]
+
+
+@pytest.fixture
+def falcon(start_sim: Callable[..., SimProcess], observer: Callable[[str], Observer]) -> tuple[SimProcess, Observer]:
+    sim = start_sim("falcon")
+    obs = observer(sim.address)
+    watch_rc(obs)
+    return sim, obs
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_interrupt_mid_relay(falcon: tuple[SimProcess, Observer], tmp_path: Path, signum: int) -> None:
+    sim, obs = falcon
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    proc = start_tune(sim, tmp_path)
+    try:
+        relay_active(obs)
+        os.kill(proc.pid, signum)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "interrupted; RC override released" in stderr
+    released(obs)
+    assert {n: obs.read_param(n) for n in IPD_YAW} == before
+    [record] = records(tmp_path)
+    assert (record["outcome"], record["abort_reason"]) == ("aborted", "interrupted")
+    assert len(record["time_s"]) > 50
+
+
+def test_pilot_mode_change_mid_relay(falcon: tuple[SimProcess, Observer], tmp_path: Path) -> None:
+    sim, obs = falcon
+    proc = start_tune(sim, tmp_path)
+    try:
+        relay_active(obs)
+        obs.set_mode(0)  # the pilot takes over in STABILIZE
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "experiment aborted (mode_changed)" in stderr and "the pilot has control" in stderr
+    released(obs)
+    assert obs.wait(lambda m: m.custom_mode == 0, "HEARTBEAT", 5.0)  # the pilot's mode is kept
+    assert records(tmp_path)[0]["abort_reason"] == "mode_changed"
+
+
+def test_link_lost_mid_relay(falcon: tuple[SimProcess, Observer], tmp_path: Path) -> None:
+    sim, obs = falcon
+    proc = start_tune(sim, tmp_path)
+    try:
+        relay_active(obs)
+        os.kill(sim.pid, signal.SIGSTOP)  # the vehicle goes silent
+        try:
+            _, stderr = proc.communicate(timeout=30)
+        finally:
+            os.kill(sim.pid, signal.SIGCONT)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, stderr
+    assert "experiment aborted (link_lost)" in stderr
+    assert records(tmp_path)[0]["abort_reason"] == "link_lost"
+    released(obs)  # the override the companion could not release expires on the vehicle (RC_OVERRIDE_TIME)
+    assert not list(tmp_path.glob("backup-*"))
+
+
+def test_excursion_beyond_envelope(falcon: tuple[SimProcess, Observer], tmp_path: Path) -> None:
+    sim, obs = falcon
+    text = (ROOT / "params/vehicles/falcon.toml").read_text().replace("max_excursion_deg = 120.0",
+                                                                       "max_excursion_deg = 12.0")
+    profile = tmp_path / "falcon-tight.toml"
+    profile.write_text(text)
+    run = run_cli("--connect", f"udpout:{sim.address}", "--profile", str(profile), "tune-yaw", "--arm",
+                  "--quiet", "--out", str(tmp_path))
+    assert run.code == 1
+    assert "experiment aborted (excursion)" in run.stderr and "more than the allowed 12.0°" in run.stderr
+    released(obs)
+    assert records(tmp_path)[0]["abort_reason"] == "excursion"
+
+
+class EchoDroppingProxy:
+    """UDP relay between companion and vehicle that loses the first ``drops`` PARAM_VALUE echoes of one name
+    after its first PARAM_SET (so the backup's read of it still gets through)."""
+
+    def __init__(self, upstream: tuple[str, int], name: str, drops: int) -> None:
+        self.name, self.drops, self.dropped = name, drops, 0
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(("127.0.0.1", 0))
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.connect(upstream)
+        self.client: tuple[str, int] | None = None
+        self.parser = mavutil.mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.up_parser = mavutil.mavlink.MAVLink(None)
+        self.up_parser.robust_parsing = True
+        self.armed = False
+        self._stop = threading.Event()
+        self.threads = [threading.Thread(target=self._up, daemon=True),
+                        threading.Thread(target=self._down, daemon=True)]
+        for t in self.threads:
+            t.start()
+
+    @property
+    def address(self) -> str:
+        host, port = self.front.getsockname()
+        return f"{host}:{port}"
+
+    def _up(self) -> None:
+        self.front.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                data, self.client = self.front.recvfrom(4096)
+            except OSError:
+                continue
+            msgs = self.up_parser.parse_buffer(data) or []
+            if any(m.get_type() == "PARAM_SET" and m.param_id == self.name for m in msgs):
+                self.armed = True
+            self.back.send(data)
+
+    def _down(self) -> None:
+        self.back.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                data = self.back.recv(4096)
+            except OSError:
+                continue
+            msgs = self.parser.parse_buffer(data) or []
+            if self.armed and self.dropped < self.drops and any(
+                    m.get_type() == "PARAM_VALUE" and m.param_id == self.name for m in msgs):
+                self.dropped += 1
+                continue
+            if self.client is not None:
+                self.front.sendto(data, self.client)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self.threads:
+            t.join(timeout=1)
+        self.front.close()
+        self.back.close()
+
+
+@pytest.fixture
+def lossy(falcon: tuple[SimProcess, Observer]) -> Iterator[EchoDroppingProxy]:
+    sim, _ = falcon
+    # 4 = every attempt of one verified write (1 + 3 retries); the rollback's echo then gets through.
+    proxy = EchoDroppingProxy((sim.host, sim.port), "IPD_YAW_KD", drops=4)
+    yield proxy
+    proxy.close()
+
+
+def test_param_echo_lost_rolls_back(falcon: tuple[SimProcess, Observer], lossy: EchoDroppingProxy,
+                                    tmp_path: Path) -> None:
+    _, obs = falcon
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    run = run_cli("--connect", f"udpout:{lossy.address}", "--profile", "falcon", "tune-yaw", "--arm", "--quiet",
+                  "--out", str(tmp_path))
+    assert run.code == 1, run.stdout + run.stderr
+    assert "IPD_YAW_KD" in run.stderr and "restored IPD_YAW_KI, IPD_YAW_KP, IPD_YAW_KD from the backup" in run.stderr
+    assert lossy.dropped == 4
+    assert {n: obs.read_param(n) for n in IPD_YAW} == before
+    [backup] = tmp_path.glob("backup-*.parm")
+    report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert report["written"] is False
+    assert [r["outcome"] for r in records(tmp_path)] == ["complete", "complete"]
+    assert backup.exists()

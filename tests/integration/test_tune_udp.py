@@ -1,0 +1,105 @@
+"""tune-yaw / tune-depth over real UDP against the bundled simulator reproduce the paper (issue 4).
+
+The simulator runs the true models of the paper's Tables 1, 3 and 5 (params/sim/*.toml); the companion sees
+only params/vehicles/*.toml. Tolerances: 3% on X_m, ω and the estimates (the sampled, delayed loop vs the
+paper's continuous-time simulation), δ within 0.5 N (issue 4).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from sim.testing import SimProcess
+from tests.integration.conftest import Observer, run_cli
+
+
+def tune(sim: SimProcess, profile: str, command: str, out: Path, *extra: str) -> dict[str, Any]:
+    report_path = out / f"{command}.json"
+    run = run_cli("--connect", f"udpout:{sim.address}", "--profile", profile, command, "--arm", "--quiet",
+                  "--out", str(out), "--json", str(report_path), *extra)
+    assert run.code == 0, run.stderr + run.stdout
+    report: dict[str, Any] = json.loads(report_path.read_text())
+    return report
+
+
+def assert_gains_on_vehicle(obs: Observer, report: dict[str, Any]) -> None:
+    assert report["written"] and report["verified"]
+    for name, value in report["params_written"].items():
+        assert np.float32(obs.read_param(name)) == np.float32(value), name
+
+
+def test_tune_yaw_falcon_reproduces_table_2(start_sim: Callable[..., SimProcess],
+                                            observer: Callable[[str], Observer], tmp_path: Path) -> None:
+    sim = start_sim("falcon")
+    report = tune(sim, "falcon", "tune-yaw", tmp_path, "--verify")
+    exp1, exp2 = report["experiments"]
+    # Paper Table 2, row 1 (x_a = 10°, C = 300 N·m): X_m 14° (printed rounded), ω 3.722 rad/s.
+    assert math.degrees(exp1["amplitude"]) == pytest.approx(14.0, rel=0.03)
+    assert exp1["frequency_rad_s"] == pytest.approx(3.722, rel=0.03)
+    # Row 2 (x_a = 20°): X_m 24.4°, ω 2.547 rad/s.
+    assert math.degrees(exp2["amplitude"]) == pytest.approx(24.4, rel=0.03)
+    assert exp2["frequency_rad_s"] == pytest.approx(2.547, rel=0.03)
+    # Row 1 estimates Ĩ_r 78.97, k̃_r 298.48 [N·m units]; the paper's choice: linear (§4.1).
+    assert report["identified_physical"]["alpha"] == pytest.approx(78.97, rel=0.03)
+    assert report["identified_physical"]["k_lin"] == pytest.approx(298.48, rel=0.03)
+    assert report["model"] == "linear"
+    assert report["design"]["stability"]["stable"] is True
+    assert_gains_on_vehicle(observer(sim.address), report)
+    # The heading step on the new gains follows the Bessel model function (ω0 = 1.5 rad/s).
+    assert report["verification"]["passed"] and report["verification"]["nise"] < 0.05
+    assert Path(report["backup"]).exists() and Path(report["tuned_params_file"]).exists()
+
+
+def test_tune_depth_falcon_reproduces_table_4(start_sim: Callable[..., SimProcess],
+                                              observer: Callable[[str], Observer], tmp_path: Path) -> None:
+    sim = start_sim("falcon")
+    report = tune(sim, "falcon", "tune-depth", tmp_path, "--verify")
+    exp1, exp2 = report["experiments"]
+    # Paper Table 4: X_m 0.664 m, ω 1.405 (C = 200 N); 0.594 m, 0.935 (C = 100 N).
+    assert exp1["amplitude"] == pytest.approx(0.664, rel=0.03)
+    assert exp1["frequency_rad_s"] == pytest.approx(1.405, rel=0.03)
+    assert exp2["amplitude"] == pytest.approx(0.594, rel=0.03)
+    assert exp2["frequency_rad_s"] == pytest.approx(0.935, rel=0.03)
+    phys = report["identified_physical"]
+    # Table 4 row 1: m̃ 127.79, k̃_w 205.75; Table 3: δ = 10 N (weight − buoyancy), eq. (6) within 0.5 N.
+    assert phys["alpha"] == pytest.approx(127.79, rel=0.03)
+    assert phys["k_lin"] == pytest.approx(205.75, rel=0.03)
+    assert phys["delta"] == pytest.approx(10.0, abs=0.5)
+    assert report["model"] == "linear"  # paper §4.1
+    assert_gains_on_vehicle(observer(sim.address), report)
+    assert report["verification"]["passed"]
+
+
+def test_tune_yaw_videoray_reproduces_table_6(start_sim: Callable[..., SimProcess], tmp_path: Path) -> None:
+    sim = start_sim("videoray")
+    report = tune(sim, "videoray", "tune-yaw", tmp_path, "--verify")
+    exp1 = report["experiments"][0]
+    # Paper Table 6 row 1 (x_a = 20°, C = 1 N·m): X_m 35.12°, ω 1.32; Ĩ_r 0.98, k̃_rr 1.305.
+    assert math.degrees(exp1["amplitude"]) == pytest.approx(35.12, rel=0.03)
+    assert exp1["frequency_rad_s"] == pytest.approx(1.32, rel=0.03)
+    assert report["identified_physical"]["alpha"] == pytest.approx(0.98, rel=0.03)
+    assert report["identified_physical"]["k_quad"] == pytest.approx(1.305, rel=0.03)
+    assert report["model"] == "nonlinear"  # paper §4.2
+    # Derivative-channel limit of eq. (27): the paper prints |ψ̇| < 13.4 rad/s for its estimates.
+    assert report["design"]["rate_limit"] == pytest.approx(13.4, rel=0.05)
+    assert report["params_written"]["IPD_YAW_RLIM"] == pytest.approx(report["design"]["rate_limit"], rel=1e-6)
+    assert report["verification"]["passed"]
+
+
+def test_dry_run_writes_nothing(start_sim: Callable[..., SimProcess], observer: Callable[[str], Observer],
+                                tmp_path: Path) -> None:
+    sim = start_sim("falcon")
+    obs = observer(sim.address)
+    before = obs.read_param("IPD_YAW_KI")
+    report = tune(sim, "falcon", "tune-yaw", tmp_path, "--dry-run")
+    assert report["written"] is False and report["params_written"] == {}
+    assert report["params_planned"]["IPD_YAW_KI"] > 0
+    assert obs.read_param("IPD_YAW_KI") == before
+    assert not list(tmp_path.glob("backup-*"))
