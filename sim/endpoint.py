@@ -171,6 +171,7 @@ class Vehicle:
         self.armed = False
         self.mode = MODE_MANUAL
         self.channels = [_Channel() for _ in range(19)]  # 1-based
+        self._any_override = False
         self.u_yaw = 0.0
         self.u_heave = 0.0
         factory = AUTOPILOTS[options.autopilot]
@@ -221,6 +222,7 @@ class Vehicle:
             (p[f"RC{ch}_MIN"], p[f"RC{ch}_TRIM"], p[f"RC{ch}_MAX"], p[f"RC{ch}_DZ"]) if ch <= 8
             else (1100.0, 1500.0, 1900.0, 0.0) for ch in range(1, 19)]
         self.yaw_scale = p["ACRO_YAW_P"] / 3.375
+        self._sticks: tuple[float, float, bool, bool] | None = None
         self.yaw_hold.configure(p.values)
         self.z_hold.configure(p.values)
         if p.get_int("IPD_ENABLE") == 0 and "ardusub" not in AUTOPILOTS and not self._ipd_warned:
@@ -241,6 +243,7 @@ class Vehicle:
             if iv != self.interval_us.get(msg_id):
                 self.interval_us[msg_id] = iv
                 self.next_due_us[msg_id] = self.t_us + iv if iv > 0 else 0
+        self._update_plain_due()
         stamped = [iv for m, iv in self.interval_us.items() if iv > 0 and STREAMED[m][1]]
         self.frame_interval_us = min(stamped) if stamped else 0
         if self.frame_interval_us != old_frame:
@@ -395,26 +398,33 @@ class Vehicle:
         c.latched = 0
         c.t_us = self.t_us
         c.wall = wall
+        self._sticks = None
+        self._any_override = True
 
     def _release(self, ch: int) -> None:
         c = self.channels[ch]
         c.value = 0
         c.latched = 0
+        self._sticks = None
 
     def _rc_tick(self) -> None:
         """50 Hz: expire overrides (both vehicle and wall time past RC_OVERRIDE_TIME)."""
         timeout = self.params["RC_OVERRIDE_TIME"]
-        if timeout <= 0.0:
+        if timeout <= 0.0 or not self._any_override:
             return
         limit_us = int(timeout * 1e6)
         wall = time.monotonic()
+        self._any_override = False
         for ch in range(1, 19):
             c = self.channels[ch]
+            if c.value:
+                self._any_override = True
             if c.value and self.t_us - c.t_us > limit_us and wall - c.wall > timeout:
                 self.stats.add("override_expired")
                 log.info("RC override on channel %d expired", ch)
                 c.latched = c.value if self.opt.override_expiry == "latch" else 0
                 c.value = 0
+                self._sticks = None
 
     # ------------------------------------------------------------------ failsafe
     def _failsafe_tick(self) -> None:
@@ -494,17 +504,20 @@ class Vehicle:
         if not self.armed:
             self.u_yaw = self.u_heave = 0.0
             return
-        yaw_ch = self.rcmap["YAW"]
-        thr_ch = self.rcmap["THROTTLE"]
-        stick_yaw = max(-1.0, min(1.0, self.rc_norm(yaw_ch) * self.yaw_scale))
-        stick_z = self.rc_norm(thr_ch)
+        sticks = self._sticks
+        if sticks is None:
+            yaw_ch = self.rcmap["YAW"]
+            sticks = self._sticks = (max(-1.0, min(1.0, self.rc_norm(yaw_ch) * self.yaw_scale)),
+                                     self.rc_norm(self.rcmap["THROTTLE"]), self._stick_centred(yaw_ch),
+                                     self._throttle_centred())
+        stick_yaw, stick_z, yaw_centred, thr_centred = sticks
         mode = self.mode
         if mode not in HEADING_HOLD_MODES:
             self.u_yaw, self.u_heave = (0.0, 0.0) if mode == 20 else (stick_yaw, stick_z)
             return
         m = self.plant.measure()
         # heading: hold when the stick has been centred for 250 ms, else pass the stick through
-        if self._stick_centred(yaw_ch):
+        if yaw_centred:
             if not self.yaw_hold.engaged and self.t_us - self.yaw_centered_us >= 250_000:
                 self.yaw_hold.engage(m.heading_rad, m.yaw_rate_rad_s, self.u_yaw)
         else:
@@ -513,7 +526,7 @@ class Vehicle:
         self.u_yaw = (self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged
                       else stick_yaw)
         if mode == MODE_ALT_HOLD:
-            if self._throttle_centred():
+            if thr_centred:
                 if not self.z_hold.engaged and self.t_us - self.z_centered_us >= 250_000:
                     self.z_hold.engage(-m.depth_m, m.climb_m_s, self.u_heave)
             else:
@@ -544,12 +557,14 @@ class Vehicle:
             self.send_heartbeat()
         frame = False
         self._meas_cache = None
-        for msg_id, iv in self.interval_us.items():
-            if iv <= 0 or STREAMED[msg_id][1]:
-                continue
-            if self.t_us + half >= self.next_due_us[msg_id]:
-                self._advance_due(msg_id, iv)
-                self._send_message(msg_id)
+        if self.t_us + half >= self._next_plain_due:
+            for msg_id, iv in self.interval_us.items():
+                if iv <= 0 or STREAMED[msg_id][1]:
+                    continue
+                if self.t_us + half >= self.next_due_us[msg_id]:
+                    self._advance_due(msg_id, iv)
+                    self._send_message(msg_id)
+            self._update_plain_due()
         if self.frame_interval_us > 0 and self.t_us + half >= self.next_frame_us:
             frame = True
             self.frames += 1
@@ -561,6 +576,10 @@ class Vehicle:
                     self._advance_due(msg_id, iv)
                     self._send_message(msg_id)
         return frame
+
+    def _update_plain_due(self) -> None:
+        dues = [self.next_due_us[m] for m, iv in self.interval_us.items() if iv > 0 and not STREAMED[m][1]]
+        self._next_plain_due = min(dues) if dues else 1 << 62
 
     def _advance_due(self, msg_id: int, iv: int) -> None:
         nxt = self.next_due_us[msg_id] + iv
@@ -615,6 +634,8 @@ class Vehicle:
                 self.reanchor()
             target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
             if target_us - self.t_us > 0.25 * speed:
+                log.info("pacing fell %.3f s (wall) behind at t=%.3f s; re-anchored",
+                         (target_us - self.t_us) / speed, self.t_us / 1e6)
                 self.stats.add("overruns")
                 self.reanchor()
                 target_us = self.t_us + self.dt_us

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import random
 import socket
+import time
 from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -50,13 +51,17 @@ def test_survives_garbage_flood(start_sim: Callable[..., SimProcess], gcs_factor
                     0, 1, 1, 64, [math.nan, 0, 0, 0], 0, 0, 0, 0).pack(packer)
                 data += mavlink.MAVLink_rc_channels_override_message(1, 1, *([40000] * 8)).pack(packer)
             raw.sendto(data, (sim.host, sim.port))
+            if i % 200 == 199:
+                time.sleep(0.005)  # a flood, but not one that only tests the kernel's socket buffer
     finally:
         raw.close()
     assert sim.proc is not None and sim.proc.poll() is None
     # still answers, and nothing bad got through
     hb = gcs.recv("HEARTBEAT", 3)
     assert hb is not None and not hb.base_mode & 128 and hb.custom_mode == 19
-    assert math.isclose(gcs.read_param("IPD_Z_KI").param_value, 0.05, rel_tol=1e-6)
+    gcs.drain(0.3)
+    value = next(m.param_value for m in (gcs.read_param("IPD_Z_KI") for _ in range(3)) if m is not None)
+    assert math.isclose(value, 0.05, rel_tol=1e-6)
     assert gcs.set_param("IPD_Z_KI", 0.07) is not None
     rc = gcs.recv("RC_CHANNELS", 3)
     assert rc.chan1_raw == 1500
