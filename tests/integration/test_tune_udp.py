@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from selfosc_mav.paramfile import read_params
 from sim.testing import SimProcess
 from tests.integration.conftest import Observer, run_cli
 
@@ -55,6 +56,13 @@ def test_tune_yaw_falcon_reproduces_table_2(start_sim: Callable[..., SimProcess]
     # The heading step on the new gains follows the Bessel model function (ω0 = 1.5 rad/s).
     assert report["verification"]["passed"] and report["verification"]["nise"] < 0.05
     assert Path(report["backup"]).exists() and Path(report["tuned_params_file"]).exists()
+    # The way back: restore puts the values found before the first write back, verified.
+    obs = observer(sim.address)
+    run = run_cli("--connect", f"udpout:{sim.address}", "restore", report["backup"])
+    assert run.code == 0, run.stderr
+    assert "restored 6 parameters" in run.stdout
+    for name, value in read_params(Path(report["backup"])).items():
+        assert np.float32(obs.read_param(name)) == np.float32(value), name
 
 
 def test_tune_depth_falcon_reproduces_table_4(start_sim: Callable[..., SimProcess],
