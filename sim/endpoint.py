@@ -320,7 +320,8 @@ class Vehicle:
         elif msg_id == MSG_SYS_STATUS:
             sensors = 0x01 | 0x02 | 0x04 | 0x08 | 0x8000  # gyro, accel, mag, abs pressure, motor outputs
             errors = self.stats.counts
-            self.mav.sys_status_send(sensors, sensors, sensors, 100, 16000, -1, -1, 0,
+            health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # ArduPilot: fence "healthy" (not breached)
+            self.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0,
                                      min(65535, errors["bad_data"] + errors["parse_errors"]),
                                      min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
                                      min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
@@ -947,6 +948,23 @@ class Vehicle:
         self._refresh_config()
         if name.startswith("SR0_"):
             self._recompute_intervals()
+
+    def _on_FILE_TRANSFER_PROTOCOL(self, msg: Any, src: int) -> None:
+        """No MAVLink FTP here: NAK every request at once, so a GCS falls back to the parameter protocol."""
+        if not self._for_us(msg):
+            return
+        req = bytes(msg.payload)
+        if len(req) < 12:
+            self.stats.add("bad_values")
+            return
+        seq = (req[0] | req[1] << 8) + 1
+        opcode = req[3]
+        error = 10 if opcode in (3, 4, 5, 6, 13) else 7  # FileNotFound for list/open/create, else UnknownCommand
+        reply = bytearray(251)
+        reply[0], reply[1], reply[2] = seq & 0xFF, (seq >> 8) & 0xFF, req[2]
+        reply[3], reply[4], reply[5] = 129, 1, opcode  # NAK, size 1, req_opcode
+        reply[12] = error
+        self.mav.file_transfer_protocol_send(0, src, msg.get_srcComponent(), list(reply))
 
     def _on_SET_ATTITUDE_TARGET(self, msg: Any, src: int) -> None:
         if not self._for_us(msg):

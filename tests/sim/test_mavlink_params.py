@@ -105,3 +105,14 @@ def test_defaults_file_is_generated_from_the_table() -> None:
     from sim.params import defaults_parm_text
 
     assert (ROOT / "params" / "sim-defaults.parm").read_text() == defaults_parm_text()
+
+
+def test_mavlink_ftp_is_nakked_so_gcs_falls_back(sim_gcs: tuple[SimProcess, Gcs]) -> None:
+    # MAVProxy first tries @PARAM/param.pck over MAVLink FTP; a quick NAK makes it use PARAM_REQUEST_LIST.
+    _, gcs = sim_gcs
+    payload = [0] * 251
+    payload[0], payload[2], payload[3] = 7, 1, 4  # seq 7, session 1, OpenFileRO
+    gcs.mav.file_transfer_protocol_send(0, 1, 1, payload)
+    nak = gcs.recv("FILE_TRANSFER_PROTOCOL", 2)
+    assert nak is not None and nak.target_system == 255
+    assert (nak.payload[0], nak.payload[3], nak.payload[5], nak.payload[12]) == (8, 129, 4, 10)
