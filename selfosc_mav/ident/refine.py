@@ -1,0 +1,608 @@
+"""Time-domain output-error refinement of the describing-function estimates (beyond the paper).
+
+The describing function (eqs. 3–5) keeps only the first harmonic of the limit cycle and knows the loop only
+through a delay folded into it. Here the model
+
+    α ẍ(t) + k_x ẋ(t) + k_xx |ẋ(t)| ẋ(t) + δ = u(t − τ)                                   (1), (2), (15)
+
+is *simulated*, driven by the relay output that was actually recorded (a zero-order hold on the recorded
+command samples: the command decided at sample k acts from t_k until t_{k+1}), shifted by a transport delay
+τ, and its response is fitted to the measured one by :func:`scipy.optimize.least_squares` over
+(α, k_x, k_xx, δ, τ and the initial state x₀, ẋ₀ of every record). The start values are the
+describing-function estimates. Confidence intervals come from the Jacobian at the optimum
+(cov = s²·(JᵀJ)⁻¹ with s² the residual variance); they assume white measurement noise, so an unmodelled
+effect (e.g. a thruster lag) that leaves coloured residuals makes them optimistic.
+
+Structures: ``linear`` (k_xx fixed at 0, model 1), ``nonlinear`` (k_x fixed at 0, model 2), ``affine``
+(both, model 15). Several records (e.g. the paper's two experiments) can be fitted jointly with shared
+plant parameters and delay and their own initial states.
+
+Numerics: the input is piecewise constant with breakpoints only where the recorded command changed (the
+relay switches), moved by τ. Between breakpoints the state is integrated with classic RK4 in fixed steps of
+at most ``step_fraction`` of the oscillation period, and the position at the sample times is obtained by
+cubic Hermite interpolation of (x, ẋ) at the integration nodes (vectorized), so a fit costs a few hundred
+thousand floating-point operations per simulation whatever the sample rate.
+
+Units: whatever the record is in; with the command in normalized units, α is command·s²/unit, k_x
+command·s/unit, k_xx command·s²/unit², δ command units, τ seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+
+from selfosc_mav.errors import ConfigError, IdentificationError
+
+__all__ = [
+    "PARAMETER_NAMES",
+    "STRUCTURES",
+    "RecordSegment",
+    "RefinedFit",
+    "refine",
+    "refine_structures",
+    "simulate_response",
+]
+
+FloatArray = NDArray[np.float64]
+Structure = Literal["linear", "nonlinear", "affine"]
+STRUCTURES: tuple[Structure, ...] = ("linear", "nonlinear", "affine")
+PARAMETER_NAMES = ("alpha", "k_lin", "k_quad", "delta", "delay_s")
+
+#: Two-sided 95 % quantile of the normal distribution.
+Z95 = 1.959963984540054
+
+
+@dataclass(frozen=True)
+class RecordSegment:
+    """One recorded relay experiment prepared for the fit.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Vehicle time of each sample [s], strictly increasing (irregular is fine).
+    position : array_like
+        Measured x at each sample (e.g. −error = value − setpoint, so heading wrap-around is gone).
+    command : array_like
+        Command sent at each sample, acting from that sample until the next one (zero-order hold).
+    fit_start : int
+        Index of the first sample fitted; earlier samples only supply the input history (the command
+        in effect before a delayed switch).
+    """
+
+    time_s: ArrayLike
+    position: ArrayLike
+    command: ArrayLike
+    fit_start: int = 0
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    t: FloatArray  # fitted sample times
+    y: FloatArray  # fitted positions
+    change_t: FloatArray  # times at which the command changed (before the delay)
+    change_u: FloatArray  # command from each change on
+    u_before: float  # command in effect before the first change
+    x0: float
+    v0: float
+
+
+@dataclass(frozen=True)
+class RefinedFit:
+    """Result of the output-error fit.
+
+    Attributes
+    ----------
+    structure : {"linear", "nonlinear", "affine"}
+    alpha, k_lin, k_quad, delta : float
+        Fitted model parameters (the fixed drag term of a single-drag structure is exactly 0).
+    delay_s : float
+        Fitted transport delay τ [s] between the recorded command and the measured response.
+    std : dict
+        Standard deviation of each fitted parameter (keys of :data:`PARAMETER_NAMES`; 0 for fixed ones).
+    rms_residual : float
+        Root-mean-square of the measured − simulated position (units of x).
+    relative_residual : float
+        ``rms_residual`` divided by the RMS of the measured position about its mean.
+    samples : int
+        Number of samples fitted.
+    initial_states : tuple of (float, float)
+        Fitted (x₀, ẋ₀) of each record.
+    success : bool
+        Whether the optimizer reported convergence.
+    message : str
+        The optimizer's message.
+    evaluations : int
+        Number of model simulations used.
+    """
+
+    structure: Structure
+    alpha: float
+    k_lin: float
+    k_quad: float
+    delta: float
+    delay_s: float
+    std: dict[str, float]
+    rms_residual: float
+    relative_residual: float
+    samples: int
+    initial_states: tuple[tuple[float, float], ...]
+    success: bool
+    message: str
+    evaluations: int
+    fitted_delay: bool = True
+    covariance: FloatArray | None = field(default=None, repr=False, compare=False)
+
+    def value(self, name: str) -> float:
+        """The fitted value of parameter ``name`` (one of :data:`PARAMETER_NAMES`)."""
+        if name not in PARAMETER_NAMES:
+            raise ConfigError(f"unknown parameter {name!r}; known: {PARAMETER_NAMES}")
+        return float(getattr(self, name))
+
+    def ci95(self, name: str) -> tuple[float, float]:
+        """95 % confidence interval (value ± 1.96·std) of parameter ``name``."""
+        v, s = self.value(name), self.std[name]
+        return v - Z95 * s, v + Z95 * s
+
+    def relative_std(self, name: str) -> float:
+        """std/|value| of parameter ``name`` (inf for a zero value)."""
+        v = abs(self.value(name))
+        return self.std[name] / v if v > 0.0 else math.inf
+
+    @property
+    def drag_relative_std(self) -> float:
+        """Relative std of the drag term(s) the structure fits (the larger one for the affine model)."""
+        if self.structure == "linear":
+            return self.relative_std("k_lin")
+        if self.structure == "nonlinear":
+            return self.relative_std("k_quad")
+        return max(self.relative_std("k_lin"), self.relative_std("k_quad"))
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Plain dict for JSON output: values, std, 95 % intervals and the residual."""
+        return {
+            "structure": self.structure,
+            **{name: self.value(name) for name in PARAMETER_NAMES},
+            "std": dict(self.std),
+            "ci95": {name: list(self.ci95(name)) for name in PARAMETER_NAMES},
+            "rms_residual": self.rms_residual,
+            "relative_residual": self.relative_residual,
+            "samples": self.samples,
+            "success": self.success,
+            "fitted_delay": self.fitted_delay,
+        }
+
+
+def _prepare(segment: RecordSegment) -> _Prepared:
+    t_all = np.asarray(segment.time_s, dtype=float)
+    y_all = np.asarray(segment.position, dtype=float)
+    u_all = np.asarray(segment.command, dtype=float)
+    if t_all.ndim != 1 or y_all.shape != t_all.shape or u_all.shape != t_all.shape:
+        raise IdentificationError(
+            f"time_s, position and command must be 1-D of equal length, got {t_all.shape}, {y_all.shape}, "
+            f"{u_all.shape}"
+        )
+    i0 = int(segment.fit_start)
+    if not 0 <= i0 < t_all.size:
+        raise IdentificationError(f"fit_start {i0} is outside the record of {t_all.size} samples")
+    if t_all.size - i0 < 20:
+        raise IdentificationError(f"only {t_all.size - i0} samples to fit; the refinement needs at least 20")
+    if not (np.all(np.isfinite(t_all)) and np.all(np.isfinite(y_all)) and np.all(np.isfinite(u_all))):
+        raise IdentificationError("record contains non-finite values (NaN or inf)")
+    if np.any(np.diff(t_all) <= 0.0):
+        raise IdentificationError("time_s must be strictly increasing (vehicle timestamps)")
+    changes = np.flatnonzero(np.diff(u_all) != 0.0) + 1
+    t = t_all[i0:]
+    y = y_all[i0:]
+    # Initial velocity guess: a local line fit over the first few samples.
+    n = min(5, t.size)
+    v0 = float(np.polyfit(t[:n] - t[0], y[:n], 1)[0]) if n >= 2 else 0.0
+    return _Prepared(
+        t=t, y=y, change_t=t_all[changes], change_u=u_all[changes], u_before=float(u_all[0]),
+        x0=float(y[0]), v0=v0,
+    )  # fmt: skip
+
+
+def _simulate_nodes(
+    p: _Prepared, alpha: float, k_lin: float, k_quad: float, delta: float, delay: float, x0: float, v0: float,
+    h_max: float,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Integration nodes (times, x, ẋ) covering p.t[0]..p.t[-1], with nodes at every delayed breakpoint."""
+    t_start, t_end = float(p.t[0]), float(p.t[-1])
+    shifted = p.change_t + delay
+    # command in effect at t_start: the last change at or before t_start − delay
+    k = int(np.searchsorted(shifted, t_start, side="right"))
+    u = p.u_before if k == 0 else float(p.change_u[k - 1])
+    inside = np.flatnonzero((shifted > t_start) & (shifted < t_end))
+    bounds = [t_start, *(float(v) for v in shifted[inside]), t_end]
+    forces = [u, *(float(v) for v in p.change_u[inside])]
+    inv_a = 1.0 / alpha
+    ts = [t_start]
+    xs = [x0]
+    vs = [v0]
+    x, v = x0, v0
+    for j in range(len(forces)):
+        a, b = bounds[j], bounds[j + 1]
+        span = b - a
+        if span <= 0.0:
+            continue
+        n = max(1, math.ceil(span / h_max))
+        h = span / n
+        g = forces[j] - delta
+        hh = 0.5 * h
+        for i in range(1, n + 1):
+            k1 = (g - k_lin * v - k_quad * abs(v) * v) * inv_a
+            v2 = v + hh * k1
+            k2 = (g - k_lin * v2 - k_quad * abs(v2) * v2) * inv_a
+            v3 = v + hh * k2
+            k3 = (g - k_lin * v3 - k_quad * abs(v3) * v3) * inv_a
+            v4 = v + h * k3
+            k4 = (g - k_lin * v4 - k_quad * abs(v4) * v4) * inv_a
+            x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            ts.append(a + i * h)
+            xs.append(x)
+            vs.append(v)
+        ts[-1] = b  # exact breakpoint, no accumulated rounding
+    return np.asarray(ts), np.asarray(xs), np.asarray(vs)
+
+
+def _hermite(nodes_t: FloatArray, nodes_x: FloatArray, nodes_v: FloatArray, t: FloatArray) -> FloatArray:
+    """Cubic Hermite interpolation of x (with ẋ) at times t inside the node range."""
+    i = np.clip(np.searchsorted(nodes_t, t, side="right") - 1, 0, nodes_t.size - 2)
+    t0 = nodes_t[i]
+    h = nodes_t[i + 1] - t0
+    s = (t - t0) / h
+    if nodes_x.ndim == 2:  # columns of a batch
+        s = s[:, None]
+        h = h[:, None]
+    s2 = s * s
+    s3 = s2 * s
+    return (
+        (2.0 * s3 - 3.0 * s2 + 1.0) * nodes_x[i]
+        + (s3 - 2.0 * s2 + s) * h * nodes_v[i]
+        + (-2.0 * s3 + 3.0 * s2) * nodes_x[i + 1]
+        + (s3 - s2) * h * nodes_v[i + 1]
+    )
+
+
+def _period(prepared: Sequence[_Prepared]) -> float:
+    """Shortest oscillation period of the records: twice the median interval between command changes."""
+    gaps = [float(np.median(np.diff(p.change_t))) for p in prepared if p.change_t.size >= 3]
+    return 2.0 * min(gaps) if gaps else float(min(p.t[-1] - p.t[0] for p in prepared))
+
+
+def simulate_response(
+    segment: RecordSegment,
+    *,
+    alpha: float,
+    k_lin: float,
+    k_quad: float,
+    delta: float,
+    delay_s: float,
+    x0: float,
+    v0: float,
+    step_fraction: float = 1.0 / 50.0,
+) -> FloatArray:
+    """Simulated x at the fitted sample times of ``segment`` for given parameters (the fit's forward model).
+
+    Parameters
+    ----------
+    segment : RecordSegment
+        The record (its command drives the model through a zero-order hold, delayed by ``delay_s``).
+    alpha, k_lin, k_quad, delta : float
+        Model parameters of α ẍ + k_x ẋ + k_xx|ẋ|ẋ + δ = u(t − τ).
+    delay_s : float
+        τ [s].
+    x0, v0 : float
+        State at the first fitted sample.
+    step_fraction : float
+        RK4 step bound as a fraction of the oscillation period.
+    """
+    p = _prepare(segment)
+    h = max(_period([p]) * step_fraction, 1e-4)
+    nt, nx, nv = _simulate_nodes(p, alpha, k_lin, k_quad, delta, delay_s, x0, v0, h)
+    return _hermite(nt, nx, nv, p.t)
+
+
+def refine(
+    segments: RecordSegment | Sequence[RecordSegment],
+    *,
+    structure: Structure,
+    alpha: float,
+    k_lin: float,
+    k_quad: float,
+    delta: float = 0.0,
+    delay_s: float = 0.0,
+    fit_delay: bool = True,
+    max_delay_s: float | None = None,
+    step_fraction: float = 1.0 / 50.0,
+    max_evaluations: int = 400,
+    staged: bool = True,
+) -> RefinedFit:
+    """Fit α, the drag, δ, τ and the initial state(s) to recorded relay data by output-error least squares.
+
+    Parameters
+    ----------
+    segments : RecordSegment or sequence of RecordSegment
+        One or more records of the same axis; plant parameters and τ are shared, initial states are not.
+    structure : {"linear", "nonlinear", "affine"}
+        Which drag terms are free (model (1): k_x; model (2): k_xx; model (15): both).
+    alpha, k_lin, k_quad, delta : float
+        Start values, normally the describing-function estimates (eqs. 3–6). For a single-drag structure
+        only the relevant drag start value is used.
+    delay_s : float
+        Start value (or fixed value with ``fit_delay=False``) of τ [s], ≥ 0.
+    fit_delay : bool
+        Fit τ (default) or keep it at ``delay_s``.
+    max_delay_s : float, optional
+        Largest start value of τ; default a quarter of the oscillation period (τ itself is not bounded,
+        see :func:`_fit`).
+    step_fraction : float
+        RK4 step bound as a fraction of the oscillation period (accuracy vs speed).
+    max_evaluations : int
+        Budget of residual evaluations for the optimizer.
+    staged : bool
+        For the affine structure: first fit the linear and nonlinear structures and start from the better
+        one (robust against local minima; three fits instead of one).
+
+    Returns
+    -------
+    RefinedFit
+
+    Raises
+    ------
+    IdentificationError
+        If a record is malformed or too short, or the start values are unusable (α ≤ 0 or a needed drag ≤ 0).
+    """
+    segs = [segments] if isinstance(segments, RecordSegment) else list(segments)
+    if not segs:
+        raise ConfigError("refine needs at least one record")
+    if structure not in STRUCTURES:
+        raise ConfigError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+    if not (math.isfinite(alpha) and alpha > 0.0):
+        raise IdentificationError(f"start value alpha must be > 0, got {alpha!r}")
+    if not math.isfinite(delay_s):
+        raise ConfigError(f"delay_s must be finite, got {delay_s!r}")
+    prepared = [_prepare(s) for s in segs]
+    if not 0.0 < step_fraction <= 0.1:
+        raise ConfigError(f"step_fraction must be in (0, 0.1], got {step_fraction!r}")
+    period = _period(prepared)
+    h_max = max(period * step_fraction, 1e-4)
+    tau_max = max_delay_s if max_delay_s is not None else 0.25 * period
+
+    k_lin0 = max(k_lin, 0.0) if math.isfinite(k_lin) else 0.0
+    k_quad0 = max(k_quad, 0.0) if math.isfinite(k_quad) else 0.0
+    if structure == "linear" and k_lin0 <= 0.0:
+        raise IdentificationError(f"start value k_lin must be > 0 for the linear structure, got {k_lin!r}")
+    if structure == "nonlinear" and k_quad0 <= 0.0:
+        raise IdentificationError(f"start value k_quad must be > 0 for the nonlinear structure, got {k_quad!r}")
+    if structure == "affine" and k_lin0 <= 0.0 and k_quad0 <= 0.0:
+        raise IdentificationError("start values k_lin and k_quad are both <= 0 for the affine structure")
+    start = {"alpha": alpha, "k_lin": k_lin0, "k_quad": k_quad0, "delta": delta, "delay_s": delay_s}
+    if structure == "affine" and staged:
+        # Start the affine fit where the better single-drag fit ended: the describing-function values each
+        # explain the whole drag, and a start between them can end in a local minimum.
+        singles = []
+        for single in ("linear", "nonlinear"):
+            if (k_lin0 if single == "linear" else k_quad0) <= 0.0:
+                continue
+            try:
+                singles.append(_fit(prepared, single, start, fit_delay, tau_max, period, h_max, max_evaluations))
+            except IdentificationError:
+                continue
+        if singles:
+            best = min(singles, key=lambda f: f.rms_residual)
+            start = {n: best.value(n) for n in PARAMETER_NAMES}
+            if not fit_delay:
+                start["delay_s"] = delay_s
+    return _fit(prepared, structure, start, fit_delay, tau_max, period, h_max, max_evaluations)
+
+
+def _fit(
+    prepared: list[_Prepared], structure: Structure, start: dict[str, float], fit_delay: bool, tau_max: float,
+    period: float, h_max: float, max_evaluations: int, max_restarts: int = 3,
+) -> RefinedFit:
+    """The least-squares problem itself (Levenberg–Marquardt, unbounded internal coordinates).
+
+    α (and the single drag of a linear/nonlinear structure) are fitted as logarithms, so they stay > 0
+    without bounds; δ, τ and the affine drags are free. No bounds matters: a true τ of 0 (or a true k_x of 0
+    in an affine fit) lies inside the search space, so the optimizer converges to it and the Jacobian
+    covariance is the usual one; a slightly negative estimate is a statistical result, reported as is.
+    """
+    names: list[str] = ["alpha"]
+    log_params = {"alpha"}
+    theta0: list[float] = [math.log(start["alpha"])]
+    scale: list[float] = [1.0]
+    amp = max(float(np.max([np.ptp(p.y) for p in prepared])), 1e-9)
+    vel = amp / max(period, 1e-6)
+    u_amp = max(float(np.max(np.abs(p.change_u))) if p.change_u.size else 1.0 for p in prepared)
+    if structure == "linear":
+        names.append("k_lin")
+        log_params.add("k_lin")
+        theta0.append(math.log(start["k_lin"]))
+        scale.append(1.0)
+    elif structure == "nonlinear":
+        names.append("k_quad")
+        log_params.add("k_quad")
+        theta0.append(math.log(start["k_quad"]))
+        scale.append(1.0)
+    else:
+        drag_scale = max(start["k_lin"], start["k_quad"] * vel, 1e-9)
+        names += ["k_lin", "k_quad"]
+        theta0 += [start["k_lin"], start["k_quad"]]
+        scale += [drag_scale, drag_scale / max(vel, 1e-9)]
+    names.append("delta")
+    theta0.append(start["delta"])
+    scale.append(max(abs(start["delta"]), 1e-3 * u_amp))
+    if fit_delay:
+        names.append("delay_s")
+        theta0.append(min(start["delay_s"], tau_max))
+        scale.append(max(0.01 * period, abs(start["delay_s"])))
+    n_plant = len(names)
+    for i, p in enumerate(prepared):
+        names += [f"x0[{i}]", f"v0[{i}]"]
+        theta0 += [p.x0, p.v0]
+        scale += [amp, max(vel, abs(p.v0))]
+    index = {n: i for i, n in enumerate(names)}
+    tau_col = index.get("delay_s", -1)
+    n_samples = sum(p.t.size for p in prepared)
+    offsets = np.cumsum([0] + [p.t.size for p in prepared])
+    evaluations = 0
+    diff_rel = 1e-6
+    big = 1e3 * amp  # residual for a simulation that blew up (keeps the optimizer away from there)
+
+    def physical(theta: FloatArray, name: str, default: float = 0.0) -> float:
+        if name not in index:
+            return default
+        v = float(theta[index[name]])
+        return math.exp(min(v, 700.0)) if name in log_params else v
+
+    def unpack(theta: FloatArray) -> tuple[float, float, float, float, float]:
+        return (physical(theta, "alpha"), physical(theta, "k_lin"), physical(theta, "k_quad"),
+                physical(theta, "delta"), physical(theta, "delay_s", start["delay_s"]))
+
+    def simulate(i: int, theta: FloatArray) -> FloatArray:
+        p = prepared[i]
+        a, kl, kq, d, tau = unpack(theta)
+        x0 = float(theta[n_plant + 2 * i])
+        v0 = float(theta[n_plant + 2 * i + 1])
+        with np.errstate(all="ignore"):
+            try:
+                nt, nx, nv = _simulate_nodes(p, a, kl, kq, d, tau, x0, v0, h_max)
+            except (OverflowError, ZeroDivisionError):
+                return np.full(p.t.size, big)
+            out = _hermite(nt, nx, nv, p.t) - p.y
+        return np.where(np.isfinite(out), out, big)
+
+    def residuals(theta: FloatArray) -> FloatArray:
+        nonlocal evaluations
+        evaluations += len(prepared)
+        return np.concatenate([simulate(i, theta) for i in range(len(prepared))])
+
+    def jacobian(theta: FloatArray) -> FloatArray:
+        """Forward differences, one plain-float simulation per column (the fast path)."""
+        nonlocal evaluations
+        jac = np.zeros((n_samples, theta.size))
+        for i in range(len(prepared)):
+            rows = slice(int(offsets[i]), int(offsets[i + 1]))
+            base = simulate(i, theta)
+            evaluations += 1
+            for col in [*range(n_plant), n_plant + 2 * i, n_plant + 2 * i + 1]:
+                if col == tau_col:
+                    # Central differences on a coarse step: moving the delayed breakpoints moves the whole
+                    # integration grid, whose (tiny) interpolation error would swamp a fine forward step.
+                    step = 1e-3 * period
+                    up = theta.copy()
+                    up[col] += step
+                    down = theta.copy()
+                    down[col] -= step
+                    jac[rows, col] = (simulate(i, up) - simulate(i, down)) / (2.0 * step)
+                    evaluations += 2
+                    continue
+                step = diff_rel * max(abs(float(theta[col])), scale[col])
+                moved = theta.copy()
+                moved[col] += step
+                jac[rows, col] = (simulate(i, moved) - base) / step
+                evaluations += 1
+        return jac
+
+    x0_vec = np.asarray(theta0, dtype=float)
+    # The plant parameters and τ lie in a long, curved valley (a slower plant with less delay looks much
+    # the same); Levenberg–Marquardt's damping can grow until it creeps along it. Restarting from where it
+    # stopped resets the damping, so restart until a restart no longer lowers the cost measurably.
+    cost = math.inf
+    result = None
+    for _restart in range(max_restarts):
+        try:
+            attempt = least_squares(
+                residuals, x0_vec, jac=jacobian, method="lm", x_scale="jac",
+                max_nfev=max_evaluations, xtol=1e-10, ftol=1e-10, gtol=1e-10,
+            )  # fmt: skip
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            raise IdentificationError(f"output-error refinement failed: {exc}") from exc
+        improved = attempt.cost < cost * (1.0 - 1e-7)
+        if result is None or attempt.cost < result.cost:
+            result = attempt
+        if not improved:
+            break
+        cost = attempt.cost
+        x0_vec = attempt.x
+    assert result is not None
+    theta = result.x
+    res = result.fun
+    if not np.all(np.isfinite(res)) or np.any(np.abs(res) >= big):
+        raise IdentificationError("output-error refinement diverged (the simulated response blew up)")
+    dof = max(n_samples - theta.size, 1)
+    s2 = float(res @ res) / dof
+    jac = jacobian(theta)
+    try:
+        cov = np.linalg.pinv(jac.T @ jac) * s2
+    except np.linalg.LinAlgError:
+        cov = np.full((theta.size, theta.size), np.nan)
+    # internal → physical: d(exp θ) = exp θ · dθ (delta method)
+    factor = np.array([physical(theta, n) if n in log_params else 1.0 for n in names])
+    cov = cov * np.outer(factor, factor)
+    stds_vec = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    a, kl, kq, d, tau = unpack(theta)
+    std = {name: (float(stds_vec[index[name]]) if name in index else 0.0) for name in PARAMETER_NAMES}
+    rms = math.sqrt(float(res @ res) / res.size)
+    y_all = np.concatenate([p.y - np.mean(p.y) for p in prepared])
+    spread = math.sqrt(float(y_all @ y_all) / y_all.size)
+    states = tuple((float(theta[n_plant + 2 * i]), float(theta[n_plant + 2 * i + 1])) for i in range(len(prepared)))
+    return RefinedFit(
+        structure=structure, alpha=a, k_lin=kl, k_quad=kq, delta=d, delay_s=tau, std=std,
+        rms_residual=rms, relative_residual=rms / spread if spread > 0 else math.inf, samples=n_samples,
+        initial_states=states, success=bool(result.status > 0), message=str(result.message),
+        evaluations=evaluations, fitted_delay=fit_delay, covariance=cov,
+    )  # fmt: skip
+
+
+def refine_structures(
+    segments: RecordSegment | Sequence[RecordSegment],
+    *,
+    alpha: float,
+    k_lin: float,
+    k_quad: float,
+    delta: float = 0.0,
+    delay_s: float = 0.0,
+    fit_delay: bool = True,
+    structures: Sequence[Structure] = STRUCTURES,
+    **kwargs: Any,
+) -> dict[Structure, RefinedFit]:
+    """:func:`refine` for each structure in ``structures`` from the same start values.
+
+    The affine fit starts from whichever single-drag fit has the smaller residual, so it is never worse than
+    the better of the two. Structures whose fit fails are left out.
+    """
+    fits: dict[Structure, RefinedFit] = {}
+    common = dict(fit_delay=fit_delay, **kwargs)
+    for s in structures:
+        if s == "affine":
+            continue
+        try:
+            fits[s] = refine(segments, structure=s, alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta,
+                             delay_s=delay_s, **common)
+        except IdentificationError:
+            continue
+    if "affine" in structures:
+        singles = [f for name, f in fits.items() if name != "affine"]
+        try:
+            if singles:
+                best = min(singles, key=lambda f: f.rms_residual)
+                fits["affine"] = refine(
+                    segments, structure="affine", alpha=best.alpha, k_lin=best.k_lin, k_quad=best.k_quad,
+                    delta=best.delta, delay_s=best.delay_s if fit_delay else delay_s, staged=False, **common,
+                )  # fmt: skip
+            else:
+                fits["affine"] = refine(segments, structure="affine", alpha=alpha, k_lin=k_lin, k_quad=k_quad,
+                                        delta=delta, delay_s=delay_s, **common)
+        except IdentificationError:
+            pass
+    return fits
