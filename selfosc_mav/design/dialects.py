@@ -1,7 +1,8 @@
 """From an I-PD design to the parameters a vehicle stores.
 
 Dialect ``ipd``: the simulator's native I-PD controller (docs/contracts.md), one parameter per term of
-Fig. 3. Stock ArduSub cascades are another dialect (see the ArduSub mapping module when present).
+Fig. 3. Dialects ``ardusub-4.6`` and ``ardusub-4.7``: a stock ArduSub's own cascade gains (ATC_ yaw, PSC_
+depth in the era's names and units), mapped by :mod:`selfosc_mav.design.ardusub`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,32 @@ from __future__ import annotations
 import math
 from typing import Literal, Protocol
 
+from selfosc_mav.design.ardusub import ArduSubMapping, Era, map_design
+from selfosc_mav.design.ipd import IPDDesign
+
 AxisName = Literal["yaw", "heave"]
+
+#: Dialect names → ArduSub firmware era.
+ARDUSUB_DIALECTS: dict[str, Era] = {"ardusub-4.6": "4.6", "ardusub-4.7": "4.7"}
+
+#: Parameters whose name differs between ArduSub eras: (master / 4.7 name, ≤ 4.6 name). Look up new first.
+ARDUSUB_ALIASES: dict[str, tuple[str, str]] = {
+    "gcs_sysid": ("MAV_GCS_SYSID", "SYSID_MYGCS"),
+    "sysid": ("MAV_SYSID", "SYSID_THISMAV"),
+    "depth_pos_p": ("PSC_D_POS_P", "PSC_POSZ_P"),
+    "depth_vel_p": ("PSC_D_VEL_P", "PSC_VELZ_P"),
+    "depth_acc_p": ("PSC_D_ACC_P", "PSC_ACCZ_P"),
+    "depth_acc_i": ("PSC_D_ACC_I", "PSC_ACCZ_I"),
+    "depth_acc_d": ("PSC_D_ACC_D", "PSC_ACCZ_D"),
+    "depth_acc_imax": ("PSC_D_ACC_IMAX", "PSC_ACCZ_IMAX"),
+}
+
+#: A parameter that exists only in one dialect, probed in this order by ``--dialect auto``.
+DIALECT_PROBES: tuple[tuple[str, str], ...] = (
+    ("IPD_YAW_KI", "ipd"),
+    ("PSC_D_POS_P", "ardusub-4.7"),
+    ("PSC_POSZ_P", "ardusub-4.6"),
+)
 
 IPD_PREFIX: dict[AxisName, str] = {"yaw": "IPD_YAW_", "heave": "IPD_Z_"}
 
@@ -43,3 +69,20 @@ def ipd_parameters(axis: AxisName, design: IPDGains) -> dict[str, float]:
     rlim = 0.0 if limit is None or not math.isfinite(limit) else float(limit)
     values = [design.KI, design.KP, design.KD, design.k_nl, rlim, design.delta_ff]
     return dict(zip(ipd_parameter_names(axis), (float(v) for v in values), strict=True))
+
+
+def ardusub_mapping(axis: AxisName, dialect: str, design: IPDDesign) -> ArduSubMapping:
+    """The ArduSub cascade for ``design`` in the era of ``dialect`` (``ardusub-4.6`` or ``ardusub-4.7``)."""
+    return map_design(axis, design, ARDUSUB_DIALECTS[dialect])
+
+
+def dialect_parameters(axis: AxisName, dialect: str, design: IPDDesign) -> tuple[dict[str, float],
+                                                                                 ArduSubMapping | None]:
+    """Parameter values of any dialect, with the ArduSub mapping (None for ``ipd``).
+
+    Raises KeyError for an unknown dialect (the caller names it).
+    """
+    if dialect == "ipd":
+        return ipd_parameters(axis, design), None
+    mapping = ardusub_mapping(axis, dialect, design)
+    return {k: float(v) for k, v in mapping.params.items()}, mapping
