@@ -19,10 +19,11 @@ from typing import Literal
 import numpy as np
 
 from selfosc_mav.config import AxisProfile, Dialect, HeaveProfile, ModelFunctionKind, VehicleProfile
-from selfosc_mav.design.dialects import ipd_parameters
+from selfosc_mav.design.ardusub import ArduSubMapping
+from selfosc_mav.design.dialects import DIALECT_PROBES, dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.errors import ConfigError, LinkError, ParameterError, UnstableDesignError
+from selfosc_mav.errors import ConfigError, IdentificationError, LinkError, ParameterError, UnstableDesignError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import (
     Envelope,
@@ -35,6 +36,7 @@ from selfosc_mav.files import write_new
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
 from selfosc_mav.ident.model_select import choose_model, choose_primary
+from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import MODE_ALT_HOLD, Axis, VehicleLink
 from selfosc_mav.paramfile import format_params, read_params
@@ -49,6 +51,7 @@ from selfosc_mav.report import (
 log = logging.getLogger(__name__)
 
 Structure = Literal["auto", "linear", "nonlinear", "affine"]
+Estimator = Literal["refined", "df"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,10 @@ class TuneOptions:
     """Heading [rad] or depth [m] step for --verify; None = a default for the axis."""
     nise_threshold: float = 0.05
     verify_duration_s: float | None = None
+    estimator: Estimator = "refined"
+    """Which estimates the design uses: the output-error refinement (default) or the describing function."""
+    telemetry_rate_hz: float | None = None
+    """Telemetry rate to ask for during the experiments; None = the vehicle profile's."""
 
 
 @dataclass
@@ -80,7 +87,16 @@ class AnalyzedExperiment:
     record_path: Path | None
     cycle: LimitCycle
     estimates: Estimates
+    """Describing-function estimates with the delay correction (``delay_s``)."""
     delay_s: float
+    estimates_paper: Estimates | None = None
+    """Describing-function estimates without any delay correction (the paper's eqs. 3–6)."""
+    refined: dict[str, RefinedFit] = field(default_factory=dict)
+    delay_sampling_s: float = 0.0
+    delay_transport_s: float = 0.0
+    delay_transport_std_s: float | None = None
+    delay_source: Literal["fitted", "given", "none"] = "none"
+    stop_reason: str | None = None
 
 
 @dataclass
@@ -100,8 +116,12 @@ def axis_profile(profile: VehicleProfile, axis: Axis) -> AxisProfile:
 # -- experiments -------------------------------------------------------------------------------------------
 
 
-def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool) -> list[ExperimentPlan]:
-    """One :class:`ExperimentPlan` per relay experiment of the profile, in SI units."""
+def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool,
+                     telemetry_rate_hz: float | None = None) -> list[ExperimentPlan]:
+    """One :class:`ExperimentPlan` per relay experiment of the profile, in SI units.
+
+    ``telemetry_rate_hz`` overrides the profile's requested telemetry rate.
+    """
     ax = axis_profile(profile, axis)
     if isinstance(ax, HeaveProfile):
         envelope = Envelope(min_depth_m=ax.min_depth_m, max_depth_m=ax.max_depth_m)
@@ -123,8 +143,10 @@ def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool) -> list[Exp
                 min_cycles=ax.min_cycles,
                 discard_cycles=ax.discard_cycles,
                 steady_tol=ax.steady_tol,
+                evidence_min_cycles=ax.evidence_min_cycles,
+                evidence_rel_std=ax.evidence_rel_std,
                 envelope=envelope,
-                telemetry_rate_hz=profile.link.telemetry_rate_hz,
+                telemetry_rate_hz=telemetry_rate_hz or profile.link.telemetry_rate_hz,
                 min_rate_fraction=profile.link.min_rate_fraction,
                 link_timeout_s=profile.link.link_timeout_s,
                 arm_if_disarmed=arm,
@@ -141,9 +163,25 @@ def loop_delay_s(record: RunRecord, extra_delay_s: float = 0.0) -> float:
     return 0.5 * record.mean_sample_interval_s() + extra_delay_s
 
 
+def record_segment(record: RunRecord) -> RecordSegment:
+    """The record as the refinement sees it: x = −error (heading wrap-around gone), fitted from relay start."""
+    return RecordSegment(
+        time_s=record.time_s, position=[-e for e in record.error], command=record.command,
+        fit_start=record.relay_start_index,
+    )  # fmt: skip
+
+
 def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Path | None = None,
-                   extra_delay_s: float = 0.0, cycle: LimitCycle | None = None) -> AnalyzedExperiment:
-    """Limit cycle and estimates of eqs. (3)–(6) from one record (IdentificationError if none)."""
+                   extra_delay_s: float = 0.0, cycle: LimitCycle | None = None,
+                   refine_fit: bool = True) -> AnalyzedExperiment:
+    """Limit cycle, describing-function estimates of eqs. (3)–(6) and their output-error refinement.
+
+    The loop delay folded into the describing-function estimates is the sampling delay measured in the
+    record (mean lag of the relay switch behind the interpolated threshold crossing; half a sample interval
+    when the record shows none) plus the transport delay: ``extra_delay_s`` when the user gives it, else the
+    delay τ fitted by the refinement (issue 4: a delay τ rotates the describing function by ωτ).
+    IdentificationError if the record holds no usable limit cycle.
+    """
     relay = RelaySettings(hysteresis=record.hysteresis, amplitude=record.relay_amplitude, offset=record.relay_offset)
     if cycle is None:
         i0 = record.relay_start_index
@@ -152,9 +190,34 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
             discard_cycles=profile_axis.discard_cycles, min_cycles=profile_axis.min_cycles,
             steady_tol=profile_axis.steady_tol,
         )
-    delay = loop_delay_s(record, extra_delay_s)
-    estimates = estimate_parameters(cycle, relay, delay_s=delay)
-    return AnalyzedExperiment(record, record_path, cycle, estimates, delay)
+    sampling = cycle.switch_lag_s if cycle.switch_lag_s > 0.0 else 0.5 * record.mean_sample_interval_s()
+    paper = estimate_parameters(cycle, relay)
+    first = estimate_parameters(cycle, relay, delay_s=sampling + extra_delay_s)
+    fits: dict[str, RefinedFit] = {}
+    if refine_fit:
+        try:
+            by_structure = refine_structures(
+                record_segment(record), alpha=first.alpha, k_lin=first.k_lin, k_quad=first.k_quad,
+                delta=first.delta, delay_s=extra_delay_s,
+            )  # fmt: skip
+            fits = {str(name): fit for name, fit in by_structure.items()}
+        except IdentificationError as exc:
+            log.warning("output-error refinement failed: %s", exc)
+    source: Literal["fitted", "given", "none"] = "none"
+    transport, transport_std = extra_delay_s, None
+    if extra_delay_s > 0.0:
+        source = "given"
+    if fits:
+        best = fits.get("affine") or min(fits.values(), key=lambda f: f.rms_residual)
+        transport_std = best.std["delay_s"]
+        if source == "none":
+            transport, source = max(best.delay_s, 0.0), "fitted"
+    estimates = estimate_parameters(cycle, relay, delay_s=sampling + transport)
+    return AnalyzedExperiment(
+        record, record_path, cycle, estimates, sampling + transport, estimates_paper=paper, refined=fits,
+        delay_sampling_s=sampling, delay_transport_s=transport, delay_transport_std_s=transport_std,
+        delay_source=source,
+    )  # fmt: skip
 
 
 # -- identification and design (pure) ----------------------------------------------------------------------
@@ -162,6 +225,13 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
 
 def _params(est: Estimates) -> ModelParameters:
     return ModelParameters(alpha=est.alpha, k_lin=est.k_lin, k_quad=est.k_quad, delta=est.delta)
+
+
+def _periods_elapsed(exp: AnalyzedExperiment) -> float | None:
+    """Periods from the first relay switch to the last sample of the record."""
+    if not exp.cycle.switch_times_s or exp.cycle.period_s <= 0.0:
+        return None
+    return (exp.record.time_s[-1] - exp.cycle.switch_times_s[0]) / exp.cycle.period_s
 
 
 def _summary(exp: AnalyzedExperiment) -> ExperimentSummary:
@@ -182,7 +252,61 @@ def _summary(exp: AnalyzedExperiment) -> ExperimentSummary:
         delay_s=exp.delay_s,
         estimates=_params(est),
         estimates_std=std,
+        delay_sampling_s=exp.delay_sampling_s,
+        delay_transport_s=exp.delay_transport_s,
+        delay_transport_std_s=exp.delay_transport_std_s,
+        delay_source=exp.delay_source,
+        estimates_paper=_params(exp.estimates_paper) if exp.estimates_paper is not None else None,
+        refined={name: fit.to_json_dict() for name, fit in exp.refined.items()} or None,
+        periods_elapsed=_periods_elapsed(exp),
+        stop_reason=exp.stop_reason,
     )
+
+
+def _scaled(p: ModelParameters, full_scale: float) -> ModelParameters:
+    """Normalized-command parameters in physical units (N·m or N per unit of x)."""
+    return ModelParameters(alpha=p.alpha * full_scale, k_lin=p.k_lin * full_scale, k_quad=p.k_quad * full_scale,
+                           delta=p.delta * full_scale)
+
+
+def _refined_for(structure: str, primary: AnalyzedExperiment,
+                 experiments: list[AnalyzedExperiment]) -> RefinedFit | None:
+    """The refined fit of ``structure``: the primary experiment's, or a joint fit of all for the affine model."""
+    if structure != "affine" or len(experiments) < 2:
+        return primary.refined.get(structure)
+    start = primary.refined.get("affine")
+    if start is None:
+        return None
+    try:
+        return refine(
+            [record_segment(e.record) for e in experiments], structure="affine", alpha=start.alpha,
+            k_lin=start.k_lin, k_quad=start.k_quad, delta=start.delta, delay_s=start.delay_s, staged=False,
+        )  # fmt: skip
+    except IdentificationError as exc:
+        log.warning("joint affine refinement failed (%s); using the primary experiment's", exc)
+        return start
+
+
+#: An extra drag term must lower the refined RMS residual by this fraction to count as evidence for it.
+STRUCTURE_EVIDENCE_GAIN = 0.05
+
+
+def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int) -> dict[str, object]:
+    """RMS residuals of the three refined structures per experiment, and the structure they point to.
+
+    The simplest structure whose residual (summed over experiments) is within STRUCTURE_EVIDENCE_GAIN of the
+    best; the paper's two-experiment rule stays the reported choice (``model``).
+    """
+    if not all(e.refined for e in experiments):
+        return {}
+    names = [n for n in ("linear", "nonlinear", "affine") if all(n in e.refined for e in experiments)]
+    if not names:
+        return {}
+    rms = {n: [e.refined[n].rms_residual for e in experiments] for n in names}
+    total = {n: float(np.sqrt(np.mean(np.square(v)))) for n, v in rms.items()}
+    best = min(total.values())
+    suggested = next(n for n in names if total[n] <= best * (1.0 + STRUCTURE_EVIDENCE_GAIN))
+    return {"rms_residual": rms, "rms_total": total, "suggested": suggested, "primary": primary_index}
 
 
 def identify_and_design(
@@ -218,10 +342,36 @@ def identify_and_design(
     if structure == "affine":
         if choice is None or choice.affine is None:
             raise ConfigError("the affine model (15) needs two experiments")
-        identified = ModelParameters(alpha=choice.affine.alpha, k_lin=choice.affine.k_lin,
-                                     k_quad=choice.affine.k_quad, delta=est.delta)
+        identified_df = ModelParameters(alpha=choice.affine.alpha, k_lin=choice.affine.k_lin,
+                                        k_quad=choice.affine.k_quad, delta=est.delta)
     else:
-        identified = _params(est)
+        identified_df = _params(est)
+    refined_fit = _refined_for(structure, primary, experiments)
+    evidence = _refined_evidence(experiments, primary_index)
+    if evidence:
+        choice_info = {**choice_info, "refined_evidence": evidence}
+        suggested = evidence.get("suggested")
+        if suggested is not None and suggested != structure:
+            notes.append(f"the refined fits' residuals point to the {suggested} structure (paper's rule: "
+                         f"{structure}); pass --structure {suggested} to use it")
+    estimator = options.estimator
+    if estimator == "refined" and refined_fit is None:
+        notes.append("output-error refinement unavailable: the describing-function estimates are used")
+        estimator = "df"
+    identified_refined = None
+    identified_refined_std = None
+    if refined_fit is not None:
+        identified_refined = ModelParameters(alpha=refined_fit.alpha, k_lin=refined_fit.k_lin,
+                                             k_quad=refined_fit.k_quad, delta=refined_fit.delta)
+        identified_refined_std = ModelParameters(
+            alpha=refined_fit.std["alpha"], k_lin=refined_fit.std["k_lin"], k_quad=refined_fit.std["k_quad"],
+            delta=refined_fit.std["delta"],
+        )  # fmt: skip
+    identified = identified_refined if estimator == "refined" and identified_refined is not None else identified_df
+    if identified.k_lin < 0.0 or identified.k_quad < 0.0:
+        notes.append("a negative drag estimate was set to 0 for the design")
+        identified = identified.model_copy(update={"k_lin": max(identified.k_lin, 0.0),
+                                                   "k_quad": max(identified.k_quad, 0.0)})
     kind = options.model_function or ax.model_function
     omega0 = options.omega0_rad_s or ax.omega0_rad_s
     mf = model_function(kind, omega0)
@@ -242,6 +392,10 @@ def identify_and_design(
         model=structure,
         model_choice=choice_info,
         identified=identified,
+        estimator=estimator,
+        identified_df=identified_df,
+        identified_refined=identified_refined,
+        identified_refined_std=identified_refined_std,
         design=design.to_json_dict(),
         dialect=dialect,
         notes=notes,
@@ -249,10 +403,10 @@ def identify_and_design(
     if ax.full_scale is not None:
         fs = ax.full_scale
         report.full_scale = fs
-        report.identified_physical = ModelParameters(
-            alpha=identified.alpha * fs, k_lin=identified.k_lin * fs, k_quad=identified.k_quad * fs,
-            delta=identified.delta * fs,
-        )
+        report.identified_physical = _scaled(identified, fs)
+        report.identified_df_physical = _scaled(identified_df, fs)
+        if identified_refined is not None:
+            report.identified_refined_physical = _scaled(identified_refined, fs)
         report.design_physical = {
             k: float(v) * fs for k, v in report.design.items() if k in ("KI", "KP", "KD", "KD_star", "k_nl")
         }
@@ -262,26 +416,44 @@ def identify_and_design(
 # -- the vehicle side ----------------------------------------------------------------------------------------
 
 
-def resolve_dialect(link: VehicleLink, requested: Dialect) -> str:
-    """``auto`` picks ``ipd`` when the vehicle has IPD_* parameters."""
+DIALECTS = ("ipd", "ardusub-4.6", "ardusub-4.7")
+
+
+def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = 1.0) -> str:
+    """The parameter dialect to write: ``requested`` unless ``auto``.
+
+    ``auto`` asks the vehicle for one parameter per dialect (:data:`DIALECT_PROBES`): IPD_* present → ``ipd``
+    (the simulator's native I-PD); PSC_D_POS_P → ``ardusub-4.7`` (master names, metre units); PSC_POSZ_P →
+    ``ardusub-4.6`` (cm units). A stock ArduSub has no IPD_* parameters.
+    """
     if requested != "auto":
-        if requested != "ipd":
-            raise ConfigError(f"dialect {requested!r} is not supported yet; use 'ipd'")
+        if requested not in DIALECTS:
+            raise ConfigError(f"unknown dialect {requested!r}; use auto or one of {', '.join(DIALECTS)}")
         return requested
-    try:
-        link.read_param("IPD_YAW_KI")
-        return "ipd"
-    except ParameterError:
-        raise ConfigError(
-            "the vehicle has no IPD_* parameters (a stock ArduSub?); writing ArduSub's own ATC_/PSC_ gains "
-            "is not supported yet — run with --dry-run to get the design"
-        ) from None
+    for name, dialect in DIALECT_PROBES:
+        try:
+            link.read_param(name, timeout_s=probe_timeout_s)
+        except ParameterError:
+            continue
+        log.info("dialect %s (the vehicle has %s)", dialect, name)
+        return dialect
+    raise ConfigError(
+        "the vehicle has none of " + ", ".join(n for n, _ in DIALECT_PROBES) + ": cannot tell which gains to "
+        "write; pass --dialect, or run with --dry-run to get the design"
+    )
 
 
 def planned_parameters(axis: Axis, dialect: str, design: IPDDesign) -> dict[str, float]:
-    if dialect != "ipd":
-        raise ConfigError(f"dialect {dialect!r} is not supported yet; use 'ipd'")
-    return ipd_parameters(axis, design)
+    """What would be written for ``design`` in ``dialect`` (see :func:`planned_with_mapping`)."""
+    return planned_with_mapping(axis, dialect, design)[0]
+
+
+def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign) -> tuple[dict[str, float],
+                                                                               ArduSubMapping | None]:
+    """Parameters for ``dialect`` and, for the ArduSub dialects, the cascade mapping (poles, zeros, NISE)."""
+    if dialect not in DIALECTS:
+        raise ConfigError(f"unknown dialect {dialect!r}; use one of {', '.join(DIALECTS)}")
+    return dialect_parameters(axis, dialect, design)
 
 
 def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicle: str, axis: Axis) -> Path:
@@ -420,24 +592,32 @@ def tune(
     out = options.out_dir
     out.mkdir(parents=True, exist_ok=True)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    dialect = resolve_dialect(link, options.dialect or profile.dialect) if not options.dry_run else (
-        options.dialect if options.dialect not in (None, "auto") else "ipd")
+    try:
+        dialect = resolve_dialect(link, options.dialect or profile.dialect)
+    except ConfigError:
+        if not options.dry_run:
+            raise
+        dialect = "ipd"  # a dry run writes nothing: show the native I-PD parameters
     analyzed: list[AnalyzedExperiment] = []
     record_paths: list[Path] = []
-    for number, plan in enumerate(experiment_plans(profile, axis, options.arm), start=1):
+    for number, plan in enumerate(experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz), start=1):
         record_path = out / f"{axis}-{stamp}-exp{number}.record.json"
         record_paths.append(record_path)
         log.info("experiment %d: x_a %.4g, C %.3g", number, plan.relay.hysteresis, plan.relay.amplitude)
         result = RelayExperiment(link, plan, record_path, progress).run()
         exp = analyze_record(result.record, ax, record_path, options.extra_delay_s, cycle=result.limit_cycle)
+        exp.stop_reason = result.stop_reason
         analyzed.append(exp)
         if on_experiment is not None:
             on_experiment(number, exp)
     report, design, mf = identify_and_design(axis, profile, analyzed, options, dialect)
     report_path = out / f"{axis}-{stamp}.report.json"
     outcome = TuneOutcome(report=report, report_path=report_path, records=record_paths)
-    planned = planned_parameters(axis, dialect, design)
+    planned, mapping = planned_with_mapping(axis, dialect, design)
     report.params_planned = planned
+    if mapping is not None:
+        report.dialect_mapping = mapping.to_json_dict()
+        report.notes.extend(mapping.notes)
     tuned_file = out / f"{axis}-{stamp}.tuned.parm"
     tuned_file.write_text(format_params(planned, header=f"selfosc-mav {axis} gains for {profile.name} ({dialect})"))
     report.tuned_params_file = str(tuned_file)
@@ -463,7 +643,14 @@ def tune(
         if options.verify:
             step = options.verify_step or default_step(axis)
             duration = options.verify_duration_s or 12.0 / mf.omega0_rad_s
-            report.verification = verify_step_response(link, axis, mf, step, duration, options.nise_threshold)
+            try:
+                report.verification = verify_step_response(link, axis, mf, step, duration, options.nise_threshold)
+            except BaseException as exc:
+                report.notes.append(f"verification step did not complete: {exc!r}")
+                if options.revert_on_fail:
+                    restore_backup(link, backup)
+                    report.notes.append("the backup was restored (--revert-on-fail)")
+                raise
             if not report.verification.passed and options.revert_on_fail:
                 restore_backup(link, backup)
                 report.verification.reverted = True

@@ -79,10 +79,20 @@ class ModelFunction:
         return self.a3 / (self.a1 * self.a2)
 
     def step_response(self, time_s: ArrayLike) -> NDArray[np.float64]:
-        """Unit step response of G_m at the given times [s] (from rest at t = 0)."""
+        """Unit step response of G_m at the given times [s] (from rest at t = 0).
+
+        The times may be irregular (vehicle telemetry is): the response is computed exactly on a uniform grid
+        fine against 1/ω0 and interpolated.
+        """
         t = np.asarray(time_s, dtype=float)
-        _, y = signal.step(signal.lti([1.0], list(self.denominator)), T=t)
-        return np.asarray(y, dtype=float)
+        if t.size == 0:
+            return np.zeros(0)
+        if np.any(t < 0):
+            raise ValueError("step_response needs times >= 0")
+        step = min(0.01 / self.omega0_rad_s, float(t.max()) / 10.0 or 1.0)
+        grid = np.arange(0.0, float(t.max()) + 2 * step, step)
+        _, y = signal.step(signal.lti([1.0], list(self.denominator)), T=grid)
+        return np.asarray(np.interp(t, grid, y), dtype=float)
 
 
 def model_function(kind: str, omega0_rad_s: float, bessel_norm: str = "phase") -> ModelFunction:

@@ -72,3 +72,13 @@ def test_bad_model_functions_are_rejected(args: tuple[str, float], match: str) -
         model_function(*args)
     with pytest.raises(ConfigError, match="normalization"):
         model_function("bessel", 1.0, bessel_norm="group")
+
+
+def test_step_response_at_irregular_times() -> None:
+    # Telemetry arrives at irregular vehicle times; the response there must equal the exact response
+    # (scipy.signal.step on a fine uniform grid, interpolated) to well below the verification's tolerance.
+    mf = model_function("bessel", 1.5)
+    t = np.sort(np.random.default_rng(7).uniform(0.0, 8.0, 400))
+    grid = np.linspace(0.0, 8.0, 8001)
+    _, exact = signal.step(signal.lti([1.0], list(mf.denominator)), T=grid)
+    np.testing.assert_allclose(mf.step_response(t), np.interp(t, grid, exact), atol=1e-5)
