@@ -94,7 +94,9 @@ def _add_tune(sub: Any, axis: str, name: str) -> None:
                    help=f"verification step [{unit}] (default {'30 deg' if axis == 'yaw' else '1 m down'})")
     p.add_argument("--nise-threshold", type=float, default=0.05,
                    help="largest normalized integral-square error that passes --verify (0.05)")
-    p.add_argument("--dialect", choices=("auto", "ipd"), default=None, help="parameter dialect (profile: auto)")
+    p.add_argument("--dialect", choices=("auto", "ipd", "ardusub-4.6", "ardusub-4.7"), default=None,
+                   help="parameter dialect: auto (from the vehicle's parameter names), ipd (native I-PD), "
+                        "ardusub-4.6 / ardusub-4.7 (stock ArduSub ATC_/PSC_ gains; profile: auto)")
     p.add_argument("--model-function", choices=("bessel", "butterworth"), default=None,
                    help="closed-loop model function (profile default)")
     p.add_argument("--omega0", type=float, default=None, help="model function frequency [rad/s] (profile default)")

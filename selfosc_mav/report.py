@@ -83,6 +83,8 @@ class TuneReport(BaseModel):
     design: dict[str, Any]
     design_physical: dict[str, float] | None = None
     dialect: str
+    dialect_mapping: dict[str, Any] | None = None
+    """ArduSub dialects: the cascade mapping (selfosc_mav.design.ardusub.ArduSubMapping.to_json_dict)."""
     params_written: dict[str, float] = {}
     params_planned: dict[str, float] = {}
     written: bool = False
@@ -129,6 +131,14 @@ def human_summary(report: TuneReport) -> str:
         f"  I-PD: KI {d['KI']:.4g}, KP {d['KP']:.4g}, KD {d['KD']:.4g}, k_nl {d['k_nl']:.4g}{limit_text}; "
         f"condition ({stab.get('condition')}): {stab.get('statement', '')} → {verdict}"
     )
+    if report.dialect_mapping is not None:
+        m = report.dialect_mapping
+        poles = ", ".join(f"{re:.3g}{im:+.3g}j" if im else f"{re:.3g}" for re, im in m.get("poles", []))
+        lines.append(
+            f"  ArduSub {m.get('era')} cascade ({'exact' if m.get('exact') else 'nearest feasible'}): poles {poles}; "
+            f"predicted NISE {m.get('nise_predicted', float('nan')):.3%} (ArduSub defaults "
+            f"{m.get('nise_defaults', float('nan')):.3%})"
+        )
     if report.written:
         lines.append(f"  wrote {len(report.params_written)} parameters ({report.dialect}), read back equal")
     elif report.params_planned:
