@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 from sim.testing import SimProcess
 from tests.sim.conftest import Gcs
@@ -34,6 +36,11 @@ def _measure(gcs: Gcs, types: list[str], wall_s: float) -> dict[str, float]:
         last[t] = stamp
         n[t] = n.get(t, 0) + 1
     return {t: (n[t] - 1) / ((last[t] - first[t]) / 1000.0) for t in n if n[t] > 2 and last[t] > first[t]}
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def test_default_rates_like_ardusub(start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> None:
@@ -90,6 +97,7 @@ def test_speedup_20_keeps_up_with_200_hz(start_sim: Callable[..., SimProcess],
     assert gcs.command(400, 1).result == 0
     gcs.drain()
     stamps = []
+    cpu0 = _cpu_s(sim.pid)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 2.0:
         m = gcs.recv("GLOBAL_POSITION_INT", 0.5)
@@ -97,13 +105,18 @@ def test_speedup_20_keeps_up_with_200_hz(start_sim: Callable[..., SimProcess],
             continue
         stamps.append(m.time_boot_ms)
         gcs.override(ch3=1500)
+    cpu_fraction = (_cpu_s(sim.pid) - cpu0) / (time.monotonic() - t0)
     # (how many samples this Python reader kept up with is its own business, not the sim's)
     assert len(stamps) > 1000
+    # capacity: 20× real time with 200 Hz samples and their replies costs the sim well under one core
+    print(f"sim CPU at 20x with 200 Hz samples answered: {cpu_fraction:.2f} core")
+    assert cpu_fraction < 0.8, cpu_fraction
     gcs.mav.command_long_send(1, 1, 512, 0, 1, 0, 0, 0, 0, 0, 0)
     status = gcs.recv("SYS_STATUS", 2)
-    # overruns: times the sim's pacing fell 0.25 s behind the wall clock. 0 on an idle 2-core machine; one
-    # hiccup is tolerated when other test runs share the cores.
-    assert status.errors_count4 <= 1
+    # overruns: times the sim's pacing fell 0.25 s behind the wall clock: 0 on an idle 2-core machine. When
+    # other processes keep both cores busy the sim can be starved whatever its cost, so only check then.
+    if os.getloadavg()[0] < (os.cpu_count() or 1):
+        assert status.errors_count4 <= 1
     # and vehicle time kept pace: a fresh sample (reader's backlog drained) against wall time
     assert gcs.set_rate(GPI, 10).result == 0
     gcs.drain(0.2)
