@@ -104,6 +104,11 @@ def _add_tune(sub: Any, axis: str, name: str) -> None:
                    help="model structure: auto = the paper's two-experiment rule")
     p.add_argument("--extra-delay-ms", type=float, default=0.0,
                    help="known loop latency beyond sampling, corrected for in the estimates [ms]")
+    p.add_argument("--estimator", choices=("refined", "df"), default="refined",
+                   help="estimates the design uses: refined = output-error fit of the recorded oscillation "
+                   "(default), df = the paper's describing function (eqs. 3-6, delay-corrected)")
+    p.add_argument("--telemetry-rate", type=float, default=None, metavar="HZ",
+                   help="telemetry rate to ask for during the experiments (profile default)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(handler=lambda args: _run_tune(args, axis), needs_vehicle=True)
 
@@ -168,6 +173,8 @@ def _run_tune(args: argparse.Namespace, axis: str) -> int:
         raise ConfigError(f"--verify-step must be > 0, got {args.verify_step}")
     if args.omega0 is not None and not args.omega0 > 0:
         raise ConfigError(f"--omega0 must be > 0 rad/s, got {args.omega0}")
+    if args.telemetry_rate is not None and not 0 < args.telemetry_rate <= 1000:
+        raise ConfigError(f"--telemetry-rate must be in (0, 1000] Hz, got {args.telemetry_rate}")
     step = None
     if args.verify_step is not None:
         step = math.radians(args.verify_step) if axis == "yaw" else args.verify_step
@@ -186,6 +193,8 @@ def _run_tune(args: argparse.Namespace, axis: str) -> int:
         extra_delay_s=args.extra_delay_ms / 1000.0,
         verify_step=step,
         nise_threshold=args.nise_threshold,
+        estimator=args.estimator,
+        telemetry_rate_hz=args.telemetry_rate,
     )
     printer = _ProgressPrinter(axis, enabled=not args.quiet)
 
@@ -236,6 +245,8 @@ def _add_analyze(sub: Any) -> None:
     p.add_argument("--omega0", type=float, default=None, help="model function frequency [rad/s]")
     p.add_argument("--structure", choices=("auto", "linear", "nonlinear", "affine"), default="auto")
     p.add_argument("--extra-delay-ms", type=float, default=0.0, help="known loop latency beyond sampling [ms]")
+    p.add_argument("--estimator", choices=("refined", "df"), default="refined",
+                   help="estimates the design uses: refined (default) or df (describing function)")
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the JSON report here")
     p.set_defaults(handler=_run_analyze, needs_vehicle=False)
 
@@ -255,7 +266,7 @@ def _run_analyze(args: argparse.Namespace) -> int:
     analyzed = [analyze_record(r, ax, p, args.extra_delay_ms / 1000.0) for r, p in zip(records, args.records,
                                                                                         strict=True)]
     options = TuneOptions(axis=axis, out_dir=Path("."), model_function=args.model_function,
-                          omega0_rad_s=args.omega0, structure=args.structure)
+                          omega0_rad_s=args.omega0, structure=args.structure, estimator=args.estimator)
     report, design, _ = identify_and_design(axis, profile, analyzed, options, dialect="ipd")
     report.params_planned = planned_parameters(axis, "ipd", design)
     report.notes.append("offline analysis: nothing written")

@@ -60,6 +60,10 @@ class AxisProfile(_Strict):
     min_cycles: int = Field(default=4, ge=2)
     discard_cycles: int = Field(default=1, ge=0)
     steady_tol: float = Field(default=0.05, gt=0, lt=1)
+    evidence_min_cycles: int | None = Field(default=3, ge=2)
+    """Stop an experiment by evidence after this many analysed cycles (None: only when steady)."""
+    evidence_rel_std: float = Field(default=0.01, gt=0, lt=1)
+    """Relative standard error of α̃ and the drags below which the evidence is enough."""
 
     @model_validator(mode="after")
     def _physical_needs_full_scale(self) -> AxisProfile:

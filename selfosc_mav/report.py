@@ -45,8 +45,23 @@ class ExperimentSummary(BaseModel):
     duration_s: float
     telemetry_rate_hz: float | None
     delay_s: float
+    """Loop delay folded into ``estimates`` (describing function rotated by ωτ): sampling + transport [s]."""
     estimates: ModelParameters
+    """Describing-function estimates (eqs. 3–6) with the delay correction."""
     estimates_std: ModelParameters | None = None
+    delay_sampling_s: float | None = None
+    """Mean lag of the relay switch behind the threshold crossing (half a sample interval on average) [s]."""
+    delay_transport_s: float | None = None
+    """Command-to-measurement transport delay: fitted by the refinement, or given by the user [s]."""
+    delay_transport_std_s: float | None = None
+    delay_source: Literal["fitted", "given", "none"] | None = None
+    estimates_paper: ModelParameters | None = None
+    """Describing-function estimates exactly as the paper's eqs. (3)–(6), no delay correction."""
+    refined: dict[str, dict[str, Any]] | None = None
+    """Output-error fits per structure (linear, nonlinear, affine): values, std, 95 % CI, residual."""
+    periods_elapsed: float | None = None
+    """Oscillation periods from the first relay switch to the end of the experiment."""
+    stop_reason: str | None = None
 
 
 class VerificationSummary(BaseModel):
@@ -78,7 +93,16 @@ class TuneReport(BaseModel):
     model: Literal["linear", "nonlinear", "affine"]
     model_choice: dict[str, Any]
     identified: ModelParameters
+    """What the design used: the refined estimates (default) or the describing-function ones (estimator)."""
     identified_physical: ModelParameters | None = None
+    estimator: Literal["refined", "df"] = "df"
+    identified_df: ModelParameters | None = None
+    """Describing-function estimates (delay-corrected) of the chosen structure."""
+    identified_refined: ModelParameters | None = None
+    """Output-error estimates of the chosen structure (joint fit of both experiments for the affine one)."""
+    identified_refined_std: ModelParameters | None = None
+    identified_df_physical: ModelParameters | None = None
+    identified_refined_physical: ModelParameters | None = None
     full_scale: float | None = None
     design: dict[str, Any]
     design_physical: dict[str, float] | None = None
@@ -122,6 +146,18 @@ def human_summary(report: TuneReport) -> str:
     if report.identified_physical is not None:
         p = report.identified_physical
         lines.append(f"  physical: α {p.alpha:.4g}, k_lin {p.k_lin:.4g}, k_quad {p.k_quad:.4g}, δ {p.delta:.4g}")
+    other = report.identified_df if report.estimator == "refined" else report.identified_refined
+    if other is not None:
+        label = "describing function" if report.estimator == "refined" else "refined (not used)"
+        lines.append(f"  design uses the {report.estimator} estimates; {label}: α {other.alpha:.4g}, "
+                     f"k_lin {other.k_lin:.4g}, k_quad {other.k_quad:.4g}, δ {other.delta:.4g}")
+    for number, exp in enumerate(report.experiments, start=1):
+        if exp.delay_transport_s is not None:
+            lines.append(
+                f"  experiment {number} loop delay: sampling {1e3 * (exp.delay_sampling_s or 0.0):.1f} ms + "
+                f"transport {1e3 * exp.delay_transport_s:.1f} ms ({exp.delay_source}); "
+                f"{exp.periods_elapsed or 0.0:.1f} periods, stopped by {exp.stop_reason or 'analysis'}"
+            )
     d = report.design
     stab = d.get("stability", {})
     verdict = "stable" if stab.get("stable") else "NOT stable"

@@ -185,9 +185,12 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
     relay = RelaySettings(hysteresis=record.hysteresis, amplitude=record.relay_amplitude, offset=record.relay_offset)
     if cycle is None:
         i0 = record.relay_start_index
+        # an experiment stopped by evidence may hold fewer cycles than the steady-state test asks for
+        evidence = profile_axis.evidence_min_cycles
         cycle = analyze_limit_cycle(
             record.time_s[i0:], record.error[i0:], record.command[i0:], settings=relay,
-            discard_cycles=profile_axis.discard_cycles, min_cycles=profile_axis.min_cycles,
+            discard_cycles=profile_axis.discard_cycles,
+            min_cycles=min(profile_axis.min_cycles, evidence) if evidence else profile_axis.min_cycles,
             steady_tol=profile_axis.steady_tol,
         )
     sampling = cycle.switch_lag_s if cycle.switch_lag_s > 0.0 else 0.5 * record.mean_sample_interval_s()

@@ -19,7 +19,8 @@ from pathlib import Path
 
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze_limit_cycle
+from selfosc_mav.ident.estimators import estimate_parameters
+from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze_limit_cycle, is_steady
 from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
 from selfosc_mav.link.base import (
     MODE_MANUAL,
@@ -65,6 +66,11 @@ class ExperimentPlan:
     link_timeout_s: float = 3.0
     arm_if_disarmed: bool = False
     rate_check_s: float = 1.0
+    evidence_min_cycles: int | None = 3
+    """Stop by evidence: after this many analysed cycles (beyond the discarded ones) stop as soon as the
+    relative standard error (per-cycle std / √n / |mean|) of the describing-function α and drags is below
+    ``evidence_rel_std``. None: stop only when steady (``min_cycles``, ``steady_tol``) or at the time limit."""
+    evidence_rel_std: float = 0.01
 
 
 @dataclass(frozen=True)
@@ -86,6 +92,8 @@ class ExperimentResult:
     record: RunRecord
     record_path: Path | None
     limit_cycle: LimitCycle
+    stop_reason: str = "steady"
+    """Why the relay stopped: "evidence" (estimates confident enough), "steady" or "time_limit"."""
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -130,10 +138,11 @@ class RelayExperiment:
             with OverrideSession(link, [plan.channel]) as session:
                 self._session = session
                 self._settle(record)
-                cycle = self._relay(record)
+                cycle, reason = self._relay(record)
             record.outcome = "complete"
-            record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}"
-            return ExperimentResult(record=record, record_path=self._record_path, limit_cycle=cycle)
+            record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}, stopped by {reason}"
+            return ExperimentResult(record=record, record_path=self._record_path, limit_cycle=cycle,
+                                    stop_reason=reason)
         except ExperimentAbort as abort:
             self._mark_aborted(record, abort.reason, str(abort))
             raise
@@ -200,7 +209,7 @@ class RelayExperiment:
             record.setpoint = sample.value
         record.relay_start_index = len(record.time_s)
 
-    def _relay(self, record: RunRecord) -> LimitCycle:
+    def _relay(self, record: RunRecord) -> tuple[LimitCycle, str]:
         plan = self._plan
         relay = HysteresisRelay(plan.relay)
         tracker = LimitCycleTracker(plan.relay, plan.min_cycles, plan.steady_tol, plan.discard_cycles)
@@ -217,11 +226,7 @@ class RelayExperiment:
             if start is None:
                 start = sample.time_s
             elapsed = sample.time_s - start
-            # The tracker's cheap test says when a full analysis is worth running; the analysis decides.
-            if tracker.add(sample.time_s, error, command) and tracker.steady:
-                cycle = self._analyze(record)
-                if cycle is not None and cycle.steady:
-                    return cycle
+            switched = tracker.add(sample.time_s, error, command)
             self._progress(
                 Progress(
                     "relay",
@@ -232,6 +237,16 @@ class RelayExperiment:
                     max(plan.max_duration_s - elapsed, 0.0),
                 )
             )
+            # The tracker's cheap test says when a full analysis is worth running; the analysis decides.
+            if switched:
+                if tracker.steady:
+                    cycle = self._analyze(record)
+                    if cycle is not None and cycle.steady:
+                        return cycle, "steady"
+                if self._evidence_enough(record, tracker.cycles):
+                    cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles)
+                    if cycle is not None:
+                        return cycle, "evidence"
             if elapsed >= plan.max_duration_s:
                 limit_cycle = self._analyze(record)
                 if limit_cycle is None:
@@ -242,11 +257,11 @@ class RelayExperiment:
                     )
                 log.warning("time limit reached before the limit cycle was steady; using %d cycles",
                             limit_cycle.cycles_used)
-                return limit_cycle
+                return limit_cycle, "time_limit"
 
     # -- helpers --------------------------------------------------------------------------------------
 
-    def _analyze(self, record: RunRecord) -> LimitCycle | None:
+    def _analyze(self, record: RunRecord, min_cycles: int | None = None) -> LimitCycle | None:
         i0 = record.relay_start_index
         try:
             return analyze_limit_cycle(
@@ -255,11 +270,36 @@ class RelayExperiment:
                 record.command[i0:],
                 settings=self._plan.relay,
                 discard_cycles=self._plan.discard_cycles,
-                min_cycles=self._plan.min_cycles,
+                min_cycles=min_cycles or self._plan.min_cycles,
                 steady_tol=self._plan.steady_tol,
             )
         except IdentificationError:
             return None
+
+    def _evidence_enough(self, record: RunRecord, cycles: int) -> bool:
+        """Whether the estimates are already confident enough to stop (see ExperimentPlan.evidence_*).
+
+        The relative standard error of the mean of the per-cycle describing-function estimates (eqs. 3–5)
+        stands for the confidence: cheap enough to run at every cycle without delaying the relay.
+        """
+        plan = self._plan
+        n_min = plan.evidence_min_cycles
+        if n_min is None or cycles < plan.discard_cycles + n_min:
+            return False
+        cycle = self._analyze(record, min_cycles=n_min)
+        if cycle is None:
+            return False
+        try:
+            est = estimate_parameters(cycle, plan.relay)
+        except IdentificationError:
+            return False
+        root_n = math.sqrt(est.cycles_used)
+        for value, std in ((est.alpha, est.alpha_std), (est.k_lin, est.k_lin_std), (est.k_quad, est.k_quad_std)):
+            if value == 0.0 or std / root_n / abs(value) > plan.evidence_rel_std:
+                return False
+        # the paper's estimates assume a settled oscillation: ask for the period and amplitude to be steady
+        # over the cycles used, with the same tolerance as the steady-state test
+        return bool(is_steady(cycle.periods, cycle.amplitudes, n_min, plan.steady_tol)) if n_min >= 2 else True
 
     def _error(self, setpoint: float, value: float) -> float:
         if self._plan.axis == "yaw":

@@ -36,10 +36,16 @@ def test_tune_yaw_writes_verified_gains_with_backup(tmp_path: Path) -> None:
     # Paper §4.1: the two FALCON yaw experiments choose the linear model.
     assert report.model == "linear"
     assert report.primary_experiment == 0  # X_m/x_a = 1.4 is closer to 1.5 than 1.22 (paper §4.1)
-    # Table 2 estimates in N·m units, within 3% (200 Hz sampled relay, delay-corrected).
+    # Table 2 estimates in N·m units, within 3% (200 Hz sampled relay, delay-corrected describing function).
+    assert report.identified_df_physical is not None
+    assert report.identified_df_physical.alpha == pytest.approx(78.97, rel=0.03)
+    assert report.identified_df_physical.k_lin == pytest.approx(298.48, rel=0.03)
+    # The design uses the refined estimates: Table 1 truth I_r = 80, and for a linear model of the affine
+    # plant the equivalent damping k_r + (8/3π)·k_rr·X_m·ω ≈ 300 + 0.85·10·0.92 ≈ 308 N·m·s.
+    assert report.estimator == "refined"
     assert report.identified_physical is not None
-    assert report.identified_physical.alpha == pytest.approx(78.97, rel=0.03)
-    assert report.identified_physical.k_lin == pytest.approx(298.48, rel=0.03)
+    assert report.identified_physical.alpha == pytest.approx(80.0, rel=0.01)
+    assert report.identified_physical.k_lin == pytest.approx(308.0, rel=0.01)
     assert report.design["stability"]["stable"] is True
     assert report.written and report.verified
     for name, value in report.params_written.items():
@@ -59,12 +65,16 @@ def test_tune_yaw_writes_verified_gains_with_backup(tmp_path: Path) -> None:
 def test_tune_depth_identifies_bias(tmp_path: Path) -> None:
     link = falcon_link()
     report = tune(link, load_profile("falcon"), TuneOptions(axis="heave", out_dir=tmp_path, dry_run=True)).report
-    assert report.identified_physical is not None
-    # Table 3: δ = 10 N (weight − buoyancy); eq. (6) from the asymmetric half-periods.
+    assert report.identified_physical is not None and report.identified_df_physical is not None
+    # Table 3: δ = 10 N (weight − buoyancy); eq. (6) from the asymmetric half-periods, and the refined fit.
+    assert report.identified_df_physical.delta == pytest.approx(10.0, abs=0.5)
     assert report.identified_physical.delta == pytest.approx(10.0, abs=0.5)
     # Table 4: m̃ 127.79, k̃_w 205.75 (continuous time); the sampled loop lands within 5%.
-    assert report.identified_physical.alpha == pytest.approx(127.79, rel=0.05)
-    assert report.identified_physical.k_lin == pytest.approx(205.75, rel=0.05)
+    assert report.identified_df_physical.alpha == pytest.approx(127.79, rel=0.05)
+    assert report.identified_df_physical.k_lin == pytest.approx(205.75, rel=0.05)
+    # refined: Table 3 truth m_w = 130; the linear model of the affine plant (k_ww = 20 at |ẇ| ≈ 0.9 m/s)
+    # leaves a small bias on α
+    assert report.identified_physical.alpha == pytest.approx(130.0, rel=0.02)
     assert report.model == "linear"  # paper §4.1 heave
     assert not report.written and link.param_writes == []
     assert report.params_planned["IPD_Z_FF"] == pytest.approx(report.identified.delta)
@@ -119,8 +129,11 @@ def test_nonlinear_choice_on_quadratic_plant(tmp_path: Path) -> None:
                     armed=True)
     report = tune(link, load_profile("videoray"), TuneOptions(axis="yaw", out_dir=tmp_path, dry_run=True)).report
     assert report.model == "nonlinear"  # paper §4.2
-    assert report.identified_physical is not None
-    # Table 6: Ĩ_r 0.98, k̃_rr 1.305.
-    assert report.identified_physical.alpha == pytest.approx(0.98, rel=0.05)
-    assert report.identified_physical.k_quad == pytest.approx(1.305, rel=0.05)
+    assert report.identified_physical is not None and report.identified_df_physical is not None
+    # Table 6: Ĩ_r 0.98, k̃_rr 1.305 (describing function).
+    assert report.identified_df_physical.alpha == pytest.approx(0.98, rel=0.05)
+    assert report.identified_df_physical.k_quad == pytest.approx(1.305, rel=0.05)
+    # refined, used by the design: Table 5 truth I_r 1.018, k_rr 1.257.
+    assert report.identified_physical.alpha == pytest.approx(1.018, rel=0.01)
+    assert report.identified_physical.k_quad == pytest.approx(1.257, rel=0.01)
     assert report.design["rate_limit"] is not None and math.isfinite(report.design["rate_limit"])
