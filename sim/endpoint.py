@@ -160,6 +160,8 @@ class Vehicle:
         sock.setblocking(False)
         self.out_addr = out_addr
         self.peers: dict[tuple[str, int], float] = {}
+        self._parsers: dict[tuple[str, int], Any] = {}
+        self._peers_checked = 0.0
         self.stats = Stats()
         self.dt_us = round(1e6 / options.rate_hz)
         self.plant = Plant(profile, self.dt_us / 1e6, seed=options.seed)
@@ -687,31 +689,40 @@ class Vehicle:
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         now = time.monotonic()
         new_peer = addr not in self.peers
-        if new_peer and len(self.peers) >= 16:
-            oldest = min(self.peers, key=lambda a: self.peers[a])
-            del self.peers[oldest]
+        if new_peer:
+            if len(self.peers) >= 16:
+                oldest = min(self.peers, key=lambda a: self.peers[a])
+                del self.peers[oldest]
+                self._parsers.pop(oldest, None)
+            log.info("new peer %s:%d", *addr)
         self.peers[addr] = now
         if new_peer:
-            log.info("new peer %s:%d", *addr)
             self.send_heartbeat()  # greet at once instead of up to 1 s later
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
+        parser = self._parsers.get(addr)
+        if parser is None:
+            parser = self._parsers[addr] = mavlink.MAVLink(None)
+            parser.robust_parsing = True
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises MAVError and others on malformed input
             self.stats.add("parse_errors")
             msgs = []
-        if parser.buf_len() > 0:
-            self.stats.add("truncated")
+            del self._parsers[addr]
+        else:
+            if parser.buf_len() > 0:  # a datagram ended inside a packet: drop the rest, start clean
+                self.stats.add("truncated")
+                del self._parsers[addr]
         for msg in msgs:
             try:
                 self._handle(msg)
             except Exception:
                 self.stats.add("handler_errors")
                 log.exception("error handling %s", msg.get_type())
-        stale = [a for a, t in self.peers.items() if now - t > self.opt.peer_timeout_s]
-        for a in stale:
-            del self.peers[a]
+        if now - self._peers_checked > 1.0:
+            self._peers_checked = now
+            for a in [a for a, t in self.peers.items() if now - t > self.opt.peer_timeout_s]:
+                del self.peers[a]
+                self._parsers.pop(a, None)
 
     def _for_us(self, msg: Any) -> bool:
         target = getattr(msg, "target_system", 0)
