@@ -155,6 +155,7 @@ def test_delay_and_noise_linear_plant_with_confidence_intervals() -> None:
         assert 0.0 < fit.relative_std(name) < 0.05
 
 
+@pytest.mark.slow
 def test_confidence_intervals_cover_the_truth_over_seeds() -> None:
     # Frequentist check of the Jacobian covariance: over 12 noise seeds the 95 % interval of α must cover
     # the truth at least 9 times (P(X ≤ 8) < 2 % for X ~ Binomial(12, 0.95)).

@@ -1,0 +1,111 @@
+"""The refinement in the pipeline: measured loop delay, DF correction, estimator choice, stop by evidence.
+
+References: synthetic records from the sampled relay loop of test_refine (true linear plant with FALCON's
+Table 1 I_r = 80, k_r = 300 behind a 600 N·m full scale, 20 Hz, 50 ms latency), and the FakeLink FALCON yaw
+plant of Table 1 for the live experiment.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from selfosc_mav.config import load_profile
+from selfosc_mav.experiment.record import RunRecord
+from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
+from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.link.fake import FakeLink, FakePlant
+from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design
+from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
+
+ALPHA, K_LIN = FALCON_YAW[0], FALCON_YAW[1]
+
+
+def _record(seed: int, relay: RelaySettings = FALCON_RELAY) -> RunRecord:
+    t, y, u, i0, _ = sampled_relay_loop(ALPHA, K_LIN, 0.0, 0.0, relay, rate_hz=20.0, latency_s=0.05,
+                                        noise=math.radians(0.2), seed=seed, t_end_s=20.0)
+    record = RunRecord(axis="yaw", vehicle_system_id=1, hysteresis=relay.hysteresis,
+                       relay_amplitude=relay.amplitude, setpoint=0.0, started_utc="2026-01-01T00:00:00+00:00",
+                       outcome="complete", relay_start_index=i0, telemetry_rate_hz=20.0)
+    for ti, yi, ui in zip(t, y, u, strict=True):
+        record.append(float(ti), float(yi), 0.0, float(-yi), float(ui))
+    return record
+
+
+def test_delay_is_measured_and_corrects_the_describing_function() -> None:
+    ax = load_profile("falcon").yaw
+    exp = analyze_record(_record(seed=5), ax)
+    # transport: the 50 ms latency of the loop, fitted; sampling: half of the 50 ms sample interval on average
+    assert exp.delay_source == "fitted"
+    assert exp.delay_transport_s == pytest.approx(0.05, abs=0.005)
+    assert exp.delay_transport_std_s is not None and 0.0 < exp.delay_transport_std_s < 0.01
+    assert exp.delay_sampling_s == pytest.approx(0.025, abs=0.01)
+    assert exp.delay_s == pytest.approx(exp.delay_sampling_s + exp.delay_transport_s)
+    # issue 4: the uncorrected describing function at 20 Hz + 50 ms is off by tens of %; the delay-corrected
+    # one comes much closer, and the refined fit closest
+    assert exp.estimates_paper is not None
+    err_paper = abs(exp.estimates_paper.alpha / ALPHA - 1.0)
+    err_corrected = abs(exp.estimates.alpha / ALPHA - 1.0)
+    assert err_paper > 0.15
+    assert err_corrected < 0.5 * err_paper
+    assert exp.refined["linear"].alpha == pytest.approx(ALPHA, rel=0.02)
+    assert exp.refined["linear"].k_lin == pytest.approx(K_LIN, rel=0.02)
+
+
+def test_given_latency_is_kept_and_reported() -> None:
+    exp = analyze_record(_record(seed=6), load_profile("falcon").yaw, extra_delay_s=0.04)
+    assert exp.delay_source == "given" and exp.delay_transport_s == 0.04
+
+
+def test_estimator_choice_and_refined_evidence() -> None:
+    profile = load_profile("falcon")
+    exps = [analyze_record(_record(seed=7), profile.yaw),
+            analyze_record(_record(8, RelaySettings(math.radians(20.0), 0.5)), profile.yaw)]
+    refined, _, _ = identify_and_design("yaw", profile, exps, TuneOptions(axis="yaw", out_dir=Path(".")), "ipd")
+    df, _, _ = identify_and_design("yaw", profile, exps, TuneOptions(axis="yaw", out_dir=Path("."),
+                                                                     estimator="df"), "ipd")
+    assert refined.estimator == "refined" and df.estimator == "df"
+    assert refined.identified == refined.identified_refined
+    assert df.identified == df.identified_df
+    assert refined.identified.alpha == pytest.approx(ALPHA, rel=0.02)
+    assert refined.model == "linear"  # the paper's rule on a linear plant
+    evidence = refined.model_choice["refined_evidence"]
+    assert evidence["suggested"] == "linear"  # quadratic drag does not explain a linear plant
+    assert set(evidence["rms_total"]) == {"linear", "nonlinear", "affine"}
+    summary = refined.experiments[0]
+    assert summary.refined is not None and summary.refined["linear"]["ci95"]["alpha"][0] < ALPHA
+    assert summary.delay_source == "fitted" and summary.periods_elapsed is not None
+
+
+def _falcon_plan(**overrides: object) -> ExperimentPlan:
+    base: dict[str, object] = {"axis": "yaw", "channel": 4, "relay": FALCON_RELAY, "settle_s": 0.5,
+                               "max_duration_s": 30.0, "telemetry_rate_hz": 50.0}
+    base.update(overrides)
+    return ExperimentPlan(**base)  # type: ignore[arg-type]
+
+
+def _falcon_link() -> FakeLink:
+    return FakeLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0), sample_rate_hz=50.0,
+                    armed=True)
+
+
+def test_experiment_stops_by_evidence_within_eight_periods() -> None:
+    result = RelayExperiment(_falcon_link(), _falcon_plan()).run()
+    assert result.stop_reason == "evidence"
+    cycle = result.limit_cycle
+    assert cycle.cycles_used == 3  # evidence_min_cycles, after 1 discarded cycle
+    periods = (result.record.time_s[-1] - cycle.switch_times_s[0]) / cycle.period_s
+    assert periods <= 8.0
+    assert "stopped by evidence" in result.record.message
+
+
+def test_without_evidence_the_steady_test_decides() -> None:
+    result = RelayExperiment(_falcon_link(), _falcon_plan(evidence_min_cycles=None)).run()
+    assert result.stop_reason == "steady" and result.limit_cycle.cycles_used >= 4
+
+
+def test_unreachable_evidence_threshold_falls_back_to_steady() -> None:
+    result = RelayExperiment(_falcon_link(), _falcon_plan(evidence_rel_std=1e-12)).run()
+    assert result.stop_reason == "steady"
