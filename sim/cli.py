@@ -12,7 +12,7 @@ from types import FrameType
 
 from sim.control import AUTOPILOTS
 from sim.endpoint import SimOptions, Vehicle
-from sim.params import ParamStore, defaults_parm_text
+from sim.params import ParamStore, defaults_parm_text, param_table
 from sim.profile import ProfileError, load_profile
 
 log = logging.getLogger("sim")
@@ -60,7 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--current-period", type=float, default=None, metavar="S", help="current period [s]")
     ap.add_argument("--params-file", type=Path, default=None,
                     help="parameter file (NAME VALUE): loaded at start, rewritten atomically on PARAM_SET")
-    ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="ipd", help="hold controller")
+    ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="ipd",
+                    help="hold controller: ipd (native I-PD, IPD_* parameters) or ardusub (ArduSub's ATC_/PSC_ "
+                         "cascades; no IPD_* parameters, like a stock ArduSub)")
+    ap.add_argument("--firmware", choices=["4.6", "4.7"], default="4.6",
+                    help="ArduSub era: parameter names and units (4.7: MAV_GCS_SYSID, MAV1_*, PSC_D_*; default 4.6)")
     ap.add_argument("--override-expiry", choices=["neutral", "latch"], default="neutral",
                     help="channel value after an override expires (default neutral 1500 µs)")
     ap.add_argument("--log-level", default="WARNING", help="logging level on stderr (default WARNING)")
@@ -92,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"selfosc-sim: {exc}", file=sys.stderr)
         return 2
     try:
-        params = ParamStore(profile.param_defaults, args.params_file)
+        params = ParamStore(profile.param_defaults, args.params_file, param_table(args.autopilot, args.firmware))
     except (OSError, KeyError) as exc:
         print(f"selfosc-sim: parameters: {exc}", file=sys.stderr)
         return 2
@@ -108,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     host, port = sock.getsockname()[:2]
     options = SimOptions(rate_hz=args.rate_hz, speedup=args.speedup, lockstep=args.lockstep,
                          lockstep_fallback_s=args.lockstep_fallback, seed=args.seed, autopilot=args.autopilot,
-                         override_expiry=args.override_expiry, start_paused=args.start_paused)
+                         override_expiry=args.override_expiry, start_paused=args.start_paused,
+                         firmware=args.firmware)
     vehicle = Vehicle(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:

@@ -7,7 +7,8 @@ command units:
 
 with conditional-integration anti-windup, x₀ the measurement when the hold engaged (heading unwrapped
 continuously from there) and the integrator initialised so u is continuous at engagement (bumpless). Heading
-errors are wrapped to (−π, π]. A later ``ardusub`` entry (ArduSub's cascade, IPD_ENABLE = 0) plugs in here.
+errors are wrapped to (−π, π]. ``ardusub`` is ArduSub's own cascade (:mod:`sim.ardusub_control`), also used
+when IPD_ENABLE = 0.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
+from sim.ardusub_control import ardusub_hold
 from sim.physics import wrap_pi
 
 
@@ -120,7 +122,7 @@ class IpdHold:
 HoldFactory = Callable[[str, bool, Mapping[str, float]], AxisHold]
 
 #: Hold controllers by ``--autopilot`` name.
-AUTOPILOTS: dict[str, HoldFactory] = {"ipd": IpdHold}
+AUTOPILOTS: dict[str, HoldFactory] = {"ipd": IpdHold, "ardusub": ardusub_hold}
 
 
 def finite(*values: float) -> bool:

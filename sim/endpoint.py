@@ -89,6 +89,7 @@ DATA_STREAMS[0] = tuple(g for gs in DATA_STREAMS.values() for g in gs)
 VECTORED = ((1, 0, -1, 1), (-1, 0, -1, -1), (-1, 0, 1, 1), (1, 0, 1, -1), (0, -1, 0, 0), (0, -1, 0, 0))
 
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7 official"
+FLIGHT_SW_VERSION_47 = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "4.7.0-dev"
 
 
 @dataclass
@@ -102,6 +103,8 @@ class SimOptions:
     seed: int = 0
     autopilot: str = "ipd"
     override_expiry: str = "neutral"
+    firmware: str = "4.6"
+    """ArduSub era the vehicle imitates: parameter names (sim.params.param_table) and AUTOPILOT_VERSION."""
     start_paused: bool = False
     """Vehicle time stays at 0 until the first RC override (reproducible lock-step runs from boot)."""
     peer_timeout_s: float = 30.0
@@ -179,6 +182,7 @@ class Vehicle:
         factory = AUTOPILOTS[options.autopilot]
         self.yaw_hold: AxisHold = factory("YAW", True, params.values)
         self.z_hold: AxisHold = factory("Z", False, params.values)
+        self._hold_kind = options.autopilot
         self.yaw_centered_us = 0  # vehicle time since when the yaw stick is centred
         self.z_centered_us = 0
         self.gcs_seen = False
@@ -209,7 +213,6 @@ class Vehicle:
         self.veh_anchor_us = 0
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
-        self._ipd_warned = False
         self._meas_cache: Measurement | None = None
         self._refresh_config()
 
@@ -227,9 +230,11 @@ class Vehicle:
         self._sticks: tuple[float, float, bool, bool] | None = None
         self.yaw_hold.configure(p.values)
         self.z_hold.configure(p.values)
-        if p.get_int("IPD_ENABLE") == 0 and "ardusub" not in AUTOPILOTS and not self._ipd_warned:
-            self._ipd_warned = True
-            self.statustext(SEV_WARNING, "IPD_ENABLE=0: no ArduSub cascade built; I-PD kept")
+        kind = "ardusub" if "IPD_ENABLE" in p and p.get_int("IPD_ENABLE") == 0 else self.opt.autopilot
+        if kind != self._hold_kind:  # IPD_ENABLE 0: the ArduSub cascade (docs/contracts.md)
+            self._hold_kind = kind
+            self.yaw_hold = AUTOPILOTS[kind]("YAW", True, p.values)
+            self.z_hold = AUTOPILOTS[kind]("Z", False, p.values)
 
     def _recompute_intervals(self) -> None:
         p = self.params
@@ -336,7 +341,8 @@ class Vehicle:
                     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
-            self.mav.autopilot_version_send(caps, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            version = FLIGHT_SW_VERSION_47 if self.opt.firmware == "4.7" else FLIGHT_SW_VERSION
+            self.mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                             0, 0, 0x5E1F05C)
         elif msg_id == MSG_HOME_POSITION:
             self.mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
@@ -957,7 +963,7 @@ class Vehicle:
         idx = self.params.index[name]
         self._send_param(idx, 65535)
         self._refresh_config()
-        if name.startswith("SR0_"):
+        if self.params.canonical(name).startswith("SR0_"):
             self._recompute_intervals()
 
     def _on_FILE_TRANSFER_PROTOCOL(self, msg: Any, src: int) -> None:

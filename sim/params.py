@@ -1,5 +1,8 @@
 """The vehicle's parameter table (ArduSub ≤ 4.6 names, plus the native IPD_* of docs/contracts.md).
 
+:func:`param_table` selects what a firmware serves: ``--autopilot ardusub`` drops IPD_*, ``--firmware 4.7``
+renames to master names and units (the code keeps using the ≤ 4.6 names; :class:`ParamStore` resolves them).
+
 Values live as Python floats; each parameter has a MAVLink type (INT8/INT16/INT32/REAL32) and a range.
 Integer parameters are set through a C-style cast from float (truncation toward zero), as ArduPilot does.
 Values explicitly set are persisted (like the vehicle's EEPROM) to a ``NAME VALUE`` file written atomically
@@ -81,7 +84,7 @@ def _defs() -> list[ParamDef]:
     streams = [("RAW_SENS", 2), ("EXT_STAT", 2), ("RC_CHAN", 2), ("RAW_CTRL", 0), ("POSITION", 3),
                ("EXTRA1", 10), ("EXTRA2", 10), ("EXTRA3", 3), ("PARAMS", 0)]
     d += [ParamDef(f"SR0_{n}", INT16, v, 0, 400, "Hz") for n, v in streams]
-    # ArduSub attitude controller (reference §6.2), served for tuners; used by --autopilot ardusub (later).
+    # ArduSub attitude controller (reference §6.2), served for tuners; used by --autopilot ardusub.
     atc = [("ATC_ANG_YAW_P", 6.0), ("ATC_RAT_YAW_P", 0.18), ("ATC_RAT_YAW_I", 0.018), ("ATC_RAT_YAW_D", 0.0),
            ("ATC_RAT_YAW_FF", 0.0), ("ATC_RAT_YAW_IMAX", 0.222), ("ATC_RAT_YAW_FLTT", 5.0),
            ("ATC_RAT_YAW_FLTE", 0.0), ("ATC_RAT_YAW_FLTD", 5.0), ("ATC_ACCEL_Y_MAX", 110000.0),
@@ -114,6 +117,74 @@ def _defs() -> list[ParamDef]:
 
 
 PARAM_DEFS: tuple[ParamDef, ...] = tuple(_defs())
+
+#: Master (4.7-dev) renames of ≤ 4.6 parameters: old name → (new name, value factor) (reference "Version caveat",
+#: §6.3: PSC_D_ACC_* = PSC_ACCZ_* × 0.1; IMAX permille → throttle; cm → m).
+RENAMES_47: dict[str, tuple[str, float]] = {
+    "SYSID_THISMAV": ("MAV_SYSID", 1.0),
+    "SYSID_MYGCS": ("MAV_GCS_SYSID", 1.0),
+    "PSC_POSZ_P": ("PSC_D_POS_P", 1.0),
+    "PSC_VELZ_P": ("PSC_D_VEL_P", 1.0),
+    "PSC_VELZ_I": ("PSC_D_VEL_I", 1.0),
+    "PSC_VELZ_D": ("PSC_D_VEL_D", 1.0),
+    "PSC_VELZ_FF": ("PSC_D_VEL_FF", 1.0),
+    "PSC_VELZ_IMAX": ("PSC_D_VEL_IMAX", 0.01),
+    "PSC_VELZ_FLTE": ("PSC_D_VEL_FLTE", 1.0),
+    "PSC_VELZ_FLTD": ("PSC_D_VEL_FLTD", 1.0),
+    "PSC_ACCZ_P": ("PSC_D_ACC_P", 0.1),
+    "PSC_ACCZ_I": ("PSC_D_ACC_I", 0.1),
+    "PSC_ACCZ_D": ("PSC_D_ACC_D", 0.1),
+    "PSC_ACCZ_IMAX": ("PSC_D_ACC_IMAX", 0.001),
+    "PSC_ACCZ_FLTT": ("PSC_D_ACC_FLTT", 1.0),
+    "PSC_ACCZ_FLTE": ("PSC_D_ACC_FLTE", 1.0),
+    "PSC_ACCZ_FLTD": ("PSC_D_ACC_FLTD", 1.0),
+    "PSC_JERK_Z": ("PSC_D_JERK", 0.01),
+}
+
+
+@dataclass(frozen=True)
+class ParamTable:
+    """The parameters one simulated firmware serves.
+
+    ``aliases`` maps the ≤ 4.6 name the simulator's code uses to the name on the wire (master renames);
+    ``scale`` the factor from a ≤ 4.6 value to the served one; ``dropped`` names absent from this firmware.
+    """
+
+    defs: tuple[ParamDef, ...]
+    aliases: Mapping[str, str]
+    scale: Mapping[str, float]
+    dropped: frozenset[str]
+
+
+def param_table(autopilot: str = "ipd", firmware: str = "4.6") -> ParamTable:
+    """Parameter table for ``--autopilot`` / ``--firmware``.
+
+    ``ardusub`` serves no IPD_* parameters (a stock ArduSub has none); firmware ``4.7`` serves master names
+    (MAV_SYSID, MAV_GCS_SYSID, MAV1_* stream rates, PSC_D_*) with master units.
+    """
+    if firmware not in ("4.6", "4.7"):
+        raise ValueError(f"unknown firmware era {firmware!r}; use 4.6 or 4.7")
+    defs = list(PARAM_DEFS)
+    dropped: set[str] = set()
+    if autopilot == "ardusub":
+        dropped = {p.name for p in defs if p.name.startswith("IPD_")}
+        defs = [p for p in defs if p.name not in dropped]
+    aliases: dict[str, str] = {}
+    scale: dict[str, float] = {}
+    if firmware == "4.7":
+        renamed = []
+        for p in defs:
+            new, factor = RENAMES_47.get(p.name, (None, 1.0))
+            if new is None and p.name.startswith("SR0_"):
+                new = "MAV1_" + p.name[4:]
+            if new is None:
+                renamed.append(p)
+                continue
+            aliases[p.name] = new
+            scale[p.name] = factor
+            renamed.append(ParamDef(new, p.ptype, p.default * factor, p.lo * factor, p.hi * factor, p.doc))
+        defs = renamed
+    return ParamTable(tuple(defs), aliases, scale, frozenset(dropped))
 
 
 def coerce(pdef: ParamDef, value: float) -> float:
@@ -191,8 +262,12 @@ class ParamStore:
         Parameter file: loaded on start if it exists, rewritten atomically after every accepted set.
     """
 
-    def __init__(self, overrides: Mapping[str, float] | None = None, path: Path | None = None) -> None:
-        self.defs = PARAM_DEFS
+    def __init__(self, overrides: Mapping[str, float] | None = None, path: Path | None = None,
+                 table: ParamTable | None = None) -> None:
+        table = table if table is not None else param_table()
+        self.defs = table.defs
+        self.aliases = dict(table.aliases)
+        self._canonical = {v: k for k, v in self.aliases.items()}
         self.by_name = {p.name: p for p in self.defs}
         self.index = {p.name: i for i, p in enumerate(self.defs)}
         self.values: dict[str, float] = {}
@@ -200,9 +275,13 @@ class ParamStore:
         for p in self.defs:
             self.defaults[p.name] = coerce(p, p.default)
         for name, value in (overrides or {}).items():
-            if name not in self.by_name:
+            if name in table.dropped:
+                log.info("profile param_defaults: %s not served by this firmware, ignored", name)
+                continue
+            served = self.aliases.get(name, name)
+            if served not in self.by_name:
                 raise KeyError(f"profile param_defaults: unknown parameter {name!r}")
-            self.defaults[name] = coerce(self.by_name[name], value)
+            self.defaults[served] = coerce(self.by_name[served], value * table.scale.get(name, 1.0))
         self.values.update(self.defaults)
         self.saved: dict[str, float] = {}
         self.path = path
@@ -219,13 +298,21 @@ class ParamStore:
         return len(self.defs)
 
     def __getitem__(self, name: str) -> float:
-        return self.values[name]
+        return self.values[self.aliases.get(name, name)]
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and self.aliases.get(name, name) in self.values
+
+    def canonical(self, name: str) -> str:
+        """The ≤ 4.6 name the simulator's code uses for a served name (itself when not renamed)."""
+        return self._canonical.get(name, name)
 
     def get_int(self, name: str) -> int:
-        return int(self.values[name])
+        return int(self.values[self.aliases.get(name, name)])
 
     def set(self, name: str, value: float, persist: bool = True) -> float | None:
         """Store ``value`` (coerced); returns the stored value, or None for unknown names / non-finite values."""
+        name = self.aliases.get(name, name)
         pdef = self.by_name.get(name)
         if pdef is None or not math.isfinite(value):
             return None
