@@ -55,7 +55,9 @@ def main() -> int:
     print(f"simulator ({args.profile}) serving on {host_port}, PID {proc.pid}")
     code = 0
     try:
-        for command in ("tune-yaw", "tune-depth"):
+        # Depth first: FALCON is 10 N heavy (paper Table 3) and sinks in MANUAL, so it starts the depth run
+        # at the profile's 5 m setpoint; the yaw run does not care how deep it has sunk by then.
+        for command in ("tune-depth", "tune-yaw"):
             cmd = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{host_port}", "--profile",
                    args.profile, command, "--arm", "--verify", "--out", str(args.out)]
             print("$ " + " ".join(cmd[2:]), flush=True)
