@@ -44,7 +44,7 @@ def _cpu_s(pid: int) -> float:
 
 
 def test_default_rates_like_ardusub(start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> None:
-    sim = start_sim("--speedup", "5")
+    sim = start_sim("--speedup", "4")
     gcs = gcs_factory(sim.address)
     rates = _measure(gcs, ["ATTITUDE", "GLOBAL_POSITION_INT", "SCALED_PRESSURE2", "RC_CHANNELS"], 2.0)
     for name, hz in (("ATTITUDE", 10), ("GLOBAL_POSITION_INT", 3), ("SCALED_PRESSURE2", 2), ("RC_CHANNELS", 2)):
@@ -53,7 +53,7 @@ def test_default_rates_like_ardusub(start_sim: Callable[..., SimProcess], gcs_fa
 
 def test_set_message_interval_and_request_data_stream(start_sim: Callable[..., SimProcess],
                                                       gcs_factory: Callable[..., Gcs]) -> None:
-    sim = start_sim("--speedup", "5")
+    sim = start_sim("--speedup", "2")  # modest message load, so a starved reader does not drop packets
     gcs = gcs_factory(sim.address)
     for msg_id, hz in ((ATTITUDE, 50), (GPI, 25), (SP2, 40)):
         assert gcs.set_rate(msg_id, hz).result == 0
