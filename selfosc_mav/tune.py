@@ -290,26 +290,40 @@ def _refined_for(structure: str, primary: AnalyzedExperiment,
         return start
 
 
-#: An extra drag term must lower the refined RMS residual by this fraction to count as evidence for it.
-STRUCTURE_EVIDENCE_GAIN = 0.05
+#: The affine model (15) is preferred by the refined evidence only if each drag term carries at least this
+#: fraction of the drag at the oscillation's velocity amplitude and the fit's RMS residual drops by as much.
+STRUCTURE_EVIDENCE_SHARE = 0.05
 
 
 def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int) -> dict[str, object]:
     """RMS residuals of the three refined structures per experiment, and the structure they point to.
 
-    The simplest structure whose residual (summed over experiments) is within STRUCTURE_EVIDENCE_GAIN of the
-    best; the paper's two-experiment rule stays the reported choice (``model``).
+    Of the single-drag structures (1) and (2) the one with the smaller residual over all experiments; the
+    affine model (15) instead if both of its drag terms are positive and matter (STRUCTURE_EVIDENCE_SHARE of
+    the drag at ẋ = X_m ω of the primary experiment) and it lowers the residual by that fraction too.
     """
     if not all(e.refined for e in experiments):
         return {}
     names = [n for n in ("linear", "nonlinear", "affine") if all(n in e.refined for e in experiments)]
-    if not names:
+    singles = [n for n in names if n != "affine"]
+    if not singles:
         return {}
     rms = {n: [e.refined[n].rms_residual for e in experiments] for n in names}
     total = {n: float(np.sqrt(np.mean(np.square(v)))) for n, v in rms.items()}
-    best = min(total.values())
-    suggested = next(n for n in names if total[n] <= best * (1.0 + STRUCTURE_EVIDENCE_GAIN))
-    return {"rms_residual": rms, "rms_total": total, "suggested": suggested, "primary": primary_index}
+    suggested = min(singles, key=lambda n: total[n])
+    shares: dict[str, float] = {}
+    if "affine" in names:
+        primary = experiments[primary_index]
+        fit = primary.refined["affine"]
+        speed = primary.cycle.amplitude * primary.cycle.omega_rad_s
+        lin, quad = fit.k_lin * speed, fit.k_quad * speed * speed
+        if lin > 0.0 and quad > 0.0:
+            shares = {"k_lin": lin / (lin + quad), "k_quad": quad / (lin + quad)}
+            if (min(shares.values()) >= STRUCTURE_EVIDENCE_SHARE
+                    and total["affine"] <= (1.0 - STRUCTURE_EVIDENCE_SHARE) * total[suggested]):
+                suggested = "affine"
+    return {"rms_residual": rms, "rms_total": total, "affine_drag_shares": shares, "suggested": suggested,
+            "primary": primary_index}
 
 
 def identify_and_design(
@@ -338,10 +352,20 @@ def identify_and_design(
         choice = None
         structure = "linear"
         notes.append("one experiment only: linear model assumed (paper §4: the second experiment decides)")
+    paper_structure = structure
+    est = primary.estimates
+    evidence = _refined_evidence(experiments, primary_index)
+    if evidence:
+        choice_info = {**choice_info, "refined_evidence": evidence, "paper_choice": paper_structure}
+    suggested = evidence.get("suggested") if evidence else None
     if options.structure != "auto":
         structure = options.structure
         notes.append(f"model structure set to {structure} by the user")
-    est = primary.estimates
+    elif (options.estimator == "refined" and isinstance(suggested, str) and suggested != paper_structure
+          and (suggested != "affine" or (choice is not None and choice.affine is not None))):
+        structure = suggested  # type: ignore[assignment]
+        notes.append(f"structure {structure}: the refined fits' residuals (paper's two-experiment rule: "
+                     f"{paper_structure}); --estimator df keeps the paper's choice")
     if structure == "affine":
         if choice is None or choice.affine is None:
             raise ConfigError("the affine model (15) needs two experiments")
@@ -350,13 +374,6 @@ def identify_and_design(
     else:
         identified_df = _params(est)
     refined_fit = _refined_for(structure, primary, experiments)
-    evidence = _refined_evidence(experiments, primary_index)
-    if evidence:
-        choice_info = {**choice_info, "refined_evidence": evidence}
-        suggested = evidence.get("suggested")
-        if suggested is not None and suggested != structure:
-            notes.append(f"the refined fits' residuals point to the {suggested} structure (paper's rule: "
-                         f"{structure}); pass --structure {suggested} to use it")
     estimator = options.estimator
     if estimator == "refined" and refined_fit is None:
         notes.append("output-error refinement unavailable: the describing-function estimates are used")

@@ -65,17 +65,21 @@ def test_tune_yaw_writes_verified_gains_with_backup(tmp_path: Path) -> None:
 def test_tune_depth_identifies_bias(tmp_path: Path) -> None:
     link = falcon_link()
     report = tune(link, load_profile("falcon"), TuneOptions(axis="heave", out_dir=tmp_path, dry_run=True)).report
-    assert report.identified_physical is not None and report.identified_df_physical is not None
+    assert report.identified_physical is not None
+    df = report.experiments[0].estimates  # experiment 1 = Table 4 row 1, describing function (linear model)
     # Table 3: δ = 10 N (weight − buoyancy); eq. (6) from the asymmetric half-periods, and the refined fit.
-    assert report.identified_df_physical.delta == pytest.approx(10.0, abs=0.5)
+    assert df.delta * 400.0 == pytest.approx(10.0, abs=0.5)
     assert report.identified_physical.delta == pytest.approx(10.0, abs=0.5)
     # Table 4: m̃ 127.79, k̃_w 205.75 (continuous time); the sampled loop lands within 5%.
-    assert report.identified_df_physical.alpha == pytest.approx(127.79, rel=0.05)
-    assert report.identified_df_physical.k_lin == pytest.approx(205.75, rel=0.05)
-    # refined: Table 3 truth m_w = 130; the linear model of the affine plant (k_ww = 20 at |ẇ| ≈ 0.9 m/s)
-    # leaves a small bias on α
-    assert report.identified_physical.alpha == pytest.approx(130.0, rel=0.02)
-    assert report.model == "linear"  # paper §4.1 heave
+    assert df.alpha * 400.0 == pytest.approx(127.79, rel=0.05)
+    assert df.k_lin * 400.0 == pytest.approx(205.75, rel=0.05)
+    # The paper's rule picks the linear model (§4.1 heave); the refined fits' residuals show both drag terms
+    # of the true affine plant (Table 3: m_w 130, k_w 200, k_ww 20), and the design uses them.
+    assert report.model_choice["structure"] == "linear"
+    assert report.model == "affine"
+    assert report.identified_physical.alpha == pytest.approx(130.0, rel=0.01)
+    assert report.identified_physical.k_lin == pytest.approx(200.0, rel=0.03)
+    assert report.identified_physical.k_quad == pytest.approx(20.0, rel=0.3)
     assert not report.written and link.param_writes == []
     assert report.params_planned["IPD_Z_FF"] == pytest.approx(report.identified.delta)
 
