@@ -229,6 +229,10 @@ def evaluate(case: Case, profile: dict[str, Any], report: dict[str, Any]) -> dic
         "dfd": _structure_only(primary["estimates"], structure),
         "ref": report.get("identified_refined") or report["identified"],
     }
+    if structure == "affine":
+        # the describing function's affine model is the two-experiment solution (model_select.solve_affine),
+        # only available from the delay-corrected estimates: both DF columns show it
+        candidates["df"] = candidates["dfd"] = report.get("identified_df") or candidates["dfd"]
     for key, est in candidates.items():
         out[f"alpha_{key}"] = est["alpha"] / true["alpha"] - 1.0
         out[f"drag_{key}"] = drag_error(est, true, v_amp)

@@ -145,6 +145,7 @@ def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool,
                 steady_tol=ax.steady_tol,
                 evidence_min_cycles=ax.evidence_min_cycles,
                 evidence_rel_std=ax.evidence_rel_std,
+                max_cycles=ax.max_cycles,
                 envelope=envelope,
                 telemetry_rate_hz=telemetry_rate_hz or profile.link.telemetry_rate_hz,
                 min_rate_fraction=profile.link.min_rate_fraction,
@@ -291,7 +292,7 @@ def _refined_for(structure: str, primary: AnalyzedExperiment,
 
 
 #: The affine model (15) is preferred by the refined evidence only if each drag term carries at least this
-#: fraction of the drag at the oscillation's velocity amplitude and the fit's RMS residual drops by as much.
+#: fraction of the drag at the oscillation's velocity amplitude (and is determined to better than 3 σ).
 STRUCTURE_EVIDENCE_SHARE = 0.05
 
 
@@ -299,8 +300,8 @@ def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int)
     """RMS residuals of the three refined structures per experiment, and the structure they point to.
 
     Of the single-drag structures (1) and (2) the one with the smaller residual over all experiments; the
-    affine model (15) instead if both of its drag terms are positive and matter (STRUCTURE_EVIDENCE_SHARE of
-    the drag at ẋ = X_m ω of the primary experiment) and it lowers the residual by that fraction too.
+    affine model (15) instead if both of its drag terms are positive, matter (STRUCTURE_EVIDENCE_SHARE of the
+    drag at ẋ = X_m ω of the primary experiment) and are significant (relative std below 1/3).
     """
     if not all(e.refined for e in experiments):
         return {}
@@ -319,8 +320,9 @@ def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int)
         lin, quad = fit.k_lin * speed, fit.k_quad * speed * speed
         if lin > 0.0 and quad > 0.0:
             shares = {"k_lin": lin / (lin + quad), "k_quad": quad / (lin + quad)}
+            # both terms matter and both are well determined (more than 3 standard deviations from 0)
             if (min(shares.values()) >= STRUCTURE_EVIDENCE_SHARE
-                    and total["affine"] <= (1.0 - STRUCTURE_EVIDENCE_SHARE) * total[suggested]):
+                    and max(fit.relative_std("k_lin"), fit.relative_std("k_quad")) < 1.0 / 3.0):
                 suggested = "affine"
     return {"rms_residual": rms, "rms_total": total, "affine_drag_shares": shares, "suggested": suggested,
             "primary": primary_index}

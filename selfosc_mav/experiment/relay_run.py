@@ -71,6 +71,8 @@ class ExperimentPlan:
     relative standard error (per-cycle std / √n / |mean|) of the describing-function α and drags is below
     ``evidence_rel_std``. None: stop only when steady (``min_cycles``, ``steady_tol``) or at the time limit."""
     evidence_rel_std: float = 0.01
+    max_cycles: int | None = None
+    """Stop after this many analysed cycles (beyond the discarded ones) whatever the evidence; None: no cap."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,7 @@ class ExperimentResult:
     record_path: Path | None
     limit_cycle: LimitCycle
     stop_reason: str = "steady"
-    """Why the relay stopped: "evidence" (estimates confident enough), "steady" or "time_limit"."""
+    """Why the relay stopped: "evidence" (estimates confident enough), "steady", "max_cycles" or "time_limit"."""
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -247,6 +249,10 @@ class RelayExperiment:
                     cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles)
                     if cycle is not None:
                         return cycle, "evidence"
+                if plan.max_cycles is not None and tracker.cycles >= plan.discard_cycles + plan.max_cycles:
+                    cycle = self._analyze(record, min_cycles=min(plan.min_cycles, plan.max_cycles))
+                    if cycle is not None:
+                        return cycle, "max_cycles"
             if elapsed >= plan.max_duration_s:
                 limit_cycle = self._analyze(record)
                 if limit_cycle is None:

@@ -109,3 +109,11 @@ def test_without_evidence_the_steady_test_decides() -> None:
 def test_unreachable_evidence_threshold_falls_back_to_steady() -> None:
     result = RelayExperiment(_falcon_link(), _falcon_plan(evidence_rel_std=1e-12)).run()
     assert result.stop_reason == "steady"
+
+
+def test_cycle_cap_stops_an_experiment_that_never_settles_by_the_tests() -> None:
+    # neither evidence (disabled) nor the steady test (impossible tolerance) can stop it: the cap does
+    plan = _falcon_plan(evidence_min_cycles=None, steady_tol=1e-12, max_cycles=3)
+    result = RelayExperiment(_falcon_link(), plan).run()
+    assert result.stop_reason == "max_cycles"
+    assert result.limit_cycle.cycles_used == 3
