@@ -30,6 +30,12 @@ def tune(sim: SimProcess, profile: str, command: str, out: Path, *extra: str) ->
     return report
 
 
+def df_physical(report: dict[str, Any], index: int) -> dict[str, float]:
+    """Describing-function estimates of experiment ``index`` (eqs. 3–6) in physical units (× full scale)."""
+    fs = report["full_scale"]
+    return {k: v * fs for k, v in report["experiments"][index]["estimates"].items()}
+
+
 def assert_gains_on_vehicle(obs: Observer, report: dict[str, Any]) -> None:
     assert report["written"] and report["verified"]
     for name, value in report["params_written"].items():
@@ -47,10 +53,14 @@ def test_tune_yaw_falcon_reproduces_table_2(start_sim: Callable[..., SimProcess]
     # Row 2 (x_a = 20°): X_m 24.4°, ω 2.547 rad/s.
     assert math.degrees(exp2["amplitude"]) == pytest.approx(24.4, rel=0.03)
     assert exp2["frequency_rad_s"] == pytest.approx(2.547, rel=0.03)
-    # Row 1 estimates Ĩ_r 78.97, k̃_r 298.48 [N·m units]; the paper's choice: linear (§4.1).
-    assert report["identified_physical"]["alpha"] == pytest.approx(78.97, rel=0.03)
-    assert report["identified_physical"]["k_lin"] == pytest.approx(298.48, rel=0.03)
-    assert report["model"] == "linear"
+    # Row 1 describing-function estimates Ĩ_r 78.97, k̃_r 298.48 [N·m units]; the paper's choice: linear (§4.1).
+    assert report["primary_experiment"] == 0  # X_m/x_a 1.4 is nearer 1.5 than 1.22 (§4.1)
+    assert df_physical(report, 0)["alpha"] == pytest.approx(78.97, rel=0.03)
+    assert df_physical(report, 0)["k_lin"] == pytest.approx(298.48, rel=0.03)
+    assert report["model_choice"]["structure"] == "linear"
+    # The refined (output-error) fit used by the design recovers the true inertia, Table 1: I_r = 80.
+    assert report["estimator"] == "refined"
+    assert report["identified_physical"]["alpha"] == pytest.approx(80.0, rel=0.01)
     assert report["design"]["stability"]["stable"] is True
     assert_gains_on_vehicle(observer(sim.address), report)
     # The heading step on the new gains follows the Bessel model function (ω0 = 1.5 rad/s).
@@ -75,12 +85,12 @@ def test_tune_depth_falcon_reproduces_table_4(start_sim: Callable[..., SimProces
     assert exp1["frequency_rad_s"] == pytest.approx(1.405, rel=0.03)
     assert exp2["amplitude"] == pytest.approx(0.594, rel=0.03)
     assert exp2["frequency_rad_s"] == pytest.approx(0.935, rel=0.03)
-    phys = report["identified_physical"]
+    phys = df_physical(report, 0)
     # Table 4 row 1: m̃ 127.79, k̃_w 205.75; Table 3: δ = 10 N (weight − buoyancy), eq. (6) within 0.5 N.
     assert phys["alpha"] == pytest.approx(127.79, rel=0.03)
     assert phys["k_lin"] == pytest.approx(205.75, rel=0.03)
     assert phys["delta"] == pytest.approx(10.0, abs=0.5)
-    assert report["model"] == "linear"  # paper §4.1
+    assert report["model_choice"]["structure"] == "linear"  # the paper's rule, §4.1
     assert_gains_on_vehicle(observer(sim.address), report)
     assert report["verification"]["passed"]
 
@@ -92,11 +102,16 @@ def test_tune_yaw_videoray_reproduces_table_6(start_sim: Callable[..., SimProces
     # Paper Table 6 row 1 (x_a = 20°, C = 1 N·m): X_m 35.12°, ω 1.32; Ĩ_r 0.98, k̃_rr 1.305.
     assert math.degrees(exp1["amplitude"]) == pytest.approx(35.12, rel=0.03)
     assert exp1["frequency_rad_s"] == pytest.approx(1.32, rel=0.03)
-    assert report["identified_physical"]["alpha"] == pytest.approx(0.98, rel=0.03)
-    assert report["identified_physical"]["k_quad"] == pytest.approx(1.305, rel=0.03)
-    assert report["model"] == "nonlinear"  # paper §4.2
-    # Derivative-channel limit of eq. (27): the paper prints |ψ̇| < 13.4 rad/s for its estimates.
-    assert report["design"]["rate_limit"] == pytest.approx(13.4, rel=0.05)
+    assert df_physical(report, 0)["alpha"] == pytest.approx(0.98, rel=0.03)
+    assert df_physical(report, 0)["k_quad"] == pytest.approx(1.305, rel=0.03)
+    assert report["model_choice"]["structure"] == "nonlinear"  # paper §4.2
+    assert report["model"] == "nonlinear"
+    # Refined fit against the truth of Table 5: I_r 1.018, k_rr 1.257.
+    assert report["identified_physical"]["alpha"] == pytest.approx(1.018, rel=0.01)
+    assert report["identified_physical"]["k_quad"] == pytest.approx(1.257, rel=0.01)
+    # Derivative-channel limit of eq. (27), (2/3)(α̃/k̃_rr)(9a1a2 − 10a3)/(a1a3): the paper prints
+    # |ψ̇| < 13.4 rad/s for its estimates (α̃/k̃_rr = 0.751); ours have α̃/k̃_rr = 0.810.
+    assert report["design"]["rate_limit"] == pytest.approx(13.4 * (1.018 / 1.257) / (0.98 / 1.305), rel=0.02)
     assert report["params_written"]["IPD_YAW_RLIM"] == pytest.approx(report["design"]["rate_limit"], rel=1e-6)
     assert report["verification"]["passed"]
 
