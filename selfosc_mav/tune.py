@@ -376,6 +376,14 @@ def identify_and_design(
     else:
         identified_df = _params(est)
     refined_fit = _refined_for(structure, primary, experiments)
+    if structure in ("nonlinear", "affine") and options.structure == "auto":
+        k_quad = refined_fit.k_quad if (options.estimator == "refined" and refined_fit is not None) \
+            else identified_df.k_quad
+        if k_quad <= 0.0:  # a quadratic model without quadratic drag cannot be designed for (eq. 12)
+            notes.append(f"the {structure} fit found no quadratic drag (k_quad {k_quad:.3g}): linear model used")
+            structure = "linear"
+            identified_df = _params(est)
+            refined_fit = _refined_for(structure, primary, experiments)
     estimator = options.estimator
     if estimator == "refined" and refined_fit is None:
         notes.append("output-error refinement unavailable: the describing-function estimates are used")

@@ -35,6 +35,8 @@ from selfosc_mav.link.override import OverrideSession
 
 log = logging.getLogger(__name__)
 
+APPROACH_MARGIN_M = 0.5  # how much further out than its start a vehicle approaching the depth envelope may go
+
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,8 @@ class RelayExperiment:
         self._progress = progress or (lambda _p: None)
         self._session: OverrideSession | None = None
         self._mode_before: int | None = None
+        self._entered_envelope = False
+        self._approach_from_m: float | None = None
 
     def run(self) -> ExperimentResult:
         plan, link = self._plan, self._link
@@ -331,13 +335,7 @@ class RelayExperiment:
                     f"{math.degrees(plan.envelope.max_excursion_rad):.1f}°",
                 )
         if plan.axis == "heave":
-            depth = -sample.value
-            if not plan.envelope.min_depth_m <= depth <= plan.envelope.max_depth_m:
-                raise ExperimentAbort(
-                    "excursion",
-                    f"depth {depth:.2f} m is outside the allowed [{plan.envelope.min_depth_m}, "
-                    f"{plan.envelope.max_depth_m}] m",
-                )
+            self._check_depth(-sample.value, relay_phase=reference is not None)
         status = self._link.status()
         if status.heartbeat_age_s > plan.link_timeout_s:
             raise ExperimentAbort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
@@ -348,6 +346,36 @@ class RelayExperiment:
                 "mode_changed",
                 f"the vehicle left MANUAL (now mode {status.custom_mode}); the pilot has control",
             )
+
+    def _check_depth(self, depth: float, relay_phase: bool) -> None:
+        """Depth envelope, down positive [m].
+
+        Inside the envelope all is well; once the relay has brought the vehicle to its setpoint band (|e| ≤ x_a)
+        inside the envelope, leaving the envelope aborts. A vehicle
+        outside it before that (at the surface, or drifted out while settling at neutral) may approach: with a
+        setpoint depth the relay drives it in, and it must not go more than APPROACH_MARGIN_M further out than
+        it had drifted before the relay started. Going deeper than the floor of the envelope always aborts.
+        """
+        env = self._plan.envelope
+        outside = max(env.min_depth_m - depth, depth - env.max_depth_m, 0.0)
+        if outside == 0.0:
+            if relay_phase and not self._entered_envelope:
+                setpoint = self._plan.setpoint
+                self._entered_envelope = (setpoint is None or self._approach_from_m is None
+                                          or abs(setpoint + depth) <= self._plan.relay.hysteresis)
+            return
+        where = f"depth {depth:.2f} m is outside the allowed [{env.min_depth_m}, {env.max_depth_m}] m"
+        if self._entered_envelope or depth > env.max_depth_m + APPROACH_MARGIN_M:
+            raise ExperimentAbort("excursion", where)
+        if self._plan.setpoint is None:
+            raise ExperimentAbort("excursion", f"{where}; bring the vehicle inside or give a setpoint depth to "
+                                               "approach")
+        if not relay_phase or self._approach_from_m is None:
+            if self._approach_from_m is None:
+                log.info("%s: the relay will approach the setpoint depth %.2f m", where, -self._plan.setpoint)
+            self._approach_from_m = max(self._approach_from_m or 0.0, outside)
+        elif outside > self._approach_from_m + APPROACH_MARGIN_M:
+            raise ExperimentAbort("excursion", f"{where} and moving away from it while approaching")
 
     def _restore_mode(self, mode_before: int | None) -> None:
         """Put back the mode the experiment found, unless the pilot took over (then leave theirs)."""

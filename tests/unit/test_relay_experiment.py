@@ -176,3 +176,51 @@ def test_no_oscillation_times_out(tmp_path: Path) -> None:
         RelayExperiment(link, plan, tmp_path / "r.json").run()
     assert info.value.reason == "timeout"
     assert RunRecord.load(tmp_path / "r.json").abort_reason == "timeout"
+
+
+def buoyant_heave_link(depth_m: float) -> FakeLink:
+    # A slightly buoyant vehicle (δ = W − B = −2 N) floating near the surface, FALCON Table 3 inertia and drag.
+    return FakeLink(heave=FakePlant(alpha=130.0, k_lin=200.0, delta=-2.0, full_scale=400.0, x0=-depth_m),
+                    sample_rate_hz=100.0, armed=True)
+
+
+def heave_plan(setpoint: float | None) -> ExperimentPlan:
+    return ExperimentPlan(axis="heave", channel=3, relay=RelaySettings(hysteresis=0.5, amplitude=0.5),
+                          setpoint=setpoint, settle_s=0.5, telemetry_rate_hz=100.0, max_duration_s=120.0,
+                          envelope=Envelope(min_depth_m=1.0, max_depth_m=20.0))
+
+
+def test_heave_approaches_the_setpoint_from_the_surface() -> None:
+    link = buoyant_heave_link(0.2)
+    result = RelayExperiment(link, heave_plan(setpoint=-5.0)).run()
+    assert result.record.outcome == "complete"
+    # The relay drove it down into the envelope and oscillated about 5 m: the centre of the last cycles.
+    assert -result.record.value[-1] == pytest.approx(5.0, abs=1.5)
+    # Eq. (6) still sees the bias: (T_H − T_L)/(T_H + T_L)·C = δ/full scale = −2/400.
+    relay = RelaySettings(hysteresis=0.5, amplitude=0.5)
+    assert estimate_parameters(result.limit_cycle, relay).delta == pytest.approx(-2.0 / 400.0, abs=0.002)
+
+
+def test_heave_outside_without_setpoint_is_refused() -> None:
+    link = buoyant_heave_link(0.2)
+    with pytest.raises(ExperimentAbort, match=r"outside the allowed.*give a setpoint depth") as info:
+        RelayExperiment(link, heave_plan(setpoint=None)).run()
+    assert info.value.reason == "excursion"
+    assert link.was_released([3])
+
+
+def test_heave_drifting_out_while_settling_may_come_back() -> None:
+    # Starts just inside (1.05 m), floats up past 1 m during the neutral settle: the relay brings it back.
+    link = buoyant_heave_link(1.05)
+    plan = ExperimentPlan(axis="heave", channel=3, relay=RelaySettings(hysteresis=0.5, amplitude=0.5),
+                          setpoint=-5.0, settle_s=5.0, telemetry_rate_hz=100.0, max_duration_s=120.0,
+                          envelope=Envelope(min_depth_m=1.0, max_depth_m=20.0))
+    assert RelayExperiment(link, plan).run().record.outcome == "complete"
+
+
+def test_heave_leaving_the_envelope_after_entering_aborts() -> None:
+    # Setpoint 19.5 m with ±0.5 m hysteresis and a 20 m floor: the oscillation overshoots the floor.
+    link = buoyant_heave_link(15.0)
+    with pytest.raises(ExperimentAbort, match=r"depth 20\.\d\d m is outside") as info:
+        RelayExperiment(link, heave_plan(setpoint=-19.5)).run()
+    assert info.value.reason == "excursion"
