@@ -91,7 +91,8 @@ def main() -> int:
     parser.add_argument("--case", choices=[c.name for c in CASES], action="append", help="run only these cases")
     args = parser.parse_args()
     cases = [c for c in CASES if not args.case or c.name in args.case]
-    print("| case | quantity | paper | measured (vs paper) | sim truth | measured vs truth |")
+    print("| case | quantity | paper | describing function (vs paper) | sim truth | refined, used by the design "
+          "(vs truth) |")
     print("|---|---|---|---|---|---|")
     timing = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -99,31 +100,36 @@ def main() -> int:
             out = Path(tmp) / case.name
             out.mkdir()
             report = run_case(case, out)
-            exp = report["experiments"][report["primary_experiment"]]
-            ident = report["identified_physical"] or report["identified"]
+            # The paper's tables are describing-function numbers of its first experiment (X_m/x_a nearest 1.5).
+            exp = report["experiments"][0]
+            fs = report["full_scale"]
+            df = {k: v * fs for k, v in exp["estimates"].items()}
+            used = report["identified_physical"]
             true = truth(case.profile, case.axis)
             deg = 57.29577951308232 if case.axis == "yaw" else 1.0
             rows = [
-                ("X_m", exp["amplitude"] * deg, case.paper["X_m"], None),
-                ("ω [rad/s]", exp["frequency_rad_s"], case.paper["omega"], None),
-                ("α", ident["alpha"], case.paper["alpha"], true.get("alpha")),
-                ("k_lin", ident["k_lin"], case.paper["k_lin"], true.get("k_lin")),
-                ("k_quad", ident["k_quad"], case.paper["k_quad"], true.get("k_quad")),
+                ("X_m", exp["amplitude"] * deg, case.paper["X_m"], None, None),
+                ("ω [rad/s]", exp["frequency_rad_s"], case.paper["omega"], None, None),
+                ("α", df["alpha"], case.paper["alpha"], true.get("alpha"), used["alpha"]),
+                ("k_lin", df["k_lin"], case.paper["k_lin"], true.get("k_lin"), used["k_lin"]),
+                ("k_quad", df["k_quad"], case.paper["k_quad"], true.get("k_quad"), used["k_quad"]),
             ]
             if "delta" in case.paper:
-                rows.append(("δ", ident["delta"], case.paper["delta"], true.get("delta")))
-            for name, value, paper, tru in rows:
-                vs_truth = pct(value, tru) if tru is not None else "—"
+                rows.append(("δ", df["delta"], case.paper["delta"], true.get("delta"), used["delta"]))
+            for name, value, paper, tru, refined in rows:
+                vs_truth = pct(refined, tru) if tru is not None and refined is not None else "—"
                 print(f"| {case.name} ({case.table}) | {name} | {paper:.4g} | {pct(value, paper)} | "
                       f"{'—' if tru is None else f'{tru:.4g}'} | {vs_truth} |")
             vehicle_s = sum(e["duration_s"] for e in report["experiments"])
             nise = report["verification"]["nise"] if report.get("verification") else float("nan")
-            timing.append((case.name, report["model"], vehicle_s, report["_wall_s"], nise))
+            timing.append((case.name, report["model_choice"].get("structure", "—"), report["model"], vehicle_s,
+                           report["_wall_s"], nise))
     print()
-    print("| case | model chosen | relay vehicle time [s] | wall time of the whole tune [s] | verification NISE |")
-    print("|---|---|---|---|---|")
-    for name, model, vehicle_s, wall_s, nise in timing:
-        print(f"| {name} | {model} | {vehicle_s:.1f} | {wall_s:.1f} | {nise:.3%} |")
+    print("| case | paper's rule | model used | relay vehicle time [s] | wall time of the whole tune [s] | "
+          "verification NISE |")
+    print("|---|---|---|---|---|---|")
+    for name, paper_choice, model, vehicle_s, wall_s, nise in timing:
+        print(f"| {name} | {paper_choice} | {model} | {vehicle_s:.1f} | {wall_s:.1f} | {nise:.3%} |")
     return 0
 
 
