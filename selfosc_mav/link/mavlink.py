@@ -123,6 +123,17 @@ def message_id(message: str) -> int:
     return int(mid)
 
 
+def _get_before(q: queue.Queue[Any], deadline: float) -> Any | None:
+    """The next message in ``q``, or None once host-monotonic ``deadline`` has passed without one."""
+    remaining = deadline - time.monotonic()
+    if remaining <= 0:
+        return None
+    try:
+        return q.get(timeout=remaining)
+    except queue.Empty:
+        return None
+
+
 def _vehicle_time_s(msg: Any) -> float | None:
     t_ms = getattr(msg, "time_boot_ms", None)
     if t_ms is not None:
@@ -650,14 +661,7 @@ class MavlinkLink:
             for attempt in range(attempts):
                 self._command_long(command, params, confirmation=attempt)
                 deadline = time.monotonic() + timeout_s
-                while True:
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    try:
-                        msg = q.get(timeout=remaining)
-                    except queue.Empty:
-                        break
+                while (msg := _get_before(q, deadline)) is not None:
                     if int(msg.result) == RESULT_IN_PROGRESS:
                         deadline = time.monotonic() + timeout_s
                         continue
@@ -706,14 +710,7 @@ class MavlinkLink:
         deadline = time.monotonic() + wall
         stamps: list[float] = []
         with self._subscribe({name}) as q:
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                try:
-                    msg = q.get(timeout=remaining)
-                except queue.Empty:
-                    break
+            while (msg := _get_before(q, deadline)) is not None:
                 t = _vehicle_time_s(msg)
                 stamps.append(time.monotonic() if t is None else t)
                 if stamps[-1] - stamps[0] >= duration_s:
