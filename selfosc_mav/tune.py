@@ -180,7 +180,9 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
     The loop delay folded into the describing-function estimates is the sampling delay measured in the
     record (mean lag of the relay switch behind the interpolated threshold crossing; half a sample interval
     when the record shows none) plus the transport delay: ``extra_delay_s`` when the user gives it, else the
-    delay τ fitted by the refinement (issue 4: a delay τ rotates the describing function by ωτ).
+    delay τ fitted by the refinement (issue 4: a delay τ rotates the describing function by ωτ), plus the
+    phase-equivalent delay atan(ωT_a)/ω of an actuator lag T_a the refinement kept (in ``delay_s``, not in
+    ``delay_transport_s``).
     IdentificationError if the record holds no usable limit cycle.
     """
     relay = RelaySettings(hysteresis=record.hysteresis, amplitude=record.relay_amplitude, offset=record.relay_offset)
@@ -209,6 +211,7 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
             log.warning("output-error refinement failed: %s", exc)
     source: Literal["fitted", "given", "none"] = "none"
     transport, transport_std = extra_delay_s, None
+    lag_phase_s = 0.0
     if extra_delay_s > 0.0:
         source = "given"
     if fits:
@@ -216,9 +219,13 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
         transport_std = best.std["delay_s"]
         if source == "none":
             transport, source = max(best.delay_s, 0.0), "fitted"
-    estimates = estimate_parameters(cycle, relay, delay_s=sampling + transport)
+        if best.lag_s > 0.0 and cycle.omega_rad_s > 0.0:
+            # a fitted actuator lag T_a enters the describing function through its phase atan(ωT_a)
+            lag_phase_s = math.atan(cycle.omega_rad_s * best.lag_s) / cycle.omega_rad_s
+    delay = sampling + transport + lag_phase_s
+    estimates = estimate_parameters(cycle, relay, delay_s=delay)
     return AnalyzedExperiment(
-        record, record_path, cycle, estimates, sampling + transport, estimates_paper=paper, refined=fits,
+        record, record_path, cycle, estimates, delay, estimates_paper=paper, refined=fits,
         delay_sampling_s=sampling, delay_transport_s=transport, delay_transport_std_s=transport_std,
         delay_source=source,
     )  # fmt: skip
@@ -285,6 +292,7 @@ def _refined_for(structure: str, primary: AnalyzedExperiment,
         return refine(
             [record_segment(e.record) for e in experiments], structure="affine", alpha=start.alpha,
             k_lin=start.k_lin, k_quad=start.k_quad, delta=start.delta, delay_s=start.delay_s, staged=False,
+            lag_s=start.lag_s, known_delay_s=primary.delay_transport_s if primary.delay_source == "given" else 0.0,
         )  # fmt: skip
     except IdentificationError as exc:
         log.warning("joint affine refinement failed (%s); using the primary experiment's", exc)

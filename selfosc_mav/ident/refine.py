@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -53,7 +53,17 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 Structure = Literal["linear", "nonlinear", "affine"]
 STRUCTURES: tuple[Structure, ...] = ("linear", "nonlinear", "affine")
-PARAMETER_NAMES = ("alpha", "k_lin", "k_quad", "delta", "delay_s")
+PARAMETER_NAMES = ("alpha", "k_lin", "k_quad", "delta", "delay_s", "lag_s")
+LagMode = Literal["auto", "on", "off"]
+LAG_MODES: tuple[LagMode, ...] = ("auto", "on", "off")
+#: ``lag="auto"`` keeps the actuator lag only if the fit with it beats the pure-delay fit by an F statistic
+#: (ΔSSR / (SSR_lag / dof)) of at least this (one extra parameter; 25 ≈ a 5 σ improvement) ...
+LAG_MIN_F = 25.0
+#: ... and the fitted T_a is at least this many standard deviations above 0.
+LAG_MIN_SIGMA = 3.0
+#: The lag fit is tried only if the pure-delay fit's τ exceeds the given delay by 3 σ and this fraction of
+#: the oscillation period (a lag is absorbed there as apparent delay).
+LAG_MIN_DELAY_FRACTION = 0.005
 
 #: Two-sided 95 % quantile of the normal distribution.
 Z95 = 1.959963984540054
@@ -104,6 +114,14 @@ class RefinedFit:
         Fitted model parameters (the fixed drag term of a single-drag structure is exactly 0).
     delay_s : float
         Fitted transport delay τ [s] between the recorded command and the measured response.
+    lag_s : float
+        Fitted time constant T_a [s] of the first-order actuator lag T_a ḟ = u(t − τ) − f between the delayed
+        command and the plant (0 when the lag is not fitted or was rejected, see ``lag_choice``).
+    fitted_lag : bool
+        Whether T_a was fitted (and kept) in this result.
+    lag_choice : str
+        How the lag was decided: ``"off"`` (not tried), ``"on"`` (always fitted), ``"auto: lag"`` /
+        ``"auto: delay"`` (the rule of :data:`LAG_MIN_F` and :data:`LAG_MIN_SIGMA` kept / rejected it).
     std : dict
         Standard deviation of each fitted parameter (keys of :data:`PARAMETER_NAMES`; 0 for fixed ones).
     rms_residual : float
@@ -137,6 +155,9 @@ class RefinedFit:
     message: str
     evaluations: int
     fitted_delay: bool = True
+    lag_s: float = 0.0
+    fitted_lag: bool = False
+    lag_choice: str = "off"
     covariance: FloatArray | None = field(default=None, repr=False, compare=False)
 
     def value(self, name: str) -> float:
@@ -176,6 +197,8 @@ class RefinedFit:
             "samples": self.samples,
             "success": self.success,
             "fitted_delay": self.fitted_delay,
+            "fitted_lag": self.fitted_lag,
+            "lag_choice": self.lag_choice,
         }
 
 
@@ -209,11 +232,28 @@ def _prepare(segment: RecordSegment) -> _Prepared:
     )  # fmt: skip
 
 
+def _lagged_start(p: _Prepared, shifted: FloatArray, k: int, t_start: float, lag: float) -> float:
+    """Lag output f at t_start: the lag run exactly over the (delayed) command history, from rest at u_before.
+
+    ``k`` is the number of delayed command changes at or before t_start.
+    """
+    f = p.u_before
+    ends = [*(float(v) for v in shifted[1:k]), t_start]
+    for j in range(k):  # change_u[j] acts from shifted[j] to ends[j]
+        u_j = float(p.change_u[j])
+        f = u_j + (f - u_j) * math.exp(-(ends[j] - float(shifted[j])) / lag)
+    return f
+
+
 def _simulate_nodes(
     p: _Prepared, alpha: float, k_lin: float, k_quad: float, delta: float, delay: float, x0: float, v0: float,
-    h_max: float,
+    h_max: float, lag: float = 0.0,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Integration nodes (times, x, ẋ) covering p.t[0]..p.t[-1], with nodes at every delayed breakpoint."""
+    """Integration nodes (times, x, ẋ) covering p.t[0]..p.t[-1], with nodes at every delayed breakpoint.
+
+    With ``lag`` T_a > 0 the delayed command passes through T_a ḟ = u(t − τ) − f before the plant; between
+    breakpoints u is constant, so f is the exact exponential and enters the RK4 stages as a known forcing.
+    """
     t_start, t_end = float(p.t[0]), float(p.t[-1])
     shifted = p.change_t + delay
     # command in effect at t_start: the last change at or before t_start − delay
@@ -222,6 +262,8 @@ def _simulate_nodes(
     inside = np.flatnonzero((shifted > t_start) & (shifted < t_end))
     bounds = [t_start, *(float(v) for v in shifted[inside]), t_end]
     forces = [u, *(float(v) for v in p.change_u[inside])]
+    lagged = lag > 0.0
+    f = _lagged_start(p, shifted, k, t_start, lag) if lagged else u
     inv_a = 1.0 / alpha
     ts = [t_start]
     xs = [x0]
@@ -234,22 +276,38 @@ def _simulate_nodes(
             continue
         n = max(1, math.ceil(span / h_max))
         h = span / n
-        g = forces[j] - delta
+        uj = forces[j]
         hh = 0.5 * h
+        if lagged:
+            # f(t) − u_j decays by e_half over half a step
+            e_half = math.exp(-hh / lag)
+            e_full = e_half * e_half
+            r = f - uj
+        else:
+            g = uj - delta
         for i in range(1, n + 1):
+            if lagged:
+                g = uj + r - delta
+                g_mid = uj + r * e_half - delta
+                r *= e_full
+                g_end = uj + r - delta
+            else:
+                g_mid = g_end = g
             k1 = (g - k_lin * v - k_quad * abs(v) * v) * inv_a
             v2 = v + hh * k1
-            k2 = (g - k_lin * v2 - k_quad * abs(v2) * v2) * inv_a
+            k2 = (g_mid - k_lin * v2 - k_quad * abs(v2) * v2) * inv_a
             v3 = v + hh * k2
-            k3 = (g - k_lin * v3 - k_quad * abs(v3) * v3) * inv_a
+            k3 = (g_mid - k_lin * v3 - k_quad * abs(v3) * v3) * inv_a
             v4 = v + h * k3
-            k4 = (g - k_lin * v4 - k_quad * abs(v4) * v4) * inv_a
+            k4 = (g_end - k_lin * v4 - k_quad * abs(v4) * v4) * inv_a
             x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
             v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
             ts.append(a + i * h)
             xs.append(x)
             vs.append(v)
         ts[-1] = b  # exact breakpoint, no accumulated rounding
+        if lagged:
+            f = uj + r
     return np.asarray(ts), np.asarray(xs), np.asarray(vs)
 
 
@@ -288,6 +346,7 @@ def simulate_response(
     delay_s: float,
     x0: float,
     v0: float,
+    lag_s: float = 0.0,
     step_fraction: float = 1.0 / 50.0,
 ) -> FloatArray:
     """Simulated x at the fitted sample times of ``segment`` for given parameters (the fit's forward model).
@@ -302,12 +361,14 @@ def simulate_response(
         τ [s].
     x0, v0 : float
         State at the first fitted sample.
+    lag_s : float
+        Actuator lag time constant T_a [s] (≤ 0: none); the lag starts at rest on the command before the record.
     step_fraction : float
         RK4 step bound as a fraction of the oscillation period.
     """
     p = _prepare(segment)
     h = max(_period([p]) * step_fraction, 1e-4)
-    nt, nx, nv = _simulate_nodes(p, alpha, k_lin, k_quad, delta, delay_s, x0, v0, h)
+    nt, nx, nv = _simulate_nodes(p, alpha, k_lin, k_quad, delta, delay_s, x0, v0, h, max(lag_s, 0.0))
     return _hermite(nt, nx, nv, p.t)
 
 
@@ -325,8 +386,11 @@ def refine(
     step_fraction: float = 1.0 / 50.0,
     max_evaluations: int = 400,
     staged: bool = True,
+    lag: LagMode = "auto",
+    lag_s: float = 0.0,
+    known_delay_s: float | None = None,
 ) -> RefinedFit:
-    """Fit α, the drag, δ, τ and the initial state(s) to recorded relay data by output-error least squares.
+    """Fit α, the drag, δ, τ (and T_a) and the initial state(s) to recorded relay data by output-error least squares.
 
     Parameters
     ----------
@@ -351,6 +415,19 @@ def refine(
     staged : bool
         For the affine structure: first fit the linear and nonlinear structures and start from the better
         one (robust against local minima; three fits instead of one).
+    lag : {"auto", "on", "off"}
+        First-order actuator lag T_a ḟ = u(t − τ) − f between the delayed command and the plant (a thruster's
+        spin-up; for a two-level relay any static thruster map is affine in u, so the lag is exact for it).
+        ``"off"``: pure delay, the model of eqs. (1), (2), (15). ``"on"``: T_a and τ both fitted.
+        ``"auto"`` (default): both fits, and the lag is kept only if it lowers the sum of squared residuals
+        by an F statistic ΔSSR/(SSR_lag/dof) ≥ :data:`LAG_MIN_F` and T_a ≥ :data:`LAG_MIN_SIGMA` σ; else the
+        pure-delay fit is returned (with ``lag_s`` 0). A lag and a delay have the same phase to first order,
+        so without the lag a thruster lag is absorbed into τ and biases α and the drag.
+    lag_s : float
+        Start value of T_a [s] (``"on"``/``"auto"``); 0 lets the fit start from the pure-delay fit's τ.
+    known_delay_s : float, optional
+        With ``"auto"``, the delay known to be in the loop (default ``delay_s``): the lag fit is tried only if
+        the pure-delay fit's τ exceeds it, and starts from τ = this and T_a = the excess.
 
     Returns
     -------
@@ -370,6 +447,10 @@ def refine(
         raise IdentificationError(f"start value alpha must be > 0, got {alpha!r}")
     if not math.isfinite(delay_s):
         raise ConfigError(f"delay_s must be finite, got {delay_s!r}")
+    if lag not in LAG_MODES:
+        raise ConfigError(f"lag must be one of {LAG_MODES}, got {lag!r}")
+    if not (math.isfinite(lag_s) and lag_s >= 0.0):
+        raise ConfigError(f"lag_s must be finite and >= 0, got {lag_s!r}")
     prepared = [_prepare(s) for s in segs]
     if not 0.0 < step_fraction <= 0.1:
         raise ConfigError(f"step_fraction must be in (0, 0.1], got {step_fraction!r}")
@@ -385,7 +466,10 @@ def refine(
         raise IdentificationError(f"start value k_quad must be > 0 for the nonlinear structure, got {k_quad!r}")
     if structure == "affine" and k_lin0 <= 0.0 and k_quad0 <= 0.0:
         raise IdentificationError("start values k_lin and k_quad are both <= 0 for the affine structure")
-    start = {"alpha": alpha, "k_lin": k_lin0, "k_quad": k_quad0, "delta": delta, "delay_s": delay_s}
+    start = {"alpha": alpha, "k_lin": k_lin0, "k_quad": k_quad0, "delta": delta, "delay_s": delay_s,
+             "lag_s": lag_s}
+    common = (fit_delay, tau_max, period, h_max, max_evaluations, lag,
+              delay_s if known_delay_s is None else known_delay_s)
     if structure == "affine" and staged:
         # Start the affine fit where the better single-drag fit ended: the describing-function values each
         # explain the whole drag, and a start between them can end in a local minimum.
@@ -394,7 +478,7 @@ def refine(
             if (k_lin0 if single == "linear" else k_quad0) <= 0.0:
                 continue
             try:
-                singles.append(_fit(prepared, single, start, fit_delay, tau_max, period, h_max, max_evaluations))
+                singles.append(_fit_lag_mode(prepared, single, start, *common))
             except IdentificationError:
                 continue
         if singles:
@@ -402,12 +486,55 @@ def refine(
             start = {n: best.value(n) for n in PARAMETER_NAMES}
             if not fit_delay:
                 start["delay_s"] = delay_s
-    return _fit(prepared, structure, start, fit_delay, tau_max, period, h_max, max_evaluations)
+    return _fit_lag_mode(prepared, structure, start, *common)
+
+
+def _fit_lag_mode(
+    prepared: list[_Prepared], structure: Structure, start: dict[str, float], fit_delay: bool, tau_max: float,
+    period: float, h_max: float, max_evaluations: int, lag: LagMode, given_delay_s: float,
+) -> RefinedFit:
+    """:func:`_fit` without, with, or (``"auto"``) without and with the actuator lag, choosing by residual."""
+    args = (tau_max, period, h_max, max_evaluations)
+    lag0 = start.get("lag_s", 0.0)
+    if lag == "off":
+        return _fit(prepared, structure, {**start, "lag_s": 0.0}, fit_delay, *args)
+    if lag == "on":
+        guess = lag0 if lag0 > 0.0 else 0.02 * period
+        return _fit(prepared, structure, {**start, "lag_s": guess}, fit_delay, *args, fit_lag=True)
+    # auto: the pure-delay fit starts from the delay that a started lag stands for (same phase, first order)
+    plain_start = {**start, "lag_s": 0.0}
+    if fit_delay:
+        plain_start["delay_s"] = start["delay_s"] + lag0
+    plain = _fit(prepared, structure, plain_start, fit_delay, *args)
+    # A lag shows up in the pure-delay fit as extra delay (same phase to first order): without a significant
+    # one beyond the given delay there is no lag to find, and the second fit is skipped.
+    excess = plain.delay_s - given_delay_s if fit_delay else math.inf
+    if lag0 <= 0.0 and excess <= max(LAG_MIN_SIGMA * plain.std["delay_s"], LAG_MIN_DELAY_FRACTION * period):
+        return replace(plain, lag_choice="auto: delay")
+    if lag0 > 0.0:
+        lag_start = dict(start)
+    else:  # start from the pure-delay fit, its delay beyond the given one read as the lag
+        lag_start = {n: plain.value(n) for n in PARAMETER_NAMES}
+        lag_start["delay_s"] = given_delay_s if fit_delay else start["delay_s"]
+        lag_start["lag_s"] = max(plain.delay_s - given_delay_s, 0.02 * period) if fit_delay else 0.02 * period
+    try:
+        lagged = _fit(prepared, structure, lag_start, fit_delay, *args, max_restarts=1, fit_lag=True)
+    except IdentificationError:
+        return replace(plain, lag_choice="auto: delay")
+    n_params = lagged.covariance.shape[0] if lagged.covariance is not None else 0
+    dof = max(lagged.samples - n_params, 1)
+    ssr_plain = plain.rms_residual**2 * plain.samples
+    ssr_lag = lagged.rms_residual**2 * lagged.samples
+    f_stat = (ssr_plain - ssr_lag) / max(ssr_lag / dof, 1e-300)
+    total = plain.evaluations + lagged.evaluations
+    if f_stat >= LAG_MIN_F and lagged.lag_s >= LAG_MIN_SIGMA * lagged.std["lag_s"]:
+        return replace(lagged, lag_choice="auto: lag", evaluations=total)
+    return replace(plain, lag_choice="auto: delay", evaluations=total)
 
 
 def _fit(
     prepared: list[_Prepared], structure: Structure, start: dict[str, float], fit_delay: bool, tau_max: float,
-    period: float, h_max: float, max_evaluations: int, max_restarts: int = 3,
+    period: float, h_max: float, max_evaluations: int, max_restarts: int = 3, fit_lag: bool = False,
 ) -> RefinedFit:
     """The least-squares problem itself (Levenberg–Marquardt, unbounded internal coordinates).
 
@@ -415,6 +542,7 @@ def _fit(
     without bounds; δ, τ and the affine drags are free. No bounds matters: a true τ of 0 (or a true k_x of 0
     in an affine fit) lies inside the search space, so the optimizer converges to it and the Jacobian
     covariance is the usual one; a slightly negative estimate is a statistical result, reported as is.
+    The actuator lag T_a (``fit_lag``) is free too; the model uses max(T_a, 0).
     """
     names: list[str] = ["alpha"]
     log_params = {"alpha"}
@@ -445,6 +573,10 @@ def _fit(
         names.append("delay_s")
         theta0.append(min(start["delay_s"], tau_max))
         scale.append(max(0.01 * period, abs(start["delay_s"])))
+    if fit_lag:
+        names.append("lag_s")
+        theta0.append(max(start.get("lag_s", 0.0), 0.0))
+        scale.append(max(0.01 * period, abs(start.get("lag_s", 0.0))))
     n_plant = len(names)
     for i, p in enumerate(prepared):
         names += [f"x0[{i}]", f"v0[{i}]"]
@@ -464,18 +596,18 @@ def _fit(
         v = float(theta[index[name]])
         return math.exp(min(v, 700.0)) if name in log_params else v
 
-    def unpack(theta: FloatArray) -> tuple[float, float, float, float, float]:
+    def unpack(theta: FloatArray) -> tuple[float, float, float, float, float, float]:
         return (physical(theta, "alpha"), physical(theta, "k_lin"), physical(theta, "k_quad"),
-                physical(theta, "delta"), physical(theta, "delay_s", start["delay_s"]))
+                physical(theta, "delta"), physical(theta, "delay_s", start["delay_s"]), physical(theta, "lag_s"))
 
     def simulate(i: int, theta: FloatArray) -> FloatArray:
         p = prepared[i]
-        a, kl, kq, d, tau = unpack(theta)
+        a, kl, kq, d, tau, lag = unpack(theta)
         x0 = float(theta[n_plant + 2 * i])
         v0 = float(theta[n_plant + 2 * i + 1])
         with np.errstate(all="ignore"):
             try:
-                nt, nx, nv = _simulate_nodes(p, a, kl, kq, d, tau, x0, v0, h_max)
+                nt, nx, nv = _simulate_nodes(p, a, kl, kq, d, tau, x0, v0, h_max, max(lag, 0.0))
             except (OverflowError, ZeroDivisionError):
                 return np.full(p.t.size, big)
             out = _hermite(nt, nx, nv, p.t) - p.y
@@ -550,7 +682,7 @@ def _fit(
     factor = np.array([physical(theta, n) if n in log_params else 1.0 for n in names])
     cov = cov * np.outer(factor, factor)
     stds_vec = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    a, kl, kq, d, tau = unpack(theta)
+    a, kl, kq, d, tau, lag = unpack(theta)
     std = {name: (float(stds_vec[index[name]]) if name in index else 0.0) for name in PARAMETER_NAMES}
     rms = math.sqrt(float(res @ res) / res.size)
     y_all = np.concatenate([p.y - np.mean(p.y) for p in prepared])
@@ -560,7 +692,8 @@ def _fit(
         structure=structure, alpha=a, k_lin=kl, k_quad=kq, delta=d, delay_s=tau, std=std,
         rms_residual=rms, relative_residual=rms / spread if spread > 0 else math.inf, samples=n_samples,
         initial_states=states, success=bool(result.status > 0), message=str(result.message),
-        evaluations=evaluations, fitted_delay=fit_delay, covariance=cov,
+        evaluations=evaluations, fitted_delay=fit_delay, lag_s=max(lag, 0.0), fitted_lag=fit_lag,
+        lag_choice="on" if fit_lag else "off", covariance=cov,
     )  # fmt: skip
 
 
@@ -598,7 +731,8 @@ def refine_structures(
                 best = min(singles, key=lambda f: f.rms_residual)
                 fits["affine"] = refine(
                     segments, structure="affine", alpha=best.alpha, k_lin=best.k_lin, k_quad=best.k_quad,
-                    delta=best.delta, delay_s=best.delay_s if fit_delay else delay_s, staged=False, **common,
+                    delta=best.delta, delay_s=best.delay_s if fit_delay else delay_s, staged=False,
+                    lag_s=best.lag_s, known_delay_s=delay_s, **common,
                 )  # fmt: skip
             else:
                 fits["affine"] = refine(segments, structure="affine", alpha=alpha, k_lin=k_lin, k_quad=k_quad,

@@ -1,0 +1,166 @@
+"""Actuator-lag refinement (selfosc_mav.ident.refine, ``lag=``) on sampled relay loops with a known thruster lag.
+
+Reference plants are those of test_refine.py in normalized command units: FALCON yaw (paper Table 1, full
+scale 600 N·m) and FALCON heave (Table 3, full scale 400 N). The loop here adds a first-order thruster lag
+T_a ḟ = u − f between the held relay command u and the plant (as sim/physics.py's thruster does), and the
+measurement is the true state at the sample (no latency), so the true transport delay is 0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from selfosc_mav.errors import ConfigError
+from selfosc_mav.ident.estimators import estimate_parameters
+from selfosc_mav.ident.limit_cycle import analyze_limit_cycle
+from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures, simulate_response
+from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
+
+FloatArray = NDArray[np.float64]
+
+FALCON_YAW = (80.0 / 600.0, 300.0 / 600.0, 10.0 / 600.0, 0.0)
+FALCON_RELAY = RelaySettings(hysteresis=math.radians(10.0), amplitude=0.5)
+FALCON_HEAVE = (130.0 / 400.0, 200.0 / 400.0, 20.0 / 400.0, 10.0 / 400.0)
+HEAVE_RELAY = RelaySettings(hysteresis=0.05, amplitude=0.25, offset=10.0 / 400.0)
+
+
+def lagged_relay_loop(
+    alpha: float, k_lin: float, k_quad: float, delta: float, relay: RelaySettings, *, lag_s: float,
+    rate_hz: float = 50.0, t_end_s: float = 15.0, settle_s: float = 0.5, noise: float = 0.0, seed: int = 0,
+    dt_s: float = 1e-3,
+) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+    """Sampled relay on e = −x through a first-order lag of time constant ``lag_s`` (exact per 1 ms step)."""
+    rng = np.random.default_rng(seed)
+    steps_per_sample = round(1.0 / (rate_hz * dt_s))
+    relay_state = HysteresisRelay(relay)
+    x = v = f = u = 0.0
+    ts: list[float] = []
+    ys: list[float] = []
+    us: list[float] = []
+    start = -1
+    decay = math.exp(-dt_s / lag_s) if lag_s > 0.0 else 0.0
+    for step in range(round(t_end_s / dt_s)):
+        if step % steps_per_sample == 0 and step > 0:
+            t = step * dt_s
+            measured = x + noise * float(rng.standard_normal())
+            if t >= settle_s:
+                if start < 0:
+                    start = len(ts)
+                u = round(400.0 * relay_state.update(-measured)) / 400.0
+            ts.append(t)
+            ys.append(measured)
+            us.append(u)
+        h = dt_s
+        # f over the step: u + (f − u)·e^{−s/T}; RK4 stages at s = 0, h/2, h
+        f_mid = u + (f - u) * math.sqrt(decay)
+        f_end = u + (f - u) * decay
+
+        def acc(vel: float, force: float) -> float:
+            return (force - delta - k_lin * vel - k_quad * abs(vel) * vel) / alpha
+
+        k1 = acc(v, f)
+        v2 = v + 0.5 * h * k1
+        k2 = acc(v2, f_mid)
+        v3 = v + 0.5 * h * k2
+        k3 = acc(v3, f_mid)
+        v4 = v + h * k3
+        k4 = acc(v4, f_end)
+        x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        f = f_end
+    return np.array(ts), np.array(ys), np.array(us), start
+
+
+def _fit(plant: tuple[float, float, float, float], relay: RelaySettings, structure: str, lag_s: float,
+         **kwargs: object) -> tuple[RefinedFit, RecordSegment]:
+    t, y, u, i0 = lagged_relay_loop(*plant, relay, lag_s=lag_s, **kwargs)  # type: ignore[arg-type]
+    cycle = analyze_limit_cycle(t[i0:], -y[i0:], u[i0:], settings=relay, min_cycles=3)
+    est = estimate_parameters(cycle, relay, delay_s=0.01)
+    seg = RecordSegment(t, y, u, i0)
+    fit = refine(seg, structure=structure, alpha=est.alpha, k_lin=est.k_lin,  # type: ignore[arg-type]
+                 k_quad=est.k_quad, delta=est.delta)
+    return fit, seg
+
+
+def test_forward_model_with_lag_matches_the_lagged_loop() -> None:
+    # Reference: the 1 ms RK4 of lagged_relay_loop, noise-free, T_a = 80 ms (the lag starts at rest at 0).
+    t, y, u, _i0 = lagged_relay_loop(*FALCON_YAW, FALCON_RELAY, lag_s=0.08, t_end_s=8.0)
+    full = simulate_response(RecordSegment(t, y, u, 0), alpha=FALCON_YAW[0], k_lin=FALCON_YAW[1],
+                             k_quad=FALCON_YAW[2], delta=0.0, delay_s=0.0, x0=0.0, v0=0.0, lag_s=0.08)
+    # lagged_relay_loop's first sample is at 20 ms from rest, x there is ~0: compare from that state
+    np.testing.assert_allclose(full, y, atol=1e-5)
+
+
+def test_affine_yaw_with_80ms_lag_recovers_alpha_drag_and_lag() -> None:
+    # Truth: Table 1 and T_a = 0.08 s, τ = 0. A pure-delay fit absorbs the lag (as in the benchmark's
+    # thrusters-on runs); the lag fit must recover α and k_r within 1 %, k_rr within 5 %, T_a within 3 ms.
+    fit, _ = _fit(FALCON_YAW, FALCON_RELAY, "affine", 0.08)
+    assert fit.lag_choice == "auto: lag" and fit.fitted_lag
+    np.testing.assert_allclose(fit.alpha, FALCON_YAW[0], rtol=1e-2)
+    np.testing.assert_allclose(fit.k_lin, FALCON_YAW[1], rtol=1e-2)
+    np.testing.assert_allclose(fit.k_quad, FALCON_YAW[2], rtol=5e-2)
+    assert abs(fit.lag_s - 0.08) < 3e-3
+    assert abs(fit.delay_s) < 3e-3
+    assert fit.relative_residual < 1e-3
+
+
+def test_pure_delay_fit_is_biased_by_the_lag_the_lag_fit_is_not() -> None:
+    t, y, u, i0 = lagged_relay_loop(*FALCON_YAW, FALCON_RELAY, lag_s=0.08)
+    cycle = analyze_limit_cycle(t[i0:], -y[i0:], u[i0:], settings=FALCON_RELAY, min_cycles=3)
+    est = estimate_parameters(cycle, FALCON_RELAY, delay_s=0.01)
+    seg = RecordSegment(t, y, u, i0)
+    common = dict(structure="linear", alpha=est.alpha, k_lin=est.k_lin, k_quad=est.k_quad, delta=est.delta)
+    plain = refine(seg, lag="off", **common)  # type: ignore[arg-type]
+    lagged = refine(seg, lag="on", **common)  # type: ignore[arg-type]
+    assert plain.lag_s == 0.0 and plain.lag_choice == "off" and plain.delay_s > 0.03
+    assert lagged.rms_residual < 0.5 * plain.rms_residual
+    assert abs(lagged.alpha / FALCON_YAW[0] - 1.0) < abs(plain.alpha / FALCON_YAW[0] - 1.0)
+
+
+def test_heave_with_bias_and_lag_recovers_parameters() -> None:
+    # Truth: Table 3 (m 130, k_w 200, k_ww 20, δ 10 over full scale 400 N) with T_a = 0.1 s.
+    fit, _ = _fit(FALCON_HEAVE, HEAVE_RELAY, "affine", 0.1, t_end_s=30.0)
+    assert fit.lag_choice == "auto: lag"
+    np.testing.assert_allclose(fit.alpha, FALCON_HEAVE[0], rtol=1e-2)
+    np.testing.assert_allclose(fit.k_lin, FALCON_HEAVE[1], rtol=2e-2)
+    np.testing.assert_allclose(fit.k_quad, FALCON_HEAVE[2], rtol=5e-2)
+    np.testing.assert_allclose(fit.delta, FALCON_HEAVE[3], rtol=2e-2)
+    assert abs(fit.lag_s - 0.1) < 5e-3
+
+
+def test_lag_free_record_gives_no_lag_and_the_old_accuracy() -> None:
+    # No lag: "auto" keeps the pure-delay model (or a negligible T_a) and α, k_r stay within 0.1 % as before.
+    fit, _ = _fit(FALCON_YAW, FALCON_RELAY, "affine", 0.0)
+    assert fit.lag_s < 2e-3
+    np.testing.assert_allclose(fit.alpha, FALCON_YAW[0], rtol=1e-3)
+    np.testing.assert_allclose(fit.k_lin, FALCON_YAW[1], rtol=1e-3)
+    np.testing.assert_allclose(fit.k_quad, FALCON_YAW[2], rtol=2e-2)
+    assert abs(fit.delay_s) < 1e-3
+
+
+def test_noisy_lag_free_record_rejects_the_lag() -> None:
+    # 0.2° noise, no lag: the lag does not pass the F / 3 σ rule (seeded), so T_a is reported as 0.
+    fit, _ = _fit(FALCON_YAW, FALCON_RELAY, "linear", 0.0, noise=math.radians(0.2), seed=3)
+    assert fit.lag_choice == "auto: delay" and fit.lag_s == 0.0 and not fit.fitted_lag
+    assert fit.std["lag_s"] == 0.0
+
+
+def test_lag_in_json_and_structures() -> None:
+    t, y, u, i0 = lagged_relay_loop(*FALCON_YAW, FALCON_RELAY, lag_s=0.08, t_end_s=10.0)
+    fits = refine_structures(RecordSegment(t, y, u, i0), alpha=0.15, k_lin=0.5, k_quad=0.02, delta=0.0)
+    assert set(fits) == {"linear", "nonlinear", "affine"}
+    d = fits["affine"].to_json_dict()
+    assert d["lag_choice"] == "auto: lag" and abs(d["lag_s"] - 0.08) < 5e-3 and "lag_s" in d["ci95"]
+
+
+def test_bad_lag_arguments() -> None:
+    t, y, u, i0 = lagged_relay_loop(*FALCON_YAW, FALCON_RELAY, lag_s=0.0, t_end_s=5.0)
+    seg = RecordSegment(t, y, u, i0)
+    with pytest.raises(ConfigError):
+        refine(seg, structure="linear", alpha=0.1, k_lin=0.5, k_quad=0.0, lag="maybe")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError):
+        refine(seg, structure="linear", alpha=0.1, k_lin=0.5, k_quad=0.0, lag_s=-0.1)
