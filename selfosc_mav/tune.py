@@ -51,6 +51,8 @@ from selfosc_mav.report import (
 log = logging.getLogger(__name__)
 
 Structure = Literal["auto", "linear", "nonlinear", "affine"]
+
+REFINED_ALPHA_SANITY = 0.3  # gross-error guard: refined α this far from the describing function is not trusted
 Estimator = Literal["refined", "df"]
 
 
@@ -395,6 +397,14 @@ def identify_and_design(
     estimator = options.estimator
     if estimator == "refined" and refined_fit is None:
         notes.append("output-error refinement unavailable: the describing-function estimates are used")
+        estimator = "df"
+    elif (estimator == "refined" and refined_fit is not None and identified_df.alpha > 0
+          and abs(refined_fit.alpha / identified_df.alpha - 1.0) > REFINED_ALPHA_SANITY):
+        # The describing function's own α error is about 10% (paper §3.3, |p_α| < 0.1); a refined α further
+        # than this from it means the fit went wrong (noise, a spurious lag), not that it is better.
+        notes.append(f"the refined α {refined_fit.alpha:.4g} is {refined_fit.alpha / identified_df.alpha - 1:+.0%} "
+                     f"from the describing function's {identified_df.alpha:.4g}: not trusted, the describing-"
+                     "function estimates are used")
         estimator = "df"
     identified_refined = None
     identified_refined_std = None

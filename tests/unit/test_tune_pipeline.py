@@ -141,3 +141,27 @@ def test_nonlinear_choice_on_quadratic_plant(tmp_path: Path) -> None:
     assert report.identified_physical.alpha == pytest.approx(1.018, rel=0.01)
     assert report.identified_physical.k_quad == pytest.approx(1.257, rel=0.01)
     assert report.design["rate_limit"] is not None and math.isfinite(report.design["rate_limit"])
+
+
+def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_path: Path) -> None:
+    import dataclasses
+
+    from selfosc_mav.experiment.record import RunRecord
+    from selfosc_mav.tune import REFINED_ALPHA_SANITY, analyze_record, identify_and_design
+
+    link = falcon_link()
+    profile = load_profile("falcon")
+    outcome = tune(link, profile, TuneOptions(axis="yaw", out_dir=tmp_path, dry_run=True))
+    analyzed = [analyze_record(RunRecord.load(p), profile.yaw, p) for p in outcome.records]
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, structure="linear")
+    report, _, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
+    assert report.estimator == "refined"  # a sound fit is used
+    fit = analyzed[0].refined["linear"]
+    analyzed[0].refined["linear"] = dataclasses.replace(fit, alpha=fit.alpha * (1.0 + 1.5 * REFINED_ALPHA_SANITY))
+    report, design, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
+    assert report.estimator == "df"
+    assert any("not trusted" in note for note in report.notes)
+    assert report.identified == report.identified_df
+    # Eq. (10): K_I = α̃/a3 with the describing function's α̃.
+    integral_gain = design.KI
+    assert integral_gain == pytest.approx(report.identified.alpha / design.a3)
