@@ -293,7 +293,7 @@ def _add_restore(sub: Any) -> None:
 
 def _run_restore(args: argparse.Namespace) -> int:
     from selfosc_mav.paramfile import read_params
-    from selfosc_mav.tune import restore_backup
+    from selfosc_mav.writeback import restore_backup
 
     values = read_params(args.backup)
     if not values:

@@ -3,14 +3,15 @@
 Library code only: it logs and returns a :class:`selfosc_mav.report.TuneReport`; the CLI prints. Nothing is
 written to the vehicle unless the design passed its stability check (or the user forced it), a backup of
 every parameter to be touched is on disk, and each write is verified by reading it back. A failed write
-puts back the values already changed, from the backup.
+puts back the values already changed, from the backup (:mod:`selfosc_mav.writeback`); the closed-loop check
+is :mod:`selfosc_mav.verify`.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -23,30 +24,24 @@ from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import DIALECT_PROBES, dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.errors import ConfigError, IdentificationError, LinkError, ParameterError, UnstableDesignError
+from selfosc_mav.errors import ConfigError, IdentificationError, ParameterError, UnstableDesignError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import (
     Envelope,
     ExperimentPlan,
     ProgressCallback,
     RelayExperiment,
-    wrap_angle,
 )
-from selfosc_mav.files import write_new
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
 from selfosc_mav.ident.model_select import choose_model, choose_primary
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
-from selfosc_mav.link.base import MODE_ALT_HOLD, Axis, VehicleLink
+from selfosc_mav.link.base import Axis, VehicleLink
 from selfosc_mav.paramfile import format_params, read_params
-from selfosc_mav.report import (
-    ExperimentSummary,
-    ModelParameters,
-    TuneReport,
-    VerificationSummary,
-    plot_report,
-)
+from selfosc_mav.report import ExperimentSummary, ModelParameters, TuneReport, plot_report
+from selfosc_mav.verify import default_step, verify_step_response
+from selfosc_mav.writeback import backup_parameters, read_back, restore_backup, write_verified
 
 log = logging.getLogger(__name__)
 
@@ -502,126 +497,6 @@ def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign) -> tuple[d
     if dialect not in DIALECTS:
         raise ConfigError(f"unknown dialect {dialect!r}; use one of {', '.join(DIALECTS)}")
     return dialect_parameters(axis, dialect, design)
-
-
-def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicle: str, axis: Axis) -> Path:
-    """Read every parameter about to be written and save them to a new file (never overwritten)."""
-    values = {name: link.read_param(name) for name in names}
-    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    text = format_params(values, header=f"selfosc-mav backup of {vehicle} {axis} parameters, {stamp}\n"
-                                        f"restore with: selfosc-mav restore <this file>")
-    return write_new(out_dir / f"backup-{vehicle}-{axis}-{stamp}.parm", text)
-
-
-def write_verified(link: VehicleLink, params: Mapping[str, float], backup: Mapping[str, float]) -> dict[str, float]:
-    """Write each parameter with read-back verification; on any failure put back what was changed.
-
-    The parameter whose write failed is put back too: a PARAM_SET whose echo was lost may still have been
-    applied. Returns the values the vehicle stored. Raises ParameterError (after the rollback) naming the
-    parameter; an interruption (Ctrl-C, SIGTERM) rolls back the same way and is re-raised.
-    """
-    written: dict[str, float] = {}
-    attempted: list[str] = []
-    try:
-        for name, value in params.items():
-            attempted.append(name)
-            written[name] = link.write_param(name, value)
-    except BaseException as exc:
-        restored, failed = [], []
-        for name in attempted:
-            try:
-                link.write_param(name, backup[name])
-                restored.append(name)
-            except (ParameterError, LinkError) as again:
-                failed.append(f"{name} ({again})")
-        detail = f"restored {', '.join(restored) or 'nothing'} from the backup"
-        if failed:
-            detail += f"; COULD NOT restore {', '.join(failed)} — use selfosc-mav restore"
-        if isinstance(exc, ParameterError | LinkError):
-            raise ParameterError(f"{exc}; {detail}") from exc
-        log.error("interrupted while writing parameters: %s", detail)
-        raise
-    return written
-
-
-def read_back(link: VehicleLink, params: Mapping[str, float]) -> tuple[dict[str, float], bool]:
-    """Read every parameter again and compare within float32 precision."""
-    values = {name: link.read_param(name) for name in params}
-    same = all(np.float32(values[n]) == np.float32(v) for n, v in params.items())
-    return values, same
-
-
-def restore_backup(link: VehicleLink, backup: Mapping[str, float]) -> dict[str, float]:
-    """Write a backup's values back, verified (ParameterError names what could not be restored)."""
-    stored: dict[str, float] = {}
-    failed: list[str] = []
-    for name, value in backup.items():
-        try:
-            stored[name] = link.write_param(name, value)
-        except ParameterError as exc:
-            failed.append(f"{name}: {exc}")
-    if failed:
-        raise ParameterError("could not restore " + "; ".join(failed))
-    return stored
-
-
-# -- closed-loop verification --------------------------------------------------------------------------------
-
-
-def default_step(axis: Axis) -> float:
-    return math.radians(30.0) if axis == "yaw" else 1.0
-
-
-def verify_step_response(
-    link: VehicleLink,
-    axis: Axis,
-    mf: ModelFunction,
-    step: float,
-    duration_s: float,
-    threshold: float,
-    settle_s: float = 2.0,
-    timeout_s: float = 3.0,
-) -> VerificationSummary:
-    """Step the hold mode's target and compare the normalized response with the model function's.
-
-    Heading steps are positive (to starboard); depth steps go down by ``step`` metres (height −step).
-    """
-    before = link.status().custom_mode
-    link.set_mode(MODE_ALT_HOLD)
-    try:
-        link.flush_samples(axis)
-        first = link.next_sample(axis, timeout_s)
-        sample = first
-        while sample.time_s - first.time_s < settle_s:
-            sample = link.next_sample(axis, timeout_s)
-        x0 = sample.value
-        signed_step = step if axis == "yaw" else -step
-        if axis == "yaw":
-            link.set_heading_target(wrap_angle(x0 + signed_step))
-        else:
-            link.set_depth_target(-(x0 + signed_step))
-        t0 = sample.time_s
-        times, response = [], []
-        while sample.time_s - t0 < duration_s:
-            sample = link.next_sample(axis, timeout_s)
-            moved = wrap_angle(sample.value - x0) if axis == "yaw" else sample.value - x0
-            times.append(sample.time_s - t0)
-            response.append(moved / signed_step)
-            if axis == "yaw" and len(times) % 50 == 0:  # ArduSub honours SET_ATTITUDE_TARGET for 5 s only
-                link.set_heading_target(wrap_angle(x0 + signed_step))
-    finally:
-        try:
-            link.set_mode(before)
-        except LinkError as exc:
-            log.warning("could not restore mode %d after verification: %s", before, exc)
-    t = np.asarray(times)
-    y = np.asarray(response)
-    ym = np.asarray(mf.step_response(t))
-    nise = float(np.trapezoid((y - ym) ** 2, t) / np.trapezoid((1.0 - ym) ** 2, t))
-    return VerificationSummary(
-        step=step, nise=nise, passed=nise <= threshold, threshold=threshold, duration_s=duration_s,
-        time_s=t.tolist(), response=y.tolist(), model_response=ym.tolist(),
-    )
 
 
 # -- the whole job -------------------------------------------------------------------------------------------

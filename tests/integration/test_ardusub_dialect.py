@@ -22,7 +22,8 @@ from selfosc_mav.config import load_profile
 from selfosc_mav.design.model_function import model_function
 from selfosc_mav.link.base import MODE_ALT_HOLD
 from selfosc_mav.link.mavlink import MavlinkLink
-from selfosc_mav.tune import axis_profile, default_step, verify_step_response
+from selfosc_mav.tune import axis_profile
+from selfosc_mav.verify import default_step, verify_step_response
 from sim.testing import SimProcess
 from tests.integration.conftest import Observer, run_cli
 

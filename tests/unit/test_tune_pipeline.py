@@ -13,7 +13,8 @@ from selfosc_mav.config import load_profile
 from selfosc_mav.errors import ExperimentAbort, ParameterError, UnstableDesignError
 from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.paramfile import read_params
-from selfosc_mav.tune import TuneOptions, restore_backup, tune
+from selfosc_mav.tune import TuneOptions, tune
+from selfosc_mav.writeback import restore_backup
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 
