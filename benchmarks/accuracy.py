@@ -42,6 +42,7 @@ import itertools
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -171,8 +172,12 @@ def _structure_only(est: dict[str, float], structure: str) -> dict[str, float]:
 # -- one run --------------------------------------------------------------------------------------------------
 
 
-def run_case(case: Case, timeout_s: float = 600.0) -> dict[str, Any]:
-    """Start a simulator, run the CLI tune against it, return the measured row."""
+def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False) -> dict[str, Any]:
+    """Start a simulator, run the CLI tune against it, return the measured row.
+
+    The run's folder (records, report, plot) is removed afterwards unless ``keep`` or the run failed; a failed
+    run's error names its folder.
+    """
     tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-bench-{case.label}-"))
     profile = sim_profile(case)
     profile_path = tmp / f"{case.profile}-bench.toml"
@@ -215,6 +220,10 @@ def run_case(case: Case, timeout_s: float = 600.0) -> dict[str, Any]:
             sim.wait(timeout=5)
         except subprocess.TimeoutExpired:
             sim.kill()
+        if "error" in row:
+            row["error"] = f"{row['error']} (files in {tmp})"
+        elif not keep:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def evaluate(case: Case, profile: dict[str, Any], report: dict[str, Any]) -> dict[str, Any]:
@@ -341,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--jobs", type=int, default=2, help="simulations run in parallel (2)")
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
+    p.add_argument("--keep-runs", action="store_true", help="keep each run's folder in the temp dir")
     args = p.parse_args(argv)
     args.custom = any(a.startswith(("--profiles", "--axes", "--rates", "--noise", "--latency", "--thrusters",
                                     "--seeds")) for a in (argv if argv is not None else sys.argv[1:]))
@@ -351,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = []
-        for row in pool.map(run_case, cases):
+        for row in pool.map(lambda c: run_case(c, keep=args.keep_runs), cases):
             rows.append(row)
             print(f"  done {row['case'].label} ({len(rows)}/{len(cases)}, {time.monotonic() - started:.0f} s)",
                   file=sys.stderr, flush=True)
