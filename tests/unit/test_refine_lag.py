@@ -18,12 +18,11 @@ from selfosc_mav.errors import ConfigError
 from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.limit_cycle import analyze_limit_cycle
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures, simulate_response
-from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
+from selfosc_mav.ident.relay import RelaySettings
+from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
 
 FloatArray = NDArray[np.float64]
 
-FALCON_YAW = (80.0 / 600.0, 300.0 / 600.0, 10.0 / 600.0, 0.0)
-FALCON_RELAY = RelaySettings(hysteresis=math.radians(10.0), amplitude=0.5)
 FALCON_HEAVE = (130.0 / 400.0, 200.0 / 400.0, 20.0 / 400.0, 10.0 / 400.0)
 HEAVE_RELAY = RelaySettings(hysteresis=0.05, amplitude=0.25, offset=10.0 / 400.0)
 
@@ -31,48 +30,11 @@ HEAVE_RELAY = RelaySettings(hysteresis=0.05, amplitude=0.25, offset=10.0 / 400.0
 def lagged_relay_loop(
     alpha: float, k_lin: float, k_quad: float, delta: float, relay: RelaySettings, *, lag_s: float,
     rate_hz: float = 50.0, t_end_s: float = 15.0, settle_s: float = 0.5, noise: float = 0.0, seed: int = 0,
-    dt_s: float = 1e-3,
 ) -> tuple[FloatArray, FloatArray, FloatArray, int]:
-    """Sampled relay on e = −x through a first-order lag of time constant ``lag_s`` (exact per 1 ms step)."""
-    rng = np.random.default_rng(seed)
-    steps_per_sample = round(1.0 / (rate_hz * dt_s))
-    relay_state = HysteresisRelay(relay)
-    x = v = f = u = 0.0
-    ts: list[float] = []
-    ys: list[float] = []
-    us: list[float] = []
-    start = -1
-    decay = math.exp(-dt_s / lag_s) if lag_s > 0.0 else 0.0
-    for step in range(round(t_end_s / dt_s)):
-        if step % steps_per_sample == 0 and step > 0:
-            t = step * dt_s
-            measured = x + noise * float(rng.standard_normal())
-            if t >= settle_s:
-                if start < 0:
-                    start = len(ts)
-                u = round(400.0 * relay_state.update(-measured)) / 400.0
-            ts.append(t)
-            ys.append(measured)
-            us.append(u)
-        h = dt_s
-        # f over the step: u + (f − u)·e^{−s/T}; RK4 stages at s = 0, h/2, h
-        f_mid = u + (f - u) * math.sqrt(decay)
-        f_end = u + (f - u) * decay
-
-        def acc(vel: float, force: float) -> float:
-            return (force - delta - k_lin * vel - k_quad * abs(vel) * vel) / alpha
-
-        k1 = acc(v, f)
-        v2 = v + 0.5 * h * k1
-        k2 = acc(v2, f_mid)
-        v3 = v + 0.5 * h * k2
-        k3 = acc(v3, f_mid)
-        v4 = v + h * k3
-        k4 = acc(v4, f_end)
-        x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        f = f_end
-    return np.array(ts), np.array(ys), np.array(us), start
+    """Sampled relay on e = −x through a first-order lag of time constant ``lag_s``, no latency."""
+    t, y, u, start, _ = sampled_relay_loop(alpha, k_lin, k_quad, delta, relay, rate_hz=rate_hz, t_end_s=t_end_s,
+                                           settle_s=settle_s, noise=noise, seed=seed, lag_s=lag_s)
+    return t, y, u, start
 
 
 def _fit(plant: tuple[float, float, float, float], relay: RelaySettings, structure: str, lag_s: float,
