@@ -301,12 +301,18 @@ def _refined_for(structure: str, primary: AnalyzedExperiment,
 STRUCTURE_EVIDENCE_SHARE = 0.05
 
 
-def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int) -> dict[str, object]:
+def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int,
+                      joint_affine: RefinedFit | None = None) -> dict[str, object]:
     """RMS residuals of the three refined structures per experiment, and the structure they point to.
 
     Of the single-drag structures (1) and (2) the one with the smaller residual over all experiments; the
     affine model (15) instead if both of its drag terms are positive, matter (STRUCTURE_EVIDENCE_SHARE of the
     drag at ẋ = X_m ω of the primary experiment) and are significant (relative std below 1/3).
+
+    The affine terms are judged from ``joint_affine``, the fit of all experiments together, when given: one
+    limit cycle has a single velocity amplitude, along which k_x ẋ and k_xx |ẋ|ẋ are nearly collinear, so
+    under noise a single experiment's affine fit tends to put all the drag into one term (a 0.3% linear
+    share on a BlueROV2 heave run whose truth has 29%); two amplitudes separate them (paper §4).
     """
     if not all(e.refined for e in experiments):
         return {}
@@ -318,9 +324,9 @@ def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int)
     total = {n: float(np.sqrt(np.mean(np.square(v)))) for n, v in rms.items()}
     suggested = min(singles, key=lambda n: total[n])
     shares: dict[str, float] = {}
-    if "affine" in names:
-        primary = experiments[primary_index]
-        fit = primary.refined["affine"]
+    primary = experiments[primary_index]
+    fit = joint_affine if joint_affine is not None else primary.refined.get("affine")
+    if fit is not None:
         speed = primary.cycle.amplitude * primary.cycle.omega_rad_s
         lin, quad = fit.k_lin * speed, fit.k_quad * speed * speed
         if lin > 0.0 and quad > 0.0:
@@ -330,7 +336,7 @@ def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int)
                     and max(fit.relative_std("k_lin"), fit.relative_std("k_quad")) < 1.0 / 3.0):
                 suggested = "affine"
     return {"rms_residual": rms, "rms_total": total, "affine_drag_shares": shares, "suggested": suggested,
-            "primary": primary_index}
+            "primary": primary_index, "affine_judged_on": "joint" if joint_affine is not None else "primary"}
 
 
 def identify_and_design(
@@ -361,7 +367,8 @@ def identify_and_design(
         notes.append("one experiment only: linear model assumed (paper §4: the second experiment decides)")
     paper_structure = structure
     est = primary.estimates
-    evidence = _refined_evidence(experiments, primary_index)
+    joint_affine = _refined_for("affine", primary, experiments) if len(experiments) > 1 else None
+    evidence = _refined_evidence(experiments, primary_index, joint_affine)
     if evidence:
         choice_info = {**choice_info, "refined_evidence": evidence, "paper_choice": paper_structure}
     suggested = evidence.get("suggested") if evidence else None
@@ -380,7 +387,8 @@ def identify_and_design(
                                         k_quad=choice.affine.k_quad, delta=est.delta)
     else:
         identified_df = _params(est)
-    refined_fit = _refined_for(structure, primary, experiments)
+    refined_fit = joint_affine if structure == "affine" and joint_affine is not None \
+        else _refined_for(structure, primary, experiments)
     if structure in ("nonlinear", "affine") and options.structure == "auto":
         k_quad = refined_fit.k_quad if (options.estimator == "refined" and refined_fit is not None) \
             else identified_df.k_quad

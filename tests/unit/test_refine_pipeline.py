@@ -117,3 +117,34 @@ def test_cycle_cap_stops_an_experiment_that_never_settles_by_the_tests() -> None
     result = RelayExperiment(_falcon_link(), plan).run()
     assert result.stop_reason == "max_cycles"
     assert result.limit_cycle.cycles_used == 3
+
+
+def test_affine_drag_is_judged_on_the_joint_fit_of_both_experiments() -> None:
+    """Linear plus quadratic drag at two relay amplitudes, under 1 cm noise at 20 Hz with 50 ms latency.
+
+    Truth: BlueROV2 Heavy heave of params/sim/bluerov2_heavy.toml in command units (160 N full scale):
+    α = (13.5 + 18.69)/160, k_x = 33/160, k_xx = 190/160; the linear term carries about 30% of the drag at
+    the oscillation's speed. One limit cycle cannot separate the two terms under this noise; the two
+    experiments together do, so the affine model (15) is chosen and both drag terms come out right.
+    """
+    alpha, k_lin, k_quad = (13.5 + 18.69) / 160.0, 33.0 / 160.0, 190.0 / 160.0
+    profile = load_profile("bluerov2_heavy")
+    exps = []
+    for seed, relay in ((11, RelaySettings(0.1, 0.4)), (12, RelaySettings(0.1, 0.25))):
+        t, y, u, i0, _ = sampled_relay_loop(alpha, k_lin, k_quad, 0.0, relay, rate_hz=20.0, latency_s=0.05,
+                                            noise=0.01, seed=seed, t_end_s=40.0)
+        record = RunRecord(axis="heave", vehicle_system_id=1, hysteresis=relay.hysteresis,
+                           relay_amplitude=relay.amplitude, setpoint=0.0, started_utc="2026-01-01T00:00:00+00:00",
+                           outcome="complete", relay_start_index=i0, telemetry_rate_hz=20.0)
+        for ti, yi, ui in zip(t, y, u, strict=True):
+            record.append(float(ti), float(yi), 0.0, float(-yi), float(ui))
+        exps.append(analyze_record(record, profile.heave))
+    report, _, _ = identify_and_design("heave", profile, exps, TuneOptions(axis="heave", out_dir=Path(".")), "ipd")
+    evidence = report.model_choice["refined_evidence"]
+    assert evidence["affine_judged_on"] == "joint"
+    assert report.model == "affine"
+    assert 0.15 < evidence["affine_drag_shares"]["k_lin"] < 0.45
+    ident = report.identified
+    assert ident.alpha == pytest.approx(alpha, rel=0.03)
+    assert ident.k_lin == pytest.approx(k_lin, rel=0.15)
+    assert ident.k_quad == pytest.approx(k_quad, rel=0.05)
