@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--heading-noise-deg", type=float, default=None, help="override profile sensors")
     ap.add_argument("--depth-noise-m", type=float, default=None, help="override profile sensors")
     ap.add_argument("--latency-s", type=float, default=None, help="override profile measurement latency")
+    ap.add_argument("--command-latency-s", type=float, default=0.0, metavar="S",
+                    help="uplink delay: an RC override takes effect (and shows in RC_CHANNELS) S vehicle seconds "
+                         "after it arrives (default 0)")
     ap.add_argument("--current-amplitude", type=float, default=None, metavar="N_M",
                     help="slowly varying current: yaw moment amplitude [N·m]")
     ap.add_argument("--current-period", type=float, default=None, metavar="S", help="current period [s]")
@@ -81,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.rate_hz < 200.0 or args.speedup <= 0.0 or args.lockstep_fallback <= 0.0:
         print("selfosc-sim: --rate-hz must be >= 200, --speedup and --lockstep-fallback > 0", file=sys.stderr)
+        return 2
+    if not 0.0 <= args.command_latency_s <= 2.0:
+        print(f"selfosc-sim: --command-latency-s must be in [0, 2] s, got {args.command_latency_s}", file=sys.stderr)
         return 2
     try:
         profile = load_profile(args.profile)
@@ -113,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     options = SimOptions(rate_hz=args.rate_hz, speedup=args.speedup, lockstep=args.lockstep,
                          lockstep_fallback_s=args.lockstep_fallback, seed=args.seed, autopilot=args.autopilot,
                          override_expiry=args.override_expiry, start_paused=args.start_paused,
-                         firmware=args.firmware)
+                         firmware=args.firmware, command_latency_s=args.command_latency_s)
     vehicle = Vehicle(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:

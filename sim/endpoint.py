@@ -19,7 +19,7 @@ import math
 import select
 import socket
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -108,6 +108,9 @@ class SimOptions:
     start_paused: bool = False
     """Vehicle time stays at 0 until the first RC override (reproducible lock-step runs from boot)."""
     peer_timeout_s: float = 30.0
+    command_latency_s: float = 0.0
+    """Uplink delay [s of vehicle time]: a received RC override takes effect (and shows in RC_CHANNELS) this
+    much later, as over a slow network. The measurement latency is the profile's ``sensors.latency_s``."""
 
 
 @dataclass
@@ -177,6 +180,8 @@ class Vehicle:
         self.mode = MODE_MANUAL
         self.channels = [_Channel() for _ in range(19)]  # 1-based
         self._any_override = False
+        self._pending_overrides: deque[tuple[int, Any]] = deque()
+        self._release_pending = False
         self.u_yaw = 0.0
         self.u_heave = 0.0
         factory = AUTOPILOTS[options.autopilot]
@@ -552,6 +557,8 @@ class Vehicle:
     def step(self) -> bool:
         """One physics step (and the ticks due); returns True if a telemetry frame was emitted."""
         self.step_count += 1
+        if self._pending_overrides:
+            self._apply_due_overrides()
         if self.step_count % self._rc_div == 0:
             self._rc_tick()
         if self.step_count % self._fs_div == 0:
@@ -615,7 +622,7 @@ class Vehicle:
             if now - self.last_heartbeat_wall > 1.0:
                 self.send_heartbeat()  # keep links alive while vehicle time waits
             if self.awaiting_reply:
-                if self.reply_received:
+                if self.reply_received or self._release_pending:
                     self.awaiting_reply = False
                 elif now - self.frame_wall >= self.opt.lockstep_fallback_s:
                     self.awaiting_reply = False
@@ -629,7 +636,7 @@ class Vehicle:
                 self._advance_lockstep()
                 continue
             if self.paused:
-                if not self.override_active():
+                if not self.override_active() and not self._pending_overrides:
                     self._poll(0.05)
                     continue
                 self.paused = False
@@ -762,6 +769,22 @@ class Vehicle:
         self._gcs_seen()
         self.reply_received = True
         self.stats.add("rc_override")
+        if self.opt.command_latency_s > 0.0:
+            self._pending_overrides.append((self.t_us + round(self.opt.command_latency_s * 1e6), msg))
+            # a GCS that released its channels sends no more replies: lock-step must not wait for them
+            self._release_pending = all(getattr(msg, f"chan{ch}_raw", 0) in (0, 65535) for ch in range(1, 9))
+            return
+        self._apply_override(msg)
+
+    def _apply_due_overrides(self) -> None:
+        """Overrides held back by ``command_latency_s`` whose time has come, oldest first."""
+        while self._pending_overrides and self._pending_overrides[0][0] <= self.t_us:
+            self._apply_override(self._pending_overrides.popleft()[1])
+        if not self._pending_overrides:
+            self._release_pending = False
+
+    def _apply_override(self, msg: Any) -> None:
+        """ArduSub's RC_CHANNELS_OVERRIDE rules: 65535 keep, 0 release (ch 1–8), out-of-range values ignored."""
         if self.params["RC_OVERRIDE_TIME"] == 0.0 or self.params.get_int("RC_OPTIONS") & 2:
             return
         wall = time.monotonic()

@@ -92,3 +92,26 @@ def test_manual_thrust_only_when_armed(start_sim: Callable[..., SimProcess],
     gcs.override(ch4=1500)
     assert gcs.command(400, 0).result == 0
     assert gcs.recv("SERVO_OUTPUT_RAW", 2, lambda m: m.servo1_raw == 1500) is not None
+
+
+def test_command_latency_delays_the_override_in_vehicle_time(start_sim: Callable[..., SimProcess],
+                                                             gcs_factory: Callable[..., Gcs]) -> None:
+    """--command-latency-s 0.3: an override shows in RC_CHANNELS (and acts) 0.3 s of vehicle time after it
+    arrives; the first report after arrival still shows the old value."""
+    sim = start_sim("--command-latency-s", "0.3")
+    gcs = gcs_factory(sim.address)
+    assert gcs.set_rate(RC_CHANNELS, 50).result == 0
+    before = gcs.recv("RC_CHANNELS", 2)
+    assert before is not None and before.chan4_raw == 1500
+    gcs.override(ch4=1700)
+    sent_ms = gcs.recv("RC_CHANNELS", 2).time_boot_ms  # a report stamped after the override went out
+    applied = gcs.recv("RC_CHANNELS", 3, lambda m: m.chan4_raw == 1700)
+    assert applied is not None
+    # the report stream is 20 ms apart; the override arrived before ``sent_ms`` (UDP on loopback)
+    assert 0.3 - 0.06 <= (applied.time_boot_ms - sent_ms) / 1000.0 <= 0.3 + 0.03
+
+
+def test_command_latency_out_of_range_is_refused() -> None:
+    from sim.cli import main
+
+    assert main(["--command-latency-s", "5"]) == 2
