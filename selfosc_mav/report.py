@@ -54,7 +54,12 @@ class ExperimentSummary(BaseModel):
     delay_transport_s: float | None = None
     """Command-to-measurement transport delay: fitted by the refinement, or given by the user [s]."""
     delay_transport_std_s: float | None = None
-    delay_source: Literal["fitted", "given", "none"] | None = None
+    delay_source: Literal["fitted", "given", "none", "echo"] | None = None
+    """Where ``delay_transport_s`` came from: the refinement's fit, the user, the override echo (no fit), none."""
+    delay_echo: dict[str, float | int] | None = None
+    """Command-path delay from the override echo in RC_CHANNELS (sample stamp → command applied, vehicle time):
+    ``delay_s`` ± ``std_s``, bracketed on average by ``lower_s``..``upper_s``, from ``switches`` switches. A lower
+    bound of the whole loop's delay; it does not see measurement latency."""
     estimates_paper: ModelParameters | None = None
     """Describing-function estimates exactly as the paper's eqs. (3)–(6), no delay correction."""
     refined: dict[str, dict[str, Any]] | None = None
@@ -157,6 +162,12 @@ def human_summary(report: TuneReport) -> str:
                 f"  experiment {number} loop delay: sampling {1e3 * (exp.delay_sampling_s or 0.0):.1f} ms + "
                 f"transport {1e3 * exp.delay_transport_s:.1f} ms ({exp.delay_source}); "
                 f"{exp.periods_elapsed or 0.0:.1f} periods, stopped by {exp.stop_reason or 'analysis'}"
+            )
+        if exp.delay_echo is not None:
+            e = exp.delay_echo
+            lines.append(
+                f"  experiment {number} command path (override echo, {e['switches']} switches): "
+                f"{1e3 * e['delay_s']:.1f} ms (between {1e3 * e['lower_s']:.1f} and {1e3 * e['upper_s']:.1f} ms)"
             )
     d = report.design
     stab = d.get("stability", {})

@@ -32,12 +32,13 @@ from selfosc_mav.experiment.relay_run import (
     ProgressCallback,
     RelayExperiment,
 )
+from selfosc_mav.ident.echo_delay import EchoDelay, echo_delay, switch_times
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
 from selfosc_mav.ident.model_select import choose_model, choose_primary
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
-from selfosc_mav.link.base import Axis, VehicleLink
+from selfosc_mav.link.base import Axis, VehicleLink, command_to_pwm
 from selfosc_mav.paramfile import format_params, read_params
 from selfosc_mav.report import ExperimentSummary, ModelParameters, TuneReport, plot_report
 from selfosc_mav.verify import default_step, verify_step_response
@@ -92,8 +93,10 @@ class AnalyzedExperiment:
     delay_sampling_s: float = 0.0
     delay_transport_s: float = 0.0
     delay_transport_std_s: float | None = None
-    delay_source: Literal["fitted", "given", "none"] = "none"
+    delay_source: Literal["fitted", "given", "none", "echo"] = "none"
     stop_reason: str | None = None
+    echo: EchoDelay | None = None
+    """Command-path delay from the override echo in RC_CHANNELS (when the vehicle reported it)."""
 
 
 @dataclass
@@ -147,6 +150,7 @@ def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool,
                 telemetry_rate_hz=telemetry_rate_hz or profile.link.telemetry_rate_hz,
                 min_rate_fraction=profile.link.min_rate_fraction,
                 link_timeout_s=profile.link.link_timeout_s,
+                echo_rate_hz=profile.link.echo_rate_hz,
                 arm_if_disarmed=arm,
             )
         )
@@ -194,6 +198,9 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
             steady_tol=profile_axis.steady_tol,
         )
     sampling = cycle.switch_lag_s if cycle.switch_lag_s > 0.0 else 0.5 * record.mean_sample_interval_s()
+    echo = record_echo_delay(record)
+    # The echo's lower bound is delay the loop certainly has; it tells the lag fit what not to call a lag.
+    known = extra_delay_s if extra_delay_s > 0.0 else (max(echo.lower_s, 0.0) if echo is not None else 0.0)
     paper = estimate_parameters(cycle, relay)
     first = estimate_parameters(cycle, relay, delay_s=sampling + extra_delay_s)
     fits: dict[str, RefinedFit] = {}
@@ -201,20 +208,22 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
         try:
             by_structure = refine_structures(
                 record_segment(record), alpha=first.alpha, k_lin=first.k_lin, k_quad=first.k_quad,
-                delta=first.delta, delay_s=extra_delay_s,
+                delta=first.delta, delay_s=known,
             )  # fmt: skip
             fits = {str(name): fit for name, fit in by_structure.items()}
         except IdentificationError as exc:
             log.warning("output-error refinement failed: %s", exc)
-    source: Literal["fitted", "given", "none"] = "none"
+    source: Literal["fitted", "given", "none", "echo"] = "none"
     transport, transport_std = extra_delay_s, None
     lag_phase_s = 0.0
     if extra_delay_s > 0.0:
         source = "given"
+    elif echo is not None:  # used if no fit gives the whole loop's delay
+        transport, transport_std, source = max(echo.delay_s, 0.0), echo.std_s, "echo"
     if fits:
         best = fits.get("affine") or min(fits.values(), key=lambda f: f.rms_residual)
         transport_std = best.std["delay_s"]
-        if source == "none":
+        if source in ("none", "echo"):
             transport, source = max(best.delay_s, 0.0), "fitted"
         if best.lag_s > 0.0 and cycle.omega_rad_s > 0.0:
             # a fitted actuator lag T_a enters the describing function through its phase atan(ωT_a)
@@ -224,8 +233,17 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
     return AnalyzedExperiment(
         record, record_path, cycle, estimates, delay, estimates_paper=paper, refined=fits,
         delay_sampling_s=sampling, delay_transport_s=transport, delay_transport_std_s=transport_std,
-        delay_source=source,
+        delay_source=source, echo=echo,
     )  # fmt: skip
+
+
+def record_echo_delay(record: RunRecord) -> EchoDelay | None:
+    """The command-path delay of a record's relay phase from its override echo (None without one)."""
+    if record.echo_channel is None or not record.echo_time_s:
+        return None
+    pwm = [command_to_pwm(u) for u in record.command]
+    return echo_delay(switch_times(record.time_s, pwm, record.relay_start_index), record.echo_time_s,
+                      record.echo_pwm_us)
 
 
 # -- identification and design (pure) ----------------------------------------------------------------------
@@ -264,6 +282,7 @@ def _summary(exp: AnalyzedExperiment) -> ExperimentSummary:
         delay_transport_s=exp.delay_transport_s,
         delay_transport_std_s=exp.delay_transport_std_s,
         delay_source=exp.delay_source,
+        delay_echo=exp.echo.to_json_dict() if exp.echo is not None else None,
         estimates_paper=_params(exp.estimates_paper) if exp.estimates_paper is not None else None,
         refined={name: fit.to_json_dict() for name, fit in exp.refined.items()} or None,
         periods_elapsed=_periods_elapsed(exp),

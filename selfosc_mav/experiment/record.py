@@ -46,6 +46,12 @@ class RunRecord(BaseModel):
     rate: list[float] = Field(default_factory=list)
     error: list[float] = Field(default_factory=list)
     command: list[float] = Field(default_factory=list)
+    echo_channel: int | None = None
+    """RC channel whose RC_CHANNELS reports were recorded (the override echo); None if none were asked for."""
+    echo_time_s: list[float] = Field(default_factory=list)
+    """Vehicle time of each RC_CHANNELS report of ``echo_channel`` during the relay phase."""
+    echo_pwm_us: list[int] = Field(default_factory=list)
+    """The PWM [µs] each of those reports showed."""
 
     def append(self, time_s: float, value: float, rate: float, error: float, command: float) -> None:
         self.time_s.append(time_s)

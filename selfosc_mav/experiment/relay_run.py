@@ -75,6 +75,9 @@ class ExperimentPlan:
     evidence_rel_std: float = 0.01
     max_cycles: int | None = None
     """Stop after this many analysed cycles (beyond the discarded ones) whatever the evidence; None: no cap."""
+    echo_rate_hz: float = 50.0
+    """RC_CHANNELS rate asked for, to record the override echo (command-path delay); 0: do not ask (and record
+    none)."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,27 @@ class RelayExperiment:
                 "telemetry_rate_hz in the vehicle profile",
             )
         log.info("%s at %.1f Hz (asked %.0f Hz)", message, achieved, plan.telemetry_rate_hz)
+        self._request_echo(record)
+
+    def _request_echo(self, record: RunRecord) -> None:
+        """Ask for RC_CHANNELS, whose reports of our channel time the command path; optional, never fatal."""
+        plan = self._plan
+        rate = plan.echo_rate_hz
+        if rate <= 0.0:
+            return
+        try:
+            self._link.request_rate("RC_CHANNELS", rate)
+        except (CommandRejectedError, LinkError) as exc:
+            log.warning("RC_CHANNELS not available (%s): the override echo is not recorded", exc)
+            return
+        record.echo_channel = plan.channel
+
+    def _collect_echo(self, record: RunRecord) -> None:
+        if record.echo_channel is None:
+            return
+        for echo in self._link.channel_echoes(record.echo_channel):
+            record.echo_time_s.append(echo.time_s)
+            record.echo_pwm_us.append(echo.pwm_us)
 
     def _settle(self, record: RunRecord) -> None:
         plan = self._plan
@@ -214,6 +238,8 @@ class RelayExperiment:
         if plan.setpoint is None:
             record.setpoint = sample.value
         record.relay_start_index = len(record.time_s)
+        if record.echo_channel is not None:
+            self._link.channel_echoes(record.echo_channel)  # the echo is kept from the relay phase on
 
     def _relay(self, record: RunRecord) -> tuple[LimitCycle, str]:
         plan = self._plan
@@ -229,6 +255,7 @@ class RelayExperiment:
             self._send(sample, pwm)
             command = pwm_to_command(pwm)
             record.append(sample.time_s, sample.value, sample.rate, error, command)
+            self._collect_echo(record)
             if start is None:
                 start = sample.time_s
             elapsed = sample.time_s - start

@@ -81,6 +81,15 @@ class Sample:
     rate: float
 
 
+@dataclass(frozen=True)
+class ChannelEcho:
+    """One RC_CHANNELS report of an RC input channel, stamped with vehicle time: the override as the vehicle
+    applies it (ArduPilot reports the overridden value), which times the command path of the loop."""
+
+    time_s: float
+    pwm_us: int
+
+
 @runtime_checkable
 class VehicleLink(Protocol):
     """What the experiment and the tuning pipeline need from a vehicle."""
@@ -131,6 +140,14 @@ class VehicleLink(Protocol):
 
     def flush_samples(self, axis: Axis) -> int:
         """Discard every queued sample of ``axis`` (and start queueing it); returns how many were dropped."""
+        ...
+
+    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
+        """RC_CHANNELS reports of ``channel`` (1..18) received since the last call for it, oldest first.
+
+        Collection of a channel starts at the first call (which returns what arrived since, usually nothing).
+        Empty if the vehicle sends no RC_CHANNELS; ask for them with :meth:`request_rate`.
+        """
         ...
 
     def send_override(self, channels: Mapping[int, int]) -> None:

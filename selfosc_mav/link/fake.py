@@ -92,6 +92,7 @@ from selfosc_mav.link.base import (
     PWM_NEUTRAL_US,
     SAMPLE_MESSAGE,
     Axis,
+    ChannelEcho,
     Sample,
     VehicleIdentity,
     VehicleStatus,
@@ -246,6 +247,8 @@ class FakeLink:
         Vehicle time before the first sample [s].
     seed : int
         Seed of the measurement-noise generator.
+    rc_channels : bool
+        Whether the vehicle reports RC_CHANNELS (the override echo, one report per sample); default True.
     """
 
     def __init__(
@@ -264,6 +267,7 @@ class FakeLink:
         start_time_s: float = 0.0,
         seed: int = 0,
         identity: VehicleIdentity | None = None,
+        rc_channels: bool = True,
     ) -> None:
         if sample_rate_hz <= 0:
             raise ConfigError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
@@ -295,6 +299,8 @@ class FakeLink:
         self._rc: dict[int, int] = {}
         self._rates: dict[str, float] = {}
         self._closed = False
+        self.rc_channels = rc_channels
+        self._echoes: dict[int, list[ChannelEcho]] = {}
 
         # faults
         self._drop_after_samples: int | None = None
@@ -522,6 +528,9 @@ class FakeLink:
             self._check_alive(f"next_sample {axis}")
             self._advance(dt)
             self.samples_emitted += 1
+            if self.rc_channels:  # one RC_CHANNELS per sample: what the vehicle applied up to now
+                for ch, echoes in self._echoes.items():
+                    echoes.append(ChannelEcho(self.time_s, self._rc.get(ch, 0)))
             plant = self.plants[axis]
             value = plant.x + (self._rng.gauss(0.0, plant.noise_std) if plant.noise_std > 0 else 0.0)
             if axis == "yaw":
@@ -531,6 +540,17 @@ class FakeLink:
     def flush_samples(self, axis: Axis) -> int:
         """Samples are generated on demand, so nothing is ever queued: returns 0."""
         return 0
+
+    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
+        """The RC_CHANNELS reports of ``channel`` since the last call: one per sample (none with
+        ``rc_channels=False``), showing the override applied (0 = none)."""
+        if not 1 <= channel <= 18:
+            raise ConfigError(f"RC channel must be 1..18, got {channel!r}")
+        with self._lock:
+            echoes = self._echoes.setdefault(channel, [])
+            out = list(echoes)
+            echoes.clear()
+            return out
 
     def send_override(self, channels: Mapping[int, int]) -> None:
         with self._lock:

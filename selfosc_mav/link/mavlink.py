@@ -38,6 +38,7 @@ from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, Lin
 from selfosc_mav.link.base import (
     SAMPLE_MESSAGE,
     Axis,
+    ChannelEcho,
     Sample,
     VehicleIdentity,
     VehicleStatus,
@@ -229,6 +230,7 @@ class MavlinkLink:
         self._queue_max = sample_queue_max
         self._overflowed: dict[Axis, int] = {"yaw": 0, "heave": 0}
         self._subs: list[_Subscription] = []
+        self._echoes: dict[int, deque[ChannelEcho]] = {}
         self._statustext: deque[StatusText] = deque(maxlen=200)
         self._param_cache: dict[str, tuple[float, int]] = {}
         self.gcs_heartbeats_sent = 0
@@ -423,6 +425,12 @@ class MavlinkLink:
                 self._queue_sample(
                     "heave", Sample(msg.time_boot_ms / 1000.0, msg.relative_alt / 1000.0, -msg.vz / 100.0)
                 )
+            elif mtype == "RC_CHANNELS" and self._echoes:
+                t_s = msg.time_boot_ms / 1000.0
+                for ch, echoes in self._echoes.items():
+                    pwm = getattr(msg, f"chan{ch}_raw", None)
+                    if pwm is not None:  # chancount counts receiver channels only; overrides show anyway
+                        echoes.append(ChannelEcho(t_s, int(pwm)))
             elif mtype == "STATUSTEXT":
                 text = str(msg.text)
                 self._statustext.append(StatusText(now, int(msg.severity), text))
@@ -758,6 +766,16 @@ class MavlinkLink:
             n = len(self._queues[axis])
             self._queues[axis].clear()
             return n
+
+    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
+        """RC_CHANNELS reports of ``channel`` since the last call (see VehicleLink)."""
+        if not 1 <= channel <= 18:
+            raise ConfigError(f"RC channel must be 1..18, got {channel!r}")
+        with self._cond:
+            echoes = self._echoes.setdefault(channel, deque(maxlen=self._queue_max))
+            out = list(echoes)
+            echoes.clear()
+            return out
 
     # ---------------------------------------------------------------- RC override and targets
     def send_override(self, channels: Mapping[int, int]) -> None:

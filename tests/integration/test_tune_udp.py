@@ -126,3 +126,22 @@ def test_dry_run_writes_nothing(start_sim: Callable[..., SimProcess], observer: 
     assert report["params_planned"]["IPD_YAW_KI"] > 0
     assert obs.read_param("IPD_YAW_KI") == before
     assert not list(tmp_path.glob("backup-*"))
+
+
+def test_uplink_delay_is_measured_by_the_override_echo_and_the_fit(start_sim: Callable[..., SimProcess],
+                                                                    tmp_path: Path) -> None:
+    """A 100 ms uplink (--command-latency-s 0.1): the RC_CHANNELS echo brackets it, the output-error fit finds
+    it, and the identification stays right (truth: params/sim/falcon.toml yaw, I_r = 80; the paper's rule
+    picks linear, whose k_r absorbs the k_rr term: 300 + (8/3π)·10·X_m·ω ≈ 308 N·m·s)."""
+    sim = start_sim("falcon", "--command-latency-s", "0.1")
+    report = tune(sim, "falcon", "tune-yaw", tmp_path, "--dry-run")
+    for exp in report["experiments"]:
+        echo = exp["delay_echo"]
+        assert echo is not None and echo["switches"] >= 6
+        assert echo["lower_s"] <= 0.1 + 0.005 <= echo["upper_s"]  # applied at the next 2.5 ms physics step
+        assert echo["delay_s"] == pytest.approx(0.1, abs=0.015)
+        assert exp["delay_source"] == "fitted"
+        assert exp["delay_transport_s"] == pytest.approx(0.1, abs=0.01)
+    fs = report["full_scale"]
+    assert report["identified"]["alpha"] * fs == pytest.approx(80.0, rel=0.02)
+    assert report["identified"]["k_lin"] * fs == pytest.approx(308.0, rel=0.03)
