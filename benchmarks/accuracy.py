@@ -71,10 +71,15 @@ class Case:
     latency_s: float
     thrusters: str  # "on" or "off"
     seed: int
+    latency_at: str = "sensor"
+    """Where the loop latency sits: "sensor" (measurement latency, the simulator's --latency-s: invisible to
+    the override echo) or "uplink" (--command-latency-s: the RC override acts that much later, as over a slow
+    network; the echo measures it)."""
 
     @property
     def label(self) -> str:
-        return (f"{self.profile}-{self.axis}-{self.rate_hz:g}Hz-n{self.noise}-{1000 * self.latency_s:g}ms-"
+        where = "" if self.latency_at == "sensor" else "-uplink"
+        return (f"{self.profile}-{self.axis}-{self.rate_hz:g}Hz-n{self.noise}-{1000 * self.latency_s:g}ms{where}-"
                 f"thr{self.thrusters}-s{self.seed}")
 
 
@@ -186,8 +191,8 @@ def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False) -> dict[s
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     sim_cmd = [sys.executable, "-m", "sim", "--profile", str(profile_path), "--listen", "127.0.0.1:0",
                "--lockstep", "--speedup", "20", "--seed", str(case.seed), "--heading-noise-deg", str(heading_noise),
-               "--depth-noise-m", str(depth_noise), "--latency-s", str(case.latency_s),
-               "--params-file", str(tmp / "sim.parm")]
+               "--depth-noise-m", str(depth_noise), "--params-file", str(tmp / "sim.parm"),
+               "--latency-s" if case.latency_at == "sensor" else "--command-latency-s", str(case.latency_s)]
     sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT)
     row: dict[str, Any] = {"case": case}
     try:
@@ -246,6 +251,8 @@ def evaluate(case: Case, profile: dict[str, Any], report: dict[str, Any]) -> dic
         out[f"alpha_{key}"] = est["alpha"] / true["alpha"] - 1.0
         out[f"drag_{key}"] = drag_error(est, true, v_amp)
     out["delay_ms"] = 1000.0 * (primary.get("delay_transport_s") or 0.0)
+    echo = primary.get("delay_echo")
+    out["echo_ms"] = (1000.0 * echo["lower_s"], 1000.0 * echo["upper_s"]) if echo else None
     exps = report["experiments"]
     out["periods"] = max((e.get("periods_elapsed") or math.nan) for e in exps)
     out["vehicle_s"] = sum(e["duration_s"] for e in exps)
@@ -269,7 +276,7 @@ def matrix(args: argparse.Namespace) -> list[Case]:
         cases += [Case(p, a, 20.0, 1, 0.05, "on", 1) for p in PROFILES for a in ("yaw", "heave")]
         cases += [Case(p, "yaw", 10.0, 2, 0.15, "on", 1) for p in PROFILES]
         return cases
-    return [Case(*c) for c in itertools.product(
+    return [Case(*c, latency_at=args.latency_at) for c in itertools.product(
         args.profiles, args.axes, args.rates, args.noise, [v / 1000.0 for v in args.latency], args.thrusters,
         range(1, args.seeds + 1))]
 
@@ -282,23 +289,63 @@ def _abs_pct(v: float) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{100 * v:.1f}%"
 
 
+def _num(v: float | None) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.1f}"
+
+
+def _bracket(v: tuple[float, float] | None) -> str:
+    return "—" if v is None else f"{v[0]:.0f}–{v[1]:.0f}"
+
+
+def _worst(rows: list[dict[str, Any]], key: str, absolute: bool = True) -> float:
+    vals = [abs(r[key]) if absolute else r[key] for r in rows if math.isfinite(r[key])]
+    return max(vals) if vals else math.nan
+
+
+def summary(rows: list[dict[str, Any]]) -> str:
+    """Worst case per condition (rate, noise, latency, thrusters) over profiles, axes and seeds."""
+    groups: dict[tuple[float, int, float, str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        c: Case = r["case"]
+        groups.setdefault((c.rate_hz, c.noise, c.latency_s, c.latency_at, c.thrusters), []).append(r)
+    head = ("| Hz | noise | lat ms | thr | runs | failed | worst α refined | worst drag refined | worst α DF | "
+            "worst drag DF | refined better than DF | longest periods | worst NISE | NISE > 5% |")
+    lines = ["", "Worst case per condition (over profiles, axes and seeds):", "", head,
+             "|" + "|".join("---" for _ in range(head.count("|") - 1)) + "|"]
+    for (rate, noise, lat, at, thr), rs in sorted(groups.items()):
+        ok = [r for r in rs if "error" not in r]
+        better = sum(max(abs(r["alpha_ref"]), r["drag_ref"]) < max(abs(r["alpha_df"]), r["drag_df"]) for r in ok)
+        nises = [r["nise"] for r in ok if math.isfinite(r["nise"])]
+        where = "" if at == "sensor" else " up"
+        lines.append(
+            f"| {rate:g} | {noise} | {1000 * lat:g}{where} | {thr} | {len(rs)} | {len(rs) - len(ok)} | "
+            f"{_abs_pct(_worst(ok, 'alpha_ref'))} | {_abs_pct(_worst(ok, 'drag_ref'))} | "
+            f"{_abs_pct(_worst(ok, 'alpha_df'))} | {_abs_pct(_worst(ok, 'drag_df'))} | {better}/{len(ok)} | "
+            f"{_num(_worst(ok, 'periods'))} | {_abs_pct(max(nises) if nises else math.nan)} | "
+            f"{sum(n > 0.05 for n in nises)}/{len(nises)} |"
+        )
+    return "\n".join(lines)
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
     head = ("| profile | axis | Hz | noise | lat ms | thr | seed | model | α DF | α DF+τ | α refined | drag DF | "
-            "drag DF+τ | drag refined | τ fit ms | periods | vehicle s | wall s | NISE | stop |")
+            "drag DF+τ | drag refined | τ fit ms | echo ms | periods | vehicle s | wall s | NISE | stop |")
     lines = [head, "|" + "|".join("---" for _ in range(head.count("|") - 1)) + "|"]
     for r in rows:
         c: Case = r["case"]
         noise = NOISE_LEVELS[c.noise]
         noise_txt = f"{noise[0]:g}°" if c.axis == "yaw" else f"{100 * noise[1]:g} cm"
-        lead = (f"| {c.profile} | {c.axis} | {c.rate_hz:g} | {noise_txt} | {1000 * c.latency_s:g} | {c.thrusters} "
-                f"| {c.seed} |")
+        where = "" if c.latency_at == "sensor" else " up"
+        lead = (f"| {c.profile} | {c.axis} | {c.rate_hz:g} | {noise_txt} | {1000 * c.latency_s:g}{where} | "
+                f"{c.thrusters} | {c.seed} |")
         if "error" in r:
-            lines.append(lead + f" error: {r['error']} |" + " |" * 12)
+            lines.append(lead + f" error: {r['error']} |" + " |" * 13)
             continue
         lines.append(
             lead + f" {r['model']} | {_pct(r['alpha_df'])} | {_pct(r['alpha_dfd'])} | {_pct(r['alpha_ref'])} | "
             f"{_abs_pct(r['drag_df'])} | {_abs_pct(r['drag_dfd'])} | {_abs_pct(r['drag_ref'])} | "
-            f"{r['delay_ms']:.1f} | {r['periods']:.1f} | {r['vehicle_s']:.1f} | {r.get('wall_s', math.nan):.1f} | "
+            f"{r['delay_ms']:.1f} | {_bracket(r.get('echo_ms'))} | {r['periods']:.1f} | {r['vehicle_s']:.1f} | "
+            f"{r.get('wall_s', math.nan):.1f} | "
             f"{100 * r['nise']:.2f}% | {r['stops']} |"
         )
     return "\n".join(lines)
@@ -346,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", nargs="+", type=int, choices=sorted(NOISE_LEVELS), default=[0, 1, 2],
                    help="0: none; 1: 0.2° heading / 1 cm depth; 2: 0.5° / 3 cm")
     p.add_argument("--latency", nargs="+", type=float, default=[0.0, 50.0, 150.0], help="loop latency [ms]")
+    p.add_argument("--latency-at", choices=("sensor", "uplink"), default="sensor",
+                   help="where the loop latency sits: sensor (measurement latency, default) or uplink (the RC "
+                        "override acts later; the override echo measures it)")
     p.add_argument("--thrusters", nargs="+", choices=("off", "on"), default=["off", "on"])
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--jobs", type=int, default=2, help="simulations run in parallel (2)")
@@ -353,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep-runs", action="store_true", help="keep each run's folder in the temp dir")
     args = p.parse_args(argv)
     args.custom = any(a.startswith(("--profiles", "--axes", "--rates", "--noise", "--latency", "--thrusters",
-                                    "--seeds")) for a in (argv if argv is not None else sys.argv[1:]))
+                                    "--seeds", "--latency-at")) for a in (argv if argv is not None else sys.argv[1:]))
     if args.preset == "full":
         args.custom = True
     cases = matrix(args)
@@ -366,6 +416,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  done {row['case'].label} ({len(rows)}/{len(cases)}, {time.monotonic() - started:.0f} s)",
                   file=sys.stderr, flush=True)
     print(markdown(rows))
+    if len(rows) > 12:
+        print(summary(rows))
     print(targets(rows))
     print(f"\n{len(cases)} runs in {time.monotonic() - started:.0f} s wall")
     if args.json is not None:

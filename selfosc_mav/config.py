@@ -139,9 +139,12 @@ class LinkProfile(_Strict):
     min_rate_fraction: float = Field(default=0.8, gt=0, le=1)
     """Refuse to start when less than this fraction of the requested rate arrives."""
     link_timeout_s: float = Field(default=3.0, gt=0)
-    echo_rate_hz: float = Field(default=50.0, ge=0, le=1000)
+    echo_rate_hz: float | None = Field(default=None, ge=0, le=1000)
     """RC_CHANNELS rate asked for during the relay, to time the command path from the override echo (about
-    2.7 kB/s at 50 Hz: nothing on a network, a load on a 57600 baud telemetry radio); 0: do not ask."""
+    2.7 kB/s at 50 Hz: nothing on a network, a load on a 57600 baud telemetry radio); None (default): the
+    telemetry rate, so the echo resolves each switch to one sample interval; 0: do not ask. A lock-step
+    simulator makes a frame of every timestamped message, so a faster echo there stalls frames waiting for
+    replies that only come with samples."""
 
 
 class VehicleProfile(_Strict):

@@ -75,9 +75,9 @@ class ExperimentPlan:
     evidence_rel_std: float = 0.01
     max_cycles: int | None = None
     """Stop after this many analysed cycles (beyond the discarded ones) whatever the evidence; None: no cap."""
-    echo_rate_hz: float = 50.0
-    """RC_CHANNELS rate asked for, to record the override echo (command-path delay); 0: do not ask (and record
-    none)."""
+    echo_rate_hz: float | None = None
+    """RC_CHANNELS rate asked for, to record the override echo (command-path delay); None: ``telemetry_rate_hz``;
+    0: do not ask (and record none)."""
 
 
 @dataclass(frozen=True)
@@ -202,7 +202,7 @@ class RelayExperiment:
     def _request_echo(self, record: RunRecord) -> None:
         """Ask for RC_CHANNELS, whose reports of our channel time the command path; optional, never fatal."""
         plan = self._plan
-        rate = plan.echo_rate_hz
+        rate = plan.telemetry_rate_hz if plan.echo_rate_hz is None else plan.echo_rate_hz
         if rate <= 0.0:
             return
         try:

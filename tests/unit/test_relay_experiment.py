@@ -224,3 +224,33 @@ def test_heave_leaving_the_envelope_after_entering_aborts() -> None:
     with pytest.raises(ExperimentAbort, match=r"depth 20\.\d\d m is outside") as info:
         RelayExperiment(link, heave_plan(setpoint=-19.5)).run()
     assert info.value.reason == "excursion"
+
+
+def test_override_echo_is_recorded_at_the_telemetry_rate_and_times_the_command_path(tmp_path: Path) -> None:
+    # The FakeLink applies an override at once and reports RC_CHANNELS with each sample, so every switch
+    # shows in the next report: delay bracketed by [0, one sample interval] (analytic, 1/200 Hz = 5 ms).
+    from selfosc_mav.tune import record_echo_delay
+
+    link = falcon_link()
+    record = RelayExperiment(link, yaw_plan(), tmp_path / "r.json").run().record
+    assert ("RC_CHANNELS", RATE_HZ, "SET_MESSAGE_INTERVAL") in link.rate_requests
+    assert record.echo_channel == 4 and len(record.echo_time_s) == len(record.echo_pwm_us) > 100
+    assert record.echo_time_s[0] >= record.time_s[record.relay_start_index]  # kept from the relay phase on
+    echo = record_echo_delay(record)
+    assert echo is not None and echo.switches >= 6
+    assert echo.lower_s == pytest.approx(0.0, abs=1e-9)
+    assert echo.upper_s == pytest.approx(1.0 / RATE_HZ, rel=1e-6)
+
+
+def test_no_echo_when_disabled_or_not_reported(tmp_path: Path) -> None:
+    from selfosc_mav.tune import record_echo_delay
+
+    link = falcon_link()
+    record = RelayExperiment(link, yaw_plan(echo_rate_hz=0.0), tmp_path / "a.json").run().record
+    assert record.echo_channel is None and not record.echo_time_s
+    assert all(message != "RC_CHANNELS" for message, _, _ in link.rate_requests)
+    # a vehicle that never sends RC_CHANNELS: asked, nothing recorded, no delay claimed
+    silent = falcon_link(rc_channels=False)
+    record = RelayExperiment(silent, yaw_plan(), tmp_path / "b.json").run().record
+    assert record.echo_channel == 4 and not record.echo_time_s
+    assert record_echo_delay(record) is None
