@@ -138,7 +138,8 @@ def test_uplink_delay_is_measured_by_the_override_echo_and_the_fit(start_sim: Ca
     for exp in report["experiments"]:
         echo = exp["delay_echo"]
         assert echo is not None and echo["switches"] >= 6
-        assert echo["lower_s"] <= 0.1 <= echo["upper_s"]  # applied at the first 2.5 ms physics step from 0.1 s
+        # applied at the first 2.5 ms physics step from 0.1 s; 1 µs for the millisecond stamps' float sums
+        assert echo["lower_s"] - 1e-6 <= 0.1 <= echo["upper_s"] + 1e-6
         assert echo["delay_s"] == pytest.approx(0.1, abs=0.015)
         assert exp["delay_source"] == "fitted"
         assert exp["delay_transport_s"] == pytest.approx(0.1, abs=0.01)
