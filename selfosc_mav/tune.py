@@ -34,8 +34,9 @@ from selfosc_mav.experiment.relay_run import (
 )
 from selfosc_mav.ident.echo_delay import EchoDelay, echo_delay, switch_times
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
+from selfosc_mav.ident.input_gain import InputGain, input_gain
 from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
-from selfosc_mav.ident.model_select import choose_model, choose_primary
+from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis, VehicleLink, command_to_pwm
@@ -358,6 +359,75 @@ def _refined_evidence(experiments: list[AnalyzedExperiment], primary_index: int,
             "primary": primary_index, "affine_judged_on": "joint" if joint_affine is not None else "primary"}
 
 
+def _input_gain(experiments: list[AnalyzedExperiment]) -> InputGain | None:
+    """Command dependence of the thrust gain from the experiments' α̃ at their relay amplitudes.
+
+    The per-experiment affine refinement is the α least biased by the drag structure (and by a thruster
+    lag, which the describing function reads as inertia); the describing function's α where it is missing.
+    """
+    if len(experiments) < 2:
+        return None
+    if all("affine" in e.refined for e in experiments):
+        alphas = [e.refined["affine"].alpha for e in experiments]
+    else:
+        alphas = [e.estimates.alpha for e in experiments]
+    return input_gain([e.record.relay_amplitude for e in experiments], alphas)
+
+
+@dataclass
+class _Identified:
+    identified_df: ModelParameters
+    estimator: Literal["refined", "df"]
+    identified: ModelParameters
+    identified_refined: ModelParameters | None
+    identified_refined_std: ModelParameters | None
+    notes: list[str]
+
+
+def _pick_identified(structure: str, primary: AnalyzedExperiment, experiments: list[AnalyzedExperiment],
+                     choice: ModelChoice | None, joint_affine: RefinedFit | None,
+                     options: TuneOptions) -> _Identified:
+    """The describing-function and refined parameters of ``structure`` and which of them the design uses."""
+    notes: list[str] = []
+    est = primary.estimates
+    if structure == "affine":
+        if choice is None or choice.affine is None:
+            raise ConfigError("the affine model (15) needs two experiments")
+        identified_df = ModelParameters(alpha=choice.affine.alpha, k_lin=choice.affine.k_lin,
+                                        k_quad=choice.affine.k_quad, delta=est.delta)
+    else:
+        identified_df = _params(est)
+    refined_fit = joint_affine if structure == "affine" and joint_affine is not None \
+        else _refined_for(structure, primary, experiments)
+    estimator = options.estimator
+    if estimator == "refined" and refined_fit is None:
+        notes.append("output-error refinement unavailable: the describing-function estimates are used")
+        estimator = "df"
+    elif (estimator == "refined" and refined_fit is not None and identified_df.alpha > 0
+          and abs(refined_fit.alpha / identified_df.alpha - 1.0) > REFINED_ALPHA_SANITY):
+        # The describing function's own α error is about 10% (paper §3.3, |p_α| < 0.1); a refined α further
+        # than this from it means the fit went wrong (noise, a spurious lag), not that it is better.
+        notes.append(f"the refined α {refined_fit.alpha:.4g} is {refined_fit.alpha / identified_df.alpha - 1:+.0%} "
+                     f"from the describing function's {identified_df.alpha:.4g}: not trusted, the describing-"
+                     "function estimates are used")
+        estimator = "df"
+    identified_refined = None
+    identified_refined_std = None
+    if refined_fit is not None:
+        identified_refined = ModelParameters(alpha=refined_fit.alpha, k_lin=refined_fit.k_lin,
+                                             k_quad=refined_fit.k_quad, delta=refined_fit.delta)
+        identified_refined_std = ModelParameters(
+            alpha=refined_fit.std["alpha"], k_lin=refined_fit.std["k_lin"], k_quad=refined_fit.std["k_quad"],
+            delta=refined_fit.std["delta"],
+        )  # fmt: skip
+    identified = identified_refined if estimator == "refined" and identified_refined is not None else identified_df
+    if identified.k_lin < 0.0 or identified.k_quad < 0.0:
+        notes.append("a negative drag estimate was set to 0 for the design")
+        identified = identified.model_copy(update={"k_lin": max(identified.k_lin, 0.0),
+                                                   "k_quad": max(identified.k_quad, 0.0)})
+    return _Identified(identified_df, estimator, identified, identified_refined, identified_refined_std, notes)
+
+
 def identify_and_design(
     axis: Axis,
     profile: VehicleProfile,
@@ -385,7 +455,6 @@ def identify_and_design(
         structure = "linear"
         notes.append("one experiment only: linear model assumed (paper §4: the second experiment decides)")
     paper_structure = structure
-    est = primary.estimates
     joint_affine = _refined_for("affine", primary, experiments) if len(experiments) > 1 else None
     evidence = _refined_evidence(experiments, primary_index, joint_affine)
     if evidence:
@@ -399,49 +468,31 @@ def identify_and_design(
         structure = suggested  # type: ignore[assignment]
         notes.append(f"structure {structure}: the refined fits' residuals (paper's two-experiment rule: "
                      f"{paper_structure}); --estimator df keeps the paper's choice")
-    if structure == "affine":
-        if choice is None or choice.affine is None:
-            raise ConfigError("the affine model (15) needs two experiments")
-        identified_df = ModelParameters(alpha=choice.affine.alpha, k_lin=choice.affine.k_lin,
-                                        k_quad=choice.affine.k_quad, delta=est.delta)
-    else:
-        identified_df = _params(est)
-    refined_fit = joint_affine if structure == "affine" and joint_affine is not None \
-        else _refined_for(structure, primary, experiments)
-    if structure in ("nonlinear", "affine") and options.structure == "auto":
-        k_quad = refined_fit.k_quad if (options.estimator == "refined" and refined_fit is not None) \
-            else identified_df.k_quad
-        if k_quad <= 0.0:  # a quadratic model without quadratic drag cannot be designed for (eq. 12)
-            notes.append(f"the {structure} fit found no quadratic drag (k_quad {k_quad:.3g}): linear model used")
+    gain = _input_gain(experiments)
+    if gain is not None:
+        choice_info = {**choice_info, "input_gain": gain.to_json_dict()}
+        if (gain.command_dependent and gain.exponent > 1.0 and structure != "linear"
+                and options.structure == "auto"):
+            notes.append(
+                f"the thrust per unit command grows with the command (α̃ {gain.alphas[0]:.4g} at C "
+                f"{gain.amplitudes[0]:.3g}, {gain.alphas[1]:.4g} at C {gain.amplitudes[1]:.3g}: thrust ∝ "
+                f"|u|^{gain.exponent:.2f}): the {structure} model's drag compensation would over-cancel the drag at "
+                "large commands (negative damping), so the linear model is used"
+            )
             structure = "linear"
-            identified_df = _params(est)
-            refined_fit = _refined_for(structure, primary, experiments)
-    estimator = options.estimator
-    if estimator == "refined" and refined_fit is None:
-        notes.append("output-error refinement unavailable: the describing-function estimates are used")
-        estimator = "df"
-    elif (estimator == "refined" and refined_fit is not None and identified_df.alpha > 0
-          and abs(refined_fit.alpha / identified_df.alpha - 1.0) > REFINED_ALPHA_SANITY):
-        # The describing function's own α error is about 10% (paper §3.3, |p_α| < 0.1); a refined α further
-        # than this from it means the fit went wrong (noise, a spurious lag), not that it is better.
-        notes.append(f"the refined α {refined_fit.alpha:.4g} is {refined_fit.alpha / identified_df.alpha - 1:+.0%} "
-                     f"from the describing function's {identified_df.alpha:.4g}: not trusted, the describing-"
-                     "function estimates are used")
-        estimator = "df"
-    identified_refined = None
-    identified_refined_std = None
-    if refined_fit is not None:
-        identified_refined = ModelParameters(alpha=refined_fit.alpha, k_lin=refined_fit.k_lin,
-                                             k_quad=refined_fit.k_quad, delta=refined_fit.delta)
-        identified_refined_std = ModelParameters(
-            alpha=refined_fit.std["alpha"], k_lin=refined_fit.std["k_lin"], k_quad=refined_fit.std["k_quad"],
-            delta=refined_fit.std["delta"],
-        )  # fmt: skip
-    identified = identified_refined if estimator == "refined" and identified_refined is not None else identified_df
-    if identified.k_lin < 0.0 or identified.k_quad < 0.0:
-        notes.append("a negative drag estimate was set to 0 for the design")
-        identified = identified.model_copy(update={"k_lin": max(identified.k_lin, 0.0),
-                                                   "k_quad": max(identified.k_quad, 0.0)})
+    pick = _pick_identified(structure, primary, experiments, choice, joint_affine, options)
+    if structure != "linear" and pick.identified.k_quad <= 0.0:
+        # a quadratic model without quadratic drag cannot be designed for (eq. 12)
+        if options.structure != "auto":
+            raise ConfigError(f"--structure {structure}: the fit found no quadratic drag (k_quad "
+                              f"{pick.identified.k_quad:.3g}); use --structure linear or auto")
+        notes.append(f"the {structure} fit found no quadratic drag (k_quad {pick.identified.k_quad:.3g}): "
+                     "linear model used")
+        structure = "linear"
+        pick = _pick_identified(structure, primary, experiments, choice, joint_affine, options)
+    notes += pick.notes
+    identified_df, estimator, identified = pick.identified_df, pick.estimator, pick.identified
+    identified_refined, identified_refined_std = pick.identified_refined, pick.identified_refined_std
     kind = options.model_function or ax.model_function
     omega0 = options.omega0_rad_s or ax.omega0_rad_s
     mf = model_function(kind, omega0)

@@ -148,3 +148,56 @@ def test_affine_drag_is_judged_on_the_joint_fit_of_both_experiments() -> None:
     assert ident.alpha == pytest.approx(alpha, rel=0.03)
     assert ident.k_lin == pytest.approx(k_lin, rel=0.15)
     assert ident.k_quad == pytest.approx(k_quad, rel=0.05)
+
+
+def test_a_thrust_gain_growing_with_the_command_keeps_the_drag_compensation_out() -> None:
+    """BlueROV2 heave inertia (params/sim/bluerov2_heavy.toml) with quadratic drag only, k_xx = 250/160, behind
+    a symmetric quadratic thruster map f(u) = u|u|.
+
+    For the relay's two-level signal ±C that map is exactly a gain K(C) = C (module docstring of
+    selfosc_mav.ident.input_gain), so the experiment at C sees the plant (α, k_x, k_xx)/C. α̃ then scales as
+    1/C between the experiments: thrust ∝ |u|^2. The nonlinear compensation, valid at the relay amplitude
+    only, would over-cancel the drag at large commands, so the linear model is designed for.
+    """
+    alpha, k_lin, k_quad = (13.5 + 18.69) / 160.0, 0.0, 250.0 / 160.0
+    profile = load_profile("bluerov2_heavy")
+    exps = []
+    for seed, relay in ((11, RelaySettings(0.1, 0.4)), (12, RelaySettings(0.1, 0.25))):
+        gain = relay.amplitude
+        t, y, u, i0, _ = sampled_relay_loop(alpha / gain, k_lin / gain, k_quad / gain, 0.0, relay, rate_hz=20.0,
+                                            latency_s=0.05, noise=0.002, seed=seed, t_end_s=40.0)
+        record = RunRecord(axis="heave", vehicle_system_id=1, hysteresis=relay.hysteresis,
+                           relay_amplitude=relay.amplitude, setpoint=0.0, started_utc="2026-01-01T00:00:00+00:00",
+                           outcome="complete", relay_start_index=i0, telemetry_rate_hz=20.0)
+        for ti, yi, ui in zip(t, y, u, strict=True):
+            record.append(float(ti), float(yi), 0.0, float(-yi), float(ui))
+        exps.append(analyze_record(record, profile.heave))
+    report, design, _ = identify_and_design("heave", profile, exps, TuneOptions(axis="heave", out_dir=Path(".")),
+                                            "ipd")
+    gain_info = report.model_choice["input_gain"]
+    assert gain_info["exponent"] == pytest.approx(2.0, abs=0.1)  # analytic: K(C) = C
+    assert gain_info["command_dependent"] is True
+    assert report.model == "linear" and design.k_nl == 0.0
+    assert report.model_choice["refined_evidence"]["suggested"] == "nonlinear"  # what it would have been
+    assert any("grows with the command" in note for note in report.notes)
+    # the user can still ask for the compensation, and gets it
+    forced, forced_design, _ = identify_and_design(
+        "heave", profile, exps, TuneOptions(axis="heave", out_dir=Path("."), structure="nonlinear"), "ipd")
+    assert forced.model == "nonlinear" and forced_design.k_nl > 0.0
+
+
+def test_a_forced_quadratic_structure_without_quadratic_drag_is_refused_by_name() -> None:
+    # FALCON's linear yaw plant: the paper's affine solution (15) of the two experiments has k_xx < 0, which
+    # the design clamps to 0; a quadratic design needs k_xx > 0 (eq. 12), so the user's option is named.
+    from selfosc_mav.errors import ConfigError
+
+    profile = load_profile("falcon")
+    exps = [
+        analyze_record(_record(seed=7), profile.yaw),
+        analyze_record(_record(8, RelaySettings(math.radians(20.0), 0.5)), profile.yaw),
+    ]
+    options = TuneOptions(axis="yaw", out_dir=Path("."), structure="affine", estimator="df")
+    with pytest.raises(ConfigError, match=r"--structure affine: the fit found no quadratic drag"):
+        identify_and_design("yaw", profile, exps, options, "ipd")
+    auto, _, _ = identify_and_design("yaw", profile, exps, TuneOptions(axis="yaw", out_dir=Path(".")), "ipd")
+    assert auto.model == "linear"

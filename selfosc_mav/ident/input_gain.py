@@ -1,0 +1,86 @@
+"""Does the thrust per unit of command depend on the command? A test from two relay amplitudes.
+
+The identification works in normalized command units: it finds α/K, k/K and δ/K, where K is the thrusters'
+force per unit of command. For a two-level relay signal ±C the thruster map f is seen through its equivalent
+gain K(C) = (f(C) − f(−C))/(2C), exact for that signal. A linear map has one K for every C; a T200-like
+quadratic map f(u) = g·u|u| has K(C) ∝ C, and a dead band d makes K grow with C too (K ∝ 1 − d/C).
+
+Two experiments at relay amplitudes C₁ ≠ C₂ therefore show it: the inertia α is the vehicle's, so the
+identified α/K(C) must scale with K. Written as a power law K(C) ∝ C^(p−1) (thrust ∝ |u|^p),
+
+    p − 1 = ln(α̃₁/α̃₂) / ln(C₂/C₁).
+
+p ≈ 1 is a linear map, p ≈ 2 a quadratic one. Why it matters for the design: the nonlinear compensation of
+eq. (12) commands k̃_xx·|ẋ|ẋ to cancel the drag, in units valid at the relay amplitude. Where the real gain
+is larger than identified (large commands, for p > 1), that command over-cancels the drag: the loop gets
+negative damping and runs into a limit cycle (a BlueROV2 heave step with quadratic thrusters overshot a 1 m
+step to 2.8 m and oscillated: NISE 1700%). The linear I-PD has no such term; with it the same vehicle
+follows the model function to about 1% (benchmarks/accuracy.py).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+__all__ = ["MIN_AMPLITUDE_RATIO", "NONLINEAR_EXPONENT", "InputGain", "input_gain"]
+
+#: Relay amplitudes closer than this ratio cannot separate the map's shape from estimation noise
+#: (a 2% α error over a 1.2 ratio is already an exponent error of 0.1).
+MIN_AMPLITUDE_RATIO = 1.2
+
+#: |p − 1| above this is called a command-dependent gain. A 25 µs dead band alone (d = 0.0625 of full
+#: command) between C = 0.25 and 0.4 gives p − 1 ≈ 0.24 (K ratio (1 − d/C₁)/(1 − d/C₂) = 0.89); a quadratic
+#: map gives 1.0.
+NONLINEAR_EXPONENT = 0.5
+
+
+@dataclass(frozen=True)
+class InputGain:
+    """Power-law fit K(C) ∝ C^(p−1) of the command-to-force gain over the experiments' relay amplitudes."""
+
+    exponent: float
+    """p: thrust ∝ |u|^p between the two relay amplitudes (1: linear map)."""
+    amplitudes: tuple[float, float]
+    """The two relay amplitudes C compared (normalized command)."""
+    alphas: tuple[float, float]
+    """The identified α̃ (normalized) at those amplitudes."""
+
+    @property
+    def command_dependent(self) -> bool:
+        return abs(self.exponent - 1.0) > NONLINEAR_EXPONENT
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {"exponent": self.exponent, "amplitudes": list(self.amplitudes), "alphas": list(self.alphas),
+                "command_dependent": self.command_dependent}
+
+
+def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGain | None:
+    """Fit the exponent p from the experiments of widest amplitude spread (module docstring).
+
+    Parameters
+    ----------
+    amplitudes : sequence of float
+        Relay amplitude C of each experiment (normalized command, > 0).
+    alphas : sequence of float
+        The α̃ identified from each experiment, in the same normalized units.
+
+    Returns
+    -------
+    InputGain or None
+        None when fewer than two experiments have usable values or their amplitudes differ by less than
+        :data:`MIN_AMPLITUDE_RATIO` (experiments that vary the hysteresis only cannot tell).
+    """
+    if len(amplitudes) != len(alphas):
+        raise ValueError(f"{len(amplitudes)} amplitudes but {len(alphas)} alphas")
+    usable = [(float(c), float(a)) for c, a in zip(amplitudes, alphas, strict=True)
+              if c > 0.0 and a > 0.0 and math.isfinite(c) and math.isfinite(a)]
+    if len(usable) < 2:
+        return None
+    low = min(usable, key=lambda e: e[0])
+    high = max(usable, key=lambda e: e[0])
+    if high[0] / low[0] < MIN_AMPLITUDE_RATIO:
+        return None
+    exponent = 1.0 + math.log(low[1] / high[1]) / math.log(high[0] / low[0])
+    return InputGain(exponent=exponent, amplitudes=(low[0], high[0]), alphas=(low[1], high[1]))
