@@ -79,6 +79,9 @@ class VerificationSummary(BaseModel):
     threshold: float
     duration_s: float
     reverted: bool = False
+    baseline_nise: float | None = None
+    """NISE of the same step on the gains the vehicle had before (measured only when the new gains missed the
+    threshold without --revert-on-fail: the better of the two sets is kept)."""
     time_s: list[float] = []
     response: list[float] = []
     model_response: list[float] = []
@@ -199,6 +202,9 @@ def human_summary(report: TuneReport) -> str:
             f"  verification step {v.step * scale:.3g}{unit}: NISE {v.nise:.3%} "
             f"({'pass' if v.passed else 'FAIL'}, limit {v.threshold:.0%}){' — reverted' if v.reverted else ''}"
         )
+        if v.baseline_nise is not None:
+            lines.append(f"  previous gains on the same step: NISE {v.baseline_nise:.3%} "
+                         f"({'kept, they did better' if v.reverted else 'the new gains do better and are kept'})")
     lines.extend(f"  note: {n}" for n in report.notes)
     return "\n".join(lines)
 

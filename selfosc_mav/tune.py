@@ -41,7 +41,7 @@ from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_s
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis, VehicleLink, command_to_pwm
 from selfosc_mav.paramfile import format_params, read_params
-from selfosc_mav.report import ExperimentSummary, ModelParameters, TuneReport, plot_report
+from selfosc_mav.report import ExperimentSummary, ModelParameters, TuneReport, VerificationSummary, plot_report
 from selfosc_mav.verify import default_step, verify_step_response
 from selfosc_mav.writeback import backup_parameters, read_back, restore_backup, write_verified
 
@@ -540,6 +540,38 @@ def identify_and_design(
 DIALECTS = ("ipd", "ardusub-4.6", "ardusub-4.7")
 
 
+def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: VerificationSummary,
+                           planned: dict[str, float], backup: dict[str, float],
+                           step_on_current_gains: Callable[[], VerificationSummary]) -> None:
+    """The new gains missed the model function: never leave the vehicle worse than it was found.
+
+    The previous gains (the backup) are put back and given the same step; whichever set followed the model
+    function better stays. An interrupt or a failed step here leaves the previous gains in place.
+    """
+    restore_backup(link, backup)
+    report.notes.append(f"verification failed (NISE {new.nise:.1%}): the same step on the previous gains "
+                        "decides which set stays")
+    try:
+        baseline = step_on_current_gains()
+    except BaseException as exc:
+        new.reverted = True
+        report.notes.append(f"the step on the previous gains did not complete ({exc!r}); they stay")
+        raise
+    new.baseline_nise = baseline.nise
+    if baseline.nise <= new.nise:
+        new.reverted = True
+        report.notes.append(f"the previous gains did better (NISE {baseline.nise:.1%}): they stay")
+        return
+    report.params_written = write_verified(link, planned, backup)
+    report.readback, report.verified = read_back(link, planned)
+    if not report.verified:
+        restore_backup(link, backup)
+        new.reverted = True
+        raise ParameterError(f"read-back differs from what was written ({report.readback}); backup restored")
+    report.notes.append(f"the previous gains did worse (NISE {baseline.nise:.1%}): the new gains were written "
+                        "again and stay")
+
+
 def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = 1.0) -> str:
     """The parameter dialect to write: ``requested`` unless ``auto``.
 
@@ -652,10 +684,15 @@ def tune(
                     restore_backup(link, backup)
                     report.notes.append("the backup was restored (--revert-on-fail)")
                 raise
-            if not report.verification.passed and options.revert_on_fail:
-                restore_backup(link, backup)
-                report.verification.reverted = True
-                report.notes.append("verification failed: the backup was restored")
+            if not report.verification.passed:
+                if options.revert_on_fail:
+                    restore_backup(link, backup)
+                    report.verification.reverted = True
+                    report.notes.append("verification failed: the backup was restored")
+                else:
+                    _keep_the_better_gains(link, report, report.verification, planned, backup,
+                                           lambda: verify_step_response(link, axis, mf, step, duration,
+                                                                        options.nise_threshold))
         return outcome
     finally:
         report.save(report_path)
