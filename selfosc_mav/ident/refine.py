@@ -55,6 +55,12 @@ Structure = Literal["linear", "nonlinear", "affine"]
 STRUCTURES: tuple[Structure, ...] = ("linear", "nonlinear", "affine")
 PARAMETER_NAMES = ("alpha", "k_lin", "k_quad", "delta", "delay_s", "lag_s")
 LagMode = Literal["auto", "on", "off"]
+
+#: Shares of the pure-delay fit's excess delay that the lag fit's starts give to the lag (the rest stays
+#: delay). Along a single limit cycle α and T_a trade against each other (α + k·T_a is what the oscillation
+#: fixes best), and one start can end in a local minimum: FALCON yaw at 10 Hz with 150 ms latency and a 0.1 s
+#: lag ended at T_a 0.25 s, α −58% from the whole excess, and at the truth from half of it (lower residual).
+LAG_START_SHARES = (1.0, 0.5, 0.25)
 LAG_MODES: tuple[LagMode, ...] = ("auto", "on", "off")
 #: ``lag="auto"`` keeps the actuator lag only if the fit with it beats the pure-delay fit by an F statistic
 #: (ΔSSR / (SSR_lag / dof)) of at least this (one extra parameter; 25 ≈ a 5 σ improvement) ...
@@ -512,15 +518,29 @@ def _fit_lag_mode(
     if lag0 <= 0.0 and excess <= max(LAG_MIN_SIGMA * plain.std["delay_s"], LAG_MIN_DELAY_FRACTION * period):
         return replace(plain, lag_choice="auto: delay")
     if lag0 > 0.0:
-        lag_start = dict(start)
-    else:  # start from the pure-delay fit, its delay beyond the given one read as the lag
-        lag_start = {n: plain.value(n) for n in PARAMETER_NAMES}
-        lag_start["delay_s"] = given_delay_s if fit_delay else start["delay_s"]
-        lag_start["lag_s"] = max(plain.delay_s - given_delay_s, 0.02 * period) if fit_delay else 0.02 * period
-    try:
-        lagged = _fit(prepared, structure, lag_start, fit_delay, *args, max_restarts=1, fit_lag=True)
-    except IdentificationError:
+        lag_starts = [dict(start)]
+    else:  # start from the pure-delay fit, its delay beyond the given one read as lag and delay in shares
+        lag_starts = []
+        for share in LAG_START_SHARES:
+            lag_start = {n: plain.value(n) for n in PARAMETER_NAMES}
+            if fit_delay:
+                lag_start["lag_s"] = max(share * (plain.delay_s - given_delay_s), 0.02 * period)
+                lag_start["delay_s"] = max(plain.delay_s - lag_start["lag_s"], given_delay_s)
+            else:
+                lag_start["delay_s"], lag_start["lag_s"] = start["delay_s"], 0.02 * period
+            lag_starts.append(lag_start)
+            if not fit_delay:
+                break
+    fits: list[RefinedFit] = []
+    for lag_start in lag_starts:
+        try:
+            fits.append(_fit(prepared, structure, lag_start, fit_delay, *args, max_restarts=1, fit_lag=True))
+        except IdentificationError:
+            continue
+    if not fits:
         return replace(plain, lag_choice="auto: delay")
+    lagged = min(fits, key=lambda f: f.rms_residual)
+    lagged = replace(lagged, evaluations=sum(f.evaluations for f in fits))
     n_params = lagged.covariance.shape[0] if lagged.covariance is not None else 0
     dof = max(lagged.samples - n_params, 1)
     ssr_plain = plain.rms_residual**2 * plain.samples

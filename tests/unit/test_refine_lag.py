@@ -126,3 +126,29 @@ def test_bad_lag_arguments() -> None:
         refine(seg, structure="linear", alpha=0.1, k_lin=0.5, k_quad=0.0, lag="maybe")  # type: ignore[arg-type]
     with pytest.raises(ConfigError):
         refine(seg, structure="linear", alpha=0.1, k_lin=0.5, k_quad=0.0, lag_s=-0.1)
+
+
+def test_lag_fit_escapes_the_local_minimum_along_the_alpha_lag_ridge(monkeypatch: pytest.MonkeyPatch) -> None:
+    """FALCON yaw at 10 Hz with 150 ms measurement latency and a 0.1 s lag (the accuracy benchmark's worst
+    thrusters-on yaw case). Started with the whole excess delay as lag, the fit ends at T_a ≈ 0.25 s and
+    α −59%; the starts that give the lag a share of it find T_a = 0.1 s with a lower residual."""
+    import selfosc_mav.ident.refine as refine_module
+
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, FALCON_RELAY, rate_hz=10.0, latency_s=0.15, lag_s=0.1,
+                                        t_end_s=20.0)
+    cycle = analyze_limit_cycle(t[i0:], -y[i0:], u[i0:], settings=FALCON_RELAY, min_cycles=3)
+    est = estimate_parameters(cycle, FALCON_RELAY, delay_s=0.05)
+    seg = RecordSegment(t, y, u, i0)
+
+    def fit() -> RefinedFit:
+        return refine(seg, structure="linear", alpha=est.alpha, k_lin=est.k_lin, k_quad=0.0, delta=est.delta)
+
+    best = fit()
+    assert best.lag_choice == "auto: lag"
+    assert best.lag_s == pytest.approx(0.1, abs=0.015)  # the loop's thruster lag
+    assert best.delay_s == pytest.approx(0.15, abs=0.01)  # the loop's latency
+    # FALCON_YAW α (Table 1); the linear structure of the affine plant and 10 Hz sampling leave a few %
+    assert best.alpha == pytest.approx(FALCON_YAW[0], rel=0.05)
+    monkeypatch.setattr(refine_module, "LAG_START_SHARES", (1.0,))
+    single = fit()
+    assert single.alpha < 0.5 * FALCON_YAW[0] and single.rms_residual > 1.2 * best.rms_residual
