@@ -540,6 +540,17 @@ def identify_and_design(
 DIALECTS = ("ipd", "ardusub-4.6", "ardusub-4.7")
 
 
+def _write_and_read_back(link: VehicleLink, report: TuneReport, planned: dict[str, float],
+                         backup: dict[str, float]) -> None:
+    """Verified writes, then a read-back of all; any difference puts the backup back (ParameterError)."""
+    report.params_written = write_verified(link, planned, backup)
+    report.written = True
+    report.readback, report.verified = read_back(link, planned)
+    if not report.verified:
+        restore_backup(link, backup)
+        raise ParameterError(f"read-back differs from what was written ({report.readback}); backup restored")
+
+
 def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: VerificationSummary,
                            planned: dict[str, float], backup: dict[str, float],
                            step_on_current_gains: Callable[[], VerificationSummary]) -> None:
@@ -562,12 +573,11 @@ def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: Verificat
         new.reverted = True
         report.notes.append(f"the previous gains did better (NISE {baseline.nise:.1%}): they stay")
         return
-    report.params_written = write_verified(link, planned, backup)
-    report.readback, report.verified = read_back(link, planned)
-    if not report.verified:
-        restore_backup(link, backup)
+    try:
+        _write_and_read_back(link, report, planned, backup)
+    except ParameterError:
         new.reverted = True
-        raise ParameterError(f"read-back differs from what was written ({report.readback}); backup restored")
+        raise
     report.notes.append(f"the previous gains did worse (NISE {baseline.nise:.1%}): the new gains were written "
                         "again and stay")
 
@@ -667,12 +677,7 @@ def tune(
         backup_path = backup_parameters(link, list(planned), out, profile.name, axis)
         report.backup = str(backup_path)
         backup = read_params(backup_path)
-        report.params_written = write_verified(link, planned, backup)
-        report.written = True
-        report.readback, report.verified = read_back(link, planned)
-        if not report.verified:
-            restore_backup(link, backup)
-            raise ParameterError(f"read-back differs from what was written ({report.readback}); backup restored")
+        _write_and_read_back(link, report, planned, backup)
         if options.verify:
             step = options.verify_step or default_step(axis)
             duration = options.verify_duration_s or 12.0 / mf.omega0_rad_s

@@ -517,20 +517,15 @@ def _fit_lag_mode(
     excess = plain.delay_s - given_delay_s if fit_delay else math.inf
     if lag0 <= 0.0 and excess <= max(LAG_MIN_SIGMA * plain.std["delay_s"], LAG_MIN_DELAY_FRACTION * period):
         return replace(plain, lag_choice="auto: delay")
+    plain_values = {n: plain.value(n) for n in PARAMETER_NAMES}
     if lag0 > 0.0:
         lag_starts = [dict(start)]
+    elif not fit_delay:
+        lag_starts = [{**plain_values, "delay_s": start["delay_s"], "lag_s": 0.02 * period}]
     else:  # start from the pure-delay fit, its delay beyond the given one read as lag and delay in shares
-        lag_starts = []
-        for share in LAG_START_SHARES:
-            lag_start = {n: plain.value(n) for n in PARAMETER_NAMES}
-            if fit_delay:
-                lag_start["lag_s"] = max(share * (plain.delay_s - given_delay_s), 0.02 * period)
-                lag_start["delay_s"] = max(plain.delay_s - lag_start["lag_s"], given_delay_s)
-            else:
-                lag_start["delay_s"], lag_start["lag_s"] = start["delay_s"], 0.02 * period
-            lag_starts.append(lag_start)
-            if not fit_delay:
-                break
+        lags = [max(share * (plain.delay_s - given_delay_s), 0.02 * period) for share in LAG_START_SHARES]
+        lag_starts = [{**plain_values, "lag_s": lag, "delay_s": max(plain.delay_s - lag, given_delay_s)}
+                      for lag in lags]
     fits: list[RefinedFit] = []
     for lag_start in lag_starts:
         try:
