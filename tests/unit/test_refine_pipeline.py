@@ -16,6 +16,7 @@ from selfosc_mav.config import load_profile
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.link.base import Axis
 from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design
 from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
@@ -23,15 +24,21 @@ from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
 ALPHA, K_LIN = FALCON_YAW[0], FALCON_YAW[1]
 
 
-def _record(seed: int, relay: RelaySettings = FALCON_RELAY) -> RunRecord:
-    t, y, u, i0, _ = sampled_relay_loop(ALPHA, K_LIN, 0.0, 0.0, relay, rate_hz=20.0, latency_s=0.05,
-                                        noise=math.radians(0.2), seed=seed, t_end_s=20.0)
-    record = RunRecord(axis="yaw", vehicle_system_id=1, hysteresis=relay.hysteresis,
+def _loop_record(axis: Axis, plant: tuple[float, float, float], relay: RelaySettings, *, noise: float, seed: int,
+                 t_end_s: float) -> RunRecord:
+    """A run record of sampled_relay_loop on ``plant`` (α, k_x, k_xx; no bias) at 20 Hz with 50 ms latency."""
+    t, y, u, i0, _ = sampled_relay_loop(*plant, 0.0, relay, rate_hz=20.0, latency_s=0.05, noise=noise, seed=seed,
+                                        t_end_s=t_end_s)
+    record = RunRecord(axis=axis, vehicle_system_id=1, hysteresis=relay.hysteresis,
                        relay_amplitude=relay.amplitude, setpoint=0.0, started_utc="2026-01-01T00:00:00+00:00",
                        outcome="complete", relay_start_index=i0, telemetry_rate_hz=20.0)
     for ti, yi, ui in zip(t, y, u, strict=True):
         record.append(float(ti), float(yi), 0.0, float(-yi), float(ui))
     return record
+
+
+def _record(seed: int, relay: RelaySettings = FALCON_RELAY) -> RunRecord:
+    return _loop_record("yaw", (ALPHA, K_LIN, 0.0), relay, noise=math.radians(0.2), seed=seed, t_end_s=20.0)
 
 
 def test_delay_is_measured_and_corrects_the_describing_function() -> None:
@@ -131,13 +138,7 @@ def test_affine_drag_is_judged_on_the_joint_fit_of_both_experiments() -> None:
     profile = load_profile("bluerov2_heavy")
     exps = []
     for seed, relay in ((11, RelaySettings(0.1, 0.4)), (12, RelaySettings(0.1, 0.25))):
-        t, y, u, i0, _ = sampled_relay_loop(alpha, k_lin, k_quad, 0.0, relay, rate_hz=20.0, latency_s=0.05,
-                                            noise=0.01, seed=seed, t_end_s=40.0)
-        record = RunRecord(axis="heave", vehicle_system_id=1, hysteresis=relay.hysteresis,
-                           relay_amplitude=relay.amplitude, setpoint=0.0, started_utc="2026-01-01T00:00:00+00:00",
-                           outcome="complete", relay_start_index=i0, telemetry_rate_hz=20.0)
-        for ti, yi, ui in zip(t, y, u, strict=True):
-            record.append(float(ti), float(yi), 0.0, float(-yi), float(ui))
+        record = _loop_record("heave", (alpha, k_lin, k_quad), relay, noise=0.01, seed=seed, t_end_s=40.0)
         exps.append(analyze_record(record, profile.heave))
     report, _, _ = identify_and_design("heave", profile, exps, TuneOptions(axis="heave", out_dir=Path(".")), "ipd")
     evidence = report.model_choice["refined_evidence"]
@@ -164,13 +165,8 @@ def test_a_thrust_gain_growing_with_the_command_keeps_the_drag_compensation_out(
     exps = []
     for seed, relay in ((11, RelaySettings(0.1, 0.4)), (12, RelaySettings(0.1, 0.25))):
         gain = relay.amplitude
-        t, y, u, i0, _ = sampled_relay_loop(alpha / gain, k_lin / gain, k_quad / gain, 0.0, relay, rate_hz=20.0,
-                                            latency_s=0.05, noise=0.002, seed=seed, t_end_s=40.0)
-        record = RunRecord(axis="heave", vehicle_system_id=1, hysteresis=relay.hysteresis,
-                           relay_amplitude=relay.amplitude, setpoint=0.0, started_utc="2026-01-01T00:00:00+00:00",
-                           outcome="complete", relay_start_index=i0, telemetry_rate_hz=20.0)
-        for ti, yi, ui in zip(t, y, u, strict=True):
-            record.append(float(ti), float(yi), 0.0, float(-yi), float(ui))
+        record = _loop_record("heave", (alpha / gain, k_lin / gain, k_quad / gain), relay, noise=0.002, seed=seed,
+                              t_end_s=40.0)
         exps.append(analyze_record(record, profile.heave))
     report, design, _ = identify_and_design("heave", profile, exps, TuneOptions(axis="heave", out_dir=Path(".")),
                                             "ipd")

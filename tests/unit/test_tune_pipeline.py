@@ -168,13 +168,17 @@ def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_pat
     assert integral_gain == pytest.approx(report.identified.alpha / design.a3)
 
 
-def _scripted_steps(
-    monkeypatch: pytest.MonkeyPatch, link: FakeLink, *results: float | BaseException
-) -> list[dict[str, float]]:
-    """Replace the closed-loop step (the FakeLink has no hold controllers) by scripted NISE values; returns
-    the IPD_YAW_* values the vehicle held at each step."""
+def _link_with_scripted_steps(
+    monkeypatch: pytest.MonkeyPatch, *results: float | BaseException
+) -> tuple[FakeLink, dict[str, float], list[dict[str, float]]]:
+    """A FALCON FakeLink whose closed-loop steps (it has no hold controllers) give scripted NISE values.
+
+    Returns the link, its IPD_YAW_* values before tuning, and (filled as steps run) the values it held at
+    each step."""
     from selfosc_mav.report import VerificationSummary
 
+    link = falcon_link()
+    before = {n: link.read_param(n) for n in IPD_YAW}
     seen: list[dict[str, float]] = []
     script = list(results)
 
@@ -186,14 +190,12 @@ def _scripted_steps(
         return VerificationSummary(step=0.5, nise=result, passed=result <= 0.05, threshold=0.05, duration_s=8.0)
 
     monkeypatch.setattr("selfosc_mav.tune.verify_step_response", step)
-    return seen
+    return link, before, seen
 
 
 def test_failed_verification_keeps_the_previous_gains_when_they_do_better(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    link = falcon_link()
-    before = {n: link.read_param(n) for n in IPD_YAW}
-    seen = _scripted_steps(monkeypatch, link, 0.5, 0.2)
+    link, before, seen = _link_with_scripted_steps(monkeypatch, 0.5, 0.2)
     report = tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path, verify=True)).report
     assert report.verification is not None and report.verification.reverted
     assert report.verification.nise == 0.5 and report.verification.baseline_nise == 0.2
@@ -204,9 +206,7 @@ def test_failed_verification_keeps_the_previous_gains_when_they_do_better(
 
 def test_failed_verification_keeps_the_new_gains_when_the_previous_do_worse(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    link = falcon_link()
-    before = {n: link.read_param(n) for n in IPD_YAW}
-    seen = _scripted_steps(monkeypatch, link, 0.5, 0.9)
+    link, before, seen = _link_with_scripted_steps(monkeypatch, 0.5, 0.9)
     report = tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path, verify=True)).report
     assert report.verification is not None and not report.verification.reverted
     assert report.verification.baseline_nise == 0.9
@@ -217,9 +217,7 @@ def test_failed_verification_keeps_the_new_gains_when_the_previous_do_worse(
 
 def test_interrupt_during_the_baseline_step_leaves_the_previous_gains(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    link = falcon_link()
-    before = {n: link.read_param(n) for n in IPD_YAW}
-    _scripted_steps(monkeypatch, link, 0.5, KeyboardInterrupt())
+    link, before, _ = _link_with_scripted_steps(monkeypatch, 0.5, KeyboardInterrupt())
     with pytest.raises(KeyboardInterrupt):
         tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path, verify=True))
     assert {n: link.read_param(n) for n in IPD_YAW} == before
@@ -228,9 +226,7 @@ def test_interrupt_during_the_baseline_step_leaves_the_previous_gains(
 
 
 def test_revert_on_fail_restores_without_a_second_step(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    link = falcon_link()
-    before = {n: link.read_param(n) for n in IPD_YAW}
-    seen = _scripted_steps(monkeypatch, link, 0.5)
+    link, before, seen = _link_with_scripted_steps(monkeypatch, 0.5)
     options = TuneOptions(axis="yaw", out_dir=tmp_path, verify=True, revert_on_fail=True)
     report = tune(link, load_profile("falcon"), options).report
     assert len(seen) == 1 and report.verification is not None and report.verification.reverted
