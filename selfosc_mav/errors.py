@@ -43,6 +43,18 @@ class ParameterError(SelfOscError, RuntimeError):
     """A parameter could not be read, or a write could not be verified by reading it back."""
 
 
+class ParameterTimeoutError(ParameterError, TimeoutError):
+    """No answer to a parameter request within its deadline, after every retry.
+
+    The vehicle may well have the parameter (a lost datagram looks the same as a slow vehicle); this is never
+    to be read as "no such parameter".
+    """
+
+
+class ParameterMissingError(ParameterError, LookupError):
+    """The vehicle has no such parameter: it said so (PARAM_ERROR), or its complete parameter list lacks it."""
+
+
 class ExperimentAbort(SelfOscError, RuntimeError):
     """A relay experiment stopped before it finished: overrides were released, the record kept.
 
