@@ -108,7 +108,7 @@ class VehicleLink(Protocol):
         """
         ...
 
-    def set_mode(self, custom_mode: int, timeout_s: float = 3.0) -> None:
+    def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
         """Change flight mode and wait until the HEARTBEAT shows it (CommandRejectedError if refused)."""
         ...
 
@@ -158,8 +158,14 @@ class VehicleLink(Protocol):
         """
         ...
 
-    def release_override(self, channels: Iterable[int]) -> None:
-        """Send neutral on ``channels``, then 0 (release to the RC receiver). Never raises on a dead link."""
+    def release_override(self, channels: Iterable[int]) -> bool:
+        """Release ``channels``: neutral until the vehicle's RC_CHANNELS echo shows neutral on every one of
+        them (at a vehicle time after the release began), then 0 (release to the RC receiver).
+
+        Returns True when confirmed, False when not within the link's deadline (then the vehicle may still
+        apply the last override: ArduSub without an RC receiver latches it; logged as an error). Bounded in
+        time, never raises (also not on a dead link).
+        """
         ...
 
     def set_heading_target(self, heading_rad: float) -> None:
@@ -170,17 +176,24 @@ class VehicleLink(Protocol):
         """Depth target in ALT_HOLD (SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m); no ACK exists."""
         ...
 
-    def read_param(self, name: str, timeout_s: float = 3.0) -> float:
-        """Read one parameter (ParameterError if the vehicle does not have it)."""
+    def read_param(self, name: str, timeout_s: float = 5.0) -> float:
+        """Read one parameter, re-requesting within ``timeout_s``.
+
+        Raises ParameterMissingError when the vehicle said it has no such parameter (PARAM_ERROR), and
+        ParameterTimeoutError when nothing answered (never proof of absence: ArduSub ≤ 4.6 ignores unknown
+        names; :func:`selfosc_mav.link.params.param_presence` decides presence).
+        """
         ...
 
-    def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:
-        """Read the full parameter list (PARAM_REQUEST_LIST, re-requesting missing indices)."""
+    def read_all_params(self, timeout_s: float = 60.0) -> dict[str, float]:
+        """Read the full parameter list (PARAM_REQUEST_LIST, re-requesting missing indices); raises
+        ParameterTimeoutError if it cannot be completed."""
         ...
 
-    def write_param(self, name: str, value: float, retries: int = 3, timeout_s: float = 2.0) -> float:
+    def write_param(self, name: str, value: float, retries: int = 7, timeout_s: float = 1.0) -> float:
         """PARAM_SET, wait for the PARAM_VALUE echo and compare within float32 tolerance; returns the stored
-        value. Retries, then raises ParameterError naming the parameter, the value sent and what came back."""
+        value. Retries; then ParameterTimeoutError when no echo ever came (the write may or may not have been
+        applied), ParameterError naming the parameter, the value sent and what came back otherwise."""
         ...
 
     def close(self) -> None:

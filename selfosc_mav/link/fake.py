@@ -43,7 +43,12 @@ Fault injection (all deterministic, in vehicle time)
 ``inject_disarm(at_time_s=T)``                  the pilot disarms at T
 ``inject_param_no_echo(name, store=False)``     PARAM_SET of ``name`` is never echoed
 ``inject_param_echo(name, value)``              PARAM_SET of ``name`` is echoed (and stored) as ``value``
-``inject_param_missing(name)``                  the vehicle does not have ``name``
+``inject_param_missing(name)``                  the vehicle does not have ``name`` (read →
+                                                ParameterMissingError, as PARAM_ERROR; write → no echo)
+``inject_param_unanswered(name)``               reads of ``name`` are never answered
+                                                (ParameterTimeoutError; it is in the full list)
+``inject_release_unconfirmed()``                ``release_override`` sends neutral and 0 but the echo
+                                                never confirms it: returns False
 ``inject_telemetry_rate_limit(rate_hz)``        telemetry never faster than ``rate_hz``
 ``inject_arm_refusal(text)``                    arm refused (FAILED) with a PreArm text
 ``inject_mode_refusal(mode)``                   that mode refused (FAILED)
@@ -65,7 +70,7 @@ Example
 >>> s = link.next_sample("yaw", timeout_s=1.0)
 >>> round(s.time_s, 3)
 0.02
->>> link.release_override([4]); link.was_released([4])
+>>> link.release_override([4]) and link.was_released([4])
 True
 """
 
@@ -79,7 +84,15 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 
-from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, LinkTimeoutError, ParameterError
+from selfosc_mav.errors import (
+    CommandRejectedError,
+    ConfigError,
+    LinkError,
+    LinkTimeoutError,
+    ParameterError,
+    ParameterMissingError,
+    ParameterTimeoutError,
+)
 from selfosc_mav.link.base import (
     MODE_ACRO,
     MODE_ALT_HOLD,
@@ -310,6 +323,9 @@ class FakeLink:
         self._no_echo: dict[str, bool] = {}
         self._echo_value: dict[str, float] = {}
         self._missing: set[str] = set()
+        self._unanswered: set[str] = set()
+        self._release_unconfirmed = False
+        self.release_outcomes: list[bool] = []
         self._rate_limit_hz: float | None = None
         self._arm_refusal: str | None = None
         self._refused_modes: set[int] = set()
@@ -354,8 +370,17 @@ class FakeLink:
         self._echo_value[name] = float(value)
 
     def inject_param_missing(self, name: str) -> None:
-        """The vehicle does not have ``name`` (read → ParameterError, write → no echo)."""
+        """The vehicle does not have ``name`` (read → ParameterMissingError, write → no echo)."""
         self._missing.add(name)
+
+    def inject_param_unanswered(self, name: str) -> None:
+        """Reads of ``name`` by name are never answered (ParameterTimeoutError); the full list has it."""
+        self._unanswered.add(name)
+
+    def inject_release_unconfirmed(self) -> None:
+        """Every later ``release_override`` is not confirmed by the echo: it still records neutral then 0,
+        and returns False (as MavlinkLink does when no RC_CHANNELS report shows neutral in time)."""
+        self._release_unconfirmed = True
 
     def inject_telemetry_rate_limit(self, rate_hz: float) -> None:
         """Telemetry never arrives faster than ``rate_hz``, whatever is requested."""
@@ -466,7 +491,7 @@ class FakeLink:
                 armed=self.armed, custom_mode=self.mode, system_status=4 if self.armed else 3, heartbeat_age_s=0.0
             )
 
-    def set_mode(self, custom_mode: int, timeout_s: float = 3.0) -> None:
+    def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
         with self._lock:
             self._check_alive(f"set mode {custom_mode}")
             mode = int(custom_mode)
@@ -569,18 +594,26 @@ class FakeLink:
                 else:
                     self._rc[ch] = pwm
 
-    def release_override(self, channels: Iterable[int]) -> None:
+    def release_override(self, channels: Iterable[int]) -> bool:
+        """Records neutral then 0 and returns whether the release counts as confirmed: True, unless the link
+        dropped or :meth:`inject_release_unconfirmed` was called. Never raises."""
         with self._lock:
             chans = sorted({int(c) for c in channels})
             if not chans:
-                return
+                return True
             for value in (PWM_NEUTRAL_US, RELEASE):
                 try:
                     self._record_override(validate_override({c: value for c in chans}))
                 except Exception as exc:  # never raises
                     log.error("FakeLink release of %s failed: %s", chans, exc)
+            confirmed = not self._dropped and not self._release_unconfirmed
             if self._dropped:
                 log.warning("FakeLink: release of %s sent on a dropped link", chans)
+            if not confirmed:
+                log.error("FakeLink: release of %s not confirmed; the vehicle may still apply the last override",
+                          chans)
+            self.release_outcomes.append(confirmed)
+            return confirmed
 
     def set_heading_target(self, heading_rad: float) -> None:
         with self._lock:
@@ -594,7 +627,11 @@ class FakeLink:
         with self._lock:
             self._check_alive(f"read {name}")
             if name in self._missing or name not in self._params:
-                raise ParameterError(f"vehicle has no parameter {name} (no PARAM_VALUE within {timeout_s:g} s)")
+                raise ParameterMissingError(f"vehicle has no parameter {name} (it answered PARAM_ERROR "
+                                            "MAV_PARAM_ERROR_DOES_NOT_EXIST)")
+            if name in self._unanswered:
+                raise ParameterTimeoutError(f"reading {name}: no answer within {timeout_s:g} s (FakeLink: "
+                                            "injected; the vehicle may still have it)")
             return self._params[name]
 
     def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:
@@ -629,6 +666,11 @@ class FakeLink:
                 if values_match(sent, stored, 6 if name in self._int_params else 9):
                     return stored
                 outcome = f"vehicle stored {stored!r}"
+            if outcome == "no echo":
+                raise ParameterTimeoutError(
+                    f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), got no echo "
+                    f"after {attempts} attempt(s); the write may or may not have been applied"
+                )
             raise ParameterError(
                 f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), "
                 f"got {outcome} after {attempts} attempt(s)"

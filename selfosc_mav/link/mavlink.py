@@ -15,10 +15,32 @@ Threads and locks
 
 Public API: :meth:`MavlinkLink.connect` (open + wait for a vehicle), or the constructor followed by
 :meth:`MavlinkLink.wait_vehicle`, then the :class:`~selfosc_mav.link.base.VehicleLink` methods.
+
+Faults and hostile input
+------------------------
+* Every protocol step retries within a deadline: commands are re-sent until the HEARTBEAT confirms them
+  (a lost COMMAND_ACK does not matter, a duplicate or late one does no harm); parameter reads and writes are
+  re-sent until answered, and "no answer" (:class:`~selfosc_mav.errors.ParameterTimeoutError`) is never
+  reported as "no such parameter" (:class:`~selfosc_mav.errors.ParameterMissingError`: PARAM_ERROR, or a
+  complete parameter list without the name).
+* Duplicated or reordered telemetry is delivered once, in vehicle-time order; RC_CHANNELS reports that are
+  not newer than the last one are not recorded twice.
+* Vehicle state (armed, mode) is taken only from HEARTBEATs of the chosen vehicle's (sysid, compid) with the
+  MAV_TYPE and autopilot discovery saw, and — on UDP — only from the address the vehicle was discovered at;
+  any message claiming the vehicle's ids from another address is dropped (counted, logged once). Without
+  signing, a spoofer that copies all of that (including the source address) can still inject state; the
+  experiment then aborts, which is the safe direction.
+* MAVLink 2 signing (``signing_key``): outgoing messages are signed; unsigned or badly signed messages are
+  dropped (counted in :attr:`MavlinkLink.signing_rejected`, logged once). A stream's replay timestamp moves
+  only on a valid signature (pymavlink moves it before checking, which would let a forger lock the vehicle's
+  stream out).
 """
 
 from __future__ import annotations
 
+import bisect
+import hashlib
+import hmac
 import logging
 import math
 import queue
@@ -34,7 +56,15 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, LinkTimeoutError, ParameterError
+from selfosc_mav.errors import (
+    CommandRejectedError,
+    ConfigError,
+    LinkError,
+    LinkTimeoutError,
+    ParameterError,
+    ParameterMissingError,
+    ParameterTimeoutError,
+)
 from selfosc_mav.link.base import (
     SAMPLE_MESSAGE,
     Axis,
@@ -43,8 +73,21 @@ from selfosc_mav.link.base import (
     VehicleIdentity,
     VehicleStatus,
 )
-from selfosc_mav.link.override import DEFAULT_KEEPALIVE_S, OverrideKeeper, encode_override
-from selfosc_mav.link.params import PARAM_TYPE_REAL32, float32, is_integer_type, values_match
+from selfosc_mav.link.override import (
+    DEFAULT_KEEPALIVE_S,
+    DEFAULT_RELEASE_TIMEOUT_S,
+    OverrideKeeper,
+    RcReport,
+    encode_override,
+)
+from selfosc_mav.link.params import (
+    PARAM_TYPE_REAL32,
+    ParameterListIncompleteError,
+    ParamReads,
+    float32,
+    is_integer_type,
+    values_match,
+)
 
 log = logging.getLogger(__name__)
 vehicle_log = logging.getLogger("selfosc_mav.link.vehicle")
@@ -94,6 +137,64 @@ _TICK_S = 0.05
 _GCS_HEARTBEAT_PERIOD_S = 1.0
 #: A vehicle timestamp this far behind the last one returned is taken as a vehicle reboot, not a duplicate.
 _REBOOT_BACKSTEP_S = 5.0
+#: MAV_PARAM_ERROR_DOES_NOT_EXIST (ArduPilot 4.7 answers a read or set of an unknown name with it).
+PARAM_ERROR_DOES_NOT_EXIST = 1
+#: RC_CHANNELS counts as streaming for a release when this many arrived in the last second.
+_RC_STREAMING_MIN = 3
+#: Rate a release asks RC_CHANNELS at when it is not streaming [Hz].
+_RELEASE_RC_RATE_HZ = 10.0
+#: Signing: a new stream may start at most this far behind our timestamp [10 µs units] (60 s, MAVLink spec).
+_SIGNING_NEW_STREAM_WINDOW = 6_000_000
+
+
+def _param_error_name(code: int) -> str:
+    entry = mavlink2.enums.get("MAV_PARAM_ERROR", {}).get(int(code))
+    return str(entry.name) if entry is not None else f"MAV_PARAM_ERROR({code})"
+
+
+class _SigningMAVLink(mavlink2.MAVLink):  # type: ignore[misc]
+    """pymavlink's MAVLink 2 encoder/parser with a stricter signature check (MAVLink spec, "Message signing").
+
+    pymavlink records a stream's timestamp *before* it checks the signature, so one forged frame with a
+    far-future timestamp would make every genuine frame of that stream look replayed. Here the timestamp of a
+    stream moves only when the signature is valid; the comparison is constant-time.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        if key is None:
+            return False
+        link_id = msgbuf[-13]
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        stamp = int(tlow) + (int(thigh) << 32)
+        stream = (link_id, srcSystem, srcComponent)
+        last = self.signing.stream_timestamps.get(stream)
+        if last is not None and stamp <= last:
+            return False  # replayed or reordered frame
+        if last is None and stamp + _SIGNING_NEW_STREAM_WINDOW < self.signing.timestamp:
+            return False  # a "new" stream far in the past: a replay of an old session
+        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return False
+        self.signing.stream_timestamps[stream] = stamp
+        self.signing.timestamp = max(self.signing.timestamp, stamp)
+        return True
+
+
+class _AddressRecordingSocket:
+    """Wraps a UDP socket so the link knows which address each datagram came from (pymavlink does not say)."""
+
+    def __init__(self, sock: Any) -> None:
+        self._sock = sock
+        self.last_from: tuple[str, int] | None = None
+
+    def recvfrom(self, n: int, *args: Any) -> tuple[bytes, Any]:
+        data, addr = self._sock.recvfrom(n, *args)
+        self.last_from = (str(addr[0]), int(addr[1]))
+        return data, addr
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._sock, name)
 
 
 def result_name(result: int) -> str:
@@ -108,6 +209,16 @@ def command_name(command: int) -> str:
         return "SET_MODE"
     entry = mavlink2.enums["MAV_CMD"].get(int(command))
     return str(entry.name) if entry is not None else f"MAV_CMD({command})"
+
+
+_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE", 9: "SURFACE",
+               16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
+
+
+def mode_name(custom_mode: int) -> str:
+    """ArduSub mode number → ``"2 (ALT_HOLD)"`` (the number alone if unknown)."""
+    name = _MODE_NAMES.get(int(custom_mode))
+    return f"{int(custom_mode)} ({name})" if name else str(int(custom_mode))
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -161,6 +272,48 @@ class StatusText:
     text: str
 
 
+class _RcMonitor:
+    """RC_CHANNELS reports for one confirmed release (see :class:`~selfosc_mav.link.override.ReleaseMonitor`)."""
+
+    def __init__(self, link: MavlinkLink, q: queue.Queue[Any], start_vehicle_time_s: float | None) -> None:
+        self._link = link
+        self._q = q
+        self._start = start_vehicle_time_s
+
+    def __enter__(self) -> _RcMonitor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    @property
+    def start_vehicle_time_s(self) -> float | None:
+        return self._start
+
+    @property
+    def reports_streaming(self) -> bool:
+        return self._link._rc_streaming()
+
+    def request_reports(self) -> None:
+        self._link._request_rc_channels()
+
+    def reports(self, timeout_s: float) -> list[RcReport]:
+        out: list[Any] = []
+        try:
+            out.append(self._q.get(timeout=max(0.0, timeout_s)) if timeout_s > 0 else self._q.get_nowait())
+        except queue.Empty:
+            return []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                break
+        return [
+            RcReport(m.time_boot_ms / 1000.0, {ch: int(getattr(m, f"chan{ch}_raw", 0)) for ch in range(1, 19)})
+            for m in out
+        ]
+
+
 class MavlinkLink:
     """:class:`~selfosc_mav.link.base.VehicleLink` over a pymavlink connection string.
 
@@ -181,6 +334,13 @@ class MavlinkLink:
     sample_queue_max : int
         Bound of each axis' sample queue (oldest dropped, with a warning, beyond it; 100 000 ≈ 17 min at
         100 Hz).
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing secret (see :func:`selfosc_mav.link.signing.load_signing_key`). With a key,
+        everything we send is signed and unsigned or badly signed messages are dropped. Never logged.
+    signing_link_id : int
+        MAVLink 2 signing link id of our stream (0..255).
+    release_timeout_s : float
+        Bound of a confirmed override release [s] (see :mod:`selfosc_mav.link.override`).
 
     The constructor opens the connection and starts the receive and timer threads but does not wait for a
     vehicle: use :meth:`connect`, or call :meth:`wait_vehicle` next.
@@ -196,11 +356,20 @@ class MavlinkLink:
         heartbeat_timeout_s: float = 3.0,
         keepalive_s: float = DEFAULT_KEEPALIVE_S,
         sample_queue_max: int = 100_000,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        release_timeout_s: float = DEFAULT_RELEASE_TIMEOUT_S,
     ) -> None:
         self.connection = connection
         self.source_system = source_system
         self.source_component = source_component
         self.heartbeat_timeout_s = heartbeat_timeout_s
+        if signing_key is not None and (not isinstance(signing_key, bytes | bytearray) or len(signing_key) != 32):
+            # the message never shows the key, only what is wrong with it
+            got = f"{len(signing_key)} bytes" if isinstance(signing_key, bytes | bytearray) else "not bytes"
+            raise ConfigError(f"MAVLink signing key must be 32 bytes (got {got})")
+        if not 0 <= int(signing_link_id) <= 255:
+            raise ConfigError(f"signing_link_id must be 0..255, got {signing_link_id!r}")
         try:
             conn = mavutil.mavlink_connection(
                 connection, baud=baud, source_system=source_system, source_component=source_component
@@ -209,10 +378,24 @@ class MavlinkLink:
             raise LinkError(f"cannot open MAVLink connection {connection!r}: {exc}") from exc
         # MAVLink 2 on our side without touching pymavlink's process-wide dialect/env state: give the
         # connection its own v2.0 encoder/parser (which also parses v1 frames) and stop auto-switching.
-        conn.mav = mavlink2.MAVLink(conn, srcSystem=source_system, srcComponent=source_component)
+        conn.mav = _SigningMAVLink(conn, srcSystem=source_system, srcComponent=source_component)
         conn.mav.robust_parsing = True
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         conn.first_byte = False
+        self._rx_sock: _AddressRecordingSocket | None = None
+        if isinstance(conn, mavutil.mavudp):
+            self._rx_sock = _AddressRecordingSocket(conn.port)
+            conn.port = self._rx_sock
+        self.signing = signing_key is not None
+        self.signing_rejected = 0
+        if signing_key is not None:
+            conn.setup_signing(
+                bytes(signing_key),
+                sign_outgoing=True,
+                allow_unsigned_callback=self._unsigned_callback,
+                initial_timestamp=None,  # pymavlink: 10 µs units since 2015-01-01 from the wall clock
+                link_id=int(signing_link_id),
+            )
         self._conn: Any = conn
         self._io_lock = threading.RLock()
         self._cond = threading.Condition()
@@ -220,8 +403,17 @@ class MavlinkLink:
         self._closed = False
         self._t0 = time.monotonic()
 
-        self._candidates: dict[tuple[int, int], tuple[VehicleIdentity, float, Any]] = {}
+        self._candidates: dict[tuple[int, int], tuple[VehicleIdentity, float, Any, tuple[str, int] | None]] = {}
         self._vehicle: VehicleIdentity | None = None
+        self._vehicle_addr: tuple[str, int] | None = None
+        self.spoofed_dropped = 0
+        """Messages claiming the vehicle's ids that were dropped (other address, or a HEARTBEAT whose
+        MAV_TYPE/autopilot differ from discovery's)."""
+        self._spoof_logged = False
+        self._latest_vehicle_time_s: float | None = None
+        self._last_rc_time_s: float | None = None
+        self._rc_arrivals: deque[float] = deque(maxlen=_RC_STREAMING_MIN)
+        self.duplicates_dropped = 0
         self._last_hb: Any = None
         self._last_hb_s = 0.0
         self._queues: dict[Axis, deque[Sample]] = {"yaw": deque(), "heave": deque()}
@@ -235,7 +427,12 @@ class MavlinkLink:
         self._param_cache: dict[str, tuple[float, int]] = {}
         self.gcs_heartbeats_sent = 0
 
-        self._keeper = OverrideKeeper(self._send_override_raw, keepalive_s=keepalive_s)
+        self._keeper = OverrideKeeper(
+            self._send_override_raw,
+            keepalive_s=keepalive_s,
+            monitor=self._release_monitor,
+            release_timeout_s=release_timeout_s,
+        )
         self._rx_thread = threading.Thread(target=self._rx_loop, name=f"mavlink-rx {connection}", daemon=True)
         self._tick_thread = threading.Thread(target=self._tick_loop, name=f"mavlink-timer {connection}", daemon=True)
         self._rx_thread.start()
@@ -299,7 +496,7 @@ class MavlinkLink:
                 now = time.monotonic()
                 matches = [
                     ident
-                    for (ident, _, _) in self._candidates.values()
+                    for (ident, _, _, _) in self._candidates.values()
                     if (system_id is None or ident.system_id == system_id)
                     and (component_id is None or ident.component_id == component_id)
                 ]
@@ -322,12 +519,13 @@ class MavlinkLink:
                         chosen = matches[0]
                 if chosen is not None:
                     self._vehicle = chosen
-                    _, seen, hb = next(v for v in self._candidates.values() if v[0] == chosen)
+                    _, seen, hb, addr = next(v for v in self._candidates.values() if v[0] == chosen)
+                    self._vehicle_addr = addr
                     self._last_hb_s = seen
                     self._last_hb = hb
                     break
                 if now >= deadline:
-                    heard = ", ".join(f"{i.system_id}/{i.component_id}" for i, _, _ in self._candidates.values())
+                    heard = ", ".join(f"{i.system_id}/{i.component_id}" for i, _, _, _ in self._candidates.values())
                     want = "" if system_id is None else f" from system {system_id}"
                     if component_id is not None:
                         want += f" component {component_id}"
@@ -374,29 +572,65 @@ class MavlinkLink:
         return str(host), int(p)
 
     # ---------------------------------------------------------------- threads
+    def _recv_datagram(self) -> list[tuple[Any, tuple[str, int] | None]]:
+        """Every message of the next datagram (or chunk), each with the address it came from (UDP)."""
+        msg = self._conn.recv_msg()
+        if msg is None:
+            return []
+        addr = self._rx_sock.last_from if self._rx_sock is not None else None
+        out = [(msg, addr)]
+        # drain what else that datagram held before reading the next one, so each message is attributed to
+        # the datagram (and address) it came in
+        while (more := self._conn.mav.parse_char(b"")) is not None:
+            try:
+                self._conn.post_message(more)
+            except Exception:  # bookkeeping of pymavlink only
+                log.debug("post_message failed", exc_info=True)
+            out.append((more, addr))
+        return out
+
     def _rx_loop(self) -> None:
         while not self._stop.is_set():
             try:
                 with self._io_lock:
-                    msg = self._conn.recv_msg()
+                    batch = self._recv_datagram()
             except Exception as exc:
                 if self._stop.is_set():
                     break
                 log.warning("receive error on %s: %s", self.connection, exc)
                 time.sleep(0.05)
                 continue
-            if msg is None:
+            if not batch:
                 try:
                     self._conn.select(_TICK_S)
                 except Exception:
                     time.sleep(_TICK_S)
                 continue
-            try:
-                self._dispatch(msg)
-            except Exception:
-                log.exception("error dispatching %s", msg.get_type())
+            for msg, addr in batch:
+                try:
+                    self._dispatch(msg, addr)
+                except Exception:
+                    log.exception("error dispatching %s", msg.get_type())
 
-    def _dispatch(self, msg: Any) -> None:
+    def _unsigned_callback(self, mav: Any, msg_id: int) -> bool:
+        """pymavlink asks this for every unsigned or badly signed frame once a key is set: drop and count."""
+        self.signing_rejected += 1
+        if self.signing_rejected == 1:
+            log.warning(
+                "MAVLink signing is on: dropped an unsigned or badly signed message (id %d) on %s; further "
+                "drops are only counted",
+                int(msg_id),
+                self.connection,
+            )
+        return False
+
+    def _note_spoof(self, what: str) -> None:
+        self.spoofed_dropped += 1
+        if not self._spoof_logged:
+            self._spoof_logged = True
+            log.warning("ignoring %s on %s (further ones are only counted)", what, self.connection)
+
+    def _dispatch(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             return
@@ -408,15 +642,31 @@ class MavlinkLink:
                 and msg.type != mavlink2.MAV_TYPE_GCS
                 and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
                 and src != (self.source_system, self.source_component)
+                and self._vehicle is None
             ):
                 ident = VehicleIdentity(src[0], src[1], int(msg.type), int(msg.autopilot))
-                self._candidates[src] = (ident, now, msg)
+                self._candidates[src] = (ident, now, msg, addr)
             vehicle = self._vehicle
             if vehicle is None or src != (vehicle.system_id, vehicle.component_id):
                 if mtype == "HEARTBEAT":
                     self._cond.notify_all()
                 return
+            if self._vehicle_addr is not None and addr is not None and addr != self._vehicle_addr:
+                self._note_spoof(
+                    f"messages claiming vehicle {src[0]}/{src[1]} from {addr[0]}:{addr[1]} (the vehicle is at "
+                    f"{self._vehicle_addr[0]}:{self._vehicle_addr[1]})"
+                )
+                return
+            t_vehicle = _vehicle_time_s(msg)
+            if t_vehicle is not None and mtype != "SYSTEM_TIME":
+                self._latest_vehicle_time_s = t_vehicle
             if mtype == "HEARTBEAT":
+                if int(msg.type) != vehicle.mav_type or int(msg.autopilot) != vehicle.autopilot:
+                    self._note_spoof(
+                        f"a HEARTBEAT of {src[0]}/{src[1]} with type {int(msg.type)}/autopilot "
+                        f"{int(msg.autopilot)} (discovery saw {vehicle.mav_type}/{vehicle.autopilot})"
+                    )
+                    return
                 self._last_hb = msg
                 self._last_hb_s = now
             elif mtype == "ATTITUDE":
@@ -425,8 +675,14 @@ class MavlinkLink:
                 self._queue_sample(
                     "heave", Sample(msg.time_boot_ms / 1000.0, msg.relative_alt / 1000.0, -msg.vz / 100.0)
                 )
-            elif mtype == "RC_CHANNELS" and self._echoes:
+            elif mtype == "RC_CHANNELS":
                 t_s = msg.time_boot_ms / 1000.0
+                last = self._last_rc_time_s
+                if last is not None and last - _REBOOT_BACKSTEP_S <= t_s <= last:
+                    self.duplicates_dropped += 1
+                    return  # a duplicate or reordered report: recorded once, in order
+                self._last_rc_time_s = t_s
+                self._rc_arrivals.append(now)
                 for ch, echoes in self._echoes.items():
                     pwm = getattr(msg, f"chan{ch}_raw", None)
                     if pwm is not None:  # chancount counts receiver channels only; overrides show anyway
@@ -446,6 +702,19 @@ class MavlinkLink:
         if not self._collecting[axis]:
             return
         q = self._queues[axis]
+        last = self._last_returned[axis]
+        if last is not None and last - _REBOOT_BACKSTEP_S <= sample.time_s <= last:
+            self.duplicates_dropped += 1
+            return  # not newer than what was delivered: a duplicate or a late (reordered) datagram
+        if q and sample.time_s <= q[-1].time_s and q[-1].time_s - sample.time_s < _REBOOT_BACKSTEP_S:
+            # reordered (or duplicated) while queued: keep vehicle-time order, once per time stamp
+            times = [s.time_s for s in q]
+            i = bisect.bisect_left(times, sample.time_s)
+            if i < len(times) and times[i] == sample.time_s:
+                self.duplicates_dropped += 1
+                return
+            q.insert(i, sample)
+            return
         if len(q) >= self._queue_max:
             q.popleft()
             self._overflowed[axis] += 1
@@ -562,16 +831,23 @@ class MavlinkLink:
         done: Callable[[], bool],
         timeout_s: float,
         fallback: Callable[[], None] | None = None,
-        resend_s: float = 1.0,
+        resend_s: float = 0.5,
     ) -> None:
-        """Send a command until ``done()`` (heartbeat-confirmed) or a refusal or the deadline."""
+        """Send a command until ``done()`` (HEARTBEAT-confirmed), a refusal, or the deadline.
+
+        The command is re-sent every ``resend_s`` until the HEARTBEAT shows it done, even after an ACCEPTED
+        ack (the confirming HEARTBEAT may be lost; mode and arm commands are idempotent). With a
+        ``fallback`` (SET_MODE for DO_SET_MODE) the two alternate, and after an UNSUPPORTED answer only the
+        fallback is sent. A refusal is believed only while the HEARTBEAT does not already show the wanted
+        state (a late or duplicated ack of an earlier request cannot undo a success).
+        """
         if done():
             log.debug("%s: already so", what)
             return
         started = time.monotonic()
         deadline = started + timeout_s
         acked = False
-        fallback_used = False
+        only_fallback = False
         attempt = 0
         vehicle = self.identity
 
@@ -580,12 +856,22 @@ class MavlinkLink:
                 return True
             return int(m.command) in ack_commands
 
+        def send_next() -> None:
+            nonlocal attempt
+            try:
+                if fallback is not None and (only_fallback or attempt % 2 == 1):
+                    fallback()
+                else:
+                    send(attempt)
+            finally:
+                attempt += 1
+
         with self._subscribe({"COMMAND_ACK", "HEARTBEAT"}, interesting) as q:
-            send(attempt)
+            send_next()
             next_resend = started + resend_s
             while True:
                 if done():
-                    log.info("%s: confirmed by HEARTBEAT", what)
+                    log.info("%s: confirmed by HEARTBEAT (%d request(s))", what, attempt)
                     return
                 now = time.monotonic()
                 if now >= deadline:
@@ -593,16 +879,11 @@ class MavlinkLink:
                     seen = "no heartbeat" if state is None else f"armed={state[0]} mode={state[1]}"
                     raise LinkTimeoutError(
                         f"{what}: not confirmed by HEARTBEAT within {timeout_s:g} s on {self.connection} "
-                        f"({'acknowledged' if acked else 'no COMMAND_ACK'}; vehicle shows {seen})"
+                        f"after {attempt} request(s) ({'acknowledged' if acked else 'no COMMAND_ACK'}; "
+                        f"vehicle shows {seen})"
                     )
-                if now >= next_resend and not acked:
-                    if fallback is not None and not fallback_used:
-                        log.info("%s: no answer, trying the fallback", what)
-                        fallback()
-                        fallback_used = True
-                    else:
-                        attempt += 1
-                        send(attempt)
+                if now >= next_resend:
+                    send_next()
                     next_resend = now + resend_s
                 try:
                     msg = q.get(timeout=max(0.005, min(deadline, next_resend) - now))
@@ -614,12 +895,14 @@ class MavlinkLink:
                 if result == RESULT_ACCEPTED:
                     acked = True
                 elif result == RESULT_IN_PROGRESS:
-                    next_resend = time.monotonic() + resend_s
-                elif result == RESULT_UNSUPPORTED and fallback is not None and not fallback_used:
-                    log.info("%s: %s unsupported, trying the fallback", what, command_name(int(msg.command)))
+                    next_resend = max(next_resend, time.monotonic() + resend_s)
+                elif result == RESULT_UNSUPPORTED and fallback is not None and not only_fallback:
+                    log.info("%s: %s unsupported, using the fallback", what, command_name(int(msg.command)))
+                    only_fallback = True
                     fallback()
-                    fallback_used = True
                     next_resend = time.monotonic() + resend_s
+                elif done():
+                    continue
                 else:
                     texts = self._statustexts_since(started - 0.5)
                     why = f" (vehicle said: {' | '.join(texts)})" if texts else ""
@@ -628,13 +911,15 @@ class MavlinkLink:
                         f"{command_name(int(msg.command))} with {result_name(result)}{why}"
                     )
 
-    def set_mode(self, custom_mode: int, timeout_s: float = 3.0) -> None:
-        """MAV_CMD_DO_SET_MODE (SET_MODE if unanswered or unsupported), confirmed by HEARTBEAT custom_mode."""
+    def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
+        """MAV_CMD_DO_SET_MODE alternating with SET_MODE, confirmed by HEARTBEAT custom_mode."""
         sysid, _ = self._target()
         mode = int(custom_mode)
 
         def send(attempt: int) -> None:
-            self._command_long(CMD_DO_SET_MODE, [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode], confirmation=attempt)
+            self._command_long(
+                CMD_DO_SET_MODE, [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode], confirmation=min(attempt, 255)
+            )
 
         def fallback() -> None:
             self._send(lambda mav: mav.set_mode_send(sysid, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode))
@@ -643,11 +928,13 @@ class MavlinkLink:
             state = self._hb_state()
             return state is not None and state[1] == mode
 
-        self._run_command(f"set mode {mode}", send, {CMD_DO_SET_MODE, SET_MODE_ACK_COMMAND}, done, timeout_s, fallback)
+        self._run_command(
+            f"set mode {mode_name(mode)}", send, {CMD_DO_SET_MODE, SET_MODE_ACK_COMMAND}, done, timeout_s, fallback
+        )
 
     def _arm_disarm(self, arm: bool, timeout_s: float) -> None:
         def send(attempt: int) -> None:
-            self._command_long(CMD_ARM_DISARM, [1.0 if arm else 0.0], confirmation=attempt)
+            self._command_long(CMD_ARM_DISARM, [1.0 if arm else 0.0], confirmation=min(attempt, 255))
 
         def done() -> bool:
             state = self._hb_state()
@@ -663,27 +950,44 @@ class MavlinkLink:
         """MAV_CMD_COMPONENT_ARM_DISARM(0), confirmed by the armed bit clearing."""
         self._arm_disarm(False, timeout_s)
 
-    def _command_ack(self, command: int, params: list[float], timeout_s: float, attempts: int = 2) -> int | None:
-        """Send a COMMAND_LONG and return the final MAV_RESULT, or None if never answered (internal)."""
+    def _command_ack(
+        self, command: int, params: list[float], timeout_s: float, resend_s: float = 0.5
+    ) -> int | None:
+        """Send a COMMAND_LONG every ``resend_s`` until a final COMMAND_ACK or ``timeout_s``; returns the
+        MAV_RESULT, or None if never answered (internal). IN_PROGRESS extends the wait, resends stop."""
+        deadline = time.monotonic() + timeout_s
+        attempt = 0
         with self._subscribe({"COMMAND_ACK"}, lambda m: int(m.command) == command) as q:
-            for attempt in range(attempts):
-                self._command_long(command, params, confirmation=attempt)
-                deadline = time.monotonic() + timeout_s
-                while (msg := _get_before(q, deadline)) is not None:
-                    if int(msg.result) == RESULT_IN_PROGRESS:
-                        deadline = time.monotonic() + timeout_s
-                        continue
-                    return int(msg.result)
-        return None
+            next_send = time.monotonic()
+            in_progress = False
+            while True:
+                now = time.monotonic()
+                if now >= deadline:
+                    return None
+                if now >= next_send and not in_progress:
+                    self._command_long(command, params, confirmation=min(attempt, 255))
+                    attempt += 1
+                    next_send = now + resend_s
+                msg = _get_before(q, min(deadline, next_send) if not in_progress else deadline)
+                if msg is None:
+                    continue
+                if int(msg.result) == RESULT_IN_PROGRESS:
+                    in_progress = True
+                    deadline = max(deadline, time.monotonic() + timeout_s)
+                    continue
+                return int(msg.result)
 
-    def request_rate(self, message: str, rate_hz: float, timeout_s: float = 1.0) -> None:
-        """MAV_CMD_SET_MESSAGE_INTERVAL; if refused or unanswered, REQUEST_DATA_STREAM for its stream group.
+    def request_rate(self, message: str, rate_hz: float, timeout_s: float = 3.0) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (re-sent every 0.5 s until answered or ``timeout_s``); if refused or
+        unanswered, REQUEST_DATA_STREAM for its stream group.
 
         ``rate_hz`` ≤ 0 stops the message. Raises CommandRejectedError if the interval command was refused
         and the message belongs to no known data stream. Whether the rate arrives is for
         :meth:`measure_rate` to say (REQUEST_DATA_STREAM has no answer).
         """
         mid = message_id(message)
+        if not math.isfinite(rate_hz):
+            raise ConfigError(f"request_rate {message}: rate must be finite, got {rate_hz!r}")
         interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
         result = self._command_ack(CMD_SET_MESSAGE_INTERVAL, [mid, interval_us], timeout_s=timeout_s)
         if result == RESULT_ACCEPTED:
@@ -692,14 +996,17 @@ class MavlinkLink:
         how = "unanswered" if result is None else result_name(result)
         stream = DATA_STREAM_OF.get(message.upper())
         if stream is None:
-            raise CommandRejectedError(
-                f"SET_MESSAGE_INTERVAL for {message} at {rate_hz:g} Hz {how}, and no REQUEST_DATA_STREAM "
-                f"group is known for {message}"
+            text = (
+                f"SET_MESSAGE_INTERVAL for {message} at {rate_hz:g} Hz {how}"
+                + (f" within {timeout_s:g} s on {self.connection}" if result is None else "")
+                + f", and no REQUEST_DATA_STREAM group is known for {message}"
             )
+            raise LinkTimeoutError(text) if result is None else CommandRejectedError(text)
         sysid, compid = self._target()
         rate = max(1, round(rate_hz)) if rate_hz > 0 else 0
         start = 1 if rate_hz > 0 else 0
-        self._send(lambda mav: mav.request_data_stream_send(sysid, compid, stream, rate, start))
+        for _ in range(3):  # no answer exists: send it a few times so one lost datagram does not matter
+            self._send(lambda mav: mav.request_data_stream_send(sysid, compid, stream, rate, start))
         log.warning(
             "SET_MESSAGE_INTERVAL for %s %s; fell back to REQUEST_DATA_STREAM stream %d at %d Hz",
             message,
@@ -720,6 +1027,8 @@ class MavlinkLink:
         with self._subscribe({name}) as q:
             while (msg := _get_before(q, deadline)) is not None:
                 t = _vehicle_time_s(msg)
+                if t is not None and stamps and stamps[-1] - _REBOOT_BACKSTEP_S <= t <= stamps[-1]:
+                    continue  # duplicated or reordered datagram: one message, counted once
                 stamps.append(time.monotonic() if t is None else t)
                 if stamps[-1] - stamps[0] >= duration_s:
                     break
@@ -782,11 +1091,35 @@ class MavlinkLink:
         self.identity  # noqa: B018 - raises LinkError if no vehicle
         self._keeper.send(channels)
 
-    def release_override(self, channels: Iterable[int]) -> None:
+    def release_override(self, channels: Iterable[int]) -> bool:
+        """Neutral until RC_CHANNELS confirms it, then 0 (see :mod:`selfosc_mav.link.override`); True if
+        confirmed. Never raises; bounded by ``release_timeout_s``."""
+        chans = list(channels)
         if self._vehicle is None or self._closed:
-            log.warning("release_override(%s): link not usable, nothing sent", list(channels))
-            return
-        self._keeper.release(channels)
+            log.error(
+                "release_override(%s): link %s not usable, nothing sent; the vehicle may still apply the last "
+                "override",
+                chans,
+                self.connection,
+            )
+            return False
+        return self._keeper.release(chans)
+
+    @contextmanager
+    def _release_monitor(self, channels: Iterable[int]) -> Iterator[_RcMonitor]:
+        with self._subscribe({"RC_CHANNELS"}) as q:
+            with self._cond:
+                start = self._latest_vehicle_time_s
+            yield _RcMonitor(self, q, start)
+
+    def _rc_streaming(self) -> bool:
+        with self._cond:
+            arrivals = list(self._rc_arrivals)
+        return len(arrivals) >= _RC_STREAMING_MIN and time.monotonic() - arrivals[0] <= 1.0
+
+    def _request_rc_channels(self) -> None:
+        """SET_MESSAGE_INTERVAL for RC_CHANNELS without waiting for the ACK (a release must not block)."""
+        self._command_long(CMD_SET_MESSAGE_INTERVAL, [mavlink2.MAVLINK_MSG_ID_RC_CHANNELS, 1e6 / _RELEASE_RC_RATE_HZ])
 
     @property
     def held_overrides(self) -> dict[int, int]:
@@ -845,61 +1178,105 @@ class MavlinkLink:
         with self._cond:
             return {k: v for k, (v, _) in self._param_cache.items()}
 
-    def read_param(self, name: str, timeout_s: float = 3.0, resend_s: float = 1.0) -> float:
-        """PARAM_REQUEST_READ by name (re-sent every ``resend_s``) until its PARAM_VALUE arrives.
+    def _param_error_for_us(self, m: Any) -> bool:
+        target = int(getattr(m, "target_system", 0))
+        comp = int(getattr(m, "target_component", 0))
+        return target in (0, self.source_system) and comp in (0, self.source_component)
 
-        Raises ParameterError if the vehicle answers PARAM_ERROR, or stays silent while its heartbeat is
-        fresh (ArduSub ≤ 4.6 ignores unknown names); LinkTimeoutError if the heartbeat is lost as well.
-        """
-        sysid, compid = self._target()
-        pid = name.encode("ascii")
-        deadline = time.monotonic() + timeout_s
-
-        def match(m: Any) -> bool:
-            return str(m.param_id) == name
-
-        with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
-            while True:
-                self._send(lambda mav: mav.param_request_read_send(sysid, compid, pid, -1))
-                resend_at = min(deadline, time.monotonic() + resend_s)
-                while True:
-                    remaining = resend_at - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    try:
-                        msg = q.get(timeout=remaining)
-                    except queue.Empty:
-                        break
-                    if msg.get_type() == "PARAM_ERROR":
-                        raise ParameterError(f"vehicle has no parameter {name} (PARAM_ERROR {int(msg.error)})")
-                    return float(msg.param_value)
-                if time.monotonic() >= deadline:
-                    break
-        if not self._heartbeat_fresh():
-            raise LinkTimeoutError(f"reading {name}: no PARAM_VALUE and no HEARTBEAT within {timeout_s:g} s")
-        raise ParameterError(f"vehicle has no parameter {name} (no PARAM_VALUE within {timeout_s:g} s)")
-
-    def read_all_params(
-        self, timeout_s: float = 30.0, idle_s: float = 0.5, batch: int = 20, attempts_per_index: int = 3
-    ) -> dict[str, float]:
-        """PARAM_REQUEST_LIST, collected by index; missing indices re-requested by index.
-
-        When nothing arrived for ``idle_s``, up to ``batch`` missing indices are requested again with
-        PARAM_REQUEST_READ(index); each index at most ``attempts_per_index`` times.
+    def read_param(self, name: str, timeout_s: float = 5.0, resend_s: float = 0.4) -> float:
+        """PARAM_REQUEST_READ by name, re-sent every ``resend_s``, until its PARAM_VALUE arrives.
 
         Raises
         ------
-        LinkTimeoutError
-            Not a single PARAM_VALUE arrived.
+        ParameterMissingError
+            The vehicle answered PARAM_ERROR DOES_NOT_EXIST (ArduPilot 4.7; GCS_Param.cpp param_io_timer).
         ParameterError
-            Some indices never arrived (the message says which).
+            Another PARAM_ERROR.
+        ParameterTimeoutError
+            No answer within ``timeout_s``. ArduSub ≤ 4.6 ignores unknown names, so this is never proof that
+            the parameter is missing (:func:`selfosc_mav.link.params.param_presence` decides that).
+        """
+        reads = self.read_params([name], timeout_s=timeout_s, resend_s=resend_s)
+        if name in reads.values:
+            return reads.values[name]
+        if name in reads.errors:
+            code = reads.errors[name]
+            if code == PARAM_ERROR_DOES_NOT_EXIST:
+                raise ParameterMissingError(f"vehicle has no parameter {name} (it answered PARAM_ERROR "
+                                            f"{_param_error_name(code)})")
+            raise ParameterError(f"reading {name}: vehicle answered PARAM_ERROR {_param_error_name(code)}")
+        hb = "" if self._heartbeat_fresh() else "; no HEARTBEAT either: the link may be lost"
+        raise ParameterTimeoutError(
+            f"reading {name}: no answer to {reads.requests} PARAM_REQUEST_READ within {timeout_s:g} s on "
+            f"{self.connection} (the vehicle may still have it: ArduSub <= 4.6 does not answer unknown names){hb}"
+        )
+
+    def read_params(self, names: Iterable[str], timeout_s: float = 5.0, resend_s: float = 0.4) -> ParamReads:
+        """Read several parameters by name at once: every unanswered name re-requested every ``resend_s``
+        until answered (PARAM_VALUE or PARAM_ERROR) or ``timeout_s``. Never raises for one name; see
+        :class:`~selfosc_mav.link.params.ParamReads`."""
+        wanted = list(dict.fromkeys(names))
+        for n in wanted:
+            if not n or len(n) > 16:
+                raise ConfigError(f"parameter name {n!r} is not 1..16 characters")
+        sysid, compid = self._target()
+        out = ParamReads()
+        deadline = time.monotonic() + timeout_s
+        pending = set(wanted)
+
+        def match(m: Any) -> bool:
+            if str(m.param_id) not in pending:
+                return False
+            return m.get_type() == "PARAM_VALUE" or self._param_error_for_us(m)
+
+        with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+            next_send = time.monotonic()
+            while pending:
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                if now >= next_send:
+                    # ArduPilot queues 20 requests: a batch of at most 10 per round leaves room for others
+                    for n in [x for x in wanted if x in pending][:10]:
+                        self._request_param_name(sysid, compid, n)
+                        out.requests += 1
+                    next_send = now + resend_s
+                msg = _get_before(q, min(deadline, next_send))
+                if msg is None:
+                    continue
+                n = str(msg.param_id)
+                if n not in pending:
+                    continue  # a duplicate of an answer already taken
+                pending.discard(n)
+                if msg.get_type() == "PARAM_ERROR":
+                    out.errors[n] = int(msg.error)
+                else:
+                    out.values[n] = float(msg.param_value)
+        out.unanswered = [n for n in wanted if n in pending]
+        return out
+
+    def read_all_params(
+        self, timeout_s: float = 60.0, idle_s: float = 0.5, batch: int = 20, attempts_per_index: int = 20
+    ) -> dict[str, float]:
+        """PARAM_REQUEST_LIST, collected by index; missing indices re-requested by index until the deadline.
+
+        When nothing arrived for ``idle_s``, up to ``batch`` missing indices are requested again with
+        PARAM_REQUEST_READ(index); each index at most ``attempts_per_index`` times (so a vehicle that never
+        sends one index ends the read early instead of at the deadline).
+
+        Raises
+        ------
+        ParameterTimeoutError
+            Not a single PARAM_VALUE arrived.
+        ParameterListIncompleteError
+            Some indices never arrived (a ParameterTimeoutError; the message says which, ``.received`` holds
+            what did arrive).
         """
         sysid, compid = self._target()
         deadline = time.monotonic() + timeout_s
         by_index: dict[int, tuple[str, float]] = {}
         tries: dict[int, int] = {}
         count: int | None = None
-        list_requests = 0
         with self._subscribe({"PARAM_VALUE"}) as q:
             self._send(lambda mav: mav.param_request_list_send(sysid, compid))
             list_requests = 1
@@ -916,7 +1293,7 @@ class MavlinkLink:
                     if time.monotonic() - last_rx < idle_s:
                         continue
                     if count is None:
-                        if list_requests < 3:
+                        if list_requests < 10:
                             self._send(lambda mav: mav.param_request_list_send(sysid, compid))
                             list_requests += 1
                         last_rx = time.monotonic()
@@ -933,26 +1310,51 @@ class MavlinkLink:
                 last_rx = time.monotonic()
                 idx, n = int(msg.param_index), int(msg.param_count)
                 if 0 <= idx < n:
+                    if count is not None and n != count:
+                        log.warning("parameter count changed from %d to %d during the list", count, n)
                     count = n
                     by_index[idx] = (str(msg.param_id), float(msg.param_value))
         if count is None:
-            raise LinkTimeoutError(f"no PARAM_VALUE within {timeout_s:g} s on {self.connection}")
+            raise ParameterTimeoutError(
+                f"no PARAM_VALUE within {timeout_s:g} s on {self.connection} ({list_requests} PARAM_REQUEST_LIST)"
+            )
+        received = {name: value for name, value in by_index.values()}
         lost = sorted(set(range(count)) - set(by_index))
         if lost:
             shown = ", ".join(str(i) for i in lost[:20]) + (" ..." if len(lost) > 20 else "")
-            raise ParameterError(f"parameter list incomplete: {len(lost)} of {count} never arrived (indices {shown})")
+            raise ParameterListIncompleteError(
+                f"parameter list incomplete: {len(lost)} of {count} never arrived (indices {shown})",
+                received=received,
+                count=count,
+            )
         log.info("read %d parameters", count)
-        return {name: value for name, value in by_index.values()}
+        return received
+
+    def _request_param_name(self, sysid: int, compid: int, name: str) -> None:
+        pid = name.encode("ascii")
+        self._send(lambda mav: mav.param_request_read_send(sysid, compid, pid, -1))
 
     def _request_param_index(self, sysid: int, compid: int, index: int) -> None:
         self._send(lambda mav: mav.param_request_read_send(sysid, compid, b"", index))
 
-    def write_param(self, name: str, value: float, retries: int = 3, timeout_s: float = 2.0) -> float:
-        """PARAM_SET as float32, verified by the PARAM_VALUE echo of ``name``; ``retries`` more attempts.
+    def write_param(self, name: str, value: float, retries: int = 7, timeout_s: float = 1.0) -> float:
+        """PARAM_SET as float32, verified by a PARAM_VALUE echo of ``name``; up to ``retries`` more attempts.
 
-        Float parameters compare as float32 (2 ulp); integer parameters (type from the echo or the cache)
-        by value. Returns the stored value. Raises ParameterError naming the parameter, the value sent and
-        what came back (a different value, PARAM_ERROR, or "no echo").
+        Each attempt waits ``timeout_s`` for an echo. An echo with the value sent ends it (success; also a
+        late echo of an earlier attempt). An echo with another value may be the answer to someone else's
+        request (a ground station reading the same name): the PARAM_SET is re-sent at once, and only when
+        the attempts are used up with a differing value as the last answer is it a wrong value. Float
+        parameters compare as float32 (2 ulp); integer parameters (type from the echo or the cache) by value.
+        Returns the stored value.
+
+        Raises
+        ------
+        ParameterTimeoutError
+            No echo at all: the write may or may not have been applied.
+        ParameterMissingError
+            PARAM_ERROR DOES_NOT_EXIST (ArduPilot 4.7).
+        ParameterError
+            The vehicle stored another value, or answered another PARAM_ERROR (e.g. permission denied).
         """
         if not math.isfinite(value):
             raise ParameterError(f"refusing to write {name} = {value!r} (not finite)")
@@ -964,36 +1366,43 @@ class MavlinkLink:
         if is_integer_type(ptype) and float(value) != round(value):
             raise ParameterError(f"{name} is an integer parameter; cannot store {value!r}")
         sent = float32(value)
-        outcome = "no echo"
+        last_other: float | None = None
 
         def match(m: Any) -> bool:
-            return str(m.param_id) == name
+            if str(m.param_id) != name:
+                return False
+            return m.get_type() == "PARAM_VALUE" or self._param_error_for_us(m)
 
         attempts = 1 + max(0, retries)
-        for attempt in range(1, attempts + 1):
-            with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+        with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+            for attempt in range(1, attempts + 1):
                 self._send(lambda mav: mav.param_set_send(sysid, compid, pid, sent, ptype))
-                deadline = time.monotonic() + timeout_s
-                outcome = "no echo"
-                try:
-                    msg = q.get(timeout=max(0.0, deadline - time.monotonic()))
-                except queue.Empty:
-                    msg = None
-            if msg is None:
-                log.warning("write %s = %r: no echo (attempt %d/%d)", name, sent, attempt, attempts)
-                continue
-            if msg.get_type() == "PARAM_ERROR":
-                outcome = f"PARAM_ERROR {int(msg.error)}"
-                break
-            got, gtype = float(msg.param_value), int(msg.param_type)
-            if values_match(sent, got, gtype):
-                log.info("wrote %s = %r (verified)", name, got)
-                return got
-            outcome = f"vehicle stored {got!r}"
-            log.warning("write %s = %r: %s (attempt %d/%d)", name, sent, outcome, attempt, attempts)
+                msg = _get_before(q, time.monotonic() + timeout_s)
+                if msg is None:
+                    log.warning("write %s = %r: no echo (attempt %d/%d)", name, sent, attempt, attempts)
+                    continue
+                if msg.get_type() == "PARAM_ERROR":
+                    code = int(msg.error)
+                    err = ParameterMissingError if code == PARAM_ERROR_DOES_NOT_EXIST else ParameterError
+                    raise err(
+                        f"write of parameter {name} = {value!r} refused: vehicle answered PARAM_ERROR "
+                        f"{_param_error_name(code)} (attempt {attempt}/{attempts})"
+                    )
+                got, gtype = float(msg.param_value), int(msg.param_type)
+                if values_match(sent, got, gtype):
+                    log.info("wrote %s = %r (verified, attempt %d)", name, got, attempt)
+                    return got
+                last_other = got
+                log.warning("write %s = %r: echo shows %r (attempt %d/%d)", name, sent, got, attempt, attempts)
+        if last_other is None:
+            raise ParameterTimeoutError(
+                f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), got no echo after "
+                f"{attempts} attempt(s) of {timeout_s:g} s on {self.connection}; the write may or may not have "
+                "been applied"
+            )
         raise ParameterError(
             f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), "
-            f"got {outcome} after {attempts} attempt(s)"
+            f"got vehicle stored {last_other!r} after {attempts} attempt(s)"
         )
 
     # ---------------------------------------------------------------- lifetime

@@ -4,10 +4,23 @@ Two pieces:
 
 * :class:`OverrideKeeper` lives inside a link. It remembers which channels are held and with which PWM,
   resends them when no override went out for ``keepalive_s`` of wall time (ArduSub drops an override after
-  ``RC_OVERRIDE_TIME``, default 3 s; the lock-step simulator waits for one per frame), and releases
-  (neutral 1500, then 0 = back to the RC receiver) without ever raising. The owning link calls
-  :meth:`OverrideKeeper.tick` from its timer thread. A process-wide ``atexit`` safety net releases whatever a
-  live keeper still holds.
+  ``RC_OVERRIDE_TIME``, default 3 s; the lock-step simulator waits for one per frame), and releases them
+  without ever raising. The owning link calls :meth:`OverrideKeeper.tick` from its timer thread. A
+  process-wide ``atexit`` safety net releases whatever a live keeper still holds.
+
+Confirmed release
+-----------------
+An ArduSub that has never seen an RC receiver **latches the last override value** when an override expires
+or is released (reference §3.2, RC_Channel::update), so a lost "neutral" datagram leaves the vehicle applying
+the last relay command for ever. The release therefore (1) sends neutral (1500 µs) on the released channels
+every ``resend_s`` until the vehicle's own RC_CHANNELS reports show neutral on every one of them, in
+``confirm_reports`` consecutive reports stamped (vehicle time) after the release began — asking for
+RC_CHANNELS if it is not streaming — and then (2) sends 0 (release to the receiver) ``zero_count`` times: with
+neutral latched, a lost 0 is harmless. All of it is bounded by ``release_timeout_s``; if the echo never
+confirmed neutral the release returns False and logs an error saying that the vehicle may still apply the
+last override. SIGINT/SIGTERM arriving during a release are deferred to its end (main thread only), and the
+keeper's lock is not held while waiting, so the link's timer thread (GCS heartbeat, keep-alive of other
+channels) keeps running.
 * :class:`OverrideSession` is what experiment code uses, over any :class:`~selfosc_mav.link.base.VehicleLink`::
 
       with OverrideSession(link, channels=[4]) as session:
@@ -33,8 +46,9 @@ import signal
 import threading
 import time
 import weakref
-from collections.abc import Callable, Iterable, Iterator, Mapping
-from contextlib import contextmanager, suppress
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import AbstractContextManager, contextmanager, suppress
+from dataclasses import dataclass
 from types import FrameType, TracebackType
 from typing import Any, Protocol
 
@@ -58,6 +72,53 @@ PWM_MIN_US = 800
 PWM_MAX_US = 2200
 #: Default keep-alive period [s of wall time]; well inside ArduSub's RC_OVERRIDE_TIME (3 s).
 DEFAULT_KEEPALIVE_S = 0.5
+#: Default bound of a confirmed release [s of wall time]. With 20 % loss each way and 150 ms latency a
+#: neutral reaches the vehicle and a neutral RC_CHANNELS report comes back within about a second nearly always.
+DEFAULT_RELEASE_TIMEOUT_S = 4.0
+#: Neutral is re-sent this often while the release waits for the echo [s]; also paces a lock-step simulator.
+DEFAULT_RELEASE_RESEND_S = 0.05
+#: Consecutive neutral RC_CHANNELS reports (after the release began) that confirm it.
+DEFAULT_CONFIRM_REPORTS = 2
+#: How many times 0 (release to the RC receiver) is sent once neutral is confirmed.
+DEFAULT_ZERO_COUNT = 3
+#: Spacing of those 0s [s], so that one burst of loss does not take them all.
+_ZERO_SPACING_S = 0.02
+
+
+@dataclass(frozen=True)
+class RcReport:
+    """One RC_CHANNELS report as a release sees it: vehicle time [s] and PWM [µs] per channel (1-based)."""
+
+    time_s: float
+    pwm_us: Mapping[int, int]
+
+
+class ReleaseMonitor(Protocol):
+    """What a confirmed release needs from its link, for the length of one release (a context manager)."""
+
+    def __enter__(self) -> ReleaseMonitor: ...
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None: ...
+
+    @property
+    def start_vehicle_time_s(self) -> float | None:
+        """The newest vehicle time the link had seen when the release began (None: none yet)."""
+        ...
+
+    def reports(self, timeout_s: float) -> list[RcReport]:
+        """RC_CHANNELS reports received since the last call, waiting up to ``timeout_s`` for the first one."""
+        ...
+
+    def request_reports(self) -> None:
+        """Ask the vehicle for RC_CHANNELS (fire and forget; called while reports are missing or slow)."""
+        ...
+
+    @property
+    def reports_streaming(self) -> bool:
+        """Whether RC_CHANNELS has been arriving often enough that no request is needed."""
+        ...
 
 
 def validate_override(channels: Mapping[int, int]) -> dict[int, int]:
@@ -136,6 +197,15 @@ class OverrideKeeper:
         Resend the held values when no override went out for this long [s, wall time].
     clock : callable
         Monotonic clock [s] (injectable for tests).
+    monitor : callable, optional
+        ``monitor(channels)`` opens a :class:`ReleaseMonitor` for a confirmed release. Without one a release
+        can only send neutral and 0 and hope (it returns False: not confirmed).
+    release_timeout_s : float
+        Bound of one release [s, wall time] (confirmation wait; the final 0s come after it).
+    resend_s, confirm_reports, zero_count :
+        Neutral resend period [s], consecutive neutral reports needed, number of final 0s.
+    sleep : callable
+        ``sleep(seconds)`` used between the final 0s (injectable for tests).
     """
 
     def __init__(
@@ -143,17 +213,37 @@ class OverrideKeeper:
         send: Callable[[Mapping[int, int]], None],
         keepalive_s: float = DEFAULT_KEEPALIVE_S,
         clock: Callable[[], float] = time.monotonic,
+        *,
+        monitor: Callable[[Sequence[int]], AbstractContextManager[ReleaseMonitor]] | None = None,
+        release_timeout_s: float = DEFAULT_RELEASE_TIMEOUT_S,
+        resend_s: float = DEFAULT_RELEASE_RESEND_S,
+        confirm_reports: int = DEFAULT_CONFIRM_REPORTS,
+        zero_count: int = DEFAULT_ZERO_COUNT,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        if keepalive_s <= 0:
+        if not keepalive_s > 0:
             raise ConfigError(f"keepalive_s must be > 0, got {keepalive_s}")
+        if not release_timeout_s >= 0:
+            raise ConfigError(f"release_timeout_s must be >= 0, got {release_timeout_s}")
+        if not resend_s > 0:
+            raise ConfigError(f"release resend_s must be > 0, got {resend_s}")
+        if confirm_reports < 1 or zero_count < 1:
+            raise ConfigError(f"confirm_reports and zero_count must be >= 1, got {confirm_reports}, {zero_count}")
         self._send_raw = send
         self.keepalive_s = keepalive_s
         self._clock = clock
+        self._sleep = sleep
+        self._monitor = monitor
+        self.release_timeout_s = release_timeout_s
+        self.resend_s = resend_s
+        self.confirm_reports = confirm_reports
+        self.zero_count = zero_count
         self._lock = threading.RLock()
         self._held: dict[int, int] = {}
         self._last_sent = -float("inf")
         self.sent_count = 0
         self.keepalive_count = 0
+        self.last_release_confirmed: bool | None = None
         _register_for_atexit(self)
 
     @property
@@ -200,32 +290,102 @@ class OverrideKeeper:
             log.debug("RC override keep-alive %s", values)
             return True
 
-    def release(self, channels: Iterable[int] | None = None) -> None:
-        """Neutral (1500) then 0 on ``channels`` (default: all held). Never raises; logs failures."""
+    def _send_logged(self, values: Mapping[int, int], phase: str) -> bool:
+        try:
+            with self._lock:
+                self._send_raw(values)
+                self._last_sent = self._clock()
+                self.sent_count += 1
+            return True
+        except Exception as exc:
+            log.warning("RC override %s %s failed: %s", phase, dict(values), exc)
+            return False
+
+    def release(self, channels: Iterable[int] | None = None) -> bool:
+        """Release ``channels`` (default: all held): neutral until the echo confirms it, then 0.
+
+        Returns True when the vehicle's RC_CHANNELS showed neutral on every channel after the release began,
+        False otherwise (no monitor, no echo within ``release_timeout_s``, dead link). Never raises; logs an
+        error when not confirmed. SIGINT/SIGTERM during the release are deferred to its end (main thread).
+        """
         with self._lock:
             chans = sorted(self._held) if channels is None else sorted({int(c) for c in channels})
             if not chans:
-                return
+                return True
             for ch in chans:
-                self._held.pop(ch, None)
-            for phase, value in (("neutral", PWM_NEUTRAL_US), ("release", RELEASE)):
-                try:
-                    self._send_raw({ch: value for ch in chans})
-                    self._last_sent = self._clock()
-                    self.sent_count += 1
-                except Exception as exc:
-                    log.error("RC override %s on channels %s failed: %s", phase, chans, exc)
-            log.info("RC override released on channels %s", chans)
+                self._held.pop(ch, None)  # the keep-alive stops resending the relay value at once
+        with _signals_deferred(redeliver=True):
+            try:
+                confirmed = self._release_confirmed(chans)
+            except Exception:  # never raises: a bug here must not leave the override without its 0s
+                log.exception("RC override release of channels %s failed", chans)
+                confirmed = False
+            zeros = 0
+            for k in range(self.zero_count):
+                if k:
+                    self._sleep(_ZERO_SPACING_S)
+                zeros += self._send_logged({ch: RELEASE for ch in chans}, "release (0)")
+        self.last_release_confirmed = confirmed
+        if confirmed:
+            log.info("RC override released on channels %s (neutral confirmed by RC_CHANNELS, then 0)", chans)
+        else:
+            log.error(
+                "RC override release on channels %s NOT confirmed within %.1f s: no RC_CHANNELS report showed "
+                "neutral (%d of %d release messages sent). The vehicle may still apply the last override: an "
+                "ArduSub without an RC receiver keeps the last value. Check the vehicle now (RC_CHANNELS in a "
+                "ground station), send neutral on channel(s) %s or disarm it.",
+                chans,
+                self.release_timeout_s,
+                zeros,
+                self.zero_count,
+                ", ".join(str(c) for c in chans),
+            )
+        return confirmed
+
+    def _release_confirmed(self, chans: list[int]) -> bool:
+        neutral = {ch: PWM_NEUTRAL_US for ch in chans}
+        deadline = self._clock() + self.release_timeout_s
+        if self._monitor is None:
+            self._send_logged(neutral, "neutral")
+            return False
+        with self._monitor(chans) as mon:
+            last_t = mon.start_vehicle_time_s
+            streak = 0
+            next_send = self._clock()
+            next_request = self._clock() if not mon.reports_streaming else self._clock() + 0.5
+            while True:
+                now = self._clock()
+                if now >= deadline:
+                    return False
+                if now >= next_send:
+                    self._send_logged(neutral, "neutral")
+                    next_send = now + self.resend_s
+                if now >= next_request and not mon.reports_streaming:
+                    with suppress(Exception):
+                        mon.request_reports()
+                    next_request = now + 0.5
+                wait = max(0.0, min(next_send, deadline) - self._clock())
+                for rep in mon.reports(wait):
+                    if last_t is not None and rep.time_s <= last_t:
+                        continue  # from before the release began, a duplicate, or reordered: proves nothing
+                    last_t = rep.time_s
+                    if all(rep.pwm_us.get(ch) == PWM_NEUTRAL_US for ch in chans):
+                        streak += 1
+                        if streak >= self.confirm_reports:
+                            return True
+                    else:
+                        streak = 0
 
     def _safety_release(self) -> None:
         if self.held:
             log.warning("releasing RC override at interpreter exit: %s", self.held)
             self.release()
 
-    def close(self) -> None:
-        """Release everything held and leave the atexit registry."""
-        self.release()
+    def close(self) -> bool:
+        """Release everything held and leave the atexit registry; returns :meth:`release`'s outcome."""
+        confirmed = self.release()
         _unregister_for_atexit(self)
+        return confirmed
 
 
 class Terminated(KeyboardInterrupt):
@@ -241,8 +401,12 @@ def _in_main_thread() -> bool:
 
 
 @contextmanager
-def _signals_deferred() -> Iterator[list[int]]:
-    """Defer SIGINT/SIGTERM (main thread only) while a release is in progress; yields the deferred list."""
+def _signals_deferred(redeliver: bool = False) -> Iterator[list[int]]:
+    """Defer SIGINT/SIGTERM (main thread only) while a release is in progress; yields the deferred list.
+
+    With ``redeliver`` the deferred signals are raised again once the previous handlers are back (so an outer
+    deferral, or the normal handler, sees them after the release).
+    """
     pending: list[int] = []
     if not _in_main_thread():
         yield pending
@@ -261,6 +425,9 @@ def _signals_deferred() -> Iterator[list[int]]:
     finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
+        if redeliver:
+            for signum in dict.fromkeys(pending):
+                signal.raise_signal(signum)
 
 
 class OverrideSession:
@@ -277,9 +444,10 @@ class OverrideSession:
 
     Notes
     -----
-    Release = neutral 1500 on every held channel, then 0 — on normal exit, on any exception, on
-    KeyboardInterrupt and on SIGTERM; also from :meth:`release` (idempotent) and from an atexit safety net.
-    Release never raises (a dead link is logged). Exceptions from the block propagate unchanged.
+    Release = neutral 1500 on every held channel until the vehicle's RC_CHANNELS echo confirms it, then 0 (see
+    the module docstring) — on normal exit, on any exception, on KeyboardInterrupt and on SIGTERM; also from
+    :meth:`release` (idempotent) and from an atexit safety net. Release never raises (a dead link is logged);
+    its outcome is :attr:`release_confirmed`. Exceptions from the block propagate unchanged.
     """
 
     def __init__(self, link: VehicleLink, channels: Iterable[int], *, handle_sigterm: bool = True) -> None:
@@ -295,6 +463,8 @@ class OverrideSession:
         self._sigterm_installed = False
         self._last_answered_s: float | None = None
         self.answered = 0
+        self.release_confirmed: bool | None = None
+        """Outcome of the release: None before it, then True (echo confirmed neutral) or False."""
 
     # -- context manager -------------------------------------------------------------------------------
     def __enter__(self) -> OverrideSession:
@@ -353,22 +523,25 @@ class OverrideSession:
         """Send neutral (1500 µs) on every channel of the session (still held)."""
         self.send({c: PWM_NEUTRAL_US for c in self.channels})
 
-    def release(self) -> None:
-        """Neutral then 0 on the session's channels. Idempotent, never raises."""
+    def release(self) -> bool | None:
+        """Confirmed release of the session's channels (neutral until echoed, then 0). Idempotent, never
+        raises (but re-raises a SIGINT/SIGTERM deferred during it); returns :attr:`release_confirmed`."""
         if self._released:
-            return
+            return self.release_confirmed
         self._released = True
         with _signals_deferred() as pending:
             try:
-                self.link.release_override(self.channels)
+                self.release_confirmed = bool(self.link.release_override(self.channels))
             except Exception:  # release_override must not raise; be defensive anyway
                 log.exception("release_override raised")
+                self.release_confirmed = False
         if pending:
             log.warning("deferred signal(s) %s after release", pending)
             if signal.SIGTERM in pending and self._sigterm_installed:
                 raise Terminated(signal.SIGTERM)
             if signal.SIGINT in pending:
                 raise KeyboardInterrupt
+        return self.release_confirmed
 
     def _safety_release(self) -> None:
         if not self._released:

@@ -1,7 +1,13 @@
-"""Parameter helpers shared by every link: float32 comparison and look-up by several names.
+"""Parameter helpers shared by every link: float32 comparison, presence and look-up by several names.
 
 The wire protocol itself (PARAM_REQUEST_READ / _LIST / PARAM_SET and their PARAM_VALUE answers) is in
 :class:`selfosc_mav.link.mavlink.MavlinkLink`; :class:`selfosc_mav.link.fake.FakeLink` imitates it.
+
+"No answer" is never "no such parameter". ArduSub ≤ 4.6 does not answer a PARAM_REQUEST_READ of an unknown
+name at all; 4.7 answers PARAM_ERROR DOES_NOT_EXIST (libraries/GCS_MAVLink/GCS_Param.cpp, param_io_timer and
+send_parameter_async_replies). So a parameter is *missing* only when the vehicle said so (PARAM_ERROR) or
+its complete parameter list lacks the name (:func:`param_presence`); silence after every retry is a
+:class:`~selfosc_mav.errors.ParameterTimeoutError`.
 
 ArduPilot stores every parameter value as a float on the wire ("C_CAST" encoding, reference §6.1), so a
 write is verified by comparing float32s: the value we sent rounded to float32 against the value echoed.
@@ -10,14 +16,19 @@ Integer parameters compare by value.
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
-from collections.abc import Sequence
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from selfosc_mav.errors import ParameterError
+from selfosc_mav.errors import ParameterError, ParameterMissingError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleLink
+
+log = logging.getLogger(__name__)
 
 #: MAV_PARAM_TYPE values.
 PARAM_TYPE_UINT8 = 1
@@ -63,29 +74,146 @@ def values_match(sent: float, echoed: float, param_type: int = PARAM_TYPE_REAL32
     return abs(a - b) <= tol
 
 
-def read_param_any(link: VehicleLink, names: Sequence[str], timeout_s: float = 3.0) -> tuple[str, float]:
-    """Read the first parameter of ``names`` that the vehicle has; returns ``(name, value)``.
+@dataclass
+class ParamReads:
+    """Outcome of reading several parameters by name (``MavlinkLink.read_params``)."""
 
-    Example: ``read_param_any(link, PARAM_ALIASES["gcs_sysid"])`` → ``("SYSID_MYGCS", 255.0)`` on ArduSub 4.6.
+    values: dict[str, float] = field(default_factory=dict)
+    """Answered with PARAM_VALUE."""
+    errors: dict[str, int] = field(default_factory=dict)
+    """Answered with PARAM_ERROR (MAV_PARAM_ERROR code; 1 = DOES_NOT_EXIST)."""
+    unanswered: list[str] = field(default_factory=list)
+    """No answer within the deadline (may well exist)."""
+    requests: int = 0
+    """PARAM_REQUEST_READ messages sent."""
+
+
+class ParameterListIncompleteError(ParameterTimeoutError):
+    """The full parameter list did not arrive complete within its deadline; ``received`` holds what did."""
+
+    def __init__(self, message: str, received: Mapping[str, float], count: int) -> None:
+        super().__init__(message)
+        self.received = dict(received)
+        self.count = count
+
+
+#: Part of :func:`param_presence`'s deadline given to the reads by name; the rest is for the full list.
+_READ_SHARE = 0.25
+
+
+def _read_by_name(
+    link: VehicleLink, names: Sequence[str], timeout_s: float
+) -> tuple[dict[str, float], set[str], list[str]]:
+    """(values, missing, undecided) from reading each name with retries (all at once where the link can)."""
+    values: dict[str, float] = {}
+    missing: set[str] = set()
+    undecided: list[str] = []
+    read_params = getattr(link, "read_params", None)
+    if callable(read_params):
+        reads = read_params(names, timeout_s=timeout_s)
+        values.update(reads.values)
+        for name, code in reads.errors.items():
+            if code == 1:  # MAV_PARAM_ERROR_DOES_NOT_EXIST
+                missing.add(name)
+            else:
+                undecided.append(name)
+        undecided.extend(reads.unanswered)
+        return values, missing, [n for n in names if n in set(undecided)]
+    deadline = time.monotonic() + timeout_s
+    for name in names:
+        remaining = max(0.5, deadline - time.monotonic())
+        try:
+            values[name] = link.read_param(name, timeout_s=remaining)
+        except ParameterMissingError:
+            missing.add(name)
+        except ParameterError:  # a timeout, or a PARAM_ERROR other than "does not exist"
+            undecided.append(name)
+    return values, missing, undecided
+
+
+def _decide_from_list(link: VehicleLink, undecided: Sequence[str], timeout_s: float) -> dict[str, bool]:
+    """Presence of ``undecided`` names from the full parameter list (only a complete list proves absence)."""
+    log.info("parameters %s unanswered: reading the full parameter list to decide", ", ".join(undecided))
+    try:
+        params = link.read_all_params(timeout_s=max(1.0, timeout_s))
+    except ParameterListIncompleteError as exc:
+        found = {n: True for n in undecided if n in exc.received}
+        still = [n for n in undecided if n not in found]
+        if not still:
+            return found
+        raise ParameterTimeoutError(
+            f"cannot tell whether the vehicle has {', '.join(still)}: no answer to reading them by name, and "
+            f"the parameter list stayed incomplete ({len(exc.received)} of {exc.count})"
+        ) from exc
+    except ParameterError as exc:
+        raise ParameterTimeoutError(
+            f"cannot tell whether the vehicle has {', '.join(undecided)}: no answer to reading them by name, "
+            f"and the parameter list could not be read ({exc})"
+        ) from exc
+    return {n: n in params for n in undecided}
+
+
+def param_presence(link: VehicleLink, names: Sequence[str], timeout_s: float = 60.0) -> dict[str, bool]:
+    """Which of ``names`` the vehicle has: ``{name: True (present) | False (definitely missing)}``.
+
+    Each name is read with retries (PARAM_VALUE → present, PARAM_ERROR DOES_NOT_EXIST → missing). A name
+    still unanswered is looked up in the complete parameter list (``read_all_params``, which re-requests
+    missing indices): only a complete list without the name makes it missing. Works on lossy links
+    (each request re-sent until answered); the reads by name get a quarter of ``timeout_s`` (at least 3 s),
+    the list the rest.
 
     Raises
     ------
-    ParameterError
-        None of the names exists (the message lists them).
-    LinkTimeoutError
-        The link itself is lost (propagated from ``read_param``).
+    ParameterTimeoutError
+        Some names could not be decided within ``timeout_s`` (the message names them). Never a guess.
+    """
+    wanted = list(dict.fromkeys(names))
+    if not wanted:
+        return {}
+    deadline = time.monotonic() + timeout_s
+    values, missing, undecided = _read_by_name(link, wanted, max(3.0, min(timeout_s, _READ_SHARE * timeout_s)))
+    out = {n: True for n in values}
+    out.update({n: False for n in missing})
+    if undecided:
+        out.update(_decide_from_list(link, undecided, deadline - time.monotonic()))
+    result = {n: out[n] for n in wanted}
+    log.info("parameter presence: %s", ", ".join(f"{n}={'yes' if v else 'no'}" for n, v in result.items()))
+    return result
+
+
+def read_param_any(link: VehicleLink, names: Sequence[str], timeout_s: float = 30.0) -> tuple[str, float]:
+    """Read the first parameter of ``names`` that the vehicle has; returns ``(name, value)``.
+
+    Example: ``read_param_any(link, PARAM_ALIASES["gcs_sysid"])`` → ``("SYSID_MYGCS", 255.0)`` on ArduSub 4.6.
+    "First" is in the order given (newest name first): an earlier name that did not answer is decided by
+    :func:`param_presence` semantics (the full list) before a later one is used.
+
+    Raises
+    ------
+    ParameterMissingError
+        None of the names exists (the vehicle said so, or its complete list lacks them all).
+    ParameterTimeoutError
+        It could not be decided within ``timeout_s``.
     """
     if not names:
         raise ParameterError("read_param_any needs at least one parameter name")
-    problems: list[str] = []
-    for name in names:
-        try:
-            return name, link.read_param(name, timeout_s=timeout_s)
-        except ParameterError as exc:
-            problems.append(f"{name}: {exc}")
-    raise ParameterError(f"none of the parameters {', '.join(names)} exists on the vehicle ({'; '.join(problems)})")
+    wanted = list(dict.fromkeys(names))
+    deadline = time.monotonic() + timeout_s
+    values, _missing, undecided = _read_by_name(link, wanted, max(3.0, min(timeout_s, _READ_SHARE * timeout_s)))
+    first_present = next((n for n in wanted if n in values), None)
+    before = wanted if first_present is None else wanted[: wanted.index(first_present)]
+    open_before = [n for n in before if n in undecided]
+    if open_before:
+        decided = _decide_from_list(link, open_before, deadline - time.monotonic())
+        present_before = [n for n in open_before if decided[n]]
+        if present_before:
+            name = present_before[0]
+            return name, link.read_param(name, timeout_s=max(3.0, deadline - time.monotonic()))
+    if first_present is not None:
+        return first_present, values[first_present]
+    raise ParameterMissingError(f"none of the parameters {', '.join(wanted)} exists on the vehicle")
 
 
-def resolve_param_name(link: VehicleLink, names: Sequence[str], timeout_s: float = 3.0) -> str:
+def resolve_param_name(link: VehicleLink, names: Sequence[str], timeout_s: float = 30.0) -> str:
     """The first of ``names`` that the vehicle has (see :func:`read_param_any`)."""
     return read_param_any(link, names, timeout_s=timeout_s)[0]

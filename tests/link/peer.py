@@ -3,6 +3,11 @@
 It listens on ``udpin:127.0.0.1:0`` (or sends to a given port with ``udpout``), answers heartbeats, modes,
 arming, message-interval requests and the parameter protocol the way ArduSub does (reference §1, §2, §5,
 §6.1), and records everything it receives. Behaviour knobs are plain attributes a test sets before use.
+
+RC overrides are applied to :attr:`ScriptedVehicle.rc` (65535 keeps, 0 releases to 1500 on channels 1-8) and,
+with ``rc_echo``, answered by one RC_CHANNELS report each, stamped with a vehicle time newer than anything the
+peer sent before (so a release can be confirmed). With ``signing_key`` the peer signs what it sends and, like
+ArduPilot once a key is set, ignores unsigned or badly signed messages.
 """
 
 from __future__ import annotations
@@ -58,6 +63,10 @@ class ScriptedVehicle:
     # lock-step (start_lockstep): emit ATTITUDE frames, waiting for one override after each
     lockstep_frames: int = 0
     lockstep_fallback_s: float = 0.25
+    rc_echo: bool = True  # answer every RC_CHANNELS_OVERRIDE with an RC_CHANNELS report
+    latch_on_release: bool = False  # ArduSub without receiver: a released channel keeps its last value
+    signing_key: bytes | None = None
+    param_error_for_unknown_set: bool = False  # ArduPilot 4.7: PARAM_SET of an unknown name → PARAM_ERROR
 
     def __post_init__(self) -> None:
         if self.connect_to_port is None:
@@ -71,7 +80,13 @@ class ScriptedVehicle:
                 source_component=self.component_id,
             )
         self.conn.mav = mav2.MAVLink(self.conn, srcSystem=self.system_id, srcComponent=self.component_id)
+        self.conn.mav.robust_parsing = True
         self.conn.first_byte = False
+        if self.signing_key is not None:
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None, link_id=7)
+        self.rc: dict[int, int] = {ch: 1500 for ch in range(1, 9)}
+        self._t0 = time.monotonic()
+        self._max_stamp_ms = 0
         self.port: int = self.conn.port.getsockname()[1]
         self.received: list[Received] = []
         self.lock = threading.Lock()
@@ -118,11 +133,25 @@ class ScriptedVehicle:
     def statustext(self, text: str, severity: int = 4) -> None:
         self.send("statustext_send", severity, text.encode())
 
+    def _stamp(self, t_ms: int) -> int:
+        self._max_stamp_ms = max(self._max_stamp_ms, t_ms)
+        return t_ms
+
+    def vehicle_ms(self) -> int:
+        """A vehicle time newer than every stamp sent so far (monotonic ms since start, at least)."""
+        now = int((time.monotonic() - self._t0) * 1000)
+        return self._stamp(max(now, self._max_stamp_ms + 1))
+
     def attitude(self, t_ms: int, yaw: float, yawspeed: float) -> None:
-        self.send("attitude_send", t_ms, 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
+        self.send("attitude_send", self._stamp(t_ms), 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
 
     def global_position(self, t_ms: int, relative_alt_mm: int, vz_cms: int) -> None:
-        self.send("global_position_int_send", t_ms, 0, 0, relative_alt_mm, relative_alt_mm, 0, 0, vz_cms, 0)
+        self.send("global_position_int_send", self._stamp(t_ms), 0, 0, relative_alt_mm, relative_alt_mm, 0, 0,
+                  vz_cms, 0)
+
+    def rc_channels(self) -> None:
+        raw = [self.rc.get(ch, 0) for ch in range(1, 19)]
+        self.send("rc_channels_send", self.vehicle_ms(), 8, *raw, 255)
 
     def _param_value(self, name: str, index: int) -> None:
         p = self.params[name]
@@ -156,7 +185,19 @@ class ScriptedVehicle:
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.system_id):
             return  # like ArduSub: not for us
-        if t == "COMMAND_LONG":
+        if t == "RC_CHANNELS_OVERRIDE":
+            for ch in range(1, 9):
+                v = int(getattr(msg, f"chan{ch}_raw"))
+                if v == 65535:
+                    continue
+                if v == 0:
+                    if not self.latch_on_release:
+                        self.rc[ch] = 1500
+                    continue
+                self.rc[ch] = v
+            if self.rc_echo:
+                self.rc_channels()
+        elif t == "COMMAND_LONG":
             cmd = int(msg.command)
             if cmd == mav2.MAV_CMD_DO_SET_MODE:
                 if not self.answer_do_set_mode:
@@ -193,9 +234,13 @@ class ScriptedVehicle:
             if name in self.params:
                 self._param_value(name, names.index(name))
             elif self.param_error_for_unknown:
-                self.send("param_error_send", 255, 0, name.encode(), -1, 2)
+                # ArduPilot 4.7: to the requester, MAV_PARAM_ERROR_DOES_NOT_EXIST (GCS_Param.cpp)
+                self.send("param_error_send", msg.get_srcSystem(), msg.get_srcComponent(), name.encode(), -1, 1)
         elif t == "PARAM_SET":
             name = str(msg.param_id)
+            if name not in self.params and self.param_error_for_unknown_set:
+                self.send("param_error_send", msg.get_srcSystem(), msg.get_srcComponent(), name.encode(), -1, 1)
+                return
             if name not in self.params or name in self.no_echo:
                 return
             p = self.params[name]
@@ -222,6 +267,7 @@ class ScriptedVehicle:
             n_before = len(self.of_type("RC_CHANNELS_OVERRIDE"))
             t_emit = time.monotonic()
             self.attitude(t_ms, 0.001 * t_ms, 0.0)
+            self._max_stamp_ms = max(self._max_stamp_ms, t_ms + 9)  # echoes in this frame stay inside it
             while len(self.of_type("RC_CHANNELS_OVERRIDE")) <= n_before:
                 if time.monotonic() - t_emit > self.lockstep_fallback_s:
                     self.lockstep_fallbacks += 1

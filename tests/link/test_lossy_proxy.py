@@ -28,8 +28,10 @@ def _pump(server: socket.socket, client: socket.socket, n: int, wait_s: float) -
             server.sendto(data, src)
         except TimeoutError:
             pass
+        # drain the client completely: one read per loop would cap it at one per server timeout (50 ms)
         with contextlib.suppress(TimeoutError, BlockingIOError):
-            got.append(client.recv(100))
+            while True:
+                got.append(client.recv(100))
     return got
 
 

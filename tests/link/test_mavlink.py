@@ -12,7 +12,14 @@ from collections.abc import Iterator
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav2
 
-from selfosc_mav.errors import CommandRejectedError, LinkError, LinkTimeoutError, ParameterError
+from selfosc_mav.errors import (
+    CommandRejectedError,
+    LinkError,
+    LinkTimeoutError,
+    ParameterError,
+    ParameterMissingError,
+    ParameterTimeoutError,
+)
 from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_GUIDED, MODE_MANUAL, VehicleLink
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.override import OverrideSession, Terminated
@@ -40,6 +47,20 @@ def overrides_on(peer: ScriptedVehicle, ch: int) -> list[int]:
     """Values the peer received on channel ``ch`` (1-8), skipping "ignore" (65535)."""
     vals = [getattr(m, f"chan{ch}_raw") for m in peer.of_type("RC_CHANNELS_OVERRIDE")]
     return [v for v in vals if v != 65535]
+
+
+def before_release(vals: list[int]) -> list[int]:
+    """``vals`` without its release tail, after checking the tail: neutral at least once, then only 0s
+    (the confirmed release re-sends neutral until the RC_CHANNELS echo shows it, then sends 0 three times)."""
+    i = len(vals)
+    while i > 0 and vals[i - 1] == 0:
+        i -= 1
+    zeros = len(vals) - i
+    j = i
+    while j > 0 and vals[j - 1] == 1500:
+        j -= 1
+    assert zeros == 3 and i - j >= 1, vals
+    return vals[:j]
 
 
 # ---------------------------------------------------------------- connecting
@@ -225,13 +246,16 @@ def test_measure_rate_uses_vehicle_time(peer: ScriptedVehicle, link: MavlinkLink
 # ---------------------------------------------------------------- parameters
 def test_read_param_and_missing(peer: ScriptedVehicle, link: MavlinkLink) -> None:
     assert link.read_param("TEST_P05") == pytest.approx(0.5)
-    with pytest.raises(ParameterError, match="NO_SUCH"):
+    with pytest.raises(ParameterMissingError, match=r"NO_SUCH.*DOES_NOT_EXIST"):
         link.read_param("NO_SUCH", timeout_s=1.0)
-    peer.param_error_for_unknown = False  # ArduSub <= 4.6: silence
+    peer.param_error_for_unknown = False  # ArduSub <= 4.6: silence, which proves nothing
     t0 = time.monotonic()
-    with pytest.raises(ParameterError, match="no PARAM_VALUE"):
-        link.read_param("NO_SUCH", timeout_s=0.4)
+    with pytest.raises(ParameterTimeoutError, match="no answer") as err:
+        link.read_param("NO_SUCH", timeout_s=0.5, resend_s=0.2)
+    assert "has no parameter" not in str(err.value)
     assert time.monotonic() - t0 < 1.5
+    asked = [m for m in peer.of_type("PARAM_REQUEST_READ") if str(m.param_id) == "NO_SUCH"]
+    assert len(asked) >= 1 + 3  # the PARAM_ERROR read, then re-sent every 0.2 s within 0.5 s
 
 
 def test_read_param_any_picks_the_name_that_exists(link: MavlinkLink) -> None:
@@ -252,7 +276,7 @@ def test_read_all_params_rerequests_dropped_indices(peer: ScriptedVehicle, link:
 def test_read_all_params_bounded_when_an_index_never_comes(peer: ScriptedVehicle, link: MavlinkLink) -> None:
     peer.never_send_indices = {7}
     t0 = time.monotonic()
-    with pytest.raises(ParameterError, match=r"1 of 33 never arrived \(indices 7\)"):
+    with pytest.raises(ParameterTimeoutError, match=r"1 of 33 never arrived \(indices 7\)"):
         link.read_all_params(timeout_s=10.0, idle_s=0.2, attempts_per_index=3)
     assert time.monotonic() - t0 < 3.0
     assert [m.param_index for m in peer.of_type("PARAM_REQUEST_READ")] == [7, 7, 7]
@@ -280,7 +304,7 @@ def test_write_param_mismatch_raises_after_retries(peer: ScriptedVehicle, link: 
 def test_write_param_no_echo_raises_after_retries(peer: ScriptedVehicle, link: MavlinkLink) -> None:
     peer.no_echo.add("ATC_RAT_YAW_P")
     t0 = time.monotonic()
-    with pytest.raises(ParameterError, match="no echo"):
+    with pytest.raises(ParameterTimeoutError, match=r"no echo.*may or may not have been applied"):
         link.write_param("ATC_RAT_YAW_P", 0.2, retries=2, timeout_s=0.2)
     assert time.monotonic() - t0 < 1.5
     assert len(peer.of_type("PARAM_SET")) == 3
@@ -298,7 +322,8 @@ def test_override_keepalive_and_release_on_close(peer: ScriptedVehicle) -> None:
     assert first.target_system == 1
     link.close()
     time.sleep(0.2)
-    assert overrides_on(peer, 4)[-2:] == [1500, 0]
+    assert before_release(overrides_on(peer, 4))[-1] == 1600
+    assert peer.rc[4] == 1500
 
 
 def test_override_released_on_exception(peer: ScriptedVehicle, link: MavlinkLink) -> None:
@@ -306,7 +331,8 @@ def test_override_released_on_exception(peer: ScriptedVehicle, link: MavlinkLink
         s.send({4: 1700})
         raise RuntimeError("boom")
     time.sleep(0.2)
-    assert overrides_on(peer, 4)[-3:] == [1700, 1500, 0]
+    assert before_release(overrides_on(peer, 4)) == [1700]
+    assert s.release_confirmed is True
     assert link.held_overrides == {}
 
 
@@ -323,8 +349,8 @@ def test_override_released_on_keyboard_interrupt_and_sigterm_in_process(
         time.sleep(1.0)  # not reached
     assert signal.getsignal(signal.SIGTERM) is previous
     time.sleep(0.2)
-    assert overrides_on(peer, 3)[-3:] == [1300, 1500, 0]
-    assert overrides_on(peer, 4)[-3:] == [1800, 1500, 0]
+    assert before_release(overrides_on(peer, 3)) == [1300]
+    assert before_release(overrides_on(peer, 4)) == [1800]
 
 
 def test_lockstep_every_sample_answered_once() -> None:
@@ -345,7 +371,7 @@ def test_lockstep_every_sample_answered_once() -> None:
         assert peer.lockstep_fallbacks == 0
         time.sleep(0.1)
         vals = overrides_on(peer, 4)
-        assert len(vals) == frames + 2 and vals[-2:] == [1500, 0]
+        assert len(before_release(vals)) == frames
         assert elapsed < 5.0
     finally:
         link.close()

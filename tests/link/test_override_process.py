@@ -75,10 +75,12 @@ def test_sigterm_releases_override() -> None:
                 proc.wait()
         assert proc.returncode != 0
         deadline = time.monotonic() + 2.0
-        while ch4(peer)[-2:] != [1500, 0] and time.monotonic() < deadline:
+        while ch4(peer)[-2:] != [0, 0] and time.monotonic() < deadline:
             time.sleep(0.02)
         vals = ch4(peer)
-        assert vals[0] == 1700 and vals[-2:] == [1500, 0], vals
+        # neutral until the peer's RC_CHANNELS echo showed it, then 0 three times
+        assert vals[0] == 1700 and 1500 in vals and vals[-3:] == [0, 0, 0], vals
+        assert peer.rc[4] == 1500
     finally:
         peer.close()
 
@@ -90,9 +92,10 @@ def test_atexit_releases_override_left_held() -> None:
         proc.wait(timeout=10)
         assert proc.returncode == 0
         deadline = time.monotonic() + 2.0
-        while ch4(peer)[-2:] != [1500, 0] and time.monotonic() < deadline:
+        while ch4(peer)[-2:] != [0, 0] and time.monotonic() < deadline:
             time.sleep(0.02)
         vals = ch4(peer)
-        assert vals[0] == 1650 and vals[-2:] == [1500, 0], vals
+        assert vals[0] == 1650 and 1500 in vals and vals[-3:] == [0, 0, 0], vals
+        assert peer.rc[4] == 1500
     finally:
         peer.close()

@@ -8,7 +8,13 @@ import pytest
 
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.link.fake import FakeLink
-from selfosc_mav.link.override import OverrideKeeper, OverrideSession, encode_override, validate_override
+from selfosc_mav.link.override import (
+    OverrideKeeper,
+    OverrideSession,
+    RcReport,
+    encode_override,
+    validate_override,
+)
 from selfosc_mav.link.params import float32, values_match
 
 pytestmark = pytest.mark.timeout(10)
@@ -58,12 +64,12 @@ def test_keeper_keepalive_only_after_quiet_period() -> None:
     assert k.held == {}
 
 
-def test_keeper_release_never_raises_and_sends_neutral_then_zero() -> None:
+def test_keeper_release_without_monitor_is_unconfirmed_and_never_raises() -> None:
     sent: list[dict[int, int]] = []
-    k = OverrideKeeper(lambda ch: sent.append(dict(ch)), clock=Clock())
+    k = OverrideKeeper(lambda ch: sent.append(dict(ch)), clock=Clock(), sleep=lambda s: None)
     k.send({3: 1400, 4: 1700})
-    k.release()
-    assert sent[-2:] == [{3: 1500, 4: 1500}, {3: 0, 4: 0}]
+    assert k.release() is False  # nothing can confirm it: neutral once, then 0 three times
+    assert sent[1:] == [{3: 1500, 4: 1500}] + [{3: 0, 4: 0}] * 3
     assert k.held == {}
 
     def dead(ch: Mapping[int, int]) -> None:
@@ -97,3 +103,99 @@ def test_float32_comparison() -> None:
     assert values_match(3, 3.0, 2)
     assert not values_match(3, 2.0, 2)
     assert not values_match(float("nan"), float("nan"))
+
+
+# ---------------------------------------------------------------- confirmed release (fake monitor)
+class FakeMonitor:
+    """Scripted RC_CHANNELS reports: ``script[k]`` is what the k-th ``reports()`` call returns."""
+
+    def __init__(self, clock: Clock, start: float | None, script: list[list[RcReport]], streaming: bool) -> None:
+        self.clock, self.start, self.script, self.streaming = clock, start, script, streaming
+        self.requests = 0
+        self.calls = 0
+
+    def __enter__(self) -> FakeMonitor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    @property
+    def start_vehicle_time_s(self) -> float | None:
+        return self.start
+
+    @property
+    def reports_streaming(self) -> bool:
+        return self.streaming
+
+    def request_reports(self) -> None:
+        self.requests += 1
+
+    def reports(self, timeout_s: float) -> list[RcReport]:
+        self.clock.t += max(timeout_s, 0.001)  # the wait passes in the injected clock
+        self.calls += 1
+        return self.script.pop(0) if self.script else []
+
+
+def rep(t: float, pwm: int) -> RcReport:
+    return RcReport(t, {4: pwm})
+
+
+def keeper_with(mon: FakeMonitor, sent: list[dict[int, int]], clock: Clock, timeout_s: float = 2.0) -> OverrideKeeper:
+    return OverrideKeeper(lambda ch: sent.append(dict(ch)), clock=clock, monitor=lambda chans: mon,
+                          release_timeout_s=timeout_s, resend_s=0.05, sleep=lambda s: None)
+
+
+def test_release_waits_for_two_fresh_neutral_reports_then_sends_zeros() -> None:
+    clock = Clock()
+    # stale neutral (t = 9.9 <= start 10.0), a duplicate, the relay value still applied, then neutral twice
+    script = [[rep(9.9, 1500)], [rep(10.02, 1700)], [rep(10.04, 1500), rep(10.04, 1500)], [], [rep(10.06, 1500)]]
+    mon = FakeMonitor(clock, 10.0, script, streaming=True)
+    sent: list[dict[int, int]] = []
+    k = keeper_with(mon, sent, clock)
+    k.send({4: 1700})
+    assert k.release([4]) is True
+    assert k.last_release_confirmed is True
+    assert mon.calls == 5 and mon.requests == 0
+    values = [m[4] for m in sent]
+    assert values[0] == 1700 and set(values[1:-3]) == {1500} and values[-3:] == [0, 0, 0]
+    assert len(values[1:-3]) == 5  # neutral re-sent every resend_s until confirmed
+
+
+def test_release_unconfirmed_at_deadline_asks_for_rc_channels_and_logs(caplog: pytest.LogCaptureFixture) -> None:
+    clock = Clock()
+    mon = FakeMonitor(clock, 10.0, [], streaming=False)  # nothing ever arrives: a dead link
+    sent: list[dict[int, int]] = []
+    k = keeper_with(mon, sent, clock, timeout_s=1.0)
+    t0 = clock.t
+    assert k.release([4]) is False
+    assert clock.t - t0 == pytest.approx(1.0, abs=0.06)  # bounded by release_timeout_s
+    assert mon.requests == 2  # at once, then every 0.5 s while RC_CHANNELS is not streaming
+    assert [m[4] for m in sent][-3:] == [0, 0, 0]
+    assert "may still apply the last override" in caplog.text
+
+
+def test_release_with_a_dead_sender_never_raises() -> None:
+    clock = Clock()
+    mon = FakeMonitor(clock, None, [[rep(1.0, 1500)], [rep(1.1, 1500)]], streaming=True)
+
+    def dead(ch: Mapping[int, int]) -> None:
+        raise OSError("link is gone")
+
+    k = OverrideKeeper(dead, clock=clock, monitor=lambda chans: mon, release_timeout_s=1.0, sleep=lambda s: None)
+    k._held = {4: 1700}
+    assert k.release() is True  # the reports say neutral (start unknown: any report counts); sends failed
+    assert k.held == {}
+
+
+def test_session_exposes_release_outcome() -> None:
+    link = FakeLink()
+    with OverrideSession(link, [4]) as s:
+        assert s.release_confirmed is None
+        s.send({4: 1600})
+    assert s.release_confirmed is True
+    link.inject_release_unconfirmed()
+    with OverrideSession(link, [4]) as s2:
+        s2.send({4: 1600})
+    assert s2.release_confirmed is False
+    assert link.was_released([4]) and link.release_outcomes == [True, False]
