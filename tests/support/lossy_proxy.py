@@ -10,6 +10,10 @@ simulator sees one peer per client and answers it there. Both directions pass th
 each datagram on its own: dropped with probability ``loss``, delivered after ``latency_s`` ± ``jitter_s``
 (uniform; a jitter larger than the spacing reorders), and sent twice with probability ``duplicate``.
 Counters tell a test what happened. Loopback only; stopped by :meth:`close` (or the ``with`` block).
+
+A ``drop_filter(datagram, direction) -> bool`` drops chosen datagrams on top of the random loss (e.g. "the
+first two neutral RC overrides"); it runs in the proxy's receive thread, and what it drops is counted in
+``counters.filtered``.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import TracebackType
 
@@ -35,6 +40,7 @@ class ProxyCounters:
     dropped: dict[str, int] = field(default_factory=lambda: {"up": 0, "down": 0})
     duplicated: dict[str, int] = field(default_factory=lambda: {"up": 0, "down": 0})
     delivered: dict[str, int] = field(default_factory=lambda: {"up": 0, "down": 0})
+    filtered: dict[str, int] = field(default_factory=lambda: {"up": 0, "down": 0})
 
 
 class LossyProxy:
@@ -52,10 +58,13 @@ class LossyProxy:
         Probability that a delivered datagram is delivered a second time (with its own delay).
     seed : int
         Seed of the random generator: the same seed gives the same sequence of decisions.
+    drop_filter : callable, optional
+        ``drop_filter(datagram, "up" | "down")`` → True drops that datagram (counted in ``filtered``).
     """
 
     def __init__(self, upstream: str, *, loss: float = 0.0, latency_s: float = 0.0, jitter_s: float = 0.0,
-                 duplicate: float = 0.0, seed: int = 0) -> None:
+                 duplicate: float = 0.0, seed: int = 0,
+                 drop_filter: Callable[[bytes, str], bool] | None = None) -> None:
         host, port = upstream.rsplit(":", 1)
         if host not in (LOOPBACK, "localhost"):
             raise ValueError(f"the proxy forwards to loopback only, got {upstream!r}")
@@ -67,6 +76,7 @@ class LossyProxy:
         self.upstream = (LOOPBACK, int(port))
         self.loss, self.latency_s, self.jitter_s, self.duplicate = loss, latency_s, jitter_s, duplicate
         self.counters = ProxyCounters()
+        self.drop_filter = drop_filter
         self._rng = random.Random(seed)
         self._listen = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._listen.bind((LOOPBACK, 0))
@@ -96,8 +106,13 @@ class LossyProxy:
 
     # -- internals -------------------------------------------------------------------------------------------
     def _schedule(self, sock: socket.socket, data: bytes, dest: tuple[str, int], direction: str) -> None:
+        drop_filter = self.drop_filter
+        filtered = drop_filter is not None and drop_filter(data, direction)
         with self._lock:
             self.counters.received[direction] += 1
+            if filtered:
+                self.counters.filtered[direction] += 1
+                return
             now = time.monotonic()
             if now < self._blackout_until or self._rng.random() < self.loss:
                 self.counters.dropped[direction] += 1
