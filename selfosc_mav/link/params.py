@@ -97,8 +97,16 @@ class ParameterListIncompleteError(ParameterTimeoutError):
         self.count = count
 
 
-#: Part of :func:`param_presence`'s deadline given to the reads by name; the rest is for the full list.
-_READ_SHARE = 0.25
+#: Part of :func:`param_presence`'s deadline given to the reads by name (clamped to 2..5 s: with a request
+#: re-sent every 0.4 s, 5 s is 12 tries, which a present name survives at 20 % loss each way with
+#: probability 1 − 0.36¹²); the rest is for the full list, which alone can prove a silent name missing.
+_READ_SHARE = 0.1
+_READ_MIN_S = 2.0
+_READ_MAX_S = 5.0
+
+
+def _read_window(timeout_s: float) -> float:
+    return min(_READ_MAX_S, max(_READ_MIN_S, _READ_SHARE * timeout_s))
 
 
 def _read_by_name(
@@ -159,8 +167,8 @@ def param_presence(link: VehicleLink, names: Sequence[str], timeout_s: float = 6
     Each name is read with retries (PARAM_VALUE → present, PARAM_ERROR DOES_NOT_EXIST → missing). A name
     still unanswered is looked up in the complete parameter list (``read_all_params``, which re-requests
     missing indices): only a complete list without the name makes it missing. Works on lossy links
-    (each request re-sent until answered); the reads by name get a quarter of ``timeout_s`` (at least 3 s),
-    the list the rest.
+    (each request re-sent until answered); the reads by name get a tenth of ``timeout_s`` (2..5 s), the
+    list the rest.
 
     Raises
     ------
@@ -171,7 +179,7 @@ def param_presence(link: VehicleLink, names: Sequence[str], timeout_s: float = 6
     if not wanted:
         return {}
     deadline = time.monotonic() + timeout_s
-    values, missing, undecided = _read_by_name(link, wanted, max(3.0, min(timeout_s, _READ_SHARE * timeout_s)))
+    values, missing, undecided = _read_by_name(link, wanted, _read_window(timeout_s))
     out = {n: True for n in values}
     out.update({n: False for n in missing})
     if undecided:
@@ -199,7 +207,7 @@ def read_param_any(link: VehicleLink, names: Sequence[str], timeout_s: float = 3
         raise ParameterError("read_param_any needs at least one parameter name")
     wanted = list(dict.fromkeys(names))
     deadline = time.monotonic() + timeout_s
-    values, _missing, undecided = _read_by_name(link, wanted, max(3.0, min(timeout_s, _READ_SHARE * timeout_s)))
+    values, _missing, undecided = _read_by_name(link, wanted, _read_window(timeout_s))
     first_present = next((n for n in wanted if n in values), None)
     before = wanted if first_present is None else wanted[: wanted.index(first_present)]
     open_before = [n for n in before if n in undecided]
