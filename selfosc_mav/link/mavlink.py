@@ -1410,18 +1410,28 @@ class MavlinkLink:
         """Release held overrides, stop the threads, close the connection. Idempotent."""
         if self._closed:
             return
-        self._keeper.close()
-        self._closed = True
-        self._stop.set()
-        for t in (self._tick_thread, self._rx_thread):
-            if t is not threading.current_thread():
-                t.join(timeout=2.0)
-        with self._io_lock:
-            try:
-                self._conn.close()
-            except Exception as exc:
-                log.debug("closing %s: %s", self.connection, exc)
-        log.info("MAVLink connection %s closed", self.connection)
+        try:
+            self._keeper.close()  # a signal deferred during the release is re-raised here, after it
+        finally:
+            self._closed = True
+            self._stop.set()
+            for t in (self._tick_thread, self._rx_thread):
+                if t is not threading.current_thread():
+                    t.join(timeout=2.0)
+            with self._io_lock:
+                try:
+                    self._conn.close()
+                except Exception as exc:
+                    log.debug("closing %s: %s", self.connection, exc)
+            if self.signing_rejected or self.spoofed_dropped or self.duplicates_dropped:
+                log.info(
+                    "%s: dropped %d unsigned/badly signed, %d spoofed, %d duplicate or reordered messages",
+                    self.connection,
+                    self.signing_rejected,
+                    self.spoofed_dropped,
+                    self.duplicates_dropped,
+                )
+            log.info("MAVLink connection %s closed", self.connection)
 
     def __enter__(self) -> MavlinkLink:
         return self

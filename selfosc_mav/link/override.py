@@ -182,8 +182,8 @@ def _release_all_at_exit() -> None:
     for obj in objs:
         try:
             obj._safety_release()
-        except Exception:  # pragma: no cover - last line of defence, must not raise at exit
-            log.exception("override release at exit failed")
+        except BaseException:  # pragma: no cover - last line of defence (also a signal re-raised after it)
+            log.exception("override release at exit failed or was interrupted after it")
 
 
 class OverrideKeeper:

@@ -218,3 +218,37 @@ def test_targets_recorded_and_noise_deterministic() -> None:
     a = FakeLink(yaw=FakePlant(noise_std=0.01), seed=3)
     b = FakeLink(yaw=FakePlant(noise_std=0.01), seed=3)
     assert [a.next_sample("yaw", 1).value for _ in range(5)] == [b.next_sample("yaw", 1).value for _ in range(5)]
+
+
+def test_fake_parameter_semantics_match_the_real_link() -> None:
+    """Missing (PARAM_ERROR) vs unanswered (timeout) vs no echo, and param_presence over them."""
+    from selfosc_mav.errors import ParameterMissingError, ParameterTimeoutError
+    from selfosc_mav.link.params import param_presence, read_param_any
+
+    link = FakeLink()
+    link.inject_param_missing("PSC_POSZ_P")
+    link.inject_param_unanswered("IPD_YAW_KP")
+    with pytest.raises(ParameterMissingError):
+        link.read_param("PSC_POSZ_P")
+    with pytest.raises(ParameterTimeoutError) as err:
+        link.read_param("IPD_YAW_KP")
+    assert not isinstance(err.value, ParameterMissingError)
+    # the unanswered name is decided by the full list (present), the PARAM_ERROR one is missing
+    assert param_presence(link, ["IPD_YAW_KP", "PSC_POSZ_P", "NOPE"], timeout_s=5.0) == {
+        "IPD_YAW_KP": True, "PSC_POSZ_P": False, "NOPE": False}
+    assert read_param_any(link, ["MAV_GCS_SYSID", "SYSID_MYGCS"]) == ("SYSID_MYGCS", 255.0)
+    link.inject_param_no_echo("ATC_RAT_YAW_P")
+    with pytest.raises(ParameterTimeoutError, match="may or may not have been applied"):
+        link.write_param("ATC_RAT_YAW_P", 0.2)
+
+
+def test_fake_release_outcome() -> None:
+    link = FakeLink()
+    link.send_override({4: 1700})
+    assert link.release_override([4]) is True
+    link.inject_release_unconfirmed()
+    assert link.release_override([4]) is False
+    dropped = FakeLink()
+    dropped.inject_link_drop()
+    assert dropped.release_override([4]) is False
+    assert link.release_outcomes == [True, False] and link.was_released([4])

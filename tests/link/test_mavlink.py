@@ -376,3 +376,30 @@ def test_lockstep_every_sample_answered_once() -> None:
     finally:
         link.close()
         peer.close()
+
+
+def test_sigint_during_release_is_deferred_until_the_release_is_done() -> None:
+    """Ctrl-C while the release waits for its echo: the release still ends with its 0s, then
+    KeyboardInterrupt is raised (the peer sends no RC_CHANNELS, so the wait runs to its 1 s deadline)."""
+    import os
+    import threading
+
+    peer = ScriptedVehicle(rc_echo=False)
+    link = MavlinkLink.connect(f"udpout:127.0.0.1:{peer.port}", timeout_s=5.0, system_id=1, release_timeout_s=1.0)
+    try:
+        session = OverrideSession(link, [4])
+        timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt), session:
+            session.send({4: 1700})
+            timer.start()
+        elapsed = time.monotonic() - t0
+        assert 1.0 <= elapsed < 2.5
+        assert session.release_confirmed is False
+        time.sleep(0.2)
+        vals = overrides_on(peer, 4)
+        assert vals[0] == 1700 and vals[-3:] == [0, 0, 0] and vals.count(1500) >= 10  # neutral every 50 ms
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        link.close()
+        peer.close()
