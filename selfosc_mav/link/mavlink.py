@@ -657,9 +657,10 @@ class MavlinkLink:
                     f"{self._vehicle_addr[0]}:{self._vehicle_addr[1]})"
                 )
                 return
-            t_vehicle = _vehicle_time_s(msg)
-            if t_vehicle is not None and mtype != "SYSTEM_TIME":
-                self._latest_vehicle_time_s = t_vehicle
+            t_boot_ms = getattr(msg, "time_boot_ms", None)
+            if t_boot_ms is not None:
+                # time_boot_ms only: some time_usec fields are UNIX time (GPS_RAW_INT) or wrap (SERVO_OUTPUT_RAW)
+                self._latest_vehicle_time_s = float(t_boot_ms) / 1000.0
             if mtype == "HEARTBEAT":
                 if int(msg.type) != vehicle.mav_type or int(msg.autopilot) != vehicle.autopilot:
                     self._note_spoof(
