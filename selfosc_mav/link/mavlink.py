@@ -137,6 +137,10 @@ _TICK_S = 0.05
 _GCS_HEARTBEAT_PERIOD_S = 1.0
 #: A vehicle timestamp this far behind the last one returned is taken as a vehicle reboot, not a duplicate.
 _REBOOT_BACKSTEP_S = 5.0
+#: HEARTBEATs carry no time stamp: one that arrives within this many host seconds of the last one taken and
+#: whose MAVLink sequence number is at most _HB_SEQ_BEHIND_MAX behind it is a duplicate or reordered.
+_HB_REORDER_WINDOW_S = 0.5
+_HB_SEQ_BEHIND_MAX = 32
 #: MAV_PARAM_ERROR_DOES_NOT_EXIST (ArduPilot 4.7 answers a read or set of an unknown name with it).
 PARAM_ERROR_DOES_NOT_EXIST = 1
 #: RC_CHANNELS counts as streaming for a release when this many arrived in the last second.
@@ -412,6 +416,7 @@ class MavlinkLink:
         self._spoof_logged = False
         self._latest_vehicle_time_s: float | None = None
         self._last_rc_time_s: float | None = None
+        self._last_hb_seq: int | None = None
         self._rc_arrivals: deque[float] = deque(maxlen=_RC_STREAMING_MIN)
         self.duplicates_dropped = 0
         self._last_hb: Any = None
@@ -668,6 +673,15 @@ class MavlinkLink:
                         f"{int(msg.autopilot)} (discovery saw {vehicle.mav_type}/{vehicle.autopilot})"
                     )
                     return
+                seq = int(msg.get_seq())
+                if self._last_hb_seq is not None and now - self._last_hb_s < _HB_REORDER_WINDOW_S:
+                    behind = (self._last_hb_seq - seq) % 256
+                    if behind <= _HB_SEQ_BEHIND_MAX:
+                        # a duplicate (same sequence number) or an older heartbeat overtaken by a newer one
+                        # (e.g. ArduSub's extra heartbeat after a mode change): it would flip the state back
+                        self.duplicates_dropped += 1
+                        return
+                self._last_hb_seq = seq
                 self._last_hb = msg
                 self._last_hb_s = now
             elif mtype == "ATTITUDE":
@@ -771,6 +785,10 @@ class MavlinkLink:
         sysid, compid = self._target()
         self._send(lambda mav: mav.rc_channels_override_send(sysid, compid, *fields))
 
+    def _request_heartbeat(self) -> None:
+        """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT), fire and forget: a fresh HEARTBEAT confirms a state change."""
+        self._command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, [mavlink2.MAVLINK_MSG_ID_HEARTBEAT])
+
     def _command_long(self, command: int, params: Iterable[float], confirmation: int = 0) -> None:
         sysid, compid = self._target()
         p = [float(x) for x in params] + [0.0] * 7
@@ -836,12 +854,18 @@ class MavlinkLink:
     ) -> None:
         """Send a command until ``done()`` (HEARTBEAT-confirmed), a refusal, or the deadline.
 
-        The command is re-sent every ``resend_s`` until the HEARTBEAT shows it done, even after an ACCEPTED
-        ack (the confirming HEARTBEAT may be lost; mode and arm commands are idempotent). With a
-        ``fallback`` (SET_MODE for DO_SET_MODE) the two alternate, and after an UNSUPPORTED answer only the
-        fallback is sent. A refusal is believed only while the HEARTBEAT does not already show the wanted
-        state (a late or duplicated ack of an earlier request cannot undo a success).
+        The command is re-sent every ``resend_s`` (its ACK may be lost). An ACCEPTED ack pauses the re-sends
+        for ``ack_hold_s``, asking for a HEARTBEAT instead (MAV_CMD_REQUEST_MESSAGE; the confirming one may be
+        lost); if the HEARTBEAT still does not show the state after that, the ack was a late or duplicated one
+        of an earlier request (acks carry no request id) and re-sending resumes. With a ``fallback``
+        (SET_MODE for DO_SET_MODE) the two alternate, and after an UNSUPPORTED answer only the fallback is
+        sent. A refusal is ignored when the HEARTBEAT already shows the wanted state; after a re-send it is
+        believed only if the HEARTBEAT does not show the state within ``refusal_grace_s`` (a firmware may
+        refuse a repeat of a command it already applied, e.g. ArduSub's disarm when disarmed).
         """
+        refusal_grace_s = 1.5
+        ack_hold_s = 1.0
+        ack_hold_until = -math.inf
         if done():
             log.debug("%s: already so", what)
             return
@@ -850,6 +874,7 @@ class MavlinkLink:
         acked = False
         only_fallback = False
         attempt = 0
+        refused: tuple[CommandRejectedError, float] | None = None
         vehicle = self.identity
 
         def interesting(m: Any) -> bool:
@@ -875,6 +900,8 @@ class MavlinkLink:
                     log.info("%s: confirmed by HEARTBEAT (%d request(s))", what, attempt)
                     return
                 now = time.monotonic()
+                if refused is not None and now >= refused[1]:
+                    raise refused[0]
                 if now >= deadline:
                     state = self._hb_state()
                     seen = "no heartbeat" if state is None else f"armed={state[0]} mode={state[1]}"
@@ -884,7 +911,10 @@ class MavlinkLink:
                         f"vehicle shows {seen})"
                     )
                 if now >= next_resend:
-                    send_next()
+                    if now < ack_hold_until:
+                        self._request_heartbeat()
+                    else:
+                        send_next()
                     next_resend = now + resend_s
                 try:
                     msg = q.get(timeout=max(0.005, min(deadline, next_resend) - now))
@@ -895,6 +925,7 @@ class MavlinkLink:
                 result = int(msg.result)
                 if result == RESULT_ACCEPTED:
                     acked = True
+                    ack_hold_until = time.monotonic() + ack_hold_s
                 elif result == RESULT_IN_PROGRESS:
                     next_resend = max(next_resend, time.monotonic() + resend_s)
                 elif result == RESULT_UNSUPPORTED and fallback is not None and not only_fallback:
@@ -907,10 +938,14 @@ class MavlinkLink:
                 else:
                     texts = self._statustexts_since(started - 0.5)
                     why = f" (vehicle said: {' | '.join(texts)})" if texts else ""
-                    raise CommandRejectedError(
+                    error = CommandRejectedError(
                         f"{what}: vehicle {vehicle.system_id}/{vehicle.component_id} answered "
                         f"{command_name(int(msg.command))} with {result_name(result)}{why}"
                     )
+                    if attempt <= 1:
+                        raise error
+                    if refused is None:
+                        refused = (error, min(deadline, time.monotonic() + refusal_grace_s))
 
     def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
         """MAV_CMD_DO_SET_MODE alternating with SET_MODE, confirmed by HEARTBEAT custom_mode."""

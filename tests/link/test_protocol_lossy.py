@@ -233,3 +233,51 @@ def test_dialect_probes_against_the_simulator_under_loss() -> None:
 
 def test_peer_param_type_helper() -> None:
     assert PeerParam(1.0).ptype == mav2.MAV_PARAM_TYPE_REAL32
+
+
+def test_refusal_of_a_repeat_after_a_lost_ack_is_not_a_rejection() -> None:
+    """The first DISARM is applied but its ACK and the extra HEARTBEAT are lost; the repeat is refused
+    (ArduSub ≤ 4.x: AP_Arming_Sub::disarm fails when already disarmed). The next 1 Hz HEARTBEAT shows
+    the vehicle disarmed: that is a success, not a CommandRejectedError."""
+    peer = ScriptedVehicle(heartbeat_period_s=1.0, armed=True)
+    original = peer._handle
+
+    def handle(msg: object) -> None:
+        if getattr(msg, "get_type", lambda: "")() == "COMMAND_LONG" and \
+                msg.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0:  # type: ignore[attr-defined]
+            if peer.armed:
+                peer.armed = False  # applied; ack and heartbeat "lost"
+            else:
+                peer._ack(mav2.MAV_CMD_COMPONENT_ARM_DISARM, mav2.MAV_RESULT_FAILED)
+            return
+        original(msg)
+
+    peer._handle = handle  # type: ignore[method-assign]
+    try:
+        with MavlinkLink.connect(f"udpout:127.0.0.1:{peer.port}", timeout_s=5.0, system_id=1) as link:
+            assert link.status().armed
+            link.disarm(timeout_s=5.0)
+            assert not link.status().armed
+    finally:
+        peer.close()
+
+
+def test_a_reordered_older_heartbeat_does_not_flip_the_mode_back() -> None:
+    """ArduSub sends an extra HEARTBEAT right after a mode change; jitter can deliver the regular one sent
+    just before it afterwards. Its MAVLink sequence number is behind: it must not undo the mode change."""
+    peer = ScriptedVehicle(heartbeat_period_s=5.0)
+    try:
+        with MavlinkLink.connect(f"udpout:127.0.0.1:{peer.port}", timeout_s=5.0, system_id=1) as link:
+            base = 1 | 16 | 64
+            with peer.lock:
+                seq = peer.conn.mav.seq
+                peer.conn.mav.seq = (seq + 1) % 256  # the newer one (mode change) goes out first ...
+                peer.conn.mav.heartbeat_send(mav2.MAV_TYPE_SUBMARINE, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 2, 4)
+                peer.conn.mav.seq = seq  # ... then the older one, overtaken on the way
+                peer.conn.mav.heartbeat_send(mav2.MAV_TYPE_SUBMARINE, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 19, 4)
+                peer.conn.mav.seq = (seq + 2) % 256
+            time.sleep(0.2)
+            assert link.status().custom_mode == MODE_ALT_HOLD
+            assert link.duplicates_dropped >= 1
+    finally:
+        peer.close()
