@@ -138,9 +138,11 @@ _GCS_HEARTBEAT_PERIOD_S = 1.0
 #: A vehicle timestamp this far behind the last one returned is taken as a vehicle reboot, not a duplicate.
 _REBOOT_BACKSTEP_S = 5.0
 #: HEARTBEATs carry no time stamp: one that arrives within this many host seconds of the last one taken and
-#: whose MAVLink sequence number is at most _HB_SEQ_BEHIND_MAX behind it is a duplicate or reordered.
-_HB_REORDER_WINDOW_S = 0.5
-_HB_SEQ_BEHIND_MAX = 32
+#: whose MAVLink sequence number is 1.._HB_SEQ_BEHIND_MAX behind it was sent before it (overtaken on the way).
+#: Both bounds are small so that a fast stream (many messages between heartbeats, the 8-bit sequence
+#: wrapping) is almost never mistaken for it, and if it is, the next heartbeat is taken.
+_HB_REORDER_WINDOW_S = 0.3
+_HB_SEQ_BEHIND_MAX = 8
 #: MAV_PARAM_ERROR_DOES_NOT_EXIST (ArduPilot 4.7 answers a read or set of an unknown name with it).
 PARAM_ERROR_DOES_NOT_EXIST = 1
 #: RC_CHANNELS counts as streaming for a release when this many arrived in the last second.
@@ -676,9 +678,9 @@ class MavlinkLink:
                 seq = int(msg.get_seq())
                 if self._last_hb_seq is not None and now - self._last_hb_s < _HB_REORDER_WINDOW_S:
                     behind = (self._last_hb_seq - seq) % 256
-                    if behind <= _HB_SEQ_BEHIND_MAX:
-                        # a duplicate (same sequence number) or an older heartbeat overtaken by a newer one
-                        # (e.g. ArduSub's extra heartbeat after a mode change): it would flip the state back
+                    if 1 <= behind <= _HB_SEQ_BEHIND_MAX:
+                        # an older heartbeat overtaken by a newer one (e.g. by ArduSub's extra heartbeat after a
+                        # mode change): it would flip the state back (a duplicate, behind 0, changes nothing)
                         self.duplicates_dropped += 1
                         return
                 self._last_hb_seq = seq
