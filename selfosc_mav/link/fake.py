@@ -610,8 +610,7 @@ class FakeLink:
             if self._dropped:
                 log.warning("FakeLink: release of %s sent on a dropped link", chans)
             if not confirmed:
-                log.error("FakeLink: release of %s not confirmed; the vehicle may still apply the last override",
-                          chans)
+                log.error("FakeLink: release of %s not confirmed; the vehicle may still apply the last override", chans)
             self.release_outcomes.append(confirmed)
             return confirmed
 
@@ -627,11 +626,14 @@ class FakeLink:
         with self._lock:
             self._check_alive(f"read {name}")
             if name in self._missing or name not in self._params:
-                raise ParameterMissingError(f"vehicle has no parameter {name} (it answered PARAM_ERROR "
-                                            "MAV_PARAM_ERROR_DOES_NOT_EXIST)")
+                raise ParameterMissingError(
+                    f"vehicle has no parameter {name} (it answered PARAM_ERROR MAV_PARAM_ERROR_DOES_NOT_EXIST)"
+                )
             if name in self._unanswered:
-                raise ParameterTimeoutError(f"reading {name}: no answer within {timeout_s:g} s (FakeLink: "
-                                            "injected; the vehicle may still have it)")
+                raise ParameterTimeoutError(
+                    f"reading {name}: no answer within {timeout_s:g} s (FakeLink: "
+                    "injected; the vehicle may still have it)"
+                )
             return self._params[name]
 
     def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:

@@ -217,8 +217,19 @@ def command_name(command: int) -> str:
     return str(entry.name) if entry is not None else f"MAV_CMD({command})"
 
 
-_MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE", 9: "SURFACE",
-               16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
+_MODE_NAMES = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    7: "CIRCLE",
+    9: "SURFACE",
+    16: "POSHOLD",
+    19: "MANUAL",
+    20: "MOTOR_DETECT",
+    21: "SURFTRAK",
+}
 
 
 def mode_name(custom_mode: int) -> str:
@@ -988,9 +999,7 @@ class MavlinkLink:
         """MAV_CMD_COMPONENT_ARM_DISARM(0), confirmed by the armed bit clearing."""
         self._arm_disarm(False, timeout_s)
 
-    def _command_ack(
-        self, command: int, params: list[float], timeout_s: float, resend_s: float = 0.5
-    ) -> int | None:
+    def _command_ack(self, command: int, params: list[float], timeout_s: float, resend_s: float = 0.5) -> int | None:
         """Send a COMMAND_LONG every ``resend_s`` until a final COMMAND_ACK or ``timeout_s``; returns the
         MAV_RESULT, or None if never answered (internal). IN_PROGRESS extends the wait, resends stop."""
         deadline = time.monotonic() + timeout_s
@@ -1135,8 +1144,7 @@ class MavlinkLink:
         chans = list(channels)
         if self._vehicle is None or self._closed:
             log.error(
-                "release_override(%s): link %s not usable, nothing sent; the vehicle may still apply the last "
-                "override",
+                "release_override(%s): link %s not usable, nothing sent; the vehicle may still apply the last override",
                 chans,
                 self.connection,
             )
@@ -1240,8 +1248,9 @@ class MavlinkLink:
         if name in reads.errors:
             code = reads.errors[name]
             if code == PARAM_ERROR_DOES_NOT_EXIST:
-                raise ParameterMissingError(f"vehicle has no parameter {name} (it answered PARAM_ERROR "
-                                            f"{_param_error_name(code)})")
+                raise ParameterMissingError(
+                    f"vehicle has no parameter {name} (it answered PARAM_ERROR {_param_error_name(code)})"
+                )
             raise ParameterError(f"reading {name}: vehicle answered PARAM_ERROR {_param_error_name(code)}")
         hb = "" if self._heartbeat_fresh() else "; no HEARTBEAT either: the link may be lost"
         raise ParameterTimeoutError(

@@ -67,8 +67,11 @@ def _read_key_file(path: Path, source: str) -> bytes:
     except OSError as exc:
         raise ConfigError(f"cannot read MAVLink signing key file {path} ({source}): {exc.strerror or exc}") from exc
     if info.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        log.warning("MAVLink signing key file %s can be read by other users (mode %o): chmod 600 it",
-                    path, stat.S_IMODE(info.st_mode))
+        log.warning(
+            "MAVLink signing key file %s can be read by other users (mode %o): chmod 600 it",
+            path,
+            stat.S_IMODE(info.st_mode),
+        )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

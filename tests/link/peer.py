@@ -146,8 +146,9 @@ class ScriptedVehicle:
         self.send("attitude_send", self._stamp(t_ms), 0.0, 0.0, yaw, 0.0, 0.0, yawspeed)
 
     def global_position(self, t_ms: int, relative_alt_mm: int, vz_cms: int) -> None:
-        self.send("global_position_int_send", self._stamp(t_ms), 0, 0, relative_alt_mm, relative_alt_mm, 0, 0,
-                  vz_cms, 0)
+        self.send(
+            "global_position_int_send", self._stamp(t_ms), 0, 0, relative_alt_mm, relative_alt_mm, 0, 0, vz_cms, 0
+        )
 
     def rc_channels(self) -> None:
         raw = [self.rc.get(ch, 0) for ch in range(1, 19)]

@@ -235,7 +235,10 @@ def test_fake_parameter_semantics_match_the_real_link() -> None:
     assert not isinstance(err.value, ParameterMissingError)
     # the unanswered name is decided by the full list (present), the PARAM_ERROR one is missing
     assert param_presence(link, ["IPD_YAW_KP", "PSC_POSZ_P", "NOPE"], timeout_s=5.0) == {
-        "IPD_YAW_KP": True, "PSC_POSZ_P": False, "NOPE": False}
+        "IPD_YAW_KP": True,
+        "PSC_POSZ_P": False,
+        "NOPE": False,
+    }
     assert read_param_any(link, ["MAV_GCS_SYSID", "SYSID_MYGCS"]) == ("SYSID_MYGCS", 255.0)
     link.inject_param_no_echo("ATC_RAT_YAW_P")
     with pytest.raises(ParameterTimeoutError, match="may or may not have been applied"):

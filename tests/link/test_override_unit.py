@@ -142,8 +142,14 @@ def rep(t: float, pwm: int) -> RcReport:
 
 
 def keeper_with(mon: FakeMonitor, sent: list[dict[int, int]], clock: Clock, timeout_s: float = 2.0) -> OverrideKeeper:
-    return OverrideKeeper(lambda ch: sent.append(dict(ch)), clock=clock, monitor=lambda chans: mon,
-                          release_timeout_s=timeout_s, resend_s=0.05, sleep=lambda s: None)
+    return OverrideKeeper(
+        lambda ch: sent.append(dict(ch)),
+        clock=clock,
+        monitor=lambda chans: mon,
+        release_timeout_s=timeout_s,
+        resend_s=0.05,
+        sleep=lambda s: None,
+    )
 
 
 def test_release_waits_for_two_fresh_neutral_reports_then_sends_zeros() -> None:

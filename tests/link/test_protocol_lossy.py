@@ -195,8 +195,10 @@ def test_duplicated_and_reordered_samples_are_delivered_once_in_order() -> None:
     time stamp comes out of next_sample at most once, strictly increasing."""
     peer = ScriptedVehicle()
     try:
-        with LossyProxy(f"127.0.0.1:{peer.port}", latency_s=0.05, jitter_s=0.04, duplicate=0.5, seed=5) as proxy, \
-                MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=5.0, system_id=1) as link:
+        with (
+            LossyProxy(f"127.0.0.1:{peer.port}", latency_s=0.05, jitter_s=0.04, duplicate=0.5, seed=5) as proxy,
+            MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=5.0, system_id=1) as link,
+        ):
             link.flush_samples("yaw")
             for k in range(200):
                 peer.attitude(5000 + 10 * k, 0.0, 0.0)
@@ -223,9 +225,11 @@ def test_dialect_probes_against_the_simulator_under_loss() -> None:
     from sim.testing import SimProcess
 
     expected = {"IPD_YAW_KP": False, "PSC_D_POS_P": False, "PSC_POSZ_P": True}
-    with SimProcess(["--profile", "falcon", "--autopilot", "ardusub"]) as sim, \
-            LossyProxy(sim.address, seed=11, **LOSSY) as proxy, \
-            MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=10.0) as link:
+    with (
+        SimProcess(["--profile", "falcon", "--autopilot", "ardusub"]) as sim,
+        LossyProxy(sim.address, seed=11, **LOSSY) as proxy,
+        MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=10.0) as link,
+    ):
         t0 = time.monotonic()
         assert param_presence(link, list(expected), timeout_s=30.0) == expected
         assert time.monotonic() - t0 < 30.0
@@ -243,8 +247,11 @@ def test_refusal_of_a_repeat_after_a_lost_ack_is_not_a_rejection() -> None:
     original = peer._handle
 
     def handle(msg: object) -> None:
-        if getattr(msg, "get_type", lambda: "")() == "COMMAND_LONG" and \
-                msg.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0:  # type: ignore[attr-defined]
+        if (
+            getattr(msg, "get_type", lambda: "")() == "COMMAND_LONG"
+            and msg.command == mav2.MAV_CMD_COMPONENT_ARM_DISARM
+            and msg.param1 == 0
+        ):  # type: ignore[attr-defined]
             if peer.armed:
                 peer.armed = False  # applied; ack and heartbeat "lost"
             else:

@@ -32,16 +32,23 @@ ARMED_ALT_HOLD = (1 | 16 | 64 | 128, MODE_ALT_HOLD)  # base_mode with SAFETY_ARM
 class Spoofer:
     """A raw pymavlink sender claiming to be vehicle 1/1 (optionally signing with some key)."""
 
-    def __init__(self, port: int, key: bytes | None = None, sysid: int = 1, compid: int = 1, link_id: int = 9,
-                 timestamp: int | None = None) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
-                                               source_component=compid)
+    def __init__(
+        self,
+        port: int,
+        key: bytes | None = None,
+        sysid: int = 1,
+        compid: int = 1,
+        link_id: int = 9,
+        timestamp: int | None = None,
+    ) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid)
         self.conn.mav = mav2.MAVLink(self.conn, srcSystem=sysid, srcComponent=compid)
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, link_id=link_id, initial_timestamp=timestamp)
 
-    def heartbeats(self, n: int = 10, mav_type: int = mav2.MAV_TYPE_SUBMARINE,
-                   autopilot: int = mav2.MAV_AUTOPILOT_ARDUPILOTMEGA) -> None:
+    def heartbeats(
+        self, n: int = 10, mav_type: int = mav2.MAV_TYPE_SUBMARINE, autopilot: int = mav2.MAV_AUTOPILOT_ARDUPILOTMEGA
+    ) -> None:
         base, mode = ARMED_ALT_HOLD
         for _ in range(n):
             self.conn.mav.heartbeat_send(mav_type, autopilot, base, mode, 4)
@@ -99,8 +106,9 @@ def test_unsigned_and_wrongly_signed_spoofed_heartbeats_are_dropped(
     assert KEY.hex() not in caplog.text and OTHER_KEY.hex() not in caplog.text
 
 
-def test_forged_future_timestamp_does_not_lock_out_the_vehicle(signed_pair: tuple[MavlinkLink, ScriptedVehicle]
-                                                               ) -> None:
+def test_forged_future_timestamp_does_not_lock_out_the_vehicle(
+    signed_pair: tuple[MavlinkLink, ScriptedVehicle],
+) -> None:
     """A forger using the vehicle's stream (sysid 1, compid 1, link id 7) with a timestamp far in the future
     and a wrong key: pymavlink alone would record that timestamp before checking the signature, and then
     reject every genuine frame as a replay."""
@@ -196,8 +204,9 @@ def test_load_signing_key_from_hex_file_passphrase_file_and_environment(tmp_path
     assert load_signing_key(None, dict(os.environ) | {ENV_KEY: KEY.hex()}) == KEY
 
 
-def test_load_signing_key_errors_name_the_source_never_the_key(tmp_path: Path, caplog: pytest.LogCaptureFixture
-                                                                ) -> None:
+def test_load_signing_key_errors_name_the_source_never_the_key(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     with pytest.raises(ConfigError, match=r"cannot read MAVLink signing key file .*nope"):
         load_signing_key(tmp_path / "nope", {})
     with pytest.raises(ConfigError, match=f"both {ENV_KEY_FILE} and {ENV_KEY}") as err:
@@ -225,5 +234,3 @@ def test_serial_device_that_does_not_exist_is_a_link_error_naming_it() -> None:
     with pytest.raises(LinkError, match="/dev/ttyNONEXISTENT") as err:
         MavlinkLink("/dev/ttyNONEXISTENT")
     assert "No module named" not in str(err.value)
-
-
