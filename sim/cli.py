@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import socket
 import sys
@@ -14,6 +15,7 @@ from sim.control import AUTOPILOTS
 from sim.endpoint import SimOptions, Vehicle
 from sim.params import ParamStore, defaults_parm_text, param_table
 from sim.profile import ProfileError, load_profile
+from sim.signing import ENV_KEY, ENV_KEY_FILE, SigningKeyError, load_signing_key
 
 log = logging.getLogger("sim")
 
@@ -48,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="while an RC override is active, wait for the GCS's override after every frame")
     ap.add_argument("--lockstep-fallback", type=float, default=0.25, metavar="S",
                     help="wall seconds to wait for a reply before advancing anyway (default 0.25)")
+    ap.add_argument("--lockstep-window", type=int, default=1, metavar="N",
+                    help="lock-step frames that may be unanswered at once: 1 = strict (default); N > 1 = paced by "
+                         "--speedup, waiting only when N are unanswered (for lossy or slow links)")
     ap.add_argument("--start-paused", action="store_true",
                     help="vehicle time stays at 0 until the first RC override arrives (reproducible runs)")
     ap.add_argument("--rate-hz", type=float, default=400.0, help="physics rate, >= 200 (default 400)")
@@ -70,6 +75,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ArduSub era: parameter names and units (4.7: MAV_GCS_SYSID, MAV1_*, PSC_D_*; default 4.6)")
     ap.add_argument("--override-expiry", choices=["neutral", "latch"], default="neutral",
                     help="channel value after an override expires (default neutral 1500 µs)")
+    ap.add_argument("--signing-key-file", type=Path, default=None, metavar="PATH",
+                    help=f"MAVLink 2 signing key (64 hex characters, or a passphrase hashed with SHA-256); also "
+                         f"${ENV_KEY_FILE} or ${ENV_KEY}. With a key, only signed input is accepted (RADIO_STATUS "
+                         "excepted) and all output is signed")
+    ap.add_argument("--signing-key", dest="signing_key_given", nargs="?", const="", default=None,
+                    help=argparse.SUPPRESS)  # refuse a key on the command line without echoing it
     ap.add_argument("--log-level", default="WARNING", help="logging level on stderr (default WARNING)")
     ap.add_argument("--dump-defaults", action="store_true", help="print the default parameter file and exit")
     return ap
@@ -84,6 +95,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.rate_hz < 200.0 or args.speedup <= 0.0 or args.lockstep_fallback <= 0.0:
         print("selfosc-sim: --rate-hz must be >= 200, --speedup and --lockstep-fallback > 0", file=sys.stderr)
+        return 2
+    if args.signing_key_given is not None:
+        print(f"selfosc-sim: a signing key is never taken on the command line (it would show in the process "
+              f"list); use --signing-key-file PATH, ${ENV_KEY_FILE} or ${ENV_KEY}", file=sys.stderr)
+        return 2
+    if not 1 <= args.lockstep_window <= 100_000:
+        print(f"selfosc-sim: --lockstep-window must be in [1, 100000], got {args.lockstep_window}", file=sys.stderr)
+        return 2
+    try:
+        loaded = load_signing_key(args.signing_key_file, os.environ)
+    except SigningKeyError as exc:
+        print(f"selfosc-sim: {exc}", file=sys.stderr)
         return 2
     if not 0.0 <= args.command_latency_s <= 2.0:
         print(f"selfosc-sim: --command-latency-s must be in [0, 2] s, got {args.command_latency_s}", file=sys.stderr)
@@ -119,7 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     options = SimOptions(rate_hz=args.rate_hz, speedup=args.speedup, lockstep=args.lockstep,
                          lockstep_fallback_s=args.lockstep_fallback, seed=args.seed, autopilot=args.autopilot,
                          override_expiry=args.override_expiry, start_paused=args.start_paused,
-                         firmware=args.firmware, command_latency_s=args.command_latency_s)
+                         firmware=args.firmware, command_latency_s=args.command_latency_s,
+                         lockstep_window=args.lockstep_window,
+                         signing_key=loaded[0] if loaded is not None else None)
+    if loaded is not None:
+        log.warning("MAVLink 2 signing required (key from %s); unsigned input is dropped", loaded[1])
     vehicle = Vehicle(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:

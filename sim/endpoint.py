@@ -30,6 +30,7 @@ from sim.control import AUTOPILOTS, AxisHold
 from sim.params import ParamStore
 from sim.physics import Measurement, Plant, wrap_pi
 from sim.profile import VehicleProfile
+from sim.signing import Verifier, configure_outgoing, now_timestamp
 
 log = logging.getLogger(__name__)
 
@@ -108,6 +109,15 @@ class SimOptions:
     start_paused: bool = False
     """Vehicle time stays at 0 until the first RC override (reproducible lock-step runs from boot)."""
     peer_timeout_s: float = 30.0
+    max_peers: int = 16
+    """Peers the vehicle answers at once (bounded memory and send load); see :meth:`Vehicle._admit`."""
+    peer_grace_s: float = 3.0
+    """A newcomer may take the place of a peer of its own rank only once that peer was silent this long."""
+    lockstep_window: int = 1
+    """Frames that may be unanswered at once in lock-step: 1 = strict (wait for each reply); N > 1 = paced
+    by ``speedup``, waiting only when N frames are unanswered (sim/README.md, "Lock-step")."""
+    signing_key: bytes | None = None
+    """32-byte MAVLink 2 signing secret: when set, sign everything and accept only signed input (sim.signing)."""
     command_latency_s: float = 0.0
     """Uplink delay [s of vehicle time]: a received RC override takes effect (and shows in RC_CHANNELS) this
     much later, as over a slow network. The measurement latency is the profile's ``sensors.latency_s``."""
@@ -119,6 +129,28 @@ class _Channel:
     t_us: int = 0
     wall: float = 0.0
     latched: int = 0  # value kept after expiry in "latch" mode
+
+
+@dataclass
+class Peer:
+    """A UDP address the vehicle answers: its parser, when it was last heard from, and its rank.
+
+    Rank 0: sent well-formed MAVLink; 1: a HEARTBEAT from the GCS system id; 2: talked to the vehicle (RC
+    override, MANUAL_CONTROL, parameters, commands, setpoints). Only accepted (signed, when signing is required)
+    messages raise the rank.
+    """
+
+    parser: Any
+    last_seen: float
+    rank: int = 0
+
+
+#: Message types that make a peer one that "talks to the vehicle" (rank 2).
+TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
+                     "PARAM_REQUEST_LIST", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
+                     "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"})
+#: Always accepted, even with MAV_OPTIONS bit 0 or signing (GCS_MAVLINK::accept_packet, GCS_Signing.cpp).
+RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
 
 
 @dataclass
@@ -165,9 +197,11 @@ class Vehicle:
         self.sock = sock
         sock.setblocking(False)
         self.out_addr = out_addr
-        self.peers: dict[tuple[str, int], float] = {}
-        self._parsers: dict[tuple[str, int], Any] = {}
+        self.peers: dict[tuple[str, int], Peer] = {}
+        self._scratch = mavlink.MAVLink(None)  # parses datagrams of addresses that are not peers (yet)
+        self._scratch.robust_parsing = True
         self._peers_checked = 0.0
+        self._cur_addr: tuple[str, int] | None = None  # sender of the datagram being handled
         self.stats = Stats()
         self.dt_us = round(1e6 / options.rate_hz)
         self.plant = Plant(profile, self.dt_us / 1e6, seed=options.seed)
@@ -176,11 +210,19 @@ class Vehicle:
         self.boot_unix_us = int(time.time() * 1e6)
         self.mav = mavlink.MAVLink(_Writer(self), srcSystem=params.get_int("SYSID_THISMAV"), srcComponent=1)
         self.mav.robust_parsing = True
+        self.verifier: Verifier | None = None
+        if options.signing_key is not None:
+            self.verifier = Verifier(options.signing_key)
+            configure_outgoing(self.mav, options.signing_key)
         self.armed = False
         self.mode = MODE_MANUAL
         self.channels = [_Channel() for _ in range(19)]  # 1-based
         self._any_override = False
         self._pending_overrides: deque[tuple[int, Any]] = deque()
+        self._deferred: list[Any] = []  # overrides of a second GCS in lock-step, applied at the next step
+        self._clock_peer: tuple[str, int] | None = None  # the GCS whose overrides answer lock-step frames
+        self._outstanding: deque[float] = deque()  # wall times of unanswered frames (lock-step window)
+        self._deferred_from: tuple[str, int] | None = None
         self._release_pending = False
         self.u_yaw = 0.0
         self.u_heave = 0.0
@@ -225,6 +267,7 @@ class Vehicle:
     def _refresh_config(self) -> None:
         p = self.params
         self.gcs_sysid = p.get_int("SYSID_MYGCS")
+        self.gcs_only = bool(p.get_int("MAV_OPTIONS") & 1)  # GCS_SYSID_ENFORCE
         self.mav.srcSystem = p.get_int("SYSID_THISMAV")
         self.rcmap = {axis: p.get_int(f"RCMAP_{axis}") for axis in
                       ("PITCH", "ROLL", "THROTTLE", "YAW", "FORWARD", "LATERAL")}
@@ -291,15 +334,18 @@ class Vehicle:
     def time_boot_ms(self) -> int:
         return self.t_us // 1000
 
-    def send_heartbeat(self) -> None:
+    def _heartbeat_msg(self) -> Any:
         base = 1 | 16 | 64
         if self.mode in GUIDED_FLAG_MODES:
             base |= 8
         if self.armed:
             base |= 128
         status = 5 if self.failsafe else (4 if self.armed else 3)
-        self.mav.heartbeat_send(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                self.mode, status)
+        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                         self.mode, status)
+
+    def send_heartbeat(self) -> None:
+        self.mav.send(self._heartbeat_msg())
         self.last_heartbeat_wall = time.monotonic()
 
     def _send_message(self, msg_id: int) -> bool:
@@ -333,8 +379,8 @@ class Vehicle:
             sensors = 0x01 | 0x02 | 0x04 | 0x08 | 0x8000  # gyro, accel, mag, abs pressure, motor outputs
             errors = self.stats.counts
             health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # ArduPilot: fence "healthy" (not breached)
-            self.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0,
-                                     min(65535, errors["bad_data"] + errors["parse_errors"]),
+            bad = errors["bad_data"] + errors["parse_errors"] + errors["signing_rejected"]
+            self.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
                                      min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
                                      min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
         elif msg_id == MSG_SYSTEM_TIME:
@@ -416,9 +462,14 @@ class Vehicle:
         self._any_override = True
 
     def _release(self, ch: int) -> None:
+        """Release to the RC receiver. ArduSub without one keeps the last value (RC_Channel::update returns
+        before touching radio_in), which ``--override-expiry latch`` reproduces; ``neutral`` reads 1500."""
         c = self.channels[ch]
+        if self.opt.override_expiry == "latch":
+            c.latched = c.value or c.latched
+        else:
+            c.latched = 0
         c.value = 0
-        c.latched = 0
         self._sticks = None
 
     def _rc_tick(self) -> None:
@@ -557,6 +608,13 @@ class Vehicle:
     def step(self) -> bool:
         """One physics step (and the ticks due); returns True if a telemetry frame was emitted."""
         self.step_count += 1
+        if self._deferred:
+            for msg in self._deferred:
+                if msg.get_type() == "MANUAL_CONTROL":
+                    self._apply_manual(msg)
+                else:
+                    self._apply_override(msg)
+            self._deferred.clear()
         if self._pending_overrides:
             self._apply_due_overrides()
         if self.step_count % self._rc_div == 0:
@@ -617,6 +675,8 @@ class Vehicle:
         speed = self.opt.speedup * 1e6  # vehicle µs per wall second
         while self.running and not (stop is not None and stop()):
             self._poll(0.0)
+            if self.verifier is not None:  # our signing timestamp follows the clock (ArduPilot: GPS time)
+                self.mav.signing.timestamp = max(self.mav.signing.timestamp, now_timestamp())
             self._send_queued_params()
             now = time.monotonic()
             if now - self.last_heartbeat_wall > 1.0:
@@ -626,10 +686,7 @@ class Vehicle:
                     self.awaiting_reply = False
                 elif now - self.frame_wall >= self.opt.lockstep_fallback_s:
                     self.awaiting_reply = False
-                    self.stats.add("lockstep_fallbacks")
-                    if not self.fallback_reported:
-                        self.fallback_reported = True
-                        self.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
+                    self._fallback()
                 else:
                     self._poll(min(0.05, self.opt.lockstep_fallback_s - (now - self.frame_wall)))
                     continue
@@ -643,10 +700,15 @@ class Vehicle:
                 self.reanchor()
             if self.opt.lockstep and self.override_active():
                 self._lockstep_active = True
-                self._advance_lockstep()
+                if self.opt.lockstep_window > 1 and self.frame_interval_us > 0:
+                    self._windowed_lockstep(now, speed)
+                else:
+                    self._advance_lockstep()
                 continue
             if self._lockstep_active:
                 self._lockstep_active = False
+                self._outstanding.clear()
+                self._clock_peer = None
                 self.reanchor()
             target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
             if target_us - self.t_us > 0.25 * speed:
@@ -668,17 +730,64 @@ class Vehicle:
             if wait > 0:
                 self._poll(min(wait, 0.05))
 
-    def _advance_lockstep(self) -> None:
-        """Step to the next frame, emit it, then wait for the GCS's reply (if an override is active)."""
+    def _step_to_frame(self) -> None:
+        """Physics steps up to and including the next frame (or one step if nothing is streamed)."""
+        self._deferred_from = None
         for _ in range(100000):
             if self.step():
                 break
             if self.frame_interval_us == 0:
                 break
+
+    def _advance_lockstep(self) -> None:
+        """Strict lock-step: step to the next frame, emit it, then wait for the GCS's reply (if an override is
+        active)."""
+        self._step_to_frame()
         if self.override_active():
             self.awaiting_reply = True
             self.reply_received = False
             self.frame_wall = time.monotonic()
+
+    def _windowed_lockstep(self, now: float, speed: float) -> None:
+        """Lock-step with a window of N unanswered frames, paced by ``speedup`` (sim/README.md, "Lock-step").
+
+        A frame is emitted when it is due by the wall clock × speedup and fewer than N frames are unanswered;
+        each override from the lock-step GCS answers the oldest unanswered frame, and a frame unanswered for
+        ``lockstep_fallback_s`` wall seconds counts as lost (a fallback). So a lost override or telemetry frame
+        costs nothing until N are missing at once, and the loop delay is the link's round trip.
+        """
+        fallback = self.opt.lockstep_fallback_s
+        while self._outstanding and now - self._outstanding[0] >= fallback:
+            self._outstanding.popleft()
+            self._fallback()
+        if self._release_pending:
+            self._outstanding.clear()
+        target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
+        if target_us - self.t_us > 0.25 * speed:  # held back by a full window (or load): no catch-up burst
+            self.reanchor()
+            target_us = float(self.t_us)
+        window_open = len(self._outstanding) < self.opt.lockstep_window
+        if window_open and self.next_frame_us <= target_us + self.dt_us // 2:
+            self._step_to_frame()
+            if self.override_active():
+                self._outstanding.append(time.monotonic())
+            return
+        waits = [0.05]
+        if window_open:
+            waits.append((self.next_frame_us - target_us) / speed)
+        if self._outstanding:
+            waits.append(fallback - (now - self._outstanding[0]))
+        self._poll(max(0.0, min(waits)))
+
+    def _fallback(self) -> None:
+        """A lock-step frame went unanswered for the fallback time: count it, say so once, and if another GCS
+        sent overrides meanwhile, its overrides answer frames from now on."""
+        self.stats.add("lockstep_fallbacks")
+        if self._deferred_from is not None:
+            self._clock_peer = self._deferred_from
+        if not self.fallback_reported:
+            self.fallback_reported = True
+            self.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
 
     # ------------------------------------------------------------------ input
     def _poll(self, timeout: float) -> None:
@@ -701,41 +810,114 @@ class Vehicle:
 
     def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         now = time.monotonic()
-        new_peer = addr not in self.peers
-        if new_peer:
-            if len(self.peers) >= 16:
-                oldest = min(self.peers, key=lambda a: self.peers[a])
-                del self.peers[oldest]
-                self._parsers.pop(oldest, None)
-            log.info("new peer %s:%d", *addr)
-        self.peers[addr] = now
-        if new_peer:
-            self.send_heartbeat()  # greet at once instead of up to 1 s later
-        parser = self._parsers.get(addr)
-        if parser is None:
-            parser = self._parsers[addr] = mavlink.MAVLink(None)
-            parser.robust_parsing = True
+        peer = self.peers.get(addr)
+        parser = peer.parser if peer is not None else self._scratch
+        reset = False
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises MAVError and others on malformed input
             self.stats.add("parse_errors")
-            msgs = []
-            del self._parsers[addr]
+            msgs, reset = [], True
         else:
             if parser.buf_len() > 0:  # a datagram ended inside a packet: drop the rest, start clean
                 self.stats.add("truncated")
-                del self._parsers[addr]
+                reset = True
+        if reset:
+            if peer is not None:
+                peer.parser = _new_parser()
+            else:
+                self._scratch = _new_parser()
+        accepted: list[Any] = []
+        well_formed = False
         for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.stats.add("bad_data")
+                continue
+            well_formed = True
+            if self._accept(msg):
+                accepted.append(msg)
+        if peer is None:
+            if not well_formed:
+                return  # garbage from a stranger: no peer, nothing sent back
+            peer = self._admit(addr, self._rank(accepted), now)
+        if peer is not None:
+            peer.last_seen = now
+            peer.rank = max(peer.rank, self._rank(accepted))
+        self._cur_addr = addr
+        for msg in accepted:
             try:
                 self._handle(msg)
             except Exception:
                 self.stats.add("handler_errors")
                 log.exception("error handling %s", msg.get_type())
+        self._cur_addr = None
         if now - self._peers_checked > 1.0:
             self._peers_checked = now
-            for a in [a for a, t in self.peers.items() if now - t > self.opt.peer_timeout_s]:
+            for a in [a for a, p in self.peers.items() if now - p.last_seen > self.opt.peer_timeout_s]:
                 del self.peers[a]
-                self._parsers.pop(a, None)
+
+    def _accept(self, msg: Any) -> bool:
+        """Signing (when a key is set) and MAV_OPTIONS bit 0 (only GCS system ids), as ArduPilot filters."""
+        if self.verifier is not None:
+            ok, reason, stamp = self.verifier.check(msg, self.mav.signing.timestamp)
+            if not ok:
+                self.stats.add("signing_rejected")
+                self.stats.add(f"signing_{reason}")
+                return False
+            if stamp > self.mav.signing.timestamp:  # "our next timestamp must be at least this timestamp"
+                self.mav.signing.timestamp = stamp
+        if self.gcs_only:
+            src = msg.get_srcSystem()
+            if src not in (self.gcs_sysid, self.mav.srcSystem) and msg.get_type() not in RADIO_MSGS:
+                self.stats.add("wrong_sysid")
+                return False
+        return True
+
+    def _rank(self, msgs: list[Any]) -> int:
+        """Rank a datagram's accepted messages earn its sender (see :class:`Peer`)."""
+        rank = 0
+        for msg in msgs:
+            mtype = msg.get_type()
+            src = msg.get_srcSystem()
+            if mtype in TALKING:
+                target = getattr(msg, "target_system", getattr(msg, "target", 0))
+                gcs_only = mtype in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL")
+                if target in (0, self.mav.srcSystem) and (src == self.gcs_sysid or not gcs_only):
+                    return 2
+            elif mtype == "HEARTBEAT" and src == self.gcs_sysid:
+                rank = 1
+        return rank
+
+    def _admit(self, addr: tuple[str, int], rank: int, now: float) -> Peer | None:
+        """Make ``addr`` a peer, if there is room: when all ``max_peers`` places are taken, the newcomer replaces
+        the lowest-ranked, longest-silent peer that either ranks below it or was silent for ``peer_grace_s``;
+        otherwise it is refused (its messages are still handled, it just gets no telemetry). So a flood from
+        many source ports cannot push out a GCS that keeps talking."""
+        if len(self.peers) >= self.opt.max_peers:
+            victim: tuple[str, int] | None = None
+            best: tuple[int, float] | None = None
+            for a, p in self.peers.items():
+                if p.rank < rank or now - p.last_seen > self.opt.peer_grace_s:
+                    key = (p.rank, p.last_seen)
+                    if best is None or key < best:
+                        victim, best = a, key
+            if victim is None:
+                self.stats.add("peers_refused")
+                return None
+            del self.peers[victim]
+            self.stats.add("peers_evicted")
+            log.info("peer %s:%d replaced by %s:%d", *victim, *addr)
+        peer = self.peers[addr] = Peer(_new_parser(), now, rank)
+        log.info("new peer %s:%d", *addr)
+        self._greet(addr)  # at once instead of up to 1 s later
+        return peer
+
+    def _greet(self, addr: tuple[str, int]) -> None:
+        """A HEARTBEAT to one new peer only (a flood of newcomers must not multiply traffic to everyone)."""
+        try:
+            self.sock.sendto(self._heartbeat_msg().pack(self.mav), addr)
+        except OSError:
+            self.stats.add("send_errors")
 
     def _for_us(self, msg: Any) -> bool:
         target = getattr(msg, "target_system", 0)
@@ -767,8 +949,10 @@ class Vehicle:
         if not self._for_us(msg):
             return
         self._gcs_seen()
-        self.reply_received = True
         self.stats.add("rc_override")
+        if self._defer(msg):
+            return
+        self._reply()
         if self.opt.command_latency_s > 0.0:
             self._pending_overrides.append((self.t_us + round(self.opt.command_latency_s * 1e6), msg))
             # a GCS that released its channels sends no more replies: lock-step must not wait for them
@@ -807,6 +991,28 @@ class Vehicle:
                 continue
             self._set_override(ch, v, wall)
 
+    def _defer(self, msg: Any) -> bool:
+        """In lock-step, hold back an override of a GCS other than the one answering frames until the next
+        physics step, so that it acts (and shows in RC_CHANNELS) in the next frame. Without this the lock-step
+        GCS's reply, which arrives in the same instant of vehicle time, would always overwrite it: two GCSs with
+        the same system id both drive the channels, the last writer per channel winning, as on a vehicle."""
+        addr = self._cur_addr
+        if not (self.opt.lockstep and self.override_active()) or self._clock_peer in (None, addr):
+            return False
+        self._deferred.append(msg)
+        self._deferred_from = addr
+        self.stats.add("overrides_deferred")
+        return True
+
+    def _reply(self) -> None:
+        """An override or MANUAL_CONTROL of the lock-step GCS: it answers the frame waited for (strict) or the
+        oldest unanswered frame (window)."""
+        if self._clock_peer is None or not self.override_active():
+            self._clock_peer = self._cur_addr
+        self.reply_received = True
+        if self._outstanding:
+            self._outstanding.popleft()
+
     def _on_MANUAL_CONTROL(self, msg: Any, src: int) -> None:
         if src != self.gcs_sysid:
             self.stats.add("wrong_sysid")
@@ -815,7 +1021,17 @@ class Vehicle:
             self.stats.add("wrong_target")
             return
         self._gcs_seen()
-        self.reply_received = True
+        self.stats.add("manual_control")
+        if self._defer(msg):
+            return
+        self._reply()
+        self._apply_manual(msg)
+
+    def _apply_manual(self, msg: Any) -> None:
+        """ArduSub's transform_manual_control_to_rc_override (joystick.cpp): fixed channels 1–6 (not RCMAP),
+        pilot gain g on x, y, r and the throttle, camera/lights/video channels 7–11 at their resting values."""
+        if self.params["RC_OVERRIDE_TIME"] == 0.0 or self.params.get_int("RC_OPTIONS") & 2:
+            return
         g = min(1.0, max(0.1, self.params["JS_GAIN_DEFAULT"]))
 
         def clamp(v: float) -> int:
@@ -825,12 +1041,14 @@ class Vehicle:
         z = max(0, z)
         wall = time.monotonic()
         vals = {
-            self.rcmap["YAW"]: clamp(1500 + 0.4 * g * r),
-            self.rcmap["FORWARD"]: clamp(1500 + 0.4 * g * x),
-            self.rcmap["LATERAL"]: clamp(1500 + 0.4 * g * y),
-            self.rcmap["THROTTLE"]: clamp(1500 + 0.8 * g * self.params["JS_THR_GAIN"] * (z - 500)),
-            self.rcmap["PITCH"]: clamp(1500 + getattr(msg, "s", 0)),
-            self.rcmap["ROLL"]: clamp(1500 + getattr(msg, "t", 0)),
+            1: clamp(1500 + getattr(msg, "s", 0)),  # pitch
+            2: clamp(1500 + getattr(msg, "t", 0)),  # roll
+            3: clamp(1500 + 0.8 * g * self.params["JS_THR_GAIN"] * (z - 500)),  # throttle
+            4: clamp(1500 + 0.4 * g * r),  # yaw
+            5: clamp(1500 + 0.4 * g * x),  # forward
+            6: clamp(1500 + 0.4 * g * y),  # lateral
+            7: 1500, 8: 1500,  # camera pan / tilt at rest
+            9: 1100, 10: 1100, 11: 1100,  # lights 1, 2 at RC9/10_MIN, video switch
         }
         for ch, v in vals.items():
             self._set_override(ch, v, wall)
@@ -1037,6 +1255,12 @@ class Vehicle:
             self.z_hold.set_target(-depth)
         else:
             self.stats.add("ignored_setpoints")
+
+
+def _new_parser() -> Any:
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser
 
 
 def _param_name(raw: Any) -> str:

@@ -55,6 +55,7 @@ def _defs() -> list[ParamDef]:
         ParamDef("FS_GCS_TIMEOUT", REAL32, 5.0, 0.1, 120, "s without GCS heartbeat/input before failsafe"),
         ParamDef("RC_OVERRIDE_TIME", REAL32, 3.0, -1, 120, "s an RC override stays valid; 0 disables, -1 forever"),
         ParamDef("RC_OPTIONS", INT32, 0, 0, 1e6, "bit 1 (2): ignore MAVLink overrides"),
+        ParamDef("MAV_OPTIONS", INT16, 0, 0, 32767, "bit 0 (1): accept MAVLink only from the GCS system id"),
         ParamDef("ACRO_YAW_P", REAL32, 3.375, 1, 10, "yaw stick scale; MANUAL yaw = norm(ch4)*ACRO_YAW_P/3.375"),
         ParamDef("PILOT_SPEED_UP", INT16, 100, 20, 500, "cm/s"),
         ParamDef("PILOT_SPEED_DN", INT16, 0, 0, 500, "cm/s, 0 = PILOT_SPEED_UP"),
