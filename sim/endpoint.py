@@ -5,10 +5,11 @@ below refer to it) with the wire rules of ``docs/contracts.md``. One UDP socket;
 peer that sent to it (plus an ``--out`` address). All timestamps are vehicle time; vehicle time runs paced
 by the wall clock × ``speedup``, or in lock-step with the GCS's RC overrides (contracts.md, "Lock-step").
 
-Deliberate, documented deviations (sim/README.md): an expired or released RC override reads neutral 1500 µs
-(ArduSub latches the last value when no RC receiver was ever seen — ``--override-expiry latch`` selects
-that); override expiry and the GCS failsafe fire only when *both* vehicle time and wall time since the last
-input exceed the timeout, so ``--speedup`` does not make a live GCS look lost; override PWM outside
+Deliberate, documented deviations (sim/README.md): by default an expired or released RC override reads neutral
+1500 µs (ArduSub latches the last value when no RC receiver was ever seen, on expiry and on a release with 0
+alike — ``--override-expiry latch`` selects that); one UDP port serves several ranked peers (see
+:meth:`Vehicle._admit`); override expiry and the GCS failsafe fire only when *both* vehicle time and wall
+time since the last input exceed the timeout, so ``--speedup`` does not make a live GCS look lost; override PWM outside
 800..2200 µs is rejected (counted) instead of being clamped to full stick.
 """
 
@@ -832,6 +833,9 @@ class Vehicle:
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.stats.add("bad_data")
+                continue
+            if isinstance(msg, mavlink.MAVLink_unknown):  # an id outside the dialect: no CRC check was possible
+                self.stats.add("unknown_messages")
                 continue
             well_formed = True
             if self._accept(msg):

@@ -5,6 +5,7 @@ All over real UDP on loopback, bounded in time."""
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import socket
 import threading
@@ -208,8 +209,28 @@ def test_gcs_keeps_its_service_under_a_peer_flood(flood_sim: SimProcess, gcs_fac
     assert sent > 2000
     # 20 Hz asked; a loaded 2-core machine may lose a few, not the stream
     assert len(stamps) >= 0.8 * 20 * 2.5
-    assert max(b - a for a, b in zip(stamps, stamps[1:], strict=False)) <= 300
+    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 300
     assert value is not None and math.isclose(value.param_value, 0.3, rel_tol=1e-6)
     sim.stop()
     log = sim.stderr_text()
     assert "peers_refused" in log  # the flood was turned away, not the GCS
+
+
+def test_unknown_message_id_from_a_stranger(start_sim: Callable[..., SimProcess],
+                                            gcs_factory: Callable[..., Gcs]) -> None:
+    """A MAVLink 2 frame with an id outside the dialect (no CRC check possible) is counted, makes no peer and
+    gets nothing back."""
+    sim = start_sim()
+    gcs = gcs_factory(sim.address)
+    assert gcs.recv("HEARTBEAT", 3) is not None
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    raw.settimeout(0.5)
+    try:
+        raw.sendto(bytes([0xFD, 1, 0, 0, 0, 255, 190, 0xFF, 0xFF, 0x7F, 0x00, 0x12, 0x34]), (sim.host, sim.port))
+        with pytest.raises(TimeoutError):
+            raw.recvfrom(1024)
+    finally:
+        raw.close()
+    assert gcs.read_param("SYSID_THISMAV") is not None
+    sim.stop()
+    assert "'unknown_messages': 1" in sim.stderr_text()
