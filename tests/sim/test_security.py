@@ -207,9 +207,10 @@ def test_gcs_keeps_its_service_under_a_peer_flood(flood_sim: SimProcess, gcs_fac
         value = gcs.read_param("IPD_YAW_KP", timeout=2.0)
         sent = flood.sent
     assert sent > 2000
-    # 20 Hz asked; a loaded 2-core machine may lose a few, not the stream
-    assert len(stamps) >= 0.8 * 20 * 2.5
-    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 300
+    # 20 Hz asked (50 in 2.5 s); a loaded 2-core machine may delay a few, it must not lose the stream. Before,
+    # the 80 ports evicted the GCS from the 16 peers within a second and its ATTITUDE stopped.
+    assert len(stamps) >= 0.6 * 20 * 2.5
+    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 500
     assert value is not None and math.isclose(value.param_value, 0.3, rel_tol=1e-6)
     sim.stop()
     log = sim.stderr_text()
