@@ -150,6 +150,8 @@ class Peer:
 TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
                      "PARAM_REQUEST_LIST", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
                      "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"})
+#: Wall seconds without an override from the lock-step GCS after which another GCS's overrides answer frames.
+CLOCK_SILENT_S = 1.0
 #: Always accepted, even with MAV_OPTIONS bit 0 or signing (GCS_MAVLINK::accept_packet, GCS_Signing.cpp).
 RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
 
@@ -223,7 +225,7 @@ class Vehicle:
         self._deferred: list[Any] = []  # overrides of a second GCS in lock-step, applied at the next step
         self._clock_peer: tuple[str, int] | None = None  # the GCS whose overrides answer lock-step frames
         self._outstanding: deque[float] = deque()  # wall times of unanswered frames (lock-step window)
-        self._deferred_from: tuple[str, int] | None = None
+        self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
         self._release_pending = False
         self.u_yaw = 0.0
         self.u_heave = 0.0
@@ -733,7 +735,6 @@ class Vehicle:
 
     def _step_to_frame(self) -> None:
         """Physics steps up to and including the next frame (or one step if nothing is streamed)."""
-        self._deferred_from = None
         for _ in range(100000):
             if self.step():
                 break
@@ -781,11 +782,8 @@ class Vehicle:
         self._poll(max(0.0, min(waits)))
 
     def _fallback(self) -> None:
-        """A lock-step frame went unanswered for the fallback time: count it, say so once, and if another GCS
-        sent overrides meanwhile, its overrides answer frames from now on."""
+        """A lock-step frame went unanswered for the fallback time: count it, say so once."""
         self.stats.add("lockstep_fallbacks")
-        if self._deferred_from is not None:
-            self._clock_peer = self._deferred_from
         if not self.fallback_reported:
             self.fallback_reported = True
             self.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
@@ -1003,8 +1001,10 @@ class Vehicle:
         addr = self._cur_addr
         if not (self.opt.lockstep and self.override_active()) or self._clock_peer in (None, addr):
             return False
+        if time.monotonic() - self._clock_wall > CLOCK_SILENT_S:  # the lock-step GCS went quiet: hand over
+            self._clock_peer = addr
+            return False
         self._deferred.append(msg)
-        self._deferred_from = addr
         self.stats.add("overrides_deferred")
         return True
 
@@ -1013,6 +1013,7 @@ class Vehicle:
         oldest unanswered frame (window)."""
         if self._clock_peer is None or not self.override_active():
             self._clock_peer = self._cur_addr
+        self._clock_wall = time.monotonic()
         self.reply_received = True
         if self._outstanding:
             self._outstanding.popleft()

@@ -58,9 +58,10 @@ def test_manual_control_channels_and_two_gcs_same_sysid(start_sim: Callable[...,
 
 def test_second_gcs_shows_in_lockstep(start_sim: Callable[..., SimProcess],
                                       gcs_factory: Callable[..., Gcs]) -> None:
-    """The companion answers every frame with ch4 1700; a pilot on the same sysid sends 1300 at ~20 Hz. Each
-    pilot override acts in the next frame and shows in its RC_CHANNELS (without deferral the companion's
-    reply, in the same instant of vehicle time, always overwrote it)."""
+    """The companion answers every frame (ch4 1700, and a per-frame tag on ch3); a pilot on the same sysid sends
+    ch4 1300 at ~20 Hz. Each pilot override acts in the next frame and shows in its RC_CHANNELS, and it does not
+    answer frames: the companion's reply to frame k still acts in frame k + 1 (before, a pilot override counted
+    as the reply, the frame went on without the companion's, and from then on each reply acted a frame late)."""
     sim = start_sim("--lockstep", "--lockstep-fallback", "0.5")
     comp = gcs_factory(sim.address)
     pilot = gcs_factory(sim.address)
@@ -68,6 +69,8 @@ def test_second_gcs_shows_in_lockstep(start_sim: Callable[..., SimProcess],
     assert comp.set_rate(RC_CHANNELS, 50).result == 0
     comp.override(ch4=1700)
     seen: list[int] = []
+    tags: dict[int, int] = {}  # frame time_boot_ms → ch3 tag sent in reply to it
+    late = on_time = 0
     pilot_sent = 0
     next_pilot = time.monotonic()
     end = time.monotonic() + 2.0
@@ -76,7 +79,13 @@ def test_second_gcs_shows_in_lockstep(start_sim: Callable[..., SimProcess],
         assert m is not None
         if m.get_type() == "RC_CHANNELS":
             seen.append(m.chan4_raw)
-            comp.override(ch4=1700)
+            prev = tags.get(m.time_boot_ms - 20)  # the previous 50 Hz frame
+            if prev is not None:
+                on_time += m.chan3_raw == prev
+                late += m.chan3_raw != prev
+            tag = 1100 + len(tags) % 700
+            tags[m.time_boot_ms] = tag
+            comp.override(ch4=1700, ch3=tag)
         if time.monotonic() >= next_pilot:
             pilot.override(ch4=1300)
             pilot_sent += 1
@@ -84,6 +93,8 @@ def test_second_gcs_shows_in_lockstep(start_sim: Callable[..., SimProcess],
     shown = seen.count(1300)
     assert pilot_sent >= 20 and seen.count(1700) > shown
     assert shown >= 0.5 * pilot_sent  # each pilot datagram is seen (a few may share a frame)
+    # the loop delay stays one frame: a reply later than the fallback (a starved test process) may act late
+    assert on_time > 100 and late <= 0.02 * on_time
 
 
 def _answer_frames(gcs: Gcs, wall_s: float) -> tuple[float, int]:
