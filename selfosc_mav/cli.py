@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from selfosc_mav import __version__
+from selfosc_mav.cli_options import DesignOptions
 from selfosc_mav.cli_vehicle import add_connection_arguments, add_vehicle_commands, run_handler
 
 EXIT_OK = 0
@@ -25,7 +26,15 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 class _ArgumentParser(argparse.ArgumentParser):
-    """ArgumentParser whose errors name the program and value, exiting with EXIT_USAGE."""
+    """ArgumentParser whose errors name the program and value, exiting with EXIT_USAGE.
+
+    Abbreviated long options are not accepted: ``--signing-key SECRET`` must not pass as ``--signing-key-file``,
+    and a typo must not silently pick some other option.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.print_usage(sys.stderr)
@@ -77,15 +86,18 @@ def _add_design(sub: Any) -> None:
                    help="model structure assumed")
     p.add_argument("--controller", choices=("linear", "nonlinear", "affine"), default=None,
                    help="controller type on the affine structure (default: same as --structure)")
-    p.add_argument("--model", default="bessel", metavar="{bessel,butterworth}",
+    p.add_argument("--model", default="bessel", choices=("bessel", "butterworth"),
                    help="model function (default bessel, normalized like MATLAB besself / scipy norm='phase')")
-    p.add_argument("--omega0", type=_finite_float, required=True, help="model function frequency [rad/s], > 0")
-    p.add_argument("--p-k", type=_finite_float, default=0.2, help="bound on the drag identification error (0.2)")
-    p.add_argument("--p-alpha", type=_finite_float, default=0.1, help="bound on the alpha identification error (0.1)")
+    p.add_argument("--omega0", type=_finite_float, required=True,
+                   help="model function frequency [rad/s], in (0, 100]")
+    p.add_argument("--p-k", type=_finite_float, default=0.2,
+                   help="bound on the drag identification error, in (0, 1) (0.2)")
+    p.add_argument("--p-alpha", type=_finite_float, default=0.1,
+                   help="bound on the alpha identification error, in [0, 1) (0.1)")
     p.add_argument("--negative-kd", choices=("allow", "clamp", "error"), default="allow",
                    help="if K_D* - k_x < 0: keep it (default), clamp to 0, or fail")
     p.add_argument("--json", action="store_true", help="print the design as JSON")
-    p.set_defaults(handler=_run_design)
+    p.set_defaults(handler=_run_design, options_model=DesignOptions)
 
 
 def _format_design(d: Any) -> str:

@@ -5,8 +5,10 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -16,6 +18,13 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from selfosc_mav.cli_options import (
+    AnalyzeOptions,
+    RestoreOptions,
+    TuneCommandOptions,
+    check_verify_step,
+    validate_options,
+)
 from selfosc_mav.errors import ConfigError, ExperimentAbort, SelfOscError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import Progress
@@ -35,19 +44,37 @@ pymavlink connection string of the vehicle, e.g.
   /dev/ttyACM0               serial (add --baud)"""
 
 
+_PROFILE_HELP = "vehicle profile: a bundled name (falcon, videoray, bluerov2_heavy) or a TOML path"
+
+#: Environment variables of the MAVLink signing key (read by selfosc_mav.link.signing.load_signing_key).
+SIGNING_ENV_VARS = ("SELFOSC_SIGNING_KEY", "SELFOSC_SIGNING_KEY_FILE")
+
+
 def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
     """Top-level options shared by every vehicle command."""
     group = parser.add_argument_group("vehicle connection (tune-yaw, tune-depth, restore)")
     group.add_argument("--connect", metavar="URL", help=_CONNECT_HELP.splitlines()[0])
-    group.add_argument("--baud", type=int, default=115200, help="serial baud rate (115200)")
-    group.add_argument("--sysid", type=int, default=None, help="vehicle system id to talk to (default: the only one)")
-    group.add_argument("--compid", type=int, default=None, help="vehicle component id (default: the autopilot)")
+    group.add_argument("--baud", type=int, default=115200, help="serial baud rate, 1..10000000 (115200)")
+    group.add_argument("--sysid", type=int, default=None,
+                       help="vehicle system id to talk to, 1..255 (default: the only one)")
+    group.add_argument("--compid", type=int, default=None,
+                       help="vehicle component id, 0..255 (default: the autopilot)")
     group.add_argument("--source-system", type=int, default=255,
-                       help="our MAVLink system id (255 = ArduSub's default GCS id, needed for RC override)")
-    group.add_argument("--connect-timeout", type=float, default=15.0, help="seconds to wait for a heartbeat (15)")
-    parser.add_argument("--profile", default="bluerov2_heavy",
-                        help="vehicle profile: a bundled name (falcon, videoray, bluerov2_heavy) or a TOML path")
+                       help="our MAVLink system id, 1..255 (255 = ArduSub's default GCS id, needed for RC override)")
+    group.add_argument("--connect-timeout", type=float, default=15.0,
+                       help="seconds to wait for a heartbeat, (0, 3600] (15)")
+    group.add_argument("--signing-key-file", type=Path, default=None, metavar="PATH",
+                       help="MAVLink 2 signing key: a file with the 32-byte key in hex (64 digits) or a passphrase "
+                       "(SHA-256, as MAVProxy's 'signing setup'); or set SELFOSC_SIGNING_KEY_FILE, or "
+                       "SELFOSC_SIGNING_KEY (the key itself, never on the command line)")
+    parser.add_argument("--profile", default="bluerov2_heavy", help=_PROFILE_HELP)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+
+
+def _add_profile_after_command(p: argparse.ArgumentParser) -> None:
+    """``--profile`` accepted after the command as well; given in both places, the one after the command wins
+    (SUPPRESS: absent here, the value before the command stays)."""
+    p.add_argument("--profile", default=argparse.SUPPRESS, help=_PROFILE_HELP + " (also accepted before the command)")
 
 
 def add_vehicle_commands(sub: Any) -> None:
@@ -90,27 +117,32 @@ def _add_tune(sub: Any, axis: str, name: str) -> None:
                    help="after writing, step the hold mode and compare with the model function")
     p.add_argument("--revert-on-fail", action="store_true", help="restore the backup if --verify fails")
     unit = "deg" if axis == "yaw" else "m"
+    limit = "below the profile's yaw.max_excursion_deg" if axis == "yaw" else (
+        "below heave.max_depth_m - heave.min_depth_m, and from the setpoint depth not beyond heave.max_depth_m")
     p.add_argument("--verify-step", type=float, default=None,
-                   help=f"verification step [{unit}] (default {'30 deg' if axis == 'yaw' else '1 m down'})")
+                   help=f"verification step [{unit}], > 0 and {limit} "
+                   f"(default {'30 deg' if axis == 'yaw' else '1 m down'})")
     p.add_argument("--nise-threshold", type=float, default=0.05,
-                   help="largest normalized integral-square error that passes --verify (0.05)")
+                   help="largest normalized integral-square error that passes --verify, in (0, 10] (0.05)")
     p.add_argument("--dialect", choices=("auto", "ipd", "ardusub-4.6", "ardusub-4.7"), default=None,
                    help="parameter dialect: auto (from the vehicle's parameter names), ipd (native I-PD), "
                         "ardusub-4.6 / ardusub-4.7 (stock ArduSub ATC_/PSC_ gains; profile: auto)")
     p.add_argument("--model-function", choices=("bessel", "butterworth"), default=None,
                    help="closed-loop model function (profile default)")
-    p.add_argument("--omega0", type=float, default=None, help="model function frequency [rad/s] (profile default)")
+    p.add_argument("--omega0", type=float, default=None,
+                   help="model function frequency [rad/s], in (0, 100] (profile default)")
     p.add_argument("--structure", choices=("auto", "linear", "nonlinear", "affine"), default="auto",
                    help="model structure: auto = the paper's two-experiment rule")
     p.add_argument("--extra-delay-ms", type=float, default=0.0,
-                   help="known loop latency beyond sampling, corrected for in the estimates [ms]")
+                   help="known loop latency beyond sampling, corrected for in the estimates [ms], 0..2000")
     p.add_argument("--estimator", choices=("refined", "df"), default="refined",
                    help="estimates the design uses: refined = output-error fit of the recorded oscillation "
                    "(default), df = the paper's describing function (eqs. 3-6, delay-corrected)")
     p.add_argument("--telemetry-rate", type=float, default=None, metavar="HZ",
-                   help="telemetry rate to ask for during the experiments (profile default)")
+                   help="telemetry rate to ask for during the experiments, 1..1000 Hz (profile default)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    p.set_defaults(handler=lambda args: _run_tune(args, axis), needs_vehicle=True)
+    _add_profile_after_command(p)
+    p.set_defaults(handler=lambda args: _run_tune(args, axis), needs_vehicle=True, options_model=TuneCommandOptions)
 
 
 class _ProgressPrinter:
@@ -151,8 +183,11 @@ class _ProgressPrinter:
 def _connect(args: argparse.Namespace) -> Any:
     from selfosc_mav.link.mavlink import MavlinkLink
 
-    if not args.connect:
-        raise ConfigError("no vehicle given: pass --connect URL (e.g. --connect udpin:0.0.0.0:14550)")
+    require_connection(args)
+    options: dict[str, Any] = {}
+    key = signing_key(args)
+    if key is not None:
+        options["signing_key"] = key
     return MavlinkLink.connect(
         args.connect,
         timeout_s=args.connect_timeout,
@@ -160,7 +195,48 @@ def _connect(args: argparse.Namespace) -> Any:
         component_id=args.compid,
         source_system=args.source_system,
         baud=args.baud,
+        **options,
     )
+
+
+def require_connection(args: argparse.Namespace) -> None:
+    """ConfigError unless ``--connect`` was given (checked before anything else is done with a vehicle)."""
+    if not args.connect:
+        raise ConfigError("no vehicle given: pass --connect URL (e.g. --connect udpin:0.0.0.0:14550)")
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The MAVLink signing key of ``--signing-key-file`` or the environment (None: no signing).
+
+    The key itself is never printed, logged or written anywhere: errors name only its source.
+    """
+    path: Path | None = getattr(args, "signing_key_file", None)
+    env = {name: os.environ[name] for name in SIGNING_ENV_VARS if name in os.environ}
+    if path is not None:
+        source = f"--signing-key-file {path}"
+    elif "SELFOSC_SIGNING_KEY_FILE" in env:
+        source = f"SELFOSC_SIGNING_KEY_FILE={env['SELFOSC_SIGNING_KEY_FILE']}"
+    elif "SELFOSC_SIGNING_KEY" in env:
+        source = "SELFOSC_SIGNING_KEY (value not shown)"
+    else:
+        return None
+    try:
+        # imported by name: the signing module belongs to the link layer (selfosc_mav.link.signing)
+        signing = importlib.import_module("selfosc_mav.link.signing")
+    except ImportError:
+        raise ConfigError(f"signing key from {source}: this build has no MAVLink signing "
+                          "(selfosc_mav.link.signing is missing)") from None
+    try:
+        key = signing.load_signing_key(path, env)
+    except (OSError, ValueError) as exc:
+        detail = str(exc)
+        secret = env.get("SELFOSC_SIGNING_KEY")
+        if secret:
+            detail = detail.replace(secret, "<key>")
+        raise ConfigError(f"signing key from {source}: {detail}") from None
+    if key is not None and (not isinstance(key, bytes) or len(key) != 32):
+        raise ConfigError(f"signing key from {source}: not a 32-byte key")
+    return key
 
 
 def _run_tune(args: argparse.Namespace, axis: str) -> int:
@@ -168,13 +244,11 @@ def _run_tune(args: argparse.Namespace, axis: str) -> int:
     from selfosc_mav.report import human_summary
     from selfosc_mav.tune import AnalyzedExperiment, TuneOptions, tune
 
+    require_connection(args)
     profile = load_profile(args.profile)
-    if args.verify_step is not None and not args.verify_step > 0:
-        raise ConfigError(f"--verify-step must be > 0, got {args.verify_step}")
-    if args.omega0 is not None and not args.omega0 > 0:
-        raise ConfigError(f"--omega0 must be > 0 rad/s, got {args.omega0}")
-    if args.telemetry_rate is not None and not 0 < args.telemetry_rate <= 1000:
-        raise ConfigError(f"--telemetry-rate must be in (0, 1000] Hz, got {args.telemetry_rate}")
+    # the step must fit the envelope: refused here, before connecting, rather than found out under water
+    check_verify_step(axis, args.verify_step, args.verify, profile)
+    signing_key(args)  # a bad key file is bad input: exit 2 before connecting
     step = None
     if args.verify_step is not None:
         step = math.radians(args.verify_step) if axis == "yaw" else args.verify_step
@@ -242,13 +316,15 @@ def _add_analyze(sub: Any) -> None:
     )
     p.add_argument("records", nargs="+", type=Path, metavar="RECORD", help="run record(s) of one axis")
     p.add_argument("--model-function", choices=("bessel", "butterworth"), default=None)
-    p.add_argument("--omega0", type=float, default=None, help="model function frequency [rad/s]")
+    p.add_argument("--omega0", type=float, default=None, help="model function frequency [rad/s], in (0, 100]")
     p.add_argument("--structure", choices=("auto", "linear", "nonlinear", "affine"), default="auto")
-    p.add_argument("--extra-delay-ms", type=float, default=0.0, help="known loop latency beyond sampling [ms]")
+    p.add_argument("--extra-delay-ms", type=float, default=0.0,
+                   help="known loop latency beyond sampling [ms], 0..2000")
     p.add_argument("--estimator", choices=("refined", "df"), default="refined",
                    help="estimates the design uses: refined (default) or df (describing function)")
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="write the JSON report here")
-    p.set_defaults(handler=_run_analyze, needs_vehicle=False)
+    _add_profile_after_command(p)
+    p.set_defaults(handler=_run_analyze, needs_vehicle=False, options_model=AnalyzeOptions)
 
 
 def _run_analyze(args: argparse.Namespace) -> int:
@@ -280,30 +356,86 @@ def _run_analyze(args: argparse.Namespace) -> int:
 # -- restore ---------------------------------------------------------------------------------------------------
 
 
+_RESTORE_EPILOG = """\
+checks, in order, before anything is written: the file (NAME VALUE lines, finite values); its vehicle identity
+header against the connected vehicle (system id, MAV_TYPE, autopilot); its dialect (a backup of IPD_* gains
+needs a vehicle with IPD_* parameters); that the vehicle has every parameter in it. Then the current values
+are read and saved as a new pre-restore backup, and the changed ones are written, each verified by its echo:
+if any write fails, every value already changed is put back (all or nothing).
+
+A plain NAME VALUE file without the identity header (not made by selfosc-mav) needs --force.
+
+exit status: 0 restored (or dry run shown), 1 failed (and put back), 2 bad file, other vehicle or dialect, or
+a parameter the vehicle does not have (nothing written), 130 interrupted (put back).
+"""
+
+
 def _add_restore(sub: Any) -> None:
     p = sub.add_parser(
         "restore",
-        help="write a backup parameter file back to the vehicle, verified",
-        description="Put back the parameter values of a backup made by tune-yaw/-depth (or any NAME VALUE "
-        "parameter file), each verified by reading it back.",
+        help="write a backup parameter file back to the vehicle it came from, all or nothing, verified",
+        description="Put back the parameter values of a backup made by tune-yaw/-depth (or, with --force, any "
+        "NAME VALUE parameter file), each verified by reading it back.",
+        epilog=_RESTORE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("backup", type=Path, metavar="BACKUP", help="parameter file (backup-*.parm)")
-    p.set_defaults(handler=_run_restore, needs_vehicle=True)
+    p.add_argument("--dry-run", action="store_true",
+                   help="show each parameter's value on the vehicle and in the file, write nothing")
+    p.add_argument("--force", action="store_true",
+                   help="restore a plain parameter file that does not say which vehicle it came from "
+                   "(a backup of another vehicle is refused even so)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder of the pre-restore backup (default: the folder of BACKUP)")
+    p.add_argument("--param-timeout", type=float, default=10.0, metavar="S",
+                   help="seconds to decide whether the vehicle has each parameter, (0, 600] (10)")
+    p.set_defaults(handler=_run_restore, needs_vehicle=True, options_model=RestoreOptions)
 
 
 def _run_restore(args: argparse.Namespace) -> int:
-    from selfosc_mav.paramfile import read_params
-    from selfosc_mav.writeback import restore_backup
+    from selfosc_mav.backup import apply_restore, plan_restore, read_backup, write_backup
 
-    values = read_params(args.backup)
-    if not values:
-        raise ConfigError(f"backup {args.backup} has no parameters")
+    require_connection(args)
+    backup = read_backup(args.backup)
+    if backup.identity is None and not args.force:  # known before connecting: refuse before connecting
+        raise ConfigError(
+            f"backup {args.backup} does not say which vehicle it came from (no selfosc-mav identity header); "
+            "pass --force to restore it to this vehicle anyway"
+        )
+    signing_key(args)
     with _vehicle(args) as link:
-        stored = restore_backup(link, values)
-    for name, value in stored.items():
-        print(f"{name} = {value:.9g}")
-    print(f"restored {len(stored)} parameters from {args.backup}, each read back equal")
+        plan = plan_restore(link, backup, force=args.force, timeout_s=args.param_timeout)
+        print(f"restore {args.backup} to {plan.vehicle.describe()} via {args.connect}", flush=True)
+        print(_format_diff(plan.rows))
+        changed = plan.changed
+        if args.dry_run:
+            print(f"dry run: {len(changed)} of {len(plan.rows)} parameters would change; nothing written")
+            return EXIT_OK
+        if not changed:
+            print(f"every parameter of {args.backup} already has its value; nothing written")
+            return EXIT_OK
+        before = write_backup(plan.current, args.out or args.backup.parent, plan.vehicle, dialect=backup.dialect,
+                              axis=backup.axis, profile=backup.profile, made_for=f"restore of {args.backup.name}",
+                              prefix="pre-restore")
+        print(f"current values saved to {before}", flush=True)
+        try:
+            stored = apply_restore(link, plan)
+        except SelfOscError as exc:
+            print(f"selfosc-mav restore: error: {exc}", file=sys.stderr)
+            print(f"the values before this restore are in {before}", file=sys.stderr)
+            return EXIT_VERDICT
+    print(f"restored {len(stored)} parameters from {args.backup}, each read back equal; "
+          f"{len(plan.rows) - len(stored)} already had their value")
     return EXIT_OK
+
+
+def _format_diff(rows: list[Any]) -> str:
+    width = max([len("parameter")] + [len(r.name) for r in rows])
+    lines = [f"  {'parameter':<{width}}  {'vehicle':>15}  {'file':>15}"]
+    for r in rows:
+        lines.append(f"  {r.name:<{width}}  {r.current:>15.9g}  {r.target:>15.9g}  "
+                     f"{'changed' if r.changed else 'unchanged'}")
+    return "\n".join(lines)
 
 
 # -- shared ----------------------------------------------------------------------------------------------------
@@ -345,6 +477,9 @@ def run_handler(handler: Callable[[argparse.Namespace], int], args: argparse.Nam
     """Run a subcommand with SIGTERM handled and errors turned into messages and exit codes."""
     configure_logging(getattr(args, "verbose", 0))
     try:
+        model = getattr(args, "options_model", None)
+        if model is not None:  # every value checked before the handler can connect to anything
+            validate_options(model, args)
         with sigterm_as_interrupt():
             return handler(args)
     except KeyboardInterrupt:

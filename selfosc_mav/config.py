@@ -4,6 +4,9 @@ A profile (``params/vehicles/<name>.toml``) gives the channel map, the full-scal
 reports can show physical units), the safety envelope, the parameter dialect to write, and the default relay
 experiments and model function for each axis. Human-facing files use degrees for headings (keys ending in
 ``_deg``); everything is converted to radians on load. Unknown keys are errors that name the key and file.
+
+Every number must be finite (TOML's ``inf`` and ``nan`` are refused) and inside the documented range of its
+key; the bounds are generous physical limits, there to refuse typos and nonsense before a vehicle moves.
 """
 
 from __future__ import annotations
@@ -22,9 +25,23 @@ ModelFunctionKind = Literal["bessel", "butterworth"]
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / "params" / "vehicles"
 
+#: Upper bound of a model function frequency ω0 [rad/s] (profile ``omega0_rad_s`` and ``--omega0``): far above any
+#: hold loop an underwater vehicle's thrusters can follow (the paper's vehicles use 0.8-1.5 rad/s).
+OMEGA0_MAX_RAD_S = 100.0
+#: Upper bound of ``max_duration_s`` [s].
+MAX_DURATION_LIMIT_S = 3600.0
+#: Deepest depth a profile may name [m] (full ocean depth).
+MAX_DEPTH_LIMIT_M = 11000.0
+#: Range of a requested telemetry rate [Hz] (profile ``telemetry_rate_hz`` and ``--telemetry-rate``): below 1 Hz no
+#: limit cycle of an underwater vehicle is resolved; above 1 kHz is beyond any autopilot's stream scheduler.
+TELEMETRY_RATE_MIN_HZ = 1.0
+TELEMETRY_RATE_MAX_HZ = 1000.0
+
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: ``max_duration_s = inf`` or ``omega0_rad_s = nan`` in a profile is an error naming the
+    # key, not a run that never ends or a design that fails after both experiments.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class RelayExperimentSpec(_Strict):
@@ -35,9 +52,10 @@ class RelayExperimentSpec(_Strict):
     the latter needing the axis's ``full_scale``.
     """
 
-    hysteresis: float = Field(gt=0)
+    hysteresis: float = Field(gt=0, le=90)
+    """Hysteresis x_a [deg] (yaw) or [m] (heave); each axis checks it against its envelope."""
     amplitude: float | None = Field(default=None, gt=0, le=1)
-    amplitude_physical: float | None = Field(default=None, gt=0)
+    amplitude_physical: float | None = Field(default=None, gt=0, le=1e7)
 
     @model_validator(mode="after")
     def _one_amplitude(self) -> RelayExperimentSpec:
@@ -50,21 +68,23 @@ class AxisProfile(_Strict):
     """What the companion knows about one axis of a vehicle."""
 
     channel: int = Field(ge=1, le=18)
-    full_scale: float | None = Field(default=None, gt=0)
+    full_scale: float | None = Field(default=None, gt=0, le=1e7)
     """Moment [N·m] (yaw) or force [N] (heave) at full command, if known."""
     experiments: list[RelayExperimentSpec] = Field(min_length=1, max_length=4)
     model_function: ModelFunctionKind = "bessel"
-    omega0_rad_s: float = Field(gt=0)
-    settle_s: float = Field(default=2.0, ge=0)
-    max_duration_s: float = Field(default=60.0, gt=0)
-    min_cycles: int = Field(default=4, ge=2)
-    discard_cycles: int = Field(default=1, ge=0)
+    omega0_rad_s: float = Field(gt=0, le=OMEGA0_MAX_RAD_S)
+    settle_s: float = Field(default=2.0, ge=0, le=600)
+    """Seconds of settling before each relay experiment (at most 10 min)."""
+    max_duration_s: float = Field(default=60.0, gt=0, le=MAX_DURATION_LIMIT_S)
+    """Time limit of one relay experiment [s] (at most 1 h: the relay must not run unattended for longer)."""
+    min_cycles: int = Field(default=4, ge=2, le=100)
+    discard_cycles: int = Field(default=1, ge=0, le=20)
     steady_tol: float = Field(default=0.05, gt=0, lt=1)
-    evidence_min_cycles: int | None = Field(default=3, ge=2)
+    evidence_min_cycles: int | None = Field(default=3, ge=2, le=100)
     """Stop an experiment by evidence after this many analysed cycles (None: only when steady)."""
     evidence_rel_std: float = Field(default=0.01, gt=0, lt=1)
     """Relative standard error of α̃ and the drags below which the evidence is enough."""
-    max_cycles: int | None = Field(default=6, ge=2)
+    max_cycles: int | None = Field(default=6, ge=2, le=100)
     """Stop after this many analysed cycles (beyond the discarded ones) even without the evidence or a steady
     cycle: the refinement uses every sample, so more cycles add little (None: up to the time limit)."""
 
@@ -100,6 +120,14 @@ class YawProfile(AxisProfile):
     max_excursion_deg: float = Field(default=90.0, gt=0, le=180)
     """Abort when the heading leaves the setpoint by more than this."""
 
+    @model_validator(mode="after")
+    def _hysteresis_inside_envelope(self) -> YawProfile:
+        for number, spec in enumerate(self.experiments, start=1):
+            if spec.hysteresis >= self.max_excursion_deg:
+                raise ValueError(f"experiment {number}: hysteresis {spec.hysteresis} deg is not below "
+                                 f"max_excursion_deg {self.max_excursion_deg}")
+        return self
+
     def hysteresis_si(self, spec: RelayExperimentSpec) -> float:
         """Hysteresis x_a [rad]."""
         return math.radians(spec.hysteresis)
@@ -113,9 +141,9 @@ class HeaveProfile(AxisProfile):
     """Heave axis; hysteresis in metres. The safety envelope is in depth (down positive) [m]."""
 
     channel: int = Field(default=3, ge=1, le=18)
-    min_depth_m: float = 0.5
-    max_depth_m: float = 20.0
-    setpoint_depth_m: float | None = None
+    min_depth_m: float = Field(default=0.5, ge=0, le=MAX_DEPTH_LIMIT_M)
+    max_depth_m: float = Field(default=20.0, gt=0, le=MAX_DEPTH_LIMIT_M)
+    setpoint_depth_m: float | None = Field(default=None, ge=0, le=MAX_DEPTH_LIMIT_M)
     """Depth to oscillate about; None = the depth found when the experiment starts."""
 
     @model_validator(mode="after")
@@ -125,6 +153,11 @@ class HeaveProfile(AxisProfile):
         sp = self.setpoint_depth_m
         if sp is not None and not self.min_depth_m < sp < self.max_depth_m:
             raise ValueError(f"setpoint_depth_m {sp} is outside [{self.min_depth_m}, {self.max_depth_m}]")
+        width = self.max_depth_m - self.min_depth_m
+        for number, spec in enumerate(self.experiments, start=1):
+            if spec.hysteresis >= width / 2:
+                raise ValueError(f"experiment {number}: hysteresis {spec.hysteresis} m is not below half the depth "
+                                 f"envelope [{self.min_depth_m}, {self.max_depth_m}] m")
         return self
 
     def hysteresis_si(self, spec: RelayExperimentSpec) -> float:
@@ -135,10 +168,11 @@ class HeaveProfile(AxisProfile):
 class LinkProfile(_Strict):
     """Telemetry and link-loss settings."""
 
-    telemetry_rate_hz: float = Field(default=200.0, gt=0, le=1000)
+    telemetry_rate_hz: float = Field(default=200.0, ge=TELEMETRY_RATE_MIN_HZ, le=TELEMETRY_RATE_MAX_HZ)
     min_rate_fraction: float = Field(default=0.8, gt=0, le=1)
     """Refuse to start when less than this fraction of the requested rate arrives."""
-    link_timeout_s: float = Field(default=3.0, gt=0)
+    link_timeout_s: float = Field(default=3.0, gt=0, le=60)
+    """Abort when no heartbeat or telemetry came for this long [s] (at most 1 min)."""
     echo_rate_hz: float | None = Field(default=None, ge=0, le=1000)
     """RC_CHANNELS rate asked for during the relay, to time the command path from the override echo (about
     2.7 kB/s at 50 Hz: nothing on a network, a load on a 57600 baud telemetry radio); None (default): the
@@ -150,7 +184,8 @@ class LinkProfile(_Strict):
 class VehicleProfile(_Strict):
     """A vehicle as the companion sees it."""
 
-    name: str
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+    """Vehicle name; it becomes part of file names (backups, reports), hence letters, digits, ``_ . -``."""
     description: str = ""
     dialect: Dialect = "auto"
     link: LinkProfile = LinkProfile()
@@ -204,6 +239,8 @@ def _describe(exc: ValidationError) -> str:
         key = ".".join(str(p) for p in err["loc"]) or "(top level)"
         if err["type"] == "extra_forbidden":
             parts.append(f"unknown key {key!r}")
+        elif err["type"] == "value_error":  # a cross-key check: its message names the keys and values
+            parts.append(f"{key}: {err['msg'].removeprefix('Value error, ')}")
         else:
             parts.append(f"{key}: {err['msg']} (got {err.get('input')!r})")
     return "; ".join(parts)

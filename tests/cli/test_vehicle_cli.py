@@ -66,11 +66,6 @@ def test_unknown_profile_is_named(capsys: pytest.CaptureFixture[str]) -> None:
     assert "unknown vehicle profile 'nosuch'" in capsys.readouterr().err
 
 
-def test_bad_verify_step_is_named(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--connect", "udpout:127.0.0.1:9", "--profile", "falcon", "tune-yaw", "--verify-step", "-5"]) == 2
-    assert "--verify-step must be > 0, got -5" in capsys.readouterr().err
-
-
 def test_silent_vehicle_times_out_with_the_address(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     code = main(["--connect", "udpin:127.0.0.1:0", "--connect-timeout", "0.5", "--profile", "falcon",
                  "tune-yaw", "--out", str(tmp_path)])
