@@ -191,7 +191,7 @@ def read_backup(path: Path) -> Backup:
     values = parse_params(text, str(path))
     if not values:
         raise ConfigError(f"backup {path} has no parameters")
-    header: dict[str, str] = {}
+    header: dict[str, tuple[str, int]] = {}
     for number, raw in enumerate(text.splitlines(), start=1):
         match = _HEADER.match(raw.strip())
         if match is None:
@@ -201,22 +201,26 @@ def read_backup(path: Path) -> Backup:
             continue  # someone's own comment that happens to look like "key: value"
         if key in header:
             raise ConfigError(f"{path}:{number}: header key {key!r} is given twice")
-        header[key] = value
+        header[key] = (value, number)
     identity: BackupIdentity | None = None
-    given = {k: header[k] for k in _IDENTITY_KEYS if k in header}
-    if given:
-        missing = [k for k in ("vehicle_sysid", "vehicle_compid", "vehicle_mav_type", "vehicle_autopilot")
-                   if k not in given]
+    if any(k in header for k in _IDENTITY_KEYS):
+        missing = [k for k in _IDENTITY_KEYS if k != "vehicle_firmware" and k not in header]
         if missing:
             raise ConfigError(f"backup {path}: the vehicle identity header lacks {', '.join(missing)}")
-        raw_identity: dict[str, Any] = {_IDENTITY_KEYS[k]: v for k, v in given.items()}
+        fields: dict[str, Any] = {}
+        for key, field in _IDENTITY_KEYS.items():
+            if key not in header:
+                continue
+            value, number = header[key]
+            fields[field] = value if field == "firmware" else _header_int(path, number, key, value)
         try:
-            identity = BackupIdentity.model_validate(
-                {k: (v if k == "firmware" else _header_int(path, k, v)) for k, v in raw_identity.items()})
+            identity = BackupIdentity.model_validate(fields)
         except ValidationError as exc:
-            bad = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+            keys = {f: k for k, f in _IDENTITY_KEYS.items()}
+            bad = "; ".join(f"{keys.get(str(e['loc'][0]), e['loc'][0])} {e.get('input')!r}: {e['msg']}"
+                            for e in exc.errors())
             raise ConfigError(f"backup {path}: bad vehicle identity header ({bad})") from None
-    info = {_INFO_KEYS[k]: v for k, v in header.items() if k in _INFO_KEYS}
+    info = {_INFO_KEYS[k]: v for k, (v, _) in header.items() if k in _INFO_KEYS}
     return Backup(path=path, values=values, identity=identity, **info)
 
 
@@ -379,11 +383,11 @@ def parameter_presence(link: VehicleLink, names: Iterable[str], timeout_s: float
     return {name: name in listing for name in wanted}
 
 
-def _header_int(path: Path, key: str, value: str) -> int:
+def _header_int(path: Path, number: int, key: str, value: str) -> int:
     try:
         return int(value.split()[0])
     except (ValueError, IndexError):
-        raise ConfigError(f"backup {path}: header {key} {value!r} is not an integer") from None
+        raise ConfigError(f"{path}:{number}: header {key} {value!r} is not an integer") from None
 
 
 def _named(names: Mapping[int, str], number: int) -> str:
