@@ -59,6 +59,7 @@ _IDENTITY_KEYS = {
 _INFO_KEYS = {"format": "format", "created_utc": "created_utc", "dialect": "dialect", "axis": "axis",
               "profile": "profile", "made_for": "made_for"}
 _HEADER = re.compile(r"^#\s*([a-z][a-z_]*):\s*(.*?)\s*$")
+_FILE_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]|^\.+")
 
 #: MAV_TYPE / MAV_AUTOPILOT names for messages (the ones an ArduSub setup shows; others by number).
 _MAV_TYPES = {1: "FIXED_WING", 2: "QUADROTOR", 6: "GCS", 10: "GROUND_ROVER", 12: "SUBMARINE"}
@@ -134,7 +135,8 @@ def write_backup(values: Mapping[str, float], out_dir: Path, identity: BackupIde
     """Save ``values`` as a new backup file ``<prefix>-<profile>-<axis>-<time>.parm`` in ``out_dir`` (never
     overwriting one: an existing name gets ``-1``, ``-2`` ...). Returns its path."""
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    parts = [prefix] + [p for p in (profile, axis) if p] + [stamp]
+    # the profile and axis may come from a backup's header (any text): only safe characters reach the file name
+    parts = [prefix] + [_FILE_UNSAFE.sub("_", p)[:64] for p in (profile, axis) if p] + [stamp]
     text = format_backup(values, identity, dialect=dialect, axis=axis, profile=profile, made_for=made_for)
     return write_new(out_dir / ("-".join(parts) + ".parm"), text)
 

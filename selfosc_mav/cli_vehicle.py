@@ -414,9 +414,14 @@ def _run_restore(args: argparse.Namespace) -> int:
         if not changed:
             print(f"every parameter of {args.backup} already has its value; nothing written")
             return EXIT_OK
-        before = write_backup(plan.current, args.out or args.backup.parent, plan.vehicle, dialect=backup.dialect,
-                              axis=backup.axis, profile=backup.profile, made_for=f"restore of {args.backup.name}",
-                              prefix="pre-restore")
+        try:
+            before = write_backup(plan.current, args.out or args.backup.parent, plan.vehicle,
+                                  dialect=backup.dialect, axis=backup.axis, profile=backup.profile,
+                                  made_for=f"restore of {args.backup.name}", prefix="pre-restore")
+        except OSError as exc:
+            print(f"selfosc-mav restore: error: cannot save the current values before restoring "
+                  f"({exc.strerror or exc}: {exc.filename}); nothing written", file=sys.stderr)
+            return EXIT_VERDICT
         print(f"current values saved to {before}", flush=True)
         try:
             stored = apply_restore(link, plan)
@@ -489,4 +494,8 @@ def run_handler(handler: Callable[[argparse.Namespace], int], args: argparse.Nam
     except SelfOscError as exc:
         print(f"selfosc-mav {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE if isinstance(exc, ConfigError) else EXIT_VERDICT
+    except OSError as exc:  # a folder that cannot be written, a full disk: a message, not a traceback
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"selfosc-mav {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return EXIT_VERDICT
 

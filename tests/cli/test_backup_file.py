@@ -171,3 +171,12 @@ def test_restore_writes_only_what_changed(tmp_path: Path) -> None:
     plan = plan_restore(link, _backup(tmp_path))
     assert apply_restore(link, plan) == {"IPD_YAW_KI": pytest.approx(0.07)}
     assert [w.name for w in link.param_writes] == ["IPD_YAW_KI"]
+
+
+def test_header_text_never_escapes_the_folder(tmp_path: Path) -> None:
+    from selfosc_mav.backup import write_backup
+
+    ident = BackupIdentity.of(SUB)
+    path = write_backup({"IPD_YAW_KI": 0.05}, tmp_path, ident, dialect="ipd", axis="../../x", profile="../../etc/p")
+    assert path.parent == tmp_path
+    assert path.name.startswith("backup-__.._etc_p-__.._x-")  # no "/" left: a name in tmp_path
