@@ -429,8 +429,8 @@ def _run_restore(args: argparse.Namespace) -> int:
             print(f"selfosc-mav restore: error: {exc}", file=sys.stderr)
             print(f"the values before this restore are in {before}", file=sys.stderr)
             return EXIT_VERDICT
-    print(f"restored {len(stored)} parameters from {args.backup}, each read back equal; "
-          f"{len(plan.rows) - len(stored)} already had their value")
+    print(f"restored {len(plan.rows)} parameters from {args.backup} ({len(stored)} written, each read back equal; "
+          f"{len(plan.rows) - len(stored)} already had their value)")
     return EXIT_OK
 
 

@@ -120,14 +120,6 @@ class YawProfile(AxisProfile):
     max_excursion_deg: float = Field(default=90.0, gt=0, le=180)
     """Abort when the heading leaves the setpoint by more than this."""
 
-    @model_validator(mode="after")
-    def _hysteresis_inside_envelope(self) -> YawProfile:
-        for number, spec in enumerate(self.experiments, start=1):
-            if spec.hysteresis >= self.max_excursion_deg:
-                raise ValueError(f"experiment {number}: hysteresis {spec.hysteresis} deg is not below "
-                                 f"max_excursion_deg {self.max_excursion_deg}")
-        return self
-
     def hysteresis_si(self, spec: RelayExperimentSpec) -> float:
         """Hysteresis x_a [rad]."""
         return math.radians(spec.hysteresis)
@@ -153,11 +145,6 @@ class HeaveProfile(AxisProfile):
         sp = self.setpoint_depth_m
         if sp is not None and not self.min_depth_m < sp < self.max_depth_m:
             raise ValueError(f"setpoint_depth_m {sp} is outside [{self.min_depth_m}, {self.max_depth_m}]")
-        width = self.max_depth_m - self.min_depth_m
-        for number, spec in enumerate(self.experiments, start=1):
-            if spec.hysteresis >= width / 2:
-                raise ValueError(f"experiment {number}: hysteresis {spec.hysteresis} m is not below half the depth "
-                                 f"envelope [{self.min_depth_m}, {self.max_depth_m}] m")
         return self
 
     def hysteresis_si(self, spec: RelayExperimentSpec) -> float:

@@ -133,7 +133,7 @@ def test_restore_as_a_user_runs_it(shared: tuple[SimProcess, Path, Observer], tm
     backup = _write_backup(tmp_path / "b.parm", TARGET)
     run = run_cli("--connect", f"udpout:{sim.address}", "--sysid", "1", "restore", str(backup), timeout_s=60.0)
     assert run.code == 0, run.stderr
-    assert "restored 4 parameters" in run.stdout
+    assert "restored 4 parameters" in run.stdout and "(4 written, each read back equal; 0 already" in run.stdout
     assert _values(obs, list(TARGET)) == _f32(TARGET)
     # the values found before are a new backup, with the connected vehicle's identity
     (before,) = tmp_path.glob("pre-restore-*.parm")

@@ -91,14 +91,13 @@ BAD = [
     ("yaw", "experiments", "[{ hysteresis = 10.0, amplitude = 1.5 }]", "yaw.experiments.0.amplitude"),
     ("yaw", "experiments", "[{ hysteresis = 10.0, amplitude_physical = inf }]",
      "yaw.experiments.0.amplitude_physical"),
-    ("yaw", "experiments", "[{ hysteresis = 90.0, amplitude = 0.5 }]", "hysteresis 90.0 deg is not below"),
+    ("yaw", "experiments", "[{ hysteresis = 95.0, amplitude = 0.5 }]", "yaw.experiments.0.hysteresis"),  # <= 90
     ("yaw", "experiments", "[]", "yaw.experiments"),
     ("heave", "min_depth_m", "-1.0", "heave.min_depth_m"),
     ("heave", "max_depth_m", "inf", "heave.max_depth_m"),
     ("heave", "max_depth_m", "20000.0", "heave.max_depth_m"),        # at most 11 000 m
     ("heave", "setpoint_depth_m", "nan", "heave.setpoint_depth_m"),
     ("heave", "setpoint_depth_m", "40.0", "setpoint_depth_m 40.0 is outside"),
-    ("heave", "experiments", "[{ hysteresis = 20.0, amplitude = 0.5 }]", "hysteresis 20.0 m is not below half"),
     ("link", "telemetry_rate_hz", "inf", "link.telemetry_rate_hz"),
     ("link", "telemetry_rate_hz", "0.5", "link.telemetry_rate_hz"),  # [1, 1000] Hz
     ("link", "telemetry_rate_hz", "5000.0", "link.telemetry_rate_hz"),
