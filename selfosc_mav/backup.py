@@ -37,7 +37,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from selfosc_mav.design.dialects import DIALECT_PROBES
-from selfosc_mav.errors import ConfigError, ParameterError, ParameterTimeoutError
+from selfosc_mav.errors import ConfigError, LinkError, ParameterError, ParameterTimeoutError
 from selfosc_mav.files import write_new
 from selfosc_mav.link.base import VehicleIdentity, VehicleLink
 from selfosc_mav.link.params import values_match
@@ -351,26 +351,37 @@ def apply_restore(link: VehicleLink, plan: RestorePlan) -> dict[str, float]:
     if not changed:
         return {}
     current = plan.current
-    stored = write_verified(link, changed, current)
-    values, same = read_back(link, changed)
+    stored = write_verified(link, changed, current)  # a failed write puts back what it changed, then raises
+    try:
+        values, same = read_back(link, changed)
+    except BaseException as exc:  # no read-back (or Ctrl-C during it): all or nothing, so put back
+        detail = _put_back(link, changed, current)
+        if isinstance(exc, ParameterError | LinkError):
+            raise ParameterError(f"the read-back after writing failed ({exc}); {detail}") from exc
+        log.error("interrupted during the read-back: %s", detail)
+        raise
     if not same:
         differ = ", ".join(f"{n} {values[n]:.9g} (wrote {v:.9g})" for n, v in changed.items()
                            if not values_match(v, values[n]))
-        try:
-            write_verified(link, {n: current[n] for n in changed}, current)
-        except ParameterError as exc:
-            raise ParameterError(f"read-back differs ({differ}), and putting the previous values back failed: "
-                                 f"{exc}") from exc
-        raise ParameterError(f"read-back differs ({differ}); the previous values were put back")
+        raise ParameterError(f"read-back differs ({differ}); {_put_back(link, changed, current)}")
     return stored
+
+
+def _put_back(link: VehicleLink, changed: Mapping[str, float], current: Mapping[str, float]) -> str:
+    """Write the previous value of every changed parameter again; says what happened (never raises ParameterError)."""
+    try:
+        write_verified(link, {n: current[n] for n in changed}, current)
+    except (ParameterError, LinkError) as exc:
+        return f"putting the previous values back failed: {exc}"
+    return "the previous values were put back"
 
 
 def parameter_presence(link: VehicleLink, names: Iterable[str], timeout_s: float) -> dict[str, bool]:
     """Which of ``names`` the vehicle has: :func:`selfosc_mav.link.params.param_presence` (True present, False
     definitely missing; ParameterTimeoutError when undecidable).
 
-    Until that function is part of the link layer, the vehicle's complete parameter list decides (a list that
-    stays incomplete is undecidable, never "missing").
+    Until that function is part of the link layer: a name that answers a read is present; for the others the
+    vehicle's complete parameter list decides (a list that stays incomplete is undecidable, never "missing").
     """
     from selfosc_mav.link import params as link_params
 
@@ -378,11 +389,21 @@ def parameter_presence(link: VehicleLink, names: Iterable[str], timeout_s: float
     presence = getattr(link_params, "param_presence", None)
     if presence is not None:
         return dict(presence(link, wanted, timeout_s))
-    try:
-        listing = link.read_all_params(timeout_s=timeout_s)
-    except ParameterError as exc:
-        raise ParameterTimeoutError(f"cannot tell whether the vehicle has {', '.join(wanted)}: {exc}") from exc
-    return {name: name in listing for name in wanted}
+    found: dict[str, bool] = {}
+    for name in wanted:
+        try:
+            link.read_param(name)
+            found[name] = True
+        except ParameterError:
+            continue  # no answer, or "no such parameter": the list decides
+    unknown = [n for n in wanted if n not in found]
+    if unknown:
+        try:
+            listing = link.read_all_params(timeout_s=timeout_s)
+        except ParameterError as exc:
+            raise ParameterTimeoutError(f"cannot tell whether the vehicle has {', '.join(unknown)}: {exc}") from exc
+        found.update({name: name in listing for name in unknown})
+    return found
 
 
 def _header_int(path: Path, number: int, key: str, value: str) -> int:

@@ -180,3 +180,23 @@ def test_header_text_never_escapes_the_folder(tmp_path: Path) -> None:
     path = write_backup({"IPD_YAW_KI": 0.05}, tmp_path, ident, dialect="ipd", axis="../../x", profile="../../etc/p")
     assert path.parent == tmp_path
     assert path.name.startswith("backup-__.._etc_p-__.._x-")  # no "/" left: a name in tmp_path
+
+
+def test_failed_read_back_puts_back_too(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # every write verified by its echo, then the read-back gets no answer: all or nothing, so the old values return
+    link = _link()
+    plan = plan_restore(link, _backup(tmp_path))
+    reads = {"n": 0}
+    original = link.read_param
+
+    def read_fails_once(name: str, timeout_s: float = 3.0) -> float:
+        reads["n"] += 1
+        if reads["n"] == 1:
+            raise ParameterError(f"vehicle has no parameter {name} (no PARAM_VALUE within {timeout_s:g} s)")
+        return original(name, timeout_s)
+
+    monkeypatch.setattr(link, "read_param", read_fails_once)
+    with pytest.raises(ParameterError, match=r"read-back after writing failed.*previous values were put back"):
+        apply_restore(link, plan)
+    assert link.params["IPD_YAW_KI"] == pytest.approx(0.05)
+    assert [(w.name, round(w.sent, 6)) for w in link.param_writes] == [("IPD_YAW_KI", 0.07), ("IPD_YAW_KI", 0.05)]
