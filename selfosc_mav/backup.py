@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -37,10 +37,10 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from selfosc_mav.design.dialects import DIALECT_PROBES
-from selfosc_mav.errors import ConfigError, LinkError, ParameterError, ParameterTimeoutError
+from selfosc_mav.errors import ConfigError, LinkError, ParameterError
 from selfosc_mav.files import write_new
 from selfosc_mav.link.base import VehicleIdentity, VehicleLink
-from selfosc_mav.link.params import values_match
+from selfosc_mav.link.params import param_presence, values_match
 from selfosc_mav.paramfile import format_params, parse_params
 from selfosc_mav.writeback import read_back, write_verified
 
@@ -82,10 +82,9 @@ class BackupIdentity(BaseModel):
 
     @classmethod
     def of(cls, identity: VehicleIdentity) -> BackupIdentity:
-        """From a link's :class:`VehicleIdentity` (the firmware version only if the link records one)."""
-        firmware = getattr(identity, "firmware_version", None) or getattr(identity, "firmware", None)
+        """From a link's :class:`VehicleIdentity` (which records no firmware version: the header leaves it out)."""
         return cls(system_id=identity.system_id, component_id=identity.component_id, mav_type=identity.mav_type,
-                   autopilot=identity.autopilot, firmware=str(firmware) if firmware else None)
+                   autopilot=identity.autopilot)
 
     def describe(self) -> str:
         """``system 1 component 1, MAV_TYPE 12 (SUBMARINE), autopilot 3 (ARDUPILOTMEGA)``."""
@@ -316,7 +315,7 @@ def plan_restore(link: VehicleLink, backup: Backup, force: bool = False,
     probe = dict((d, n) for n, d in DIALECT_PROBES).get(backup.dialect or "")
     names = list(backup.values)
     asked = names + ([probe] if probe is not None and probe not in backup.values else [])
-    present = parameter_presence(link, asked, timeout_s)
+    present = param_presence(link, asked, timeout_s)
     if probe is not None and not present[probe]:
         raise ConfigError(
             f"backup {backup.path} holds {backup.dialect} parameters but the vehicle has no {probe} "
@@ -374,36 +373,6 @@ def _put_back(link: VehicleLink, changed: Mapping[str, float], current: Mapping[
     except (ParameterError, LinkError) as exc:
         return f"putting the previous values back failed: {exc}"
     return "the previous values were put back"
-
-
-def parameter_presence(link: VehicleLink, names: Iterable[str], timeout_s: float) -> dict[str, bool]:
-    """Which of ``names`` the vehicle has: :func:`selfosc_mav.link.params.param_presence` (True present, False
-    definitely missing; ParameterTimeoutError when undecidable).
-
-    Until that function is part of the link layer: a name that answers a read is present; for the others the
-    vehicle's complete parameter list decides (a list that stays incomplete is undecidable, never "missing").
-    """
-    from selfosc_mav.link import params as link_params
-
-    wanted = list(dict.fromkeys(names))
-    presence = getattr(link_params, "param_presence", None)
-    if presence is not None:
-        return dict(presence(link, wanted, timeout_s))
-    found: dict[str, bool] = {}
-    for name in wanted:
-        try:
-            link.read_param(name)
-            found[name] = True
-        except ParameterError:
-            continue  # no answer, or "no such parameter": the list decides
-    unknown = [n for n in wanted if n not in found]
-    if unknown:
-        try:
-            listing = link.read_all_params(timeout_s=timeout_s)
-        except ParameterError as exc:
-            raise ParameterTimeoutError(f"cannot tell whether the vehicle has {', '.join(unknown)}: {exc}") from exc
-        found.update({name: name in listing for name in unknown})
-    return found
 
 
 def _header_int(path: Path, number: int, key: str, value: str) -> int:

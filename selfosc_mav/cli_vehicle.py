@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 import math
 import os
@@ -28,6 +27,7 @@ from selfosc_mav.cli_options import (
 from selfosc_mav.errors import ConfigError, ExperimentAbort, SelfOscError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import Progress
+from selfosc_mav.link.signing import load_signing_key
 
 EXIT_OK = 0
 EXIT_VERDICT = 1
@@ -221,21 +221,13 @@ def signing_key(args: argparse.Namespace) -> bytes | None:
     else:
         return None
     try:
-        # imported by name: the signing module belongs to the link layer (selfosc_mav.link.signing)
-        signing = importlib.import_module("selfosc_mav.link.signing")
-    except ImportError:
-        raise ConfigError(f"signing key from {source}: this build has no MAVLink signing "
-                          "(selfosc_mav.link.signing is missing)") from None
-    try:
-        key = signing.load_signing_key(path, env)
-    except (OSError, ValueError) as exc:
+        key = load_signing_key(path, env)
+    except (OSError, ValueError) as exc:  # ConfigError is a ValueError; its message names the source only
         detail = str(exc)
         secret = env.get("SELFOSC_SIGNING_KEY")
         if secret:
             detail = detail.replace(secret, "<key>")
         raise ConfigError(f"signing key from {source}: {detail}") from None
-    if key is not None and (not isinstance(key, bytes) or len(key) != 32):
-        raise ConfigError(f"signing key from {source}: not a 32-byte key")
     return key
 
 

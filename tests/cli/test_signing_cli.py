@@ -3,12 +3,11 @@ environment, never from the command line; a bad key file is bad input (exit 2, n
 the key itself is never printed.
 
 The key loader and the signing link are the link layer's (selfosc_mav.link.signing.load_signing_key,
-MavlinkLink(signing_key=...)); the tests that need them skip where that module is absent.
+MavlinkLink(signing_key=...)).
 """
 
 from __future__ import annotations
 
-import importlib.util
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,9 +17,6 @@ import pytest
 
 from selfosc_mav.cli import main
 from selfosc_mav.link.mavlink import MavlinkLink
-
-HAS_SIGNING = importlib.util.find_spec("selfosc_mav.link.signing") is not None
-needs_signing = pytest.mark.skipif(not HAS_SIGNING, reason="selfosc_mav.link.signing not merged yet")
 
 SECRET_HEX = "00112233445566778899aabbccddeeff00112233445566778899aabbccddeeff"  # 32 bytes
 
@@ -76,7 +72,6 @@ def test_key_file_from_the_environment_is_named(connect_calls: list[dict[str, An
     assert connect_calls == []
 
 
-@needs_signing
 def test_bad_key_file_content_is_named(connect_calls: list[dict[str, Any]], tmp_path: Path,
                                        capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "empty.key"
@@ -88,7 +83,6 @@ def test_bad_key_file_content_is_named(connect_calls: list[dict[str, Any]], tmp_
     assert connect_calls == []
 
 
-@needs_signing
 def test_key_file_reaches_the_link_and_is_never_printed(connect_calls: list[dict[str, Any]], tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     key_file = tmp_path / "vehicle.key"
@@ -105,7 +99,6 @@ def test_key_file_reaches_the_link_and_is_never_printed(connect_calls: list[dict
     assert SECRET_HEX not in captured.out + captured.err
 
 
-@needs_signing
 def test_key_from_the_environment_is_never_printed(connect_calls: list[dict[str, Any]],
                                                    monkeypatch: pytest.MonkeyPatch,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
