@@ -9,8 +9,10 @@ is :mod:`selfosc_mav.verify`.
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -24,7 +26,15 @@ from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import DIALECT_PROBES, dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.errors import ConfigError, IdentificationError, ParameterError, UnstableDesignError
+from selfosc_mav.errors import (
+    ConfigError,
+    IdentificationError,
+    LinkError,
+    ParameterError,
+    ParameterMissingError,
+    ParameterTimeoutError,
+    UnstableDesignError,
+)
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import (
     Envelope,
@@ -32,6 +42,7 @@ from selfosc_mav.experiment.relay_run import (
     ProgressCallback,
     RelayExperiment,
 )
+from selfosc_mav.files import write_atomic
 from selfosc_mav.ident.echo_delay import EchoDelay, echo_delay, switch_times
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
 from selfosc_mav.ident.input_gain import InputGain, input_gain
@@ -39,11 +50,27 @@ from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.link import params as link_params
 from selfosc_mav.link.base import Axis, VehicleLink, command_to_pwm
 from selfosc_mav.paramfile import format_params, read_params
 from selfosc_mav.report import ExperimentSummary, ModelParameters, TuneReport, VerificationSummary, plot_report
-from selfosc_mav.verify import default_step, verify_step_response
-from selfosc_mav.writeback import backup_parameters, read_back, restore_backup, write_verified
+from selfosc_mav.verify import (
+    StepGuard,
+    VerificationAbort,
+    check_step_fits,
+    default_step,
+    step_guard,
+    verify_step_response,
+)
+from selfosc_mav.writeback import (
+    READ_DEADLINE_S,
+    RESTORE_DEADLINE_S,
+    RestoreIncompleteError,
+    backup_parameters,
+    read_back,
+    restore_backup,
+    write_verified,
+)
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +105,12 @@ class TuneOptions:
     """Which estimates the design uses: the output-error refinement (default) or the describing function."""
     telemetry_rate_hz: float | None = None
     """Telemetry rate to ask for during the experiments; None = the vehicle profile's."""
+    dialect_timeout_s: float = 30.0
+    """How long ``--dialect auto`` may take to decide one probe parameter [s]."""
+    read_deadline_s: float = READ_DEADLINE_S
+    """How long the backup read and the read-back keep asking for one parameter before "no answer" [s]."""
+    restore_deadline_s: float = RESTORE_DEADLINE_S
+    """How long a rollback keeps re-sending the parameters not yet confirmed [s]."""
 
 
 @dataclass
@@ -538,56 +571,67 @@ def identify_and_design(
 
 
 DIALECTS = ("ipd", "ardusub-4.6", "ardusub-4.7")
+#: How long ``--dialect auto`` may take to decide whether the vehicle has one probe parameter [s]; proving a
+#: name absent on ArduSub <= 4.6 (which ignores unknown names) takes the complete parameter list.
+DIALECT_TIMEOUT_S = 30.0
 
 
-def _write_and_read_back(link: VehicleLink, report: TuneReport, planned: dict[str, float],
-                         backup: dict[str, float]) -> None:
-    """Verified writes, then a read-back of all; any difference puts the backup back (ParameterError)."""
-    report.params_written = write_verified(link, planned, backup)
-    report.written = True
-    report.readback, report.verified = read_back(link, planned)
-    if not report.verified:
-        restore_backup(link, backup)
-        raise ParameterError(f"read-back differs from what was written ({report.readback}); backup restored")
+def _param_presence_fallback(link: VehicleLink, names: list[str], timeout_s: float) -> dict[str, bool]:
+    """Stand-in for ``selfosc_mav.link.params.param_presence`` until helper "link"'s lands (remove at merge).
 
-
-def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: VerificationSummary,
-                           planned: dict[str, float], backup: dict[str, float],
-                           step_on_current_gains: Callable[[], VerificationSummary]) -> None:
-    """The new gains missed the model function: never leave the vehicle worse than it was found.
-
-    The previous gains (the backup) are put back and given the same step; whichever set followed the model
-    function better stays. An interrupt or a failed step here leaves the previous gains in place.
+    A name answered by PARAM_VALUE is present; ParameterMissingError (PARAM_ERROR) says it is not; the rest is
+    decided by the complete parameter list (retried until ``timeout_s``); ParameterTimeoutError if undecided.
     """
-    restore_backup(link, backup)
-    report.notes.append(f"verification failed (NISE {new.nise:.1%}): the same step on the previous gains "
-                        "decides which set stays")
-    try:
-        baseline = step_on_current_gains()
-    except BaseException as exc:
-        new.reverted = True
-        report.notes.append(f"the step on the previous gains did not complete ({exc!r}); they stay")
-        raise
-    new.baseline_nise = baseline.nise
-    if baseline.nise <= new.nise:
-        new.reverted = True
-        report.notes.append(f"the previous gains did better (NISE {baseline.nise:.1%}): they stay")
-        return
-    try:
-        _write_and_read_back(link, report, planned, backup)
-    except ParameterError:
-        new.reverted = True
-        raise
-    report.notes.append(f"the previous gains did worse (NISE {baseline.nise:.1%}): the new gains were written "
-                        "again and stay")
+    deadline = time.monotonic() + timeout_s
+    found: dict[str, bool] = {}
+    for name in names:
+        try:
+            link.read_param(name, timeout_s=max(0.5, min(1.5, deadline - time.monotonic())))
+            found[name] = True
+        except ParameterMissingError:
+            found[name] = False
+        except (ParameterError, LinkError):
+            pass  # no answer: silence on ArduSub <= 4.6 means nothing either way
+    undecided = [n for n in names if n not in found]
+    problem = "no answer"
+    while undecided and time.monotonic() < deadline:
+        remaining = deadline - time.monotonic()
+        try:
+            if "attempts_per_index" in inspect.signature(link.read_all_params).parameters:
+                # MavlinkLink: ask again for every missing index, enough times for a lossy link
+                every = link.read_all_params(timeout_s=remaining, attempts_per_index=10)  # type: ignore[call-arg]
+            else:
+                every = link.read_all_params(timeout_s=remaining)
+        except (ParameterError, LinkError) as exc:
+            problem = str(exc)
+            continue
+        return {**found, **{n: n in every for n in undecided}}
+    if undecided:
+        raise ParameterTimeoutError(f"no answer deciding whether the vehicle has {', '.join(undecided)} within "
+                                    f"{timeout_s:g} s ({problem})")
+    return found
 
 
-def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = 1.0) -> str:
+#: ``selfosc_mav.link.params.param_presence`` (helper "link"), or the stand-in above until it exists.
+param_presence: Callable[[VehicleLink, list[str], float], dict[str, bool]] = getattr(
+    link_params, "param_presence", _param_presence_fallback)
+
+
+def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = DIALECT_TIMEOUT_S) -> str:
     """The parameter dialect to write: ``requested`` unless ``auto``.
 
-    ``auto`` asks the vehicle for one parameter per dialect (:data:`DIALECT_PROBES`): IPD_* present → ``ipd``
-    (the simulator's native I-PD); PSC_D_POS_P → ``ardusub-4.7`` (master names, metre units); PSC_POSZ_P →
-    ``ardusub-4.6`` (cm units). A stock ArduSub has no IPD_* parameters.
+    ``auto`` asks the vehicle whether it has one parameter per dialect (:data:`DIALECT_PROBES`), in order:
+    IPD_* present → ``ipd`` (the simulator's native I-PD); PSC_D_POS_P → ``ardusub-4.7`` (master names,
+    metre units); PSC_POSZ_P → ``ardusub-4.6`` (cm units). A stock ArduSub has no IPD_* parameters. Each
+    answer is retried within ``probe_timeout_s`` [s] (``param_presence``), so a lost datagram cannot change
+    the dialect.
+
+    Raises
+    ------
+    ParameterTimeoutError
+        A probe could not be decided (no answer): exit 1, never taken for an absent parameter.
+    ConfigError
+        The vehicle definitely has none of the probes: pass ``--dialect``.
     """
     if requested != "auto":
         if requested not in DIALECTS:
@@ -595,15 +639,167 @@ def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: floa
         return requested
     for name, dialect in DIALECT_PROBES:
         try:
-            link.read_param(name, timeout_s=probe_timeout_s)
-        except ParameterError:
-            continue
-        log.info("dialect %s (the vehicle has %s)", dialect, name)
-        return dialect
+            present = param_presence(link, [name], probe_timeout_s)[name]
+        except ParameterTimeoutError as exc:
+            raise ParameterTimeoutError(
+                f"cannot tell the parameter dialect: no answer from the vehicle about {name} ({exc}); nothing was "
+                "done. Check the link, or pass --dialect"
+            ) from exc
+        if present:
+            log.info("dialect %s (the vehicle has %s)", dialect, name)
+            return dialect
+        log.info("the vehicle has no %s", name)
     raise ConfigError(
         "the vehicle has none of " + ", ".join(n for n, _ in DIALECT_PROBES) + ": cannot tell which gains to "
         "write; pass --dialect, or run with --dry-run to get the design"
     )
+
+
+def _roll_back(link: VehicleLink, report: TuneReport, backup: dict[str, float], backup_path: Path | None,
+               why: str, deadline_s: float) -> str:
+    """Put the backup back (retried until ``deadline_s``); returns what the parameters are now, for messages.
+
+    Raises RestoreIncompleteError (after noting it in the report) when the restore cannot be confirmed.
+    """
+    try:
+        restore_backup(link, backup, deadline_s=deadline_s, backup_path=backup_path)
+    except RestoreIncompleteError as exc:
+        report.notes.append(f"{why}: {exc}")
+        raise
+    state = f"the previous gains were restored from {backup_path or 'the backup'}"
+    report.notes.append(f"{why}: {state}")
+    return state
+
+
+def _write_and_read_back(link: VehicleLink, report: TuneReport, planned: dict[str, float],
+                         backup: dict[str, float], backup_path: Path | None, options: TuneOptions) -> None:
+    """Verified writes, then a read-back of all; any failure puts the backup back.
+
+    Raises ParameterError after the rollback (a RestoreIncompleteError when the rollback itself could not be
+    confirmed: its message names the parameters in an unknown state and the restore command).
+    """
+    report.written = False
+    report.params_written = write_verified(link, planned, backup, restore_deadline_s=options.restore_deadline_s,
+                                           backup_path=backup_path)
+    report.written = True
+    try:
+        report.readback, report.verified = read_back(link, planned, deadline_s=options.read_deadline_s)
+    except BaseException as exc:
+        report.verified = False
+        why = (f"read-back got no answer ({exc})" if isinstance(exc, ParameterError | LinkError)
+               else f"read-back interrupted ({exc!r})")
+        try:
+            state = _roll_back(link, report, backup, backup_path, why, options.restore_deadline_s)
+        except RestoreIncompleteError:
+            if isinstance(exc, ParameterError | LinkError):
+                raise
+            raise exc from None
+        report.written = False
+        if isinstance(exc, ParameterError | LinkError):
+            raise ParameterError(f"{why}; {state}") from exc
+        raise
+    if not report.verified:
+        differ = {n: v for n, v in report.readback.items() if np.float32(v) != np.float32(planned[n])}
+        why = f"read-back differs from what was written ({differ})"
+        state = _roll_back(link, report, backup, backup_path, why, options.restore_deadline_s)
+        report.written = False
+        raise ParameterError(f"{why}; {state}")
+
+
+def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: VerificationSummary,
+                           planned: dict[str, float], backup: dict[str, float], backup_path: Path | None,
+                           options: TuneOptions, step_on_current_gains: Callable[[], VerificationSummary]) -> None:
+    """The new gains missed the model function: never leave the vehicle worse than it was found.
+
+    The previous gains (the backup) are put back and given the same step; whichever set followed the model
+    function better stays. An interrupt, an abort (the pilot took over, the link was lost) or a failed step
+    here leaves the previous gains in place; a pilot takeover is never followed by anything more.
+    """
+    _roll_back(link, report, backup, backup_path, f"verification failed (NISE {new.nise:.1%})",
+               options.restore_deadline_s)
+    report.written = False
+    new.reverted = True
+    report.notes.append("the same step on the previous gains decides which set stays")
+    try:
+        baseline = step_on_current_gains()
+    except VerificationAbort as abort:
+        abort.parameters = f"the previous gains (restored from {backup_path or 'the backup'}) stay"
+        report.notes.append(f"the step on the previous gains was aborted ({abort.reason}: {abort}); they stay")
+        raise
+    except BaseException as exc:
+        report.notes.append(f"the step on the previous gains did not complete ({exc!r}); they stay")
+        raise
+    new.baseline_nise = baseline.nise
+    if baseline.nise <= new.nise:
+        report.notes.append(f"the previous gains did better (NISE {baseline.nise:.1%}): they stay")
+        return
+    _write_and_read_back(link, report, planned, backup, backup_path, options)
+    new.reverted = False
+    report.notes.append(f"the previous gains did worse (NISE {baseline.nise:.1%}): the new gains were written "
+                        "again and stay")
+
+
+def _verify(link: VehicleLink, report: TuneReport, axis: Axis, mf: ModelFunction, guard: StepGuard,
+            planned: dict[str, float], backup: dict[str, float], backup_path: Path | None,
+            options: TuneOptions) -> None:
+    """The guarded verification step on the new gains, and what follows from its outcome.
+
+    Parameter rule after an abort: the new gains are not verified, so the backup is put back — unless the
+    abort is a lost link (writes cannot succeed then): the new gains, read back equal, stay, and the message
+    says how to put the previous ones back. After a pilot takeover nothing more moves the vehicle (no
+    baseline step, no mode change over the pilot's mode). Any other error during the step also restores.
+    """
+    step = options.verify_step or default_step(axis)
+    duration = options.verify_duration_s or 12.0 / mf.omega0_rad_s
+
+    def run_step(expect_mode: int | None) -> VerificationSummary:
+        return verify_step_response(link, axis, mf, step, duration, options.nise_threshold, guard=guard,
+                                    expect_mode=expect_mode, notes=report.notes)
+
+    try:
+        report.verification = run_step(None)
+    except KeyboardInterrupt:
+        report.notes.append("verification step interrupted")
+        if options.revert_on_fail:
+            _roll_back(link, report, backup, backup_path, "interrupted (--revert-on-fail)", options.restore_deadline_s)
+            report.written = False
+        raise
+    except VerificationAbort as abort:
+        report.notes.append(f"verification step aborted ({abort.reason}): {abort}")
+        if abort.reason == "link_lost":
+            abort.parameters = (f"the new gains (read back equal, not verified by the step) stay on the vehicle; put "
+                                f"back the previous ones with: selfosc-mav restore {backup_path or '<backup>'}")
+            report.notes.append(abort.parameters)
+            raise
+        try:
+            abort.parameters = _roll_back(link, report, backup, backup_path, "the new gains are not verified",
+                                          options.restore_deadline_s)
+        except RestoreIncompleteError as exc:
+            abort.parameters = str(exc)
+        report.written = False
+        raise VerificationAbort(abort.reason, f"{abort}; {abort.parameters}", moved=abort.moved,
+                                parameters=abort.parameters) from abort
+    except Exception as exc:
+        report.notes.append(f"verification step did not complete: {exc!r}")
+        _roll_back(link, report, backup, backup_path, "the new gains are not verified", options.restore_deadline_s)
+        report.written = False
+        raise
+    verification = report.verification
+    if verification.passed:
+        return
+    if options.revert_on_fail:
+        _roll_back(link, report, backup, backup_path, f"verification failed (NISE {verification.nise:.1%})",
+                   options.restore_deadline_s)
+        report.written = False
+        verification.reverted = True
+        return
+    try:
+        mode_left = link.status().custom_mode
+    except LinkError as exc:
+        raise VerificationAbort("link_lost", f"link lost after the verification step ({exc})", moved=True,
+                                parameters="the new gains stay") from exc
+    _keep_the_better_gains(link, report, verification, planned, backup, backup_path, options,
+                           lambda: run_step(mode_left))
 
 
 def planned_parameters(axis: Axis, dialect: str, design: IPDDesign) -> dict[str, float]:
@@ -629,18 +825,29 @@ def tune(
     progress: ProgressCallback | None = None,
     on_experiment: Callable[[int, AnalyzedExperiment], None] | None = None,
 ) -> TuneOutcome:
-    """Run the experiments on ``options.axis`` and tune it. Every file goes to ``options.out_dir``."""
+    """Run the experiments on ``options.axis`` and tune it. Every file goes to ``options.out_dir``.
+
+    Before anything moves: a ``verify_step`` that cannot fit in the envelope is refused (ConfigError) and the
+    dialect is decided (ParameterTimeoutError when the vehicle does not answer). After the first parameter
+    write every failure puts the backup back before it is raised (see :mod:`selfosc_mav.writeback`); the
+    report is saved on every path.
+    """
     axis = options.axis
     ax = axis_profile(profile, axis)
+    guard = step_guard(profile, axis)
+    if options.verify_step is not None:
+        check_step_fits(axis, options.verify_step, guard, source="--verify-step")
     out = options.out_dir
     out.mkdir(parents=True, exist_ok=True)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    dialect_note: str | None = None
     try:
-        dialect = resolve_dialect(link, options.dialect or profile.dialect)
-    except ConfigError:
+        dialect = resolve_dialect(link, options.dialect or profile.dialect, options.dialect_timeout_s)
+    except (ConfigError, ParameterTimeoutError) as exc:
         if not options.dry_run:
             raise
         dialect = "ipd"  # a dry run writes nothing: show the native I-PD parameters
+        dialect_note = f"dialect not detected ({exc}): the dry run shows the ipd parameters"
     analyzed: list[AnalyzedExperiment] = []
     record_paths: list[Path] = []
     for number, plan in enumerate(experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz), start=1):
@@ -654,6 +861,8 @@ def tune(
         if on_experiment is not None:
             on_experiment(number, exp)
     report, design, mf = identify_and_design(axis, profile, analyzed, options, dialect)
+    if dialect_note is not None:
+        report.notes.append(dialect_note)
     report_path = out / f"{axis}-{stamp}.report.json"
     outcome = TuneOutcome(report=report, report_path=report_path, records=record_paths)
     planned, mapping = planned_with_mapping(axis, dialect, design)
@@ -661,9 +870,6 @@ def tune(
     if mapping is not None:
         report.dialect_mapping = mapping.to_json_dict()
         report.notes.extend(mapping.notes)
-    tuned_file = out / f"{axis}-{stamp}.tuned.parm"
-    tuned_file.write_text(format_params(planned, header=f"selfosc-mav {axis} gains for {profile.name} ({dialect})"))
-    report.tuned_params_file = str(tuned_file)
     try:
         if not design.stability.stable and not options.force:
             report.notes.append("design rejected by the stability check: nothing written (use --force to override)")
@@ -671,33 +877,26 @@ def tune(
                 f"the {axis} design fails stability condition ({design.stability.condition}): "
                 f"{design.stability.statement}; nothing was written"
             )
+        # the design's output, for a dry run too; never for a rejected design
+        tuned_file = write_atomic(out / f"{axis}-{stamp}.tuned.parm",
+                                  format_params(planned, header=f"selfosc-mav {axis} gains for {profile.name} "
+                                                                f"({dialect})"))
+        report.tuned_params_file = str(tuned_file)
         if options.dry_run:
             report.notes.append("dry run: nothing written")
             return outcome
-        backup_path = backup_parameters(link, list(planned), out, profile.name, axis)
+        try:
+            backup_path = backup_parameters(link, list(planned), out, profile.name, axis,
+                                            deadline_s=options.read_deadline_s)
+        except ParameterError as exc:
+            kind = (ParameterTimeoutError if isinstance(exc, ParameterTimeoutError) else
+                    ParameterMissingError if isinstance(exc, ParameterMissingError) else ParameterError)
+            raise kind(f"backup before writing failed, nothing was written: {exc}") from exc
         report.backup = str(backup_path)
         backup = read_params(backup_path)
-        _write_and_read_back(link, report, planned, backup)
+        _write_and_read_back(link, report, planned, backup, backup_path, options)
         if options.verify:
-            step = options.verify_step or default_step(axis)
-            duration = options.verify_duration_s or 12.0 / mf.omega0_rad_s
-            try:
-                report.verification = verify_step_response(link, axis, mf, step, duration, options.nise_threshold)
-            except BaseException as exc:
-                report.notes.append(f"verification step did not complete: {exc!r}")
-                if options.revert_on_fail:
-                    restore_backup(link, backup)
-                    report.notes.append("the backup was restored (--revert-on-fail)")
-                raise
-            if not report.verification.passed:
-                if options.revert_on_fail:
-                    restore_backup(link, backup)
-                    report.verification.reverted = True
-                    report.notes.append("verification failed: the backup was restored")
-                else:
-                    _keep_the_better_gains(link, report, report.verification, planned, backup,
-                                           lambda: verify_step_response(link, axis, mf, step, duration,
-                                                                        options.nise_threshold))
+            _verify(link, report, axis, mf, guard, planned, backup, backup_path, options)
         return outcome
     finally:
         report.save(report_path)
@@ -706,4 +905,3 @@ def tune(
             if path.exists():
                 records.append(RunRecord.load(path))
         outcome.plot_path = plot_report(report, records, out / f"{axis}-{stamp}.png")
-

@@ -1,23 +1,195 @@
-"""Closed-loop check of a tuned vehicle: a step in the hold mode against the model function's step response."""
+"""Closed-loop check of a tuned vehicle: a step in the hold mode against the model function's step response.
+
+The step is guarded like the relay experiment (:mod:`selfosc_mav.experiment.relay_run`): it stops with a
+:class:`VerificationAbort` when the pilot changes the mode or disarms, moves the stick of the stepped axis,
+when the heartbeat or the telemetry is lost, or when the vehicle leaves its envelope. A depth step whose
+target would leave the envelope is refused before it is sent (:func:`check_step_fits`).
+
+What the override echo shows here: during the step we send no RC override, so RC_CHANNELS reports the
+channel as the vehicle has it without us — neutral (1500 µs: ArduSub's boot override, our release's
+neutral) or 0 (no receiver), unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override
+inside ArduSub; an RC receiver reports its stick) or the channel latched a non-neutral value (ArduSub keeps
+the last override when no receiver was ever seen). Each of these drives the vehicle in ALT_HOLD (a
+deflected stick passes through as thrust), so a non-neutral echo on the stepped axis's channel, before or
+during the step, stops it as ``pilot``.
+"""
 
 from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.design.model_function import ModelFunction
-from selfosc_mav.errors import LinkError
+from selfosc_mav.errors import CommandRejectedError, ConfigError, ExperimentAbort, LinkError
 from selfosc_mav.experiment.relay_run import wrap_angle
-from selfosc_mav.link.base import MODE_ALT_HOLD, Axis, VehicleLink
+from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink
 from selfosc_mav.report import VerificationSummary
 
 log = logging.getLogger(__name__)
 
+#: A depth target must stay this far inside the envelope [m] (the hold may overshoot a little).
+DEPTH_TARGET_MARGIN_M = 0.5
+#: Stick deflection from neutral taken as pilot input [µs]: below ArduSub's default dead zones (40 µs yaw,
+#: 30 µs throttle, reference §3.1), so we stop before the vehicle acts on it.
+PILOT_THRESHOLD_US = 25
+#: ArduSub drops an attitude target 5 s after the last one: re-send the targets this often [s vehicle time].
+TARGET_RESEND_S = 1.0
+#: RC_CHANNELS rate asked for during the step, to watch the pilot's stick [Hz].
+ECHO_RATE_HZ = 10.0
+
+ABORT_REASONS = ("mode_changed", "disarmed", "link_lost", "excursion", "pilot", "step_refused")
+
+
+class VerificationAbort(ExperimentAbort):
+    """The verification step stopped before it finished (``reason`` one of :data:`ABORT_REASONS`).
+
+    ``moved`` tells whether the step target had been sent. ``parameters`` says, once the tuning pipeline
+    has dealt with them, what the vehicle's parameters are now (e.g. "the previous gains were restored from
+    backup-....parm"); empty when raised by :func:`verify_step_response` itself.
+    """
+
+    def __init__(self, reason: str, message: str, moved: bool = False, parameters: str = "") -> None:
+        super().__init__(reason, message)
+        self.moved = moved
+        self.parameters = parameters
+
+
+@dataclass(frozen=True)
+class StepGuard:
+    """Limits of the verification step (SI units; depths down positive [m], angles [rad])."""
+
+    channel: int
+    """RC channel of the stepped axis, watched for pilot input."""
+    max_excursion_rad: float = math.pi / 2
+    """Yaw: abort when the heading leaves the start by more than the step plus this."""
+    min_depth_m: float = 0.5
+    max_depth_m: float = 20.0
+    link_timeout_s: float = 3.0
+    depth_margin_m: float = DEPTH_TARGET_MARGIN_M
+    pilot_threshold_us: int = PILOT_THRESHOLD_US
+    echo_rate_hz: float = ECHO_RATE_HZ
+
+
+def step_guard(profile: VehicleProfile, axis: Axis) -> StepGuard:
+    """The :class:`StepGuard` of ``axis`` from the vehicle profile's envelope and link settings."""
+    ax = profile.yaw if axis == "yaw" else profile.heave
+    if isinstance(ax, HeaveProfile):
+        return StepGuard(channel=ax.channel, min_depth_m=ax.min_depth_m, max_depth_m=ax.max_depth_m,
+                         link_timeout_s=profile.link.link_timeout_s)
+    return StepGuard(channel=ax.channel, max_excursion_rad=profile.yaw.max_excursion_rad,
+                     link_timeout_s=profile.link.link_timeout_s)
+
 
 def default_step(axis: Axis) -> float:
+    """30° heading or 1 m down."""
     return math.radians(30.0) if axis == "yaw" else 1.0
+
+
+def check_step_fits(axis: Axis, step: float, guard: StepGuard, depth_m: float | None = None,
+                    source: str = "the verification step") -> None:
+    """Refuse a step that cannot be made inside the envelope (ConfigError naming the numbers).
+
+    Yaw: 0 < step < 180° (a larger heading step is ambiguous on the circle). Heave (the step goes down by
+    ``step`` metres): without ``depth_m``, the step must fit between ``min_depth_m`` and ``max_depth_m``
+    less the margin from the shallowest allowed start; with the current depth ``depth_m`` the target
+    ``depth_m + step`` must be inside ``[min_depth_m, max_depth_m − margin]`` and the vehicle inside the
+    envelope now.
+    """
+    if not math.isfinite(step) or step <= 0.0:
+        raise ConfigError(f"{source} must be a finite number > 0, got {step!r}")
+    if axis == "yaw":
+        if step >= math.pi:
+            raise ConfigError(f"{source} of {math.degrees(step):.1f}° is not below 180°: a heading step that "
+                              "large is ambiguous")
+        return
+    top, floor = guard.min_depth_m, guard.max_depth_m - guard.depth_margin_m
+    where = (f"the envelope [{guard.min_depth_m:g}, {guard.max_depth_m:g}] m less a {guard.depth_margin_m:g} m "
+             "margin")
+    if depth_m is None:
+        if top + step > floor:
+            raise ConfigError(f"{source} of {step:g} m down cannot fit in {where}: even from {top:g} m it "
+                              f"would reach {top + step:g} m (at most {max(floor - top, 0.0):g} m fits)")
+        return
+    if not guard.min_depth_m <= depth_m <= guard.max_depth_m:
+        raise ConfigError(f"{source}: the vehicle is at {depth_m:.2f} m, outside the envelope "
+                          f"[{guard.min_depth_m:g}, {guard.max_depth_m:g}] m")
+    if depth_m + step > floor:
+        raise ConfigError(f"{source} of {step:g} m down from {depth_m:.2f} m would reach {depth_m + step:.2f} m, "
+                          f"beyond {where} (at most {max(floor - depth_m, 0.0):.2f} m fits from here)")
+
+
+class _GuardedStep:
+    """One guarded step: the checks made at every sample."""
+
+    def __init__(self, link: VehicleLink, axis: Axis, guard: StepGuard, timeout_s: float) -> None:
+        self.link, self.axis, self.guard, self.timeout_s = link, axis, guard, timeout_s
+        self.moved = False
+        self.step = 0.0
+        self.echoes_seen = 0
+        self.watch_from_s: float | None = None
+        self.start_value: float | None = None
+
+    def abort(self, reason: str, message: str) -> VerificationAbort:
+        return VerificationAbort(reason, f"verification step: {message}", moved=self.moved)
+
+    def next(self) -> Sample:
+        try:
+            sample = self.link.next_sample(self.axis, self.timeout_s)
+        except LinkError as exc:
+            raise self.abort("link_lost", f"telemetry lost ({exc})") from exc
+        self.check(sample)
+        return sample
+
+    def status_check(self) -> None:
+        try:
+            status = self.link.status()
+        except LinkError as exc:
+            raise self.abort("link_lost", f"vehicle heartbeat lost ({exc})") from exc
+        if status.heartbeat_age_s > self.guard.link_timeout_s:
+            raise self.abort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
+        if not status.armed:
+            raise self.abort("disarmed", "the vehicle was disarmed (the pilot has control)")
+        if status.custom_mode != MODE_ALT_HOLD:
+            raise self.abort("mode_changed", f"the vehicle left ALT_HOLD (now mode {status.custom_mode}); the "
+                                             "pilot has control")
+
+    def check(self, sample: Sample) -> None:
+        self.status_check()
+        if self.watch_from_s is None:
+            self.watch_from_s, self.start_value = sample.time_s, sample.value
+        self.check_pilot()
+        if self.axis == "yaw":
+            assert self.start_value is not None
+            moved = abs(wrap_angle(sample.value - self.start_value))
+            limit = self.guard.max_excursion_rad + (abs(self.step) if self.moved else 0.0)
+            if moved > limit:
+                what = "the step plus " if self.moved else ""
+                raise self.abort("excursion", f"heading left its start by {math.degrees(moved):.1f}°, more than "
+                                              f"{what}the allowed {math.degrees(self.guard.max_excursion_rad):.1f}°")
+        else:
+            depth = -sample.value
+            g = self.guard
+            if not g.min_depth_m <= depth <= g.max_depth_m:
+                raise self.abort("excursion", f"depth {depth:.2f} m is outside the allowed "
+                                              f"[{g.min_depth_m:g}, {g.max_depth_m:g}] m")
+
+    def check_pilot(self) -> None:
+        g = self.guard
+        try:
+            echoes = self.link.channel_echoes(g.channel)
+        except LinkError:
+            return  # the heartbeat and telemetry checks tell a lost link
+        for echo in echoes:
+            if self.watch_from_s is not None and echo.time_s < self.watch_from_s:
+                continue  # reported before the step began (e.g. the tail of the relay experiment)
+            self.echoes_seen += 1
+            if echo.pwm_us != 0 and abs(echo.pwm_us - PWM_NEUTRAL_US) > g.pilot_threshold_us:
+                raise self.abort("pilot", f"RC {g.channel} reads {echo.pwm_us} µs while we send no override: the "
+                                          "pilot moves the stick (or the channel holds a latched override)")
 
 
 def verify_step_response(
@@ -29,39 +201,103 @@ def verify_step_response(
     threshold: float,
     settle_s: float = 2.0,
     timeout_s: float = 3.0,
+    *,
+    guard: StepGuard | None = None,
+    expect_mode: int | None = None,
+    notes: list[str] | None = None,
 ) -> VerificationSummary:
     """Step the hold mode's target and compare the normalized response with the model function's.
 
     Heading steps are positive (to starboard); depth steps go down by ``step`` metres (height −step).
+    ALT_HOLD is entered, the vehicle settles for ``settle_s`` [s vehicle time], the target is sent (and
+    re-sent every :data:`TARGET_RESEND_S`), and ``duration_s`` of response are recorded.
+
+    Guards (``guard``; the default watches the axis's default channel with the default envelope): see
+    :class:`StepGuard` and the module docstring. ``expect_mode``: the mode the vehicle must be in before the
+    step (e.g. the one a previous step left); otherwise the pilot changed it and nothing is done.
+
+    The mode found is put back afterwards, unless the step stopped because the pilot took over (mode change,
+    disarm, stick) — theirs is kept — or the link was lost. After an excursion the target is set to where
+    the vehicle is, then the mode is put back.
+
+    Raises
+    ------
+    VerificationAbort
+        With ``reason`` one of :data:`ABORT_REASONS`; ``moved`` tells whether the step target was sent.
     """
-    before = link.status().custom_mode
-    link.set_mode(MODE_ALT_HOLD)
+    g = guard or StepGuard(channel=4 if axis == "yaw" else 3)
+    run = _GuardedStep(link, axis, g, timeout_s)
+    try:
+        status = link.status()
+    except LinkError as exc:
+        raise run.abort("link_lost", f"vehicle heartbeat lost before the step ({exc})") from exc
+    before = status.custom_mode
+    if expect_mode is not None and before != expect_mode:
+        raise run.abort("mode_changed", f"the vehicle is in mode {before}, not {expect_mode} as we left it: the "
+                                        "pilot has control, nothing more is done")
+    if not status.armed:
+        raise run.abort("disarmed", "the vehicle is disarmed")
+    try:
+        link.request_rate("RC_CHANNELS", g.echo_rate_hz)
+    except (CommandRejectedError, LinkError) as exc:
+        log.warning("RC_CHANNELS not available (%s): pilot stick input is not watched", exc)
+    link.channel_echoes(g.channel)  # drop the backlog; what counts is reported from the step's start on
+    try:
+        link.set_mode(MODE_ALT_HOLD)
+    except CommandRejectedError as exc:
+        raise run.abort("mode_changed", f"the vehicle refused ALT_HOLD ({exc})") from exc
+    except LinkError as exc:
+        raise run.abort("link_lost", f"no answer to the ALT_HOLD request ({exc})") from exc
+    restore_mode = True
+    signed_step = step if axis == "yaw" else -step
+    times: list[float] = []
+    response: list[float] = []
     try:
         link.flush_samples(axis)
-        first = link.next_sample(axis, timeout_s)
+        first = run.next()
         sample = first
         while sample.time_s - first.time_s < settle_s:
-            sample = link.next_sample(axis, timeout_s)
+            sample = run.next()
         x0 = sample.value
-        signed_step = step if axis == "yaw" else -step
-        if axis == "yaw":
-            link.set_heading_target(wrap_angle(x0 + signed_step))
-        else:
-            link.set_depth_target(-(x0 + signed_step))
-        t0 = sample.time_s
-        times, response = [], []
+        if axis == "heave":
+            try:
+                check_step_fits(axis, step, g, depth_m=-x0)
+            except ConfigError as exc:
+                raise run.abort("step_refused", f"{exc}; the step was not sent") from exc
+        if run.echoes_seen == 0:
+            message = (f"no RC_CHANNELS report of RC {g.channel} arrived while settling: pilot stick input on it "
+                       "is not watched during the step (mode changes and disarming still are)")
+            log.warning(message)
+            if notes is not None:
+                notes.append(message)
+        target = wrap_angle(x0 + signed_step) if axis == "yaw" else -(x0 + signed_step)
+
+        def send_target() -> None:
+            if axis == "yaw":
+                link.set_heading_target(target)
+            else:
+                link.set_depth_target(target)
+
+        send_target()
+        run.moved, run.step = True, step
+        t0 = last_sent = sample.time_s
         while sample.time_s - t0 < duration_s:
-            sample = link.next_sample(axis, timeout_s)
+            sample = run.next()
             moved = wrap_angle(sample.value - x0) if axis == "yaw" else sample.value - x0
             times.append(sample.time_s - t0)
             response.append(moved / signed_step)
-            if axis == "yaw" and len(times) % 50 == 0:  # ArduSub honours SET_ATTITUDE_TARGET for 5 s only
-                link.set_heading_target(wrap_angle(x0 + signed_step))
+            if sample.time_s - last_sent >= TARGET_RESEND_S:  # ArduSub drops an attitude target after 5 s
+                send_target()
+                last_sent = sample.time_s
+    except VerificationAbort as abort:
+        if abort.reason in ("pilot", "mode_changed", "disarmed", "link_lost"):
+            restore_mode = False  # the pilot's mode is theirs; over a lost link a mode change cannot work
+        if abort.reason == "excursion" and abort.moved:
+            _hold_here(link, axis)
+        raise
     finally:
-        try:
-            link.set_mode(before)
-        except LinkError as exc:
-            log.warning("could not restore mode %d after verification: %s", before, exc)
+        if restore_mode:
+            _restore_mode(link, before)
     t = np.asarray(times)
     y = np.asarray(response)
     ym = np.asarray(mf.step_response(t))
@@ -70,3 +306,26 @@ def verify_step_response(
         step=step, nise=nise, passed=nise <= threshold, threshold=threshold, duration_s=duration_s,
         time_s=t.tolist(), response=y.tolist(), model_response=ym.tolist(),
     )
+
+
+def _hold_here(link: VehicleLink, axis: Axis) -> None:
+    """After an excursion: make the hold's target where the vehicle is, so it stops going further."""
+    try:
+        sample = link.next_sample(axis, 1.0)
+        if axis == "yaw":
+            link.set_heading_target(sample.value)
+        else:
+            link.set_depth_target(-sample.value)
+    except LinkError as exc:
+        log.warning("could not set the hold target to the current %s after the excursion: %s", axis, exc)
+
+
+def _restore_mode(link: VehicleLink, before: int) -> None:
+    """Put back the mode found, if the vehicle is still in the ALT_HOLD we set (else the pilot chose)."""
+    if before == MODE_ALT_HOLD:
+        return
+    try:
+        if link.status().custom_mode == MODE_ALT_HOLD:
+            link.set_mode(before)
+    except LinkError as exc:
+        log.warning("could not restore mode %d after verification: %s", before, exc)

@@ -4,19 +4,30 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from selfosc_mav.config import load_profile
-from selfosc_mav.errors import ExperimentAbort, ParameterError, UnstableDesignError
-from selfosc_mav.link.fake import FakeLink, FakePlant
+from selfosc_mav.errors import (
+    ConfigError,
+    ExperimentAbort,
+    ParameterError,
+    ParameterTimeoutError,
+    UnstableDesignError,
+)
+from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, MODE_STABILIZE
+from selfosc_mav.link.fake import DEFAULT_PARAMS, FakeLink, FakePlant
 from selfosc_mav.paramfile import read_params
 from selfosc_mav.tune import TuneOptions, tune
-from selfosc_mav.writeback import restore_backup
+from selfosc_mav.verify import VerificationAbort
+from selfosc_mav.writeback import RestoreIncompleteError, restore_backup
+from tests.unit.flaky_link import FlakyLink
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
+IPD_Z = ["IPD_Z_KI", "IPD_Z_KP", "IPD_Z_KD", "IPD_Z_KNL", "IPD_Z_RLIM", "IPD_Z_FF"]
 
 
 def falcon_link() -> FakeLink:
@@ -88,9 +99,13 @@ def test_tune_depth_identifies_bias(tmp_path: Path) -> None:
 def test_failed_write_rolls_back(tmp_path: Path) -> None:
     link = falcon_link()
     before = {n: link.read_param(n) for n in IPD_YAW}
-    link.inject_param_no_echo("IPD_YAW_KD")
-    with pytest.raises(ParameterError, match=r"IPD_YAW_KD.*restored IPD_YAW_KI, IPD_YAW_KP from the backup"):
-        tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path))
+    link.inject_param_no_echo("IPD_YAW_KD")  # never echoed, not even the rollback's: its state is unknown
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, restore_deadline_s=0.5)
+    with pytest.raises(RestoreIncompleteError, match=r"IPD_YAW_KD.*restored IPD_YAW_KI, IPD_YAW_KP from the "
+                                                     r"backup.*IPD_YAW_KD \(should be 0\).*UNKNOWN.*"
+                                                     r"selfosc-mav restore .*backup-falcon-yaw-") as caught:
+        tune(link, load_profile("falcon"), options)
+    assert list(caught.value.unknown) == ["IPD_YAW_KD"] and caught.value.restored == ["IPD_YAW_KI", "IPD_YAW_KP"]
     assert {n: link.read_param(n) for n in IPD_YAW} == before
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] is False
@@ -231,3 +246,202 @@ def test_revert_on_fail_restores_without_a_second_step(tmp_path: Path, monkeypat
     report = tune(link, load_profile("falcon"), options).report
     assert len(seen) == 1 and report.verification is not None and report.verification.reverted
     assert {n: link.read_param(n) for n in IPD_YAW} == before
+
+
+# -- issue 10: guarded verification, "no answer" is never "no such parameter", nothing half-written ------------
+
+
+def _mode_entries(link: FakeLink, mode: int) -> int:
+    return sum(1 for _, event in link.events if event == f"mode {mode}")
+
+
+def _after_the_experiments(link: FakeLink, action: Callable[[float], None]) -> Callable[[int, object], None]:
+    """An on_experiment hook that, after the last experiment, schedules ``action(t)`` at vehicle time t = now +
+    3 s: the verification settles 2 s in ALT_HOLD, so t falls 1 s into the step (the FakeLink's clock runs
+    only with samples)."""
+
+    def hook(number: int, _exp: object) -> None:
+        if number == 2:
+            action(link.time_s + 3.0)
+
+    return hook
+
+
+@pytest.mark.parametrize("pilot", ["mode", "disarm", "stick"])
+def test_pilot_takeover_during_the_verification_step(tmp_path: Path, pilot: str) -> None:
+    link = FlakyLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0), sample_rate_hz=200.0,
+                     armed=True)
+    before = {n: link.read_param(n) for n in IPD_YAW}
+    actions: dict[str, Callable[[float], None]] = {
+        "mode": lambda t: link.inject_mode_change(at_time_s=t, mode=MODE_STABILIZE),
+        "disarm": lambda t: link.inject_disarm(at_time_s=t),
+        "stick": lambda t: setattr(link, "stick", (t, 4, 1700)),  # RC 4 = yaw, the stepped channel
+    }
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, verify=True)
+    with pytest.raises(VerificationAbort) as caught:
+        tune(link, load_profile("falcon"), options, on_experiment=_after_the_experiments(link, actions[pilot]))
+    abort = caught.value
+    assert abort.reason == {"mode": "mode_changed", "disarm": "disarmed", "stick": "pilot"}[pilot]
+    assert abort.moved and "previous gains were restored" in str(abort) and "restored" in abort.parameters
+    assert {n: link.read_param(n) for n in IPD_YAW} == before  # the new gains were not verified: backup back
+    assert _mode_entries(link, MODE_ALT_HOLD) == 1  # no second (baseline) step
+    if pilot == "mode":
+        assert link.mode == MODE_STABILIZE  # the pilot's mode is kept: no mode change after theirs
+        assert link.events[-1][1] == f"pilot set mode {MODE_STABILIZE}"
+    saved = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert saved["written"] is False and any("verification step aborted" in n for n in saved["notes"])
+
+
+def test_link_lost_during_the_verification_step_leaves_the_verified_writes(tmp_path: Path) -> None:
+    link = falcon_link()
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, verify=True)
+    hook = _after_the_experiments(link, lambda t: link.inject_link_drop(at_time_s=t))
+    with pytest.raises(VerificationAbort) as caught:
+        tune(link, load_profile("falcon"), options, on_experiment=hook)
+    assert caught.value.reason == "link_lost"
+    saved = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    # Writes cannot succeed over a lost link: none is tried; the new set (read back equal) stays, and the
+    # message says how to put the previous one back.
+    assert len(link.param_writes) == len(IPD_YAW)
+    assert f"selfosc-mav restore {saved['backup']}" in caught.value.parameters
+    assert saved["written"] is True and saved["verified"] is True
+
+
+def test_verify_step_that_cannot_fit_is_refused_before_anything_moves(tmp_path: Path) -> None:
+    link = falcon_link()
+    # FALCON heave envelope [1, 30] m (params/vehicles/falcon.toml): a 40 m step cannot fit from anywhere.
+    options = TuneOptions(axis="heave", out_dir=tmp_path, verify=True, verify_step=40.0)
+    with pytest.raises(ConfigError, match=r"--verify-step of 40 m down cannot fit .*\[1, 30\] m"):
+        tune(link, load_profile("falcon"), options)
+    assert link.samples_emitted == 0 and link.events == [] and link.param_writes == [] and link.overrides == []
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_depth_step_refused_at_the_vehicles_depth(tmp_path: Path) -> None:
+    link = falcon_link()  # heave plant at 5 m, the profile's setpoint depth
+    before = {n: link.read_param(n) for n in IPD_Z}
+    # 24 m fits the envelope from 1 m (25 <= 29.5) but not from the ~5 m the experiments leave the vehicle at.
+    options = TuneOptions(axis="heave", out_dir=tmp_path, verify=True, verify_step=24.0)
+    with pytest.raises(VerificationAbort, match=r"step of 24 m down from 5\.\d\d m would reach 29\.\d\d m") as caught:
+        tune(link, load_profile("falcon"), options)
+    assert caught.value.reason == "step_refused" and not caught.value.moved
+    assert not any(kind == "depth_m" for _, kind, _ in link.targets)  # the target was never sent
+    assert {n: link.read_param(n) for n in IPD_Z} == before
+
+
+def test_heading_target_is_resent_every_second_of_vehicle_time() -> None:
+    from selfosc_mav.design.model_function import model_function
+    from selfosc_mav.verify import StepGuard, verify_step_response
+
+    link = FakeLink(armed=True, sample_rate_hz=50.0)
+    verify_step_response(link, "yaw", model_function("bessel", 1.5), math.radians(30.0), 5.0, 0.05,
+                         guard=StepGuard(channel=4))
+    times = [t for t, kind, _ in link.targets if kind == "heading_rad"]
+    gaps = np.diff(times)
+    # ArduSub drops an attitude target 5 s after the last one (reference §5.4); we re-send every 1 s, on the
+    # first 50 Hz sample at or past each second.
+    assert len(times) in (5, 6)
+    assert np.all(gaps >= 1.0 - 1e-9) and np.all(gaps <= 1.0 + 1.0 / 50.0 + 1e-9)
+    assert link.mode == MODE_MANUAL  # the mode found is put back after a completed step
+
+
+@pytest.mark.parametrize("axis", ["yaw", "heave"])
+def test_excursion_during_the_verification_step(axis: str) -> None:
+    from selfosc_mav.design.model_function import model_function
+    from selfosc_mav.verify import StepGuard, verify_step_response
+
+    # A vehicle drifting at 0.5 rad/s (yaw) or sinking at 1 m/s (heave) with nothing to stop it.
+    link = FakeLink(yaw=FakePlant(k_lin=0.0, v0=0.5), heave=FakePlant(k_lin=0.0, x0=-2.0, v0=-1.0), armed=True)
+    guard = StepGuard(channel=4 if axis == "yaw" else 3, max_excursion_rad=math.radians(10.0), min_depth_m=1.0,
+                      max_depth_m=3.0)
+    pattern = r"heading left its start by 10\.\d°, more than the allowed 10\.0°" if axis == "yaw" else \
+        r"depth 3\.0\d m is outside the allowed \[1, 3\] m"
+    with pytest.raises(VerificationAbort, match=pattern) as caught:
+        verify_step_response(link, axis, model_function("bessel", 1.0), 0.1, 5.0, 0.05, guard=guard)  # type: ignore[arg-type]
+    assert caught.value.reason == "excursion"
+    if axis == "yaw":  # 10° at 0.5 rad/s: after 0.35 s
+        assert 0.34 <= link.time_s <= 0.40
+    else:  # from 2 m to 3 m at 1 m/s
+        assert 0.98 <= link.time_s <= 1.06
+
+
+def test_lost_read_back_answer_restores_and_says_no_answer(tmp_path: Path) -> None:
+    link = FlakyLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0), sample_rate_hz=200.0,
+                     armed=True)
+    before = {n: link.read_param(n) for n in IPD_YAW}
+    link.silent_after_write.add("IPD_YAW_KD")
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, read_deadline_s=0.5)
+    with pytest.raises(ParameterError, match=r"read-back got no answer.*previous gains were restored") as caught:
+        tune(link, load_profile("falcon"), options)
+    assert "has no parameter" not in str(caught.value)
+    assert {n: link.read_param(n) for n in IPD_YAW if n != "IPD_YAW_KD"} == {
+        n: v for n, v in before.items() if n != "IPD_YAW_KD"}
+    assert link.params["IPD_YAW_KD"] == before["IPD_YAW_KD"]
+    saved = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert saved["written"] is False and saved["verified"] is False
+
+
+def test_one_lost_read_back_answer_changes_nothing(tmp_path: Path) -> None:
+    link = FlakyLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0), sample_rate_hz=200.0,
+                     armed=True)
+
+    original_write = link.write_param
+
+    def write_then_lose(name: str, value: float, retries: int = 3, timeout_s: float = 2.0) -> float:
+        stored = original_write(name, value, retries, timeout_s)
+        link.lost_reads[name] = 1  # the first read-back answer of every written name is lost
+        return stored
+
+    link.write_param = write_then_lose  # type: ignore[method-assign]
+    report = tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path)).report
+    assert report.written and report.verified
+    assert all(link.reads.count(n) >= 3 for n in IPD_YAW)  # backup, a lost read-back, the one answered
+
+
+def test_backup_that_cannot_be_read_writes_nothing(tmp_path: Path) -> None:
+    link = FlakyLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0), sample_rate_hz=200.0,
+                     armed=True)
+    link.lost_reads["IPD_YAW_KNL"] = 10**6
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, read_deadline_s=0.5)
+    with pytest.raises(ParameterTimeoutError, match=r"nothing was written.*IPD_YAW_KNL: no answer"):
+        tune(link, load_profile("falcon"), options)
+    assert link.param_writes == [] and not list(tmp_path.glob("backup-*"))
+
+
+ARDUSUB_46 = {n: v for n, v in DEFAULT_PARAMS.items() if not n.startswith("IPD_")}
+
+
+@pytest.mark.parametrize("lost", [0, 1, 2])
+def test_dialect_detection_survives_lost_answers(lost: int) -> None:
+    from selfosc_mav.tune import resolve_dialect
+
+    link = FlakyLink(params=ARDUSUB_46)
+    for name in ("IPD_YAW_KI", "PSC_D_POS_P", "PSC_POSZ_P"):
+        link.lost_reads[name] = lost
+    assert resolve_dialect(link, "auto", probe_timeout_s=5.0) == "ardusub-4.6"
+    ipd = FlakyLink()
+    ipd.lost_reads["IPD_YAW_KI"] = lost
+    assert resolve_dialect(ipd, "auto", probe_timeout_s=5.0) == "ipd"
+
+
+def test_undecidable_dialect_is_no_answer_not_bad_input(tmp_path: Path) -> None:
+    link = FlakyLink(params=ARDUSUB_46, armed=True)
+    link.list_fails = True
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, dialect_timeout_s=0.5)
+    with pytest.raises(ParameterTimeoutError, match="cannot tell the parameter dialect: no answer") as caught:
+        tune(link, load_profile("falcon"), options)
+    assert not isinstance(caught.value, ConfigError)  # exit 1, not 2
+    assert link.samples_emitted == 0 and link.param_writes == []
+
+
+def test_tuned_parameter_file_only_for_an_accepted_design(tmp_path: Path) -> None:
+    rejected, dry = tmp_path / "rejected", tmp_path / "dry"
+    with pytest.raises(UnstableDesignError):
+        tune(falcon_link(), load_profile("falcon"), TuneOptions(axis="yaw", out_dir=rejected, omega0_rad_s=0.2))
+    assert not list(rejected.glob("*.tuned.parm"))
+    assert json.loads(next(rejected.glob("yaw-*.report.json")).read_text())["tuned_params_file"] is None
+    report = tune(falcon_link(), load_profile("falcon"), TuneOptions(axis="yaw", out_dir=dry, dry_run=True)).report
+    [tuned] = list(dry.glob("*.tuned.parm"))
+    assert report.tuned_params_file == str(tuned)
+    assert read_params(tuned) == pytest.approx(report.params_planned, rel=1e-6)
+    assert not list(dry.glob(".*.tmp"))  # written atomically: no temporary left behind

@@ -1,0 +1,59 @@
+"""FakeLinks with the faults the tune's vehicle side must survive: lost parameter answers, a pilot's stick."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from selfosc_mav.errors import ParameterError, ParameterTimeoutError
+from selfosc_mav.link.base import ChannelEcho
+from selfosc_mav.link.fake import FakeLink
+
+
+class FlakyLink(FakeLink):
+    """A FakeLink that loses answers, as lost PARAM_VALUEs on a real link do.
+
+    ``lost_reads[name]``: that many next reads of ``name`` get no answer. ``silent_after_write``: reads of
+    these names get no answer once the name was written (a read-back that never comes back).
+    ``lost_writes[name]``: that many next writes of ``name`` are applied but their echo is lost.
+    ``list_fails``: ``read_all_params`` never completes (an incomplete list).
+    ``stick``: (vehicle time [s], channel, PWM [µs]) from which RC_CHANNELS shows a pilot's stick.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.lost_reads: dict[str, int] = {}
+        self.lost_writes: dict[str, int] = {}
+        self.silent_after_write: set[str] = set()
+        self.list_fails = False
+        self.stick: tuple[float, int, int] | None = None
+        self.reads: list[str] = []
+
+    def read_param(self, name: str, timeout_s: float = 3.0) -> float:
+        self.reads.append(name)
+        if self.lost_reads.get(name, 0) > 0:
+            self.lost_reads[name] -= 1
+            raise ParameterTimeoutError(f"read {name}: no PARAM_VALUE within {timeout_s:g} s")
+        if name in self.silent_after_write and any(w.name == name for w in self.param_writes):
+            raise ParameterTimeoutError(f"read {name}: no PARAM_VALUE within {timeout_s:g} s")
+        return super().read_param(name, timeout_s)
+
+    def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:
+        if self.list_fails:
+            raise ParameterError("parameter list incomplete: indices 3, 7 never arrived")
+        return super().read_all_params(timeout_s)
+
+    def write_param(self, name: str, value: float, retries: int = 3, timeout_s: float = 2.0) -> float:
+        if self.lost_writes.get(name, 0) > 0:
+            self.lost_writes[name] -= 1
+            super().write_param(name, value, retries=0)  # applied, but its echo is lost
+            raise ParameterTimeoutError(f"write of parameter {name}: no echo after {1 + retries} attempt(s)")
+        return super().write_param(name, value, retries, timeout_s)
+
+    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
+        echoes = super().channel_echoes(channel)
+        if self.stick is None:
+            return echoes
+        at_s, stick_channel, pwm = self.stick
+        if channel != stick_channel:
+            return echoes
+        return [ChannelEcho(e.time_s, pwm) if e.time_s >= at_s else e for e in echoes]
