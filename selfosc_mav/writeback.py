@@ -27,7 +27,7 @@ from selfosc_mav.paramfile import format_params
 log = logging.getLogger(__name__)
 
 #: How long a read (backup, read-back) keeps asking for one parameter before "no answer" [s].
-READ_DEADLINE_S = 15.0
+READ_DEADLINE_S = 10.0
 #: How long a restore keeps re-sending the parameters not yet confirmed [s].
 RESTORE_DEADLINE_S = 30.0
 #: Wait of one PARAM_SET attempt for its echo inside a restore [s].

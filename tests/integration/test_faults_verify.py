@@ -1,0 +1,287 @@
+"""Issue 10 over real UDP against the simulator: the verification step yields to the pilot, a step that cannot
+fit the envelope is refused before anything moves, the dialect is detected through a lossy link, a lost
+read-back answer restores the backup ("no answer", never "no such parameter"), and a rejected design leaves no
+tuned parameter file."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from selfosc_mav.link.mavlink import MavlinkLink
+from selfosc_mav.tune import resolve_dialect
+from sim.testing import SimProcess
+from tests.integration.conftest import ROOT, Observer, run_cli
+from tests.link.peer import PeerParam, ScriptedVehicle, default_params
+from tests.support.lossy_proxy import LossyProxy
+
+IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
+MODE_ALT_HOLD, MODE_MANUAL = 2, 19
+
+
+def one_experiment_profile(tmp_path: Path) -> Path:
+    """FALCON with one yaw relay experiment of at most 3 analysed cycles: a short run (the model is then linear,
+    paper §4: one experiment cannot decide)."""
+    text = (ROOT / "params/vehicles/falcon.toml").read_text()
+    text = text.replace("""experiments = [
+  { hysteresis = 10.0, amplitude_physical = 300.0 },
+  { hysteresis = 20.0, amplitude_physical = 300.0 },
+]""", """max_cycles = 3
+experiments = [
+  { hysteresis = 10.0, amplitude_physical = 300.0 },
+]""")
+    assert "max_cycles = 3" in text
+    path = tmp_path / "falcon-short.toml"
+    path.write_text(text)
+    return path
+
+
+def tune_cmd(address: str, profile: Path, out: Path, *extra: str, command: str = "tune-yaw") -> list[str]:
+    return [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{address}", "--profile", str(profile),
+            command, "--arm", "--quiet", "--out", str(out), *extra]
+
+
+def heartbeat_modes(obs: Observer, proc: subprocess.Popen[str], act: Callable[[], None], act_after_s: float,
+                    timeout_s: float = 120.0) -> list[int]:
+    """Every HEARTBEAT custom_mode the observer sees until ``proc`` exits; ``act()`` (the pilot) runs
+    ``act_after_s`` wall seconds after the first ALT_HOLD heartbeat."""
+    modes: list[int] = []
+    acted = False
+    alt_hold_at: float | None = None
+    deadline = time.monotonic() + timeout_s
+    last_hb = 0.0
+    while time.monotonic() < deadline:
+        if time.monotonic() - last_hb > 0.5:
+            obs.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+            last_hb = time.monotonic()
+        msg = obs.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
+        if msg is not None and msg.get_srcSystem() == 1:
+            modes.append(int(msg.custom_mode))
+            if alt_hold_at is None and msg.custom_mode == MODE_ALT_HOLD:
+                alt_hold_at = time.monotonic()
+        if not acted and alt_hold_at is not None and time.monotonic() - alt_hold_at >= act_after_s:
+            act()
+            acted = True
+        if proc.poll() is not None and acted:
+            break
+    assert acted, "the verification step (ALT_HOLD) never began"
+    return modes
+
+
+def entries(modes: list[int], mode: int) -> int:
+    return sum(1 for prev, cur in zip([-1, *modes], modes, strict=False) if cur == mode and prev != mode)
+
+
+@pytest.mark.parametrize("pilot", ["manual", "disarm"])
+def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., SimProcess],
+                                                       observer: Callable[[str], Observer], tmp_path: Path,
+                                                       pilot: str) -> None:
+    sim = start_sim("falcon")
+    obs = observer(sim.address)
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    # ω0 0.5 rad/s: a 24 s (vehicle time) step, 1.2 s of wall time at --speedup 20, for the pilot to act in
+    proc = subprocess.Popen(tune_cmd(sim.address, one_experiment_profile(tmp_path), tmp_path, "--verify",
+                                     "--omega0", "0.5"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        if pilot == "manual":
+            act: Callable[[], None] = lambda: obs.set_mode(MODE_MANUAL)  # noqa: E731
+        else:
+            act = lambda: obs.conn.mav.command_long_send(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)  # noqa: E731
+        modes = heartbeat_modes(obs, proc, act, act_after_s=0.3)  # 6 s of vehicle time: 4 s into the step
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, stderr
+    reason = "mode_changed" if pilot == "manual" else "disarmed"
+    assert f"({reason})" in stderr and "verification step" in stderr, stderr
+    assert "the previous gains were restored" in stderr, stderr
+    assert entries(modes, MODE_ALT_HOLD) == 1, modes  # no second (baseline) step
+    assert {n: obs.read_param(n) for n in IPD_YAW} == before  # the unverified gains were put back
+    report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert report["written"] is False and report["verification"] is None
+    assert any(f"verification step aborted ({reason})" in n for n in report["notes"])
+
+
+def test_verify_step_beyond_the_envelope_is_refused_before_any_motion(start_sim: Callable[..., SimProcess],
+                                                                      observer: Callable[[str], Observer],
+                                                                      tmp_path: Path) -> None:
+    sim = start_sim("falcon")
+    obs = observer(sim.address)
+    before = {n: obs.read_param(n) for n in ("IPD_Z_KI", "IPD_Z_KP")}
+    out = tmp_path / "out"
+    # FALCON heave envelope [1, 30] m (params/vehicles/falcon.toml): a 40 m step took the vehicle to 70.6 m.
+    run = run_cli("--connect", f"udpout:{sim.address}", "--profile", "falcon", "tune-depth", "--arm", "--quiet",
+                  "--verify", "--verify-step", "40", "--out", str(out), timeout_s=60)
+    assert run.code == 2, run.stderr
+    assert "--verify-step" in run.stderr and "40" in run.stderr
+    hb = obs.wait(lambda m: m.get_srcSystem() == 1, "HEARTBEAT", 5.0)
+    assert not hb.base_mode & 128 and hb.custom_mode == MODE_MANUAL  # never armed, never left MANUAL
+    assert not out.exists() or not any(out.iterdir())  # no record, no backup, no report
+    assert {n: obs.read_param(n) for n in before} == before
+
+
+class ReadBackDroppingProxy:
+    """UDP relay that loses the answers to PARAM_REQUEST_READ (not the PARAM_SET echoes, index 65535) of one
+    parameter once it was written: ``drops`` of them (None: all)."""
+
+    def __init__(self, upstream: tuple[str, int], name: str, drops: int | None) -> None:
+        self.name, self.drops, self.dropped = name, drops, 0
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(("127.0.0.1", 0))
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.connect(upstream)
+        self.client: tuple[str, int] | None = None
+        self.down_parser = mavutil.mavlink.MAVLink(None)
+        self.down_parser.robust_parsing = True
+        self.up_parser = mavutil.mavlink.MAVLink(None)
+        self.up_parser.robust_parsing = True
+        self.written = False
+        self._stop = threading.Event()
+        self.threads = [threading.Thread(target=self._up, daemon=True),
+                        threading.Thread(target=self._down, daemon=True)]
+        for t in self.threads:
+            t.start()
+
+    @property
+    def address(self) -> str:
+        host, port = self.front.getsockname()
+        return f"{host}:{port}"
+
+    def _up(self) -> None:
+        self.front.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                data, self.client = self.front.recvfrom(4096)
+            except OSError:
+                continue
+            msgs = self.up_parser.parse_buffer(data) or []
+            if any(m.get_type() == "PARAM_SET" and m.param_id == self.name for m in msgs):
+                self.written = True
+            self.back.send(data)
+
+    def _down(self) -> None:
+        self.back.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                data = self.back.recv(4096)
+            except OSError:
+                continue
+            msgs = self.down_parser.parse_buffer(data) or []
+            if self.written and (self.drops is None or self.dropped < self.drops) and any(
+                    m.get_type() == "PARAM_VALUE" and m.param_id == self.name and m.param_index != 65535
+                    for m in msgs):
+                self.dropped += 1
+                continue
+            if self.client is not None:
+                self.front.sendto(data, self.client)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self.threads:
+            t.join(timeout=1)
+        self.front.close()
+        self.back.close()
+
+
+@pytest.fixture
+def read_back_proxy(start_sim: Callable[..., SimProcess]) -> Iterator[Callable[[int | None], Any]]:
+    made: list[ReadBackDroppingProxy] = []
+
+    def make(drops: int | None) -> tuple[SimProcess, ReadBackDroppingProxy]:
+        sim = start_sim("falcon")
+        proxy = ReadBackDroppingProxy((sim.host, sim.port), "IPD_YAW_KD", drops)
+        made.append(proxy)
+        return sim, proxy
+
+    yield make
+    for proxy in made:
+        proxy.close()
+
+
+def test_read_back_without_answer_restores_the_backup(read_back_proxy: Callable[[int | None], Any],
+                                                      observer: Callable[[str], Observer], tmp_path: Path) -> None:
+    sim, proxy = read_back_proxy(None)
+    obs = observer(sim.address)
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", str(one_experiment_profile(tmp_path)),
+                  "tune-yaw", "--arm", "--quiet", "--out", str(tmp_path), timeout_s=120)
+    assert run.code == 1, run.stdout + run.stderr
+    assert "read-back got no answer" in run.stderr and "IPD_YAW_KD: no answer" in run.stderr, run.stderr
+    assert "has no parameter" not in run.stderr
+    assert "the previous gains were restored" in run.stderr
+    assert proxy.dropped >= 4  # every read-back request of IPD_YAW_KD within the 10 s deadline went unanswered
+    assert {n: obs.read_param(n) for n in IPD_YAW} == before
+    report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert report["written"] is False and report["verified"] is False
+
+
+def test_one_lost_read_back_answer_changes_nothing(read_back_proxy: Callable[[int | None], Any],
+                                                   observer: Callable[[str], Observer], tmp_path: Path) -> None:
+    sim, proxy = read_back_proxy(1)
+    obs = observer(sim.address)
+    run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", str(one_experiment_profile(tmp_path)),
+                  "tune-yaw", "--arm", "--quiet", "--out", str(tmp_path), timeout_s=120)
+    assert run.code == 0, run.stdout + run.stderr
+    assert proxy.dropped == 1
+    report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert report["written"] and report["verified"]
+    assert obs.read_param("IPD_YAW_KD") == pytest.approx(report["params_written"]["IPD_YAW_KD"], rel=1e-6)
+
+
+def test_rejected_design_leaves_no_tuned_parameter_file(start_sim: Callable[..., SimProcess],
+                                                        tmp_path: Path) -> None:
+    sim = start_sim("falcon")
+    # Condition (23) for FALCON yaw: 3.78 < 17.84 at ω0 = 1.5 rad/s, about 2.4 at 0.2 (paper §4.1): rejected.
+    run = run_cli("--connect", f"udpout:{sim.address}", "--profile", str(one_experiment_profile(tmp_path)),
+                  "tune-yaw", "--arm", "--quiet", "--omega0", "0.2", "--out", str(tmp_path), timeout_s=120)
+    assert run.code == 1, run.stdout + run.stderr
+    assert "condition (23)" in run.stderr
+    assert not list(tmp_path.glob("*.tuned.parm")) and not list(tmp_path.glob("backup-*"))
+    report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
+    assert report["tuned_params_file"] is None and report["design"]["stability"]["stable"] is False
+
+
+# -- dialect detection through 20 % loss + 150 ± 30 ms ----------------------------------------------------------
+
+def _peer(dialect: str) -> ScriptedVehicle:
+    """A vehicle with the probe parameters of ``dialect`` that ignores unknown names (ArduSub <= 4.6)."""
+    params = default_params()
+    if dialect == "ipd":
+        params.update({"IPD_YAW_KI": PeerParam(0.0), "PSC_POSZ_P": PeerParam(3.0)})
+    elif dialect == "ardusub-4.6":
+        params["PSC_POSZ_P"] = PeerParam(3.0)
+    else:
+        params["PSC_D_POS_P"] = PeerParam(3.0)
+    return ScriptedVehicle(params=params, param_error_for_unknown=False)
+
+
+def _detect(dialect: str, seed: int) -> str:
+    peer = _peer(dialect)
+    try:
+        with LossyProxy(f"127.0.0.1:{peer.port}", loss=0.2, latency_s=0.15, jitter_s=0.03, seed=seed) as proxy:
+            link = MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=15.0)
+            try:
+                return resolve_dialect(link, "auto")
+            finally:
+                link.close()
+    finally:
+        peer.close()
+
+
+def test_dialect_detection_through_a_lossy_link() -> None:
+    cases = [(dialect, seed) for dialect in ("ipd", "ardusub-4.6", "ardusub-4.7") for seed in range(10)]
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:  # independent peers and proxies: all at once
+        found = list(pool.map(lambda case: _detect(*case), cases))
+    assert found == [dialect for dialect, _ in cases]  # 10 of 10 seeds for each dialect
