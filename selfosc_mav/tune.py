@@ -723,9 +723,9 @@ def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: Verificat
     try:
         baseline = step_on_current_gains()
     except VerificationAbort as abort:
-        abort.parameters = f"the previous gains (restored from {backup_path or 'the backup'}) stay"
-        report.notes.append(f"the step on the previous gains was aborted ({abort.reason}: {abort}); they stay")
-        raise
+        state = f"the previous gains (restored from {backup_path or 'the backup'}) stay"
+        report.notes.append(f"the step on the previous gains: {abort}; they stay")
+        raise VerificationAbort(abort.reason, f"{abort}; {state}", moved=abort.moved, parameters=state) from abort
     except BaseException as exc:
         report.notes.append(f"the step on the previous gains did not complete ({exc!r}); they stay")
         raise
@@ -739,15 +739,35 @@ def _keep_the_better_gains(link: VehicleLink, report: TuneReport, new: Verificat
                         "again and stay")
 
 
+#: After a link loss in the verification step, how long to wait for the heartbeat to come back before the
+#: backup is restored anyway [s]; if it does not, writes cannot succeed and the new gains stay.
+LINK_BACK_GRACE_S = 3.0
+
+
+def _link_is_back(link: VehicleLink, grace_s: float) -> bool:
+    """Whether a fresh vehicle heartbeat is seen within ``grace_s`` [s] (writes can succeed again)."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        try:
+            if link.status().heartbeat_age_s < 1.5:
+                return True
+        except LinkError:
+            pass
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.1)
+
+
 def _verify(link: VehicleLink, report: TuneReport, axis: Axis, mf: ModelFunction, guard: StepGuard,
             planned: dict[str, float], backup: dict[str, float], backup_path: Path | None,
             options: TuneOptions) -> None:
     """The guarded verification step on the new gains, and what follows from its outcome.
 
     Parameter rule after an abort: the new gains are not verified, so the backup is put back — unless the
-    abort is a lost link (writes cannot succeed then): the new gains, read back equal, stay, and the message
-    says how to put the previous ones back. After a pilot takeover nothing more moves the vehicle (no
-    baseline step, no mode change over the pilot's mode). Any other error during the step also restores.
+    abort is a lost link that does not come back within :data:`LINK_BACK_GRACE_S` (writes cannot succeed
+    then): the new gains, read back equal, stay, and the message says how to put the previous ones back.
+    After a pilot takeover nothing more moves the vehicle (no baseline step, no mode change over the pilot's
+    mode). Any other error during the step also restores.
     """
     step = options.verify_step or default_step(axis)
     duration = options.verify_duration_s or 12.0 / mf.omega0_rad_s
@@ -765,12 +785,14 @@ def _verify(link: VehicleLink, report: TuneReport, axis: Axis, mf: ModelFunction
             report.written = False
         raise
     except VerificationAbort as abort:
-        report.notes.append(f"verification step aborted ({abort.reason}): {abort}")
-        if abort.reason == "link_lost":
+        report.notes.append(str(abort))
+        grace = min(LINK_BACK_GRACE_S, options.restore_deadline_s)
+        if abort.reason == "link_lost" and not _link_is_back(link, grace):
             abort.parameters = (f"the new gains (read back equal, not verified by the step) stay on the vehicle; put "
                                 f"back the previous ones with: selfosc-mav restore {backup_path or '<backup>'}")
             report.notes.append(abort.parameters)
-            raise
+            raise VerificationAbort(abort.reason, f"{abort}; {abort.parameters}", moved=abort.moved,
+                                    parameters=abort.parameters) from abort
         try:
             abort.parameters = _roll_back(link, report, backup, backup_path, "the new gains are not verified",
                                           options.restore_deadline_s)

@@ -24,7 +24,7 @@ import numpy as np
 
 from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.design.model_function import ModelFunction
-from selfosc_mav.errors import CommandRejectedError, ConfigError, ExperimentAbort, LinkError
+from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
 from selfosc_mav.experiment.relay_run import wrap_angle
 from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink
 from selfosc_mav.report import VerificationSummary
@@ -44,16 +44,18 @@ ECHO_RATE_HZ = 10.0
 ABORT_REASONS = ("mode_changed", "disarmed", "link_lost", "excursion", "pilot", "step_refused")
 
 
-class VerificationAbort(ExperimentAbort):
+class VerificationAbort(SelfOscError, RuntimeError):
     """The verification step stopped before it finished (``reason`` one of :data:`ABORT_REASONS`).
 
-    ``moved`` tells whether the step target had been sent. ``parameters`` says, once the tuning pipeline
-    has dealt with them, what the vehicle's parameters are now (e.g. "the previous gains were restored from
-    backup-....parm"); empty when raised by :func:`verify_step_response` itself.
+    Not an :class:`~selfosc_mav.errors.ExperimentAbort`: that one promises that no parameter was written, and
+    here the new gains were. ``moved`` tells whether the step target had been sent. ``parameters`` says, once
+    the tuning pipeline has dealt with them, what the vehicle's parameters are now (e.g. "the previous gains
+    were restored from backup-....parm"); empty when raised by :func:`verify_step_response` itself.
     """
 
     def __init__(self, reason: str, message: str, moved: bool = False, parameters: str = "") -> None:
-        super().__init__(reason, message)
+        super().__init__(message)
+        self.reason = reason
         self.moved = moved
         self.parameters = parameters
 
@@ -134,7 +136,7 @@ class _GuardedStep:
         self.start_value: float | None = None
 
     def abort(self, reason: str, message: str) -> VerificationAbort:
-        return VerificationAbort(reason, f"verification step: {message}", moved=self.moved)
+        return VerificationAbort(reason, f"verification step aborted ({reason}): {message}", moved=self.moved)
 
     def next(self) -> Sample:
         try:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from selfosc_mav.errors import ParameterError, ParameterTimeoutError
-from selfosc_mav.link.base import ChannelEcho
+from selfosc_mav.errors import LinkTimeoutError, ParameterError, ParameterTimeoutError
+from selfosc_mav.link.base import Axis, ChannelEcho, Sample
 from selfosc_mav.link.fake import FakeLink
 
 
@@ -17,6 +17,8 @@ class FlakyLink(FakeLink):
     ``lost_writes[name]``: that many next writes of ``name`` are applied but their echo is lost.
     ``list_fails``: ``read_all_params`` never completes (an incomplete list).
     ``stick``: (vehicle time [s], channel, PWM [µs]) from which RC_CHANNELS shows a pilot's stick.
+    ``telemetry_gap_at``: once vehicle time reaches it, one ``next_sample`` times out (a telemetry outage
+    that ends; the heartbeat stays).
     """
 
     def __init__(self, **kwargs: Any) -> None:
@@ -26,7 +28,14 @@ class FlakyLink(FakeLink):
         self.silent_after_write: set[str] = set()
         self.list_fails = False
         self.stick: tuple[float, int, int] | None = None
+        self.telemetry_gap_at: float | None = None
         self.reads: list[str] = []
+
+    def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
+        if self.telemetry_gap_at is not None and self.time_s >= self.telemetry_gap_at:
+            self.telemetry_gap_at = None
+            raise LinkTimeoutError(f"no sample for {axis} within {timeout_s:g} s")
+        return super().next_sample(axis, timeout_s)
 
     def read_param(self, name: str, timeout_s: float = 3.0) -> float:
         self.reads.append(name)

@@ -294,7 +294,7 @@ def test_pilot_takeover_during_the_verification_step(tmp_path: Path, pilot: str)
 
 def test_link_lost_during_the_verification_step_leaves_the_verified_writes(tmp_path: Path) -> None:
     link = falcon_link()
-    options = TuneOptions(axis="yaw", out_dir=tmp_path, verify=True)
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, verify=True, restore_deadline_s=0.5)
     hook = _after_the_experiments(link, lambda t: link.inject_link_drop(at_time_s=t))
     with pytest.raises(VerificationAbort) as caught:
         tune(link, load_profile("falcon"), options, on_experiment=hook)
@@ -305,6 +305,19 @@ def test_link_lost_during_the_verification_step_leaves_the_verified_writes(tmp_p
     assert len(link.param_writes) == len(IPD_YAW)
     assert f"selfosc-mav restore {saved['backup']}" in caught.value.parameters
     assert saved["written"] is True and saved["verified"] is True
+
+
+def test_telemetry_lost_and_back_during_the_verification_step_restores(tmp_path: Path) -> None:
+    link = FlakyLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0), sample_rate_hz=200.0,
+                     armed=True)
+    before = {n: link.read_param(n) for n in IPD_YAW}
+    options = TuneOptions(axis="yaw", out_dir=tmp_path, verify=True)
+    hook = _after_the_experiments(link, lambda t: setattr(link, "telemetry_gap_at", t))
+    with pytest.raises(VerificationAbort, match=r"telemetry lost.*previous gains were restored") as caught:
+        tune(link, load_profile("falcon"), options, on_experiment=hook)
+    assert caught.value.reason == "link_lost"
+    # the heartbeat is fresh again, so writes can succeed: the unverified gains are put back
+    assert {n: link.read_param(n) for n in IPD_YAW} == before
 
 
 def test_verify_step_that_cannot_fit_is_refused_before_anything_moves(tmp_path: Path) -> None:
@@ -426,7 +439,9 @@ def test_dialect_detection_survives_lost_answers(lost: int) -> None:
 
 def test_undecidable_dialect_is_no_answer_not_bad_input(tmp_path: Path) -> None:
     link = FlakyLink(params=ARDUSUB_46, armed=True)
-    link.list_fails = True
+    link.list_fails = True  # and no probe is ever answered: nothing can decide
+    for name in ("IPD_YAW_KI", "PSC_D_POS_P", "PSC_POSZ_P"):
+        link.lost_reads[name] = 10**6
     options = TuneOptions(axis="yaw", out_dir=tmp_path, dialect_timeout_s=0.5)
     with pytest.raises(ParameterTimeoutError, match="cannot tell the parameter dialect: no answer") as caught:
         tune(link, load_profile("falcon"), options)
