@@ -83,7 +83,7 @@ def entries(modes: list[int], mode: int) -> int:
     return sum(1 for prev, cur in zip([-1, *modes], modes, strict=False) if cur == mode and prev != mode)
 
 
-@pytest.mark.parametrize("pilot", ["manual", "disarm"])
+@pytest.mark.parametrize("pilot", ["manual", "disarm", "stick"])
 def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., SimProcess],
                                                        observer: Callable[[str], Observer], tmp_path: Path,
                                                        pilot: str) -> None:
@@ -91,23 +91,32 @@ def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., 
     obs = observer(sim.address)
     before = {n: obs.read_param(n) for n in IPD_YAW}
     # ω0 0.5 rad/s: a 24 s (vehicle time) step, 1.2 s of wall time at --speedup 20, for the pilot to act in
+    joystick = Observer(sim.address, sysid=255)
     proc = subprocess.Popen(tune_cmd(sim.address, one_experiment_profile(tmp_path), tmp_path, "--verify",
                                      "--omega0", "0.5"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
         if pilot == "manual":
             act: Callable[[], None] = lambda: obs.set_mode(MODE_MANUAL)  # noqa: E731
-        else:
+        elif pilot == "disarm":
             act = lambda: obs.conn.mav.command_long_send(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)  # noqa: E731
+        else:
+            # A joystick on the GCS id (255, as QGroundControl): MANUAL_CONTROL r = 500 is RC 4 = 1600 µs in
+            # ArduSub (1500 + 0.4·g·r, g = 0.5; reference §3.3), which the RC_CHANNELS echo shows.
+            act = lambda: [joystick.conn.mav.manual_control_send(1, 0, 0, 500, 500, 0) for _ in range(3)]  # noqa: E731
         modes = heartbeat_modes(obs, proc, act, act_after_s=0.3)  # 6 s of vehicle time: 4 s into the step
         _, stderr = proc.communicate(timeout=60)
     finally:
         proc.kill()
+        joystick.close()
     assert proc.returncode == 1, stderr
-    reason = "mode_changed" if pilot == "manual" else "disarmed"
+    reason = {"manual": "mode_changed", "disarm": "disarmed", "stick": "pilot"}[pilot]
     assert f"({reason})" in stderr and "verification step" in stderr, stderr
     assert "the previous gains were restored" in stderr, stderr
     assert entries(modes, MODE_ALT_HOLD) == 1, modes  # no second (baseline) step
+    if pilot == "stick":
+        assert "RC 4 reads 1600 µs" in stderr
+        assert modes[-1] == MODE_ALT_HOLD  # the pilot flies in ALT_HOLD: no mode change over theirs
     assert {n: obs.read_param(n) for n in IPD_YAW} == before  # the unverified gains were put back
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] is False and report["verification"] is None
