@@ -38,6 +38,9 @@ DEPTH_TARGET_MARGIN_M = 0.5
 PILOT_THRESHOLD_US = 25
 #: ArduSub drops an attitude target 5 s after the last one: re-send the targets this often [s vehicle time].
 TARGET_RESEND_S = 1.0
+#: Copies of the step's target sent at its start (SET_ATTITUDE_TARGET / SET_POSITION_TARGET have no ACK; a
+#: repeated identical target changes nothing on the vehicle).
+TARGET_COPIES = 3
 #: RC_CHANNELS rate asked for during the step, to watch the pilot's stick [Hz].
 ECHO_RATE_HZ = 10.0
 
@@ -280,7 +283,8 @@ def verify_step_response(
             else:
                 link.set_depth_target(target)
 
-        send_target()
+        for _ in range(TARGET_COPIES):  # no ACK exists: a lost target would start the step a second late
+            send_target()
         run.moved, run.step = True, step
         t0 = last_sent = sample.time_s
         while sample.time_s - t0 < duration_s:

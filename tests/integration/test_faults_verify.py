@@ -79,6 +79,14 @@ def heartbeat_modes(obs: Observer, proc: subprocess.Popen[str], act: Callable[[]
     return modes
 
 
+def params_now(obs: Observer, names: list[str]) -> dict[str, float]:
+    """The vehicle's values now: the simulator sends every PARAM_VALUE (the companion's reads and echoes) to all
+    its peers, so drop what the observer has buffered before asking."""
+    while obs.conn.recv_match(blocking=False) is not None:
+        pass
+    return {n: obs.read_param(n) for n in names}
+
+
 def entries(modes: list[int], mode: int) -> int:
     return sum(1 for prev, cur in zip([-1, *modes], modes, strict=False) if cur == mode and prev != mode)
 
@@ -117,7 +125,7 @@ def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., 
     if pilot == "stick":
         assert "RC 4 reads 1600 µs" in stderr
         assert modes[-1] == MODE_ALT_HOLD  # the pilot flies in ALT_HOLD: no mode change over theirs
-    assert {n: obs.read_param(n) for n in IPD_YAW} == before  # the unverified gains were put back
+    assert params_now(obs, IPD_YAW) == before  # the unverified gains were put back
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] is False and report["verification"] is None
     assert any(f"verification step aborted ({reason})" in n for n in report["notes"])
@@ -138,7 +146,7 @@ def test_verify_step_beyond_the_envelope_is_refused_before_any_motion(start_sim:
     hb = obs.wait(lambda m: m.get_srcSystem() == 1, "HEARTBEAT", 5.0)
     assert not hb.base_mode & 128 and hb.custom_mode == MODE_MANUAL  # never armed, never left MANUAL
     assert not out.exists() or not any(out.iterdir())  # no record, no backup, no report
-    assert {n: obs.read_param(n) for n in before} == before
+    assert params_now(obs, list(before)) == before
 
 
 class ReadBackDroppingProxy:
@@ -231,7 +239,7 @@ def test_read_back_without_answer_restores_the_backup(read_back_proxy: Callable[
     assert "has no parameter" not in run.stderr
     assert "the previous gains were restored" in run.stderr
     assert proxy.dropped >= 4  # every read-back request of IPD_YAW_KD within the 10 s deadline went unanswered
-    assert {n: obs.read_param(n) for n in IPD_YAW} == before
+    assert params_now(obs, IPD_YAW) == before
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] is False and report["verified"] is False
 
@@ -246,7 +254,7 @@ def test_one_lost_read_back_answer_changes_nothing(read_back_proxy: Callable[[in
     assert proxy.dropped == 1
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] and report["verified"]
-    assert obs.read_param("IPD_YAW_KD") == pytest.approx(report["params_written"]["IPD_YAW_KD"], rel=1e-6)
+    assert params_now(obs, IPD_YAW) == pytest.approx(report["params_written"], rel=1e-6)
 
 
 def test_rejected_design_leaves_no_tuned_parameter_file(start_sim: Callable[..., SimProcess],

@@ -349,7 +349,9 @@ def test_heading_target_is_resent_every_second_of_vehicle_time() -> None:
     link = FakeLink(armed=True, sample_rate_hz=50.0)
     verify_step_response(link, "yaw", model_function("bessel", 1.5), math.radians(30.0), 5.0, 0.05,
                          guard=StepGuard(channel=4))
-    times = [t for t, kind, _ in link.targets if kind == "heading_rad"]
+    sent = [t for t, kind, _ in link.targets if kind == "heading_rad"]
+    assert sent[:3] == [sent[0]] * 3  # three copies at the start: there is no ACK
+    times = sent[2:]
     gaps = np.diff(times)
     # ArduSub drops an attitude target 5 s after the last one (reference §5.4); we re-send every 1 s, on the
     # first 50 Hz sample at or past each second.
