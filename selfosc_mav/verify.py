@@ -41,6 +41,8 @@ TARGET_RESEND_S = 1.0
 #: Copies of the step's target sent at its start (SET_ATTITUDE_TARGET / SET_POSITION_TARGET have no ACK; a
 #: repeated identical target changes nothing on the vehicle).
 TARGET_COPIES = 3
+#: Heartbeat state and the pilot's stick are checked this often [s vehicle time] (every sample at ≤ 50 Hz).
+CHECK_PERIOD_S = 0.02
 #: RC_CHANNELS rate asked for during the step, to watch the pilot's stick [Hz].
 ECHO_RATE_HZ = 10.0
 
@@ -137,6 +139,7 @@ class _GuardedStep:
         self.echoes_seen = 0
         self.watch_from_s: float | None = None
         self.start_value: float | None = None
+        self.checked_at_s: float | None = None
 
     def abort(self, reason: str, message: str) -> VerificationAbort:
         return VerificationAbort(reason, f"verification step aborted ({reason}): {message}", moved=self.moved)
@@ -163,10 +166,12 @@ class _GuardedStep:
                                              "pilot has control")
 
     def check(self, sample: Sample) -> None:
-        self.status_check()
         if self.watch_from_s is None:
             self.watch_from_s, self.start_value = sample.time_s, sample.value
-        self.check_pilot()
+        if self.checked_at_s is None or sample.time_s - self.checked_at_s >= CHECK_PERIOD_S:
+            self.checked_at_s = sample.time_s  # heartbeat and echo change slower than a 200 Hz telemetry
+            self.status_check()
+            self.check_pilot()
         if self.axis == "yaw":
             assert self.start_value is not None
             moved = abs(wrap_angle(sample.value - self.start_value))
@@ -286,6 +291,10 @@ def verify_step_response(
         for _ in range(TARGET_COPIES):  # no ACK exists: a lost target would start the step a second late
             send_target()
         run.moved, run.step = True, step
+        # The step starts now, in vehicle time: not at the last sample we handled, which lags behind when the
+        # telemetry outruns us (a simulator faster than real time); the first fresh sample is "now".
+        link.flush_samples(axis)
+        sample = run.next()
         t0 = last_sent = sample.time_s
         while sample.time_s - t0 < duration_s:
             sample = run.next()
