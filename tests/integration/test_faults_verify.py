@@ -297,8 +297,13 @@ def _detect(dialect: str, seed: int) -> str:
         peer.close()
 
 
-def test_dialect_detection_through_a_lossy_link() -> None:
-    cases = [(dialect, seed) for dialect in ("ipd", "ardusub-4.6", "ardusub-4.7") for seed in range(10)]
+@pytest.mark.parametrize("dialects", [
+    # the cases: ATC_* gains written to an IPD_* vehicle after one lost answer; 4.7 taken for bad input
+    pytest.param(("ipd", "ardusub-4.7"), id="ipd+4.7"),
+    pytest.param(("ardusub-4.6",), id="4.6", marks=pytest.mark.slow),  # two parameter lists per run: slower
+])
+def test_dialect_detection_through_a_lossy_link(dialects: tuple[str, ...]) -> None:
+    cases = [(dialect, seed) for dialect in dialects for seed in range(10)]
     with ThreadPoolExecutor(max_workers=len(cases)) as pool:  # independent peers and proxies: all at once
         found = list(pool.map(lambda case: _detect(*case), cases))
     assert found == [dialect for dialect, _ in cases]  # 10 of 10 seeds for each dialect
