@@ -42,7 +42,7 @@ from selfosc_mav.files import write_new
 from selfosc_mav.link.base import VehicleIdentity, VehicleLink
 from selfosc_mav.link.params import param_presence, values_match
 from selfosc_mav.paramfile import format_params, parse_params
-from selfosc_mav.writeback import read_back, write_verified
+from selfosc_mav.writeback import READ_DEADLINE_S, read_back, read_values, write_verified
 
 log = logging.getLogger(__name__)
 
@@ -141,7 +141,7 @@ def write_backup(values: Mapping[str, float], out_dir: Path, identity: BackupIde
 
 
 def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicle: str, axis: str,
-                      dialect: str) -> Path:
+                      dialect: str, deadline_s: float = READ_DEADLINE_S) -> Path:
     """Read every parameter about to be written and save them, with the vehicle's identity, to a new file.
 
     Parameters
@@ -158,6 +158,8 @@ def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicl
         ``yaw`` or ``heave``.
     dialect : str
         Parameter dialect the names belong to (``ipd``, ``ardusub-4.6``, ``ardusub-4.7``).
+    deadline_s : float
+        How long each name may take to answer [s] before the backup gives up (nothing saved, nothing to write).
 
     Returns
     -------
@@ -166,10 +168,10 @@ def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicl
 
     Raises
     ------
-    ParameterError
-        A parameter could not be read (nothing saved).
+    ParameterTimeoutError, ParameterMissingError
+        A parameter could not be read: no answer within ``deadline_s``, or no such parameter (nothing saved).
     """
-    values = {name: link.read_param(name) for name in names}
+    values = read_values(link, names, deadline_s=deadline_s, what="backup")
     return write_backup(values, out_dir, BackupIdentity.of(link.identity), dialect=dialect, axis=axis,
                         profile=vehicle, made_for=f"tune {axis}")
 
@@ -334,8 +336,10 @@ def plan_restore(link: VehicleLink, backup: Backup, force: bool = False,
     return RestorePlan(backup=backup, vehicle=vehicle, rows=rows)
 
 
-def apply_restore(link: VehicleLink, plan: RestorePlan) -> dict[str, float]:
+def apply_restore(link: VehicleLink, plan: RestorePlan, read_deadline_s: float = READ_DEADLINE_S) -> dict[str, float]:
     """Write the changed parameters of ``plan``, all or nothing; returns the values the vehicle stored.
+
+    The read-back asks each name again until ``read_deadline_s`` [s] (a lost answer is not a failure).
 
     Each write is verified by its echo; a failure puts back every value already changed (the failed one too:
     its echo may have been the thing lost) and raises. After the writes everything is read back once more; a
@@ -352,7 +356,7 @@ def apply_restore(link: VehicleLink, plan: RestorePlan) -> dict[str, float]:
     current = plan.current
     stored = write_verified(link, changed, current)  # a failed write puts back what it changed, then raises
     try:
-        values, same = read_back(link, changed)
+        values, same = read_back(link, changed, deadline_s=read_deadline_s)
     except BaseException as exc:  # no read-back (or Ctrl-C during it): all or nothing, so put back
         detail = _put_back(link, changed, current)
         if isinstance(exc, ParameterError | LinkError):

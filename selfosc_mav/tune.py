@@ -9,7 +9,6 @@ is :mod:`selfosc_mav.verify`.
 
 from __future__ import annotations
 
-import inspect
 import logging
 import math
 import time
@@ -21,6 +20,7 @@ from typing import Literal
 
 import numpy as np
 
+from selfosc_mav.backup import backup_parameters, read_backup
 from selfosc_mav.config import AxisProfile, Dialect, HeaveProfile, ModelFunctionKind, VehicleProfile
 from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import DIALECT_PROBES, dialect_parameters
@@ -50,9 +50,9 @@ from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
-from selfosc_mav.link import params as link_params
 from selfosc_mav.link.base import Axis, VehicleLink, command_to_pwm
-from selfosc_mav.paramfile import format_params, read_params
+from selfosc_mav.link.params import param_presence
+from selfosc_mav.paramfile import format_params
 from selfosc_mav.report import ExperimentSummary, ModelParameters, TuneReport, VerificationSummary, plot_report
 from selfosc_mav.verify import (
     StepGuard,
@@ -66,7 +66,6 @@ from selfosc_mav.writeback import (
     READ_DEADLINE_S,
     RESTORE_DEADLINE_S,
     RestoreIncompleteError,
-    backup_parameters,
     read_back,
     restore_backup,
     write_verified,
@@ -576,47 +575,6 @@ DIALECTS = ("ipd", "ardusub-4.6", "ardusub-4.7")
 DIALECT_TIMEOUT_S = 30.0
 
 
-def _param_presence_fallback(link: VehicleLink, names: list[str], timeout_s: float) -> dict[str, bool]:
-    """Stand-in for ``selfosc_mav.link.params.param_presence`` until helper "link"'s lands (remove at merge).
-
-    A name answered by PARAM_VALUE is present; ParameterMissingError (PARAM_ERROR) says it is not; the rest is
-    decided by the complete parameter list (retried until ``timeout_s``); ParameterTimeoutError if undecided.
-    """
-    deadline = time.monotonic() + timeout_s
-    found: dict[str, bool] = {}
-    for name in names:
-        try:
-            link.read_param(name, timeout_s=max(0.5, min(1.5, deadline - time.monotonic())))
-            found[name] = True
-        except ParameterMissingError:
-            found[name] = False
-        except (ParameterError, LinkError):
-            pass  # no answer: silence on ArduSub <= 4.6 means nothing either way
-    undecided = [n for n in names if n not in found]
-    problem = "no answer"
-    while undecided and time.monotonic() < deadline:
-        remaining = deadline - time.monotonic()
-        try:
-            if "attempts_per_index" in inspect.signature(link.read_all_params).parameters:
-                # MavlinkLink: ask again for every missing index, enough times for a lossy link
-                every = link.read_all_params(timeout_s=remaining, attempts_per_index=10)  # type: ignore[call-arg]
-            else:
-                every = link.read_all_params(timeout_s=remaining)
-        except (ParameterError, LinkError) as exc:
-            problem = str(exc)
-            continue
-        return {**found, **{n: n in every for n in undecided}}
-    if undecided:
-        raise ParameterTimeoutError(f"no answer deciding whether the vehicle has {', '.join(undecided)} within "
-                                    f"{timeout_s:g} s ({problem})")
-    return found
-
-
-#: ``selfosc_mav.link.params.param_presence`` (helper "link"), or the stand-in above until it exists.
-param_presence: Callable[[VehicleLink, list[str], float], dict[str, bool]] = getattr(
-    link_params, "param_presence", _param_presence_fallback)
-
-
 def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = DIALECT_TIMEOUT_S) -> str:
     """The parameter dialect to write: ``requested`` unless ``auto``.
 
@@ -908,14 +866,14 @@ def tune(
             report.notes.append("dry run: nothing written")
             return outcome
         try:
-            backup_path = backup_parameters(link, list(planned), out, profile.name, axis,
+            backup_path = backup_parameters(link, list(planned), out, profile.name, axis, dialect,
                                             deadline_s=options.read_deadline_s)
         except ParameterError as exc:
             kind = (ParameterTimeoutError if isinstance(exc, ParameterTimeoutError) else
                     ParameterMissingError if isinstance(exc, ParameterMissingError) else ParameterError)
             raise kind(f"backup before writing failed, nothing was written: {exc}") from exc
         report.backup = str(backup_path)
-        backup = read_params(backup_path)
+        backup = read_backup(backup_path).values
         _write_and_read_back(link, report, planned, backup, backup_path, options)
         if options.verify:
             _verify(link, report, axis, mf, guard, planned, backup, backup_path, options)

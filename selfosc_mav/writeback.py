@@ -14,15 +14,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Mapping
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
 from selfosc_mav.errors import LinkError, ParameterError, ParameterMissingError, ParameterTimeoutError
-from selfosc_mav.files import write_new
-from selfosc_mav.link.base import Axis, VehicleLink
-from selfosc_mav.paramfile import format_params
+from selfosc_mav.link.base import VehicleLink
 
 log = logging.getLogger(__name__)
 
@@ -51,20 +48,6 @@ class RestoreIncompleteError(ParameterError):
         super().__init__(message)
         self.unknown = dict(unknown)
         self.restored = list(restored)
-
-
-def backup_parameters(link: VehicleLink, names: list[str], out_dir: Path, vehicle: str, axis: Axis,
-                      deadline_s: float = READ_DEADLINE_S) -> Path:
-    """Read every parameter about to be written and save them to a new file (never overwritten).
-
-    Every value is read (each retried until ``deadline_s`` [s]) before the file is written; any name that
-    cannot be read raises (ParameterTimeoutError / ParameterMissingError) and nothing is to be written.
-    """
-    values = read_values(link, names, deadline_s=deadline_s, what="backup")
-    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    text = format_params(values, header=f"selfosc-mav backup of {vehicle} {axis} parameters, {stamp}\n"
-                                        f"restore with: selfosc-mav restore <this file>")
-    return write_new(out_dir / f"backup-{vehicle}-{axis}-{stamp}.parm", text)
 
 
 def read_values(link: VehicleLink, names: list[str], deadline_s: float = READ_DEADLINE_S,

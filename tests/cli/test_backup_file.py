@@ -18,7 +18,7 @@ from selfosc_mav.backup import (
     plan_restore,
     read_backup,
 )
-from selfosc_mav.errors import ConfigError, ParameterError
+from selfosc_mav.errors import ConfigError, ParameterError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleIdentity
 from selfosc_mav.link.fake import FakeLink
 
@@ -183,20 +183,16 @@ def test_header_text_never_escapes_the_folder(tmp_path: Path) -> None:
 
 
 def test_failed_read_back_puts_back_too(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # every write verified by its echo, then the read-back gets no answer: all or nothing, so the old values return
+    # every write verified by its echo, then the read-back never gets an answer (one lost answer is asked again:
+    # see test_writeback): all or nothing, so the old values return
     link = _link()
     plan = plan_restore(link, _backup(tmp_path))
-    reads = {"n": 0}
-    original = link.read_param
 
-    def read_fails_once(name: str, timeout_s: float = 3.0) -> float:
-        reads["n"] += 1
-        if reads["n"] == 1:
-            raise ParameterError(f"vehicle has no parameter {name} (no PARAM_VALUE within {timeout_s:g} s)")
-        return original(name, timeout_s)
+    def read_unanswered(name: str, timeout_s: float = 3.0) -> float:
+        raise ParameterTimeoutError(f"reading {name}: no PARAM_VALUE within {timeout_s:g} s")
 
-    monkeypatch.setattr(link, "read_param", read_fails_once)
+    monkeypatch.setattr(link, "read_param", read_unanswered)
     with pytest.raises(ParameterError, match=r"read-back after writing failed.*previous values were put back"):
-        apply_restore(link, plan)
+        apply_restore(link, plan, read_deadline_s=0.5)
     assert link.params["IPD_YAW_KI"] == pytest.approx(0.05)
     assert [(w.name, round(w.sent, 6)) for w in link.param_writes] == [("IPD_YAW_KI", 0.07), ("IPD_YAW_KI", 0.05)]

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from selfosc_mav.backup import backup_parameters
 from selfosc_mav.errors import ParameterError, ParameterTimeoutError
 from selfosc_mav.writeback import (
     RestoreIncompleteError,
-    backup_parameters,
     read_back,
     read_values,
     restore_backup,
@@ -38,7 +38,7 @@ def test_backup_that_cannot_be_read_writes_no_file(tmp_path: Path) -> None:
     link = FlakyLink()
     link.lost_reads["IPD_YAW_KD"] = 10**6
     with pytest.raises(ParameterTimeoutError, match="backup of IPD_YAW_KD: no answer"):
-        backup_parameters(link, ["IPD_YAW_KI", "IPD_YAW_KD"], tmp_path, "falcon", "yaw", deadline_s=0.5)
+        backup_parameters(link, ["IPD_YAW_KI", "IPD_YAW_KD"], tmp_path, "falcon", "yaw", "ipd", deadline_s=0.5)
     assert list(tmp_path.iterdir()) == []
 
 
