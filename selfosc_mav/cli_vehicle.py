@@ -237,7 +237,8 @@ def _add_analyze(sub: Any) -> None:
     p = sub.add_parser(
         "analyze",
         help="redo identification and design offline from saved run records",
-        description="Identify and design from one or two saved records (*.record.json), as tune-yaw/-depth "
+        description="Identify and design from one or two saved records (*.record.json, or the journal "
+        "*.record.jsonl a killed run leaves), as tune-yaw/-depth "
         "would have; nothing is sent to a vehicle.",
     )
     p.add_argument("records", nargs="+", type=Path, metavar="RECORD", help="run record(s) of one axis")
@@ -253,6 +254,7 @@ def _add_analyze(sub: Any) -> None:
 
 def _run_analyze(args: argparse.Namespace) -> int:
     from selfosc_mav.config import load_profile
+    from selfosc_mav.errors import IdentificationError
     from selfosc_mav.report import human_summary
     from selfosc_mav.tune import TuneOptions, analyze_record, axis_profile, identify_and_design, planned_parameters
 
@@ -263,8 +265,15 @@ def _run_analyze(args: argparse.Namespace) -> int:
         raise ConfigError(f"records are of different axes {sorted(axes)}; analyze one axis at a time")
     axis = records[0].axis
     ax = axis_profile(profile, axis)
-    analyzed = [analyze_record(r, ax, p, args.extra_delay_ms / 1000.0) for r, p in zip(records, args.records,
-                                                                                        strict=True)]
+    analyzed = []
+    for record, path in zip(records, args.records, strict=True):
+        if record.outcome == "running":  # a journal (*.record.jsonl) of a run that was killed
+            print(f"{path}: the run did not finish (killed?); analyzing the {record.relay_samples} relay samples "
+                  "it recorded", file=sys.stderr)
+        try:
+            analyzed.append(analyze_record(record, ax, path, args.extra_delay_ms / 1000.0))
+        except IdentificationError as exc:
+            raise IdentificationError(f"record {path}: {exc}") from exc
     options = TuneOptions(axis=axis, out_dir=Path("."), model_function=args.model_function,
                           omega0_rad_s=args.omega0, structure=args.structure, estimator=args.estimator)
     report, design, _ = identify_and_design(axis, profile, analyzed, options, dialect="ipd")

@@ -1,20 +1,48 @@
 """The raw record of one relay experiment, saved on every exit path so nothing measured is lost.
 
-``selfosc-mav analyze RECORD`` redoes identification and design from it offline.
+Two files per experiment:
+
+* ``<name>.record.jsonl``, the *journal*, written while the experiment runs: append-only, one JSON object
+  per line — a header with the plan and metadata, then one line per sample (``{"s": [t, value, rate, error,
+  command]}``), per override echo (``{"e": [t, pwm]}``) and per change of a metadata field (``{"set":
+  {...}}``). Lines are flushed in small batches (every :data:`JOURNAL_FLUSH_S` of wall time) and fsynced
+  every :data:`JOURNAL_FSYNC_S`, so a SIGKILL or a crash loses at most the last fraction of a second (the
+  operating system keeps what was flushed when the process dies; fsync covers a machine that dies).
+* ``<name>.record.json``, the final record, written atomically when the experiment ends (any way but
+  SIGKILL or a power cut). Once it is in place the journal is removed; a journal with no final record
+  beside it is the trace of a killed run.
+
+:meth:`RunRecord.load` reads either; ``selfosc-mav analyze RECORD`` redoes identification and design from
+it offline.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
+import math
+import os
+import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import IO, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.files import write_atomic
 
+log = logging.getLogger(__name__)
+
 Outcome = Literal["running", "complete", "aborted"]
+
+JOURNAL_FORMAT = "selfosc-mav-record-journal/1"
+#: Journal lines are handed to the operating system at least this often [s of wall time].
+JOURNAL_FLUSH_S = 0.25
+#: ... and forced to disk at least this often [s of wall time].
+JOURNAL_FSYNC_S = 1.0
+_SAMPLE_FIELDS = ("time_s", "value", "rate", "error", "command")
 
 
 class RunRecord(BaseModel):
@@ -52,6 +80,14 @@ class RunRecord(BaseModel):
     """Vehicle time of each RC_CHANNELS report of ``echo_channel`` during the relay phase."""
     echo_pwm_us: list[int] = Field(default_factory=list)
     """The PWM [µs] each of those reports showed."""
+    pilot_watch: bool | None = None
+    """Whether the echo was checked for pilot input on the channel throughout (False: the experiment ran
+    without it, see ``notes``; None: a record from before the check existed)."""
+    release_confirmed: bool | None = None
+    """Whether the vehicle confirmed the release of the override (RC_CHANNELS back at neutral); None: no
+    release happened or the link cannot tell."""
+    notes: list[str] = Field(default_factory=list)
+    """Warnings the operator must see (e.g. pilot input not watched, release not confirmed)."""
 
     def append(self, time_s: float, value: float, rate: float, error: float, command: float) -> None:
         self.time_s.append(time_s)
@@ -78,22 +114,213 @@ class RunRecord(BaseModel):
     def save(self, path: Path) -> Path:
         return write_atomic(path, self.model_dump_json(indent=None) + "\n")
 
+    def metadata(self) -> dict[str, Any]:
+        """Every field but the sample and echo arrays (the journal's header and ``set`` lines)."""
+        return self.model_dump(mode="python", exclude={*_SAMPLE_FIELDS, "echo_time_s", "echo_pwm_us"})
+
     @classmethod
     def load(cls, path: Path) -> RunRecord:
-        """Read a saved record (ConfigError naming the file if it is missing or not a record)."""
+        """Read a final record (``*.record.json``) or a journal (``*.record.jsonl``, see the module docstring).
+
+        Raises
+        ------
+        ConfigError
+            Naming the file and, where there is one, the line, field or sample index: a missing or unreadable
+            file, text that is not a record, sample arrays of different lengths, a sample that is not a
+            finite number, or vehicle time that does not increase. A journal's last line cut short (the run
+            was killed while writing it) is ignored with a warning.
+        """
         try:
-            raw = json.loads(path.read_text(encoding="utf-8"))
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(f"cannot read run record {path}: {exc.strerror}") from exc
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"run record {path} is not JSON: {exc}") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"run record {path} is not text: {exc}") from exc
+        if path.suffix == ".jsonl" or text.startswith('{"journal"'):
+            raw = _read_journal(path, text)
+        else:
+            try:
+                raw = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ConfigError(f"run record {path} is not JSON: {exc}") from exc
+        if not isinstance(raw, dict):
+            raise ConfigError(f"run record {path} is not a record (a JSON object)")
+        if raw.get("setpoint", 0.0) is None:
+            raw["setpoint"] = math.nan  # JSON has no NaN: an experiment stopped before it chose a setpoint
         try:
             record = cls.model_validate(raw)
         except ValidationError as exc:
             first = exc.errors()[0]
             key = ".".join(str(p) for p in first["loc"])
             raise ConfigError(f"run record {path}: {key}: {first['msg']}") from exc
-        lengths = {len(record.time_s), len(record.value), len(record.rate), len(record.error), len(record.command)}
-        if len(lengths) != 1:
-            raise ConfigError(f"run record {path}: sample arrays differ in length {sorted(lengths)}")
+        record.check(str(path))
         return record
+
+    def check(self, where: str) -> None:
+        """ConfigError naming ``where`` and the index for unequal arrays, non-finite samples or time that
+        does not increase."""
+        lengths = {len(getattr(self, name)) for name in _SAMPLE_FIELDS}
+        if len(lengths) != 1:
+            raise ConfigError(f"run record {where}: sample arrays differ in length {sorted(lengths)}")
+        for name in _SAMPLE_FIELDS:
+            for i, x in enumerate(getattr(self, name)):
+                if not math.isfinite(x):
+                    raise ConfigError(f"run record {where}: {name}[{i}] is {x!r}, not a finite number")
+        for i in range(1, len(self.time_s)):
+            if self.time_s[i] <= self.time_s[i - 1]:
+                raise ConfigError(
+                    f"run record {where}: time_s[{i}] = {self.time_s[i]!r} s does not come after time_s[{i - 1}] "
+                    f"= {self.time_s[i - 1]!r} s (vehicle time must increase)"
+                )
+        if len(self.echo_time_s) != len(self.echo_pwm_us):
+            raise ConfigError(f"run record {where}: echo arrays differ in length "
+                              f"{sorted({len(self.echo_time_s), len(self.echo_pwm_us)})}")
+        for i, t in enumerate(self.echo_time_s):
+            if not math.isfinite(t):
+                raise ConfigError(f"run record {where}: echo_time_s[{i}] is {t!r}, not a finite number")
+        if not 0 <= self.relay_start_index <= len(self.time_s):
+            raise ConfigError(f"run record {where}: relay_start_index {self.relay_start_index} is outside the "
+                              f"{len(self.time_s)} samples")
+
+
+def journal_path(record_path: Path) -> Path:
+    """The journal beside a final record: ``x.record.json`` → ``x.record.jsonl``."""
+    return record_path.with_name(record_path.name + "l") if record_path.suffix == ".json" else \
+        record_path.with_suffix(record_path.suffix + ".jsonl")
+
+
+def _read_journal(path: Path, text: str) -> dict[str, Any]:
+    """The record a journal holds, as a dict for validation (see the module docstring)."""
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    if complete:
+        lines.pop()  # the empty string after the last newline
+    if not lines or not lines[0].strip():
+        raise ConfigError(f"run record {path}: empty journal (no header line)")
+    raw: dict[str, Any] = {}
+    arrays: dict[str, list[Any]] = {name: [] for name in (*_SAMPLE_FIELDS, "echo_time_s", "echo_pwm_us")}
+    for number, line in enumerate(lines, start=1):
+        try:
+            obj = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if number == len(lines) and not complete and number > 1:
+                log.warning("run record %s: line %d was cut short (the run was killed while writing it); "
+                            "ignored", path, number)
+                break
+            raise ConfigError(f"run record {path}: line {number} is not JSON: {exc}") from exc
+        if not isinstance(obj, dict) or len(obj) != 1:
+            raise ConfigError(f"run record {path}: line {number} is not a journal entry (one-key JSON object)")
+        ((kind, body),) = obj.items()
+        if number == 1:
+            if kind != "journal" or not isinstance(body, dict) or body.get("format") != JOURNAL_FORMAT:
+                raise ConfigError(f"run record {path}: line 1 is not a {JOURNAL_FORMAT} header")
+            raw.update(body.get("record", {}))
+            continue
+        if kind == "s":
+            if not isinstance(body, list) or len(body) != len(_SAMPLE_FIELDS):
+                raise ConfigError(f"run record {path}: line {number}: a sample has {len(_SAMPLE_FIELDS)} numbers "
+                                  f"({', '.join(_SAMPLE_FIELDS)})")
+            for name, x in zip(_SAMPLE_FIELDS, body, strict=True):
+                arrays[name].append(x)
+        elif kind == "e":
+            if not isinstance(body, list) or len(body) != 2:
+                raise ConfigError(f"run record {path}: line {number}: an echo has 2 numbers (time_s, pwm_us)")
+            arrays["echo_time_s"].append(body[0])
+            arrays["echo_pwm_us"].append(body[1])
+        elif kind == "set" and isinstance(body, dict):
+            unknown = set(body) & set(arrays)
+            if unknown:
+                raise ConfigError(f"run record {path}: line {number} sets sample arrays {sorted(unknown)}")
+            raw.update(body)
+        else:
+            raise ConfigError(f"run record {path}: line {number}: unknown journal entry {kind!r}")
+    raw.update(arrays)
+    return raw
+
+
+class RecordJournal:
+    """Append-only, crash-safe journal of a running experiment (module docstring).
+
+    Never raises on write errors: a full disk or a vanished folder is logged once and the journal stops
+    (the experiment must not fail because its journal cannot be written; the final record is tried anyway).
+
+    Parameters
+    ----------
+    path : Path
+        The journal file (``*.record.jsonl``); created (or truncated) with the header line at once.
+    record : RunRecord
+        The record being filled; its metadata make the header.
+    clock : callable
+        Monotonic clock [s] deciding when to flush (injectable for tests).
+    """
+
+    def __init__(self, path: Path, record: RunRecord, clock: Callable[[], float] = time.monotonic) -> None:
+        self.path = path
+        self._clock = clock
+        self._handle: IO[str] | None = None
+        self._pending: list[str] = []
+        self.lines = 0
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._handle = open(path, "w", encoding="utf-8")  # noqa: SIM115 - kept open for the whole run
+        except OSError as exc:
+            log.error("cannot write the record journal %s: %s; the run is recorded only at its end", path, exc)
+            return
+        self._last_flush = self._last_fsync = clock()
+        self._append({"journal": {"format": JOURNAL_FORMAT, "record": record.metadata()}})
+        self.flush(fsync=True)
+
+    def sample(self, time_s: float, value: float, rate: float, error: float, command: float) -> None:
+        self._append({"s": [time_s, value, rate, error, command]})
+
+    def echo(self, time_s: float, pwm_us: int) -> None:
+        self._append({"e": [time_s, pwm_us]})
+
+    def update(self, **fields: Any) -> None:
+        """Metadata fields that changed (e.g. ``setpoint``, ``relay_start_index``, ``outcome``); flushed at once."""
+        self._append({"set": fields})
+        self.flush()
+
+    def _append(self, obj: dict[str, Any]) -> None:
+        if self._handle is None:
+            return
+        self._pending.append(json.dumps(obj, separators=(",", ":")) + "\n")
+        self.lines += 1
+        if self._clock() - self._last_flush >= JOURNAL_FLUSH_S:
+            self.flush()
+
+    def flush(self, fsync: bool = False) -> None:
+        """Hand the pending lines to the operating system; fsync if asked or if it is time to."""
+        if self._handle is None:
+            return
+        try:
+            if self._pending:
+                self._handle.write("".join(self._pending))
+                self._pending.clear()
+            self._handle.flush()
+            now = self._clock()
+            self._last_flush = now
+            if fsync or now - self._last_fsync >= JOURNAL_FSYNC_S:
+                os.fsync(self._handle.fileno())
+                self._last_fsync = now
+        except (OSError, ValueError) as exc:
+            log.error("record journal %s could not be written (%s); it stops here", self.path, exc)
+            self._abandon()
+
+    def close(self, remove: bool = False) -> None:
+        """Flush, fsync and close; ``remove`` deletes the journal (the final record is in place)."""
+        if self._handle is not None:
+            self.flush(fsync=True)
+            self._abandon()
+        if remove:
+            try:
+                self.path.unlink(missing_ok=True)
+            except OSError as exc:
+                log.warning("could not remove the record journal %s: %s", self.path, exc)
+
+    def _abandon(self) -> None:
+        handle, self._handle = self._handle, None
+        self._pending.clear()
+        if handle is not None:
+            with contextlib.suppress(OSError):
+                handle.close()

@@ -5,7 +5,17 @@ precheck → settle → relay → (steady | time limit) → neutral → release 
 Every sample of the measurement message is answered with one RC override (docs/contracts.md, lock-step
 rule), so against the lock-step simulator the loop delay is exactly one sample. Any abort releases the
 override at once, writes nothing to the vehicle, keeps the record, and raises
-:class:`selfosc_mav.errors.ExperimentAbort` whose ``record_path`` points at the saved record.
+:class:`selfosc_mav.errors.ExperimentAbort`.
+
+The pilot is yielded to: the vehicle's report of the RC input it applies on the tuned channel (RC_CHANNELS,
+the override echo) is checked at every sample, in the settle and relay phases, against what we sent
+(:mod:`selfosc_mav.experiment.pilot`); another GCS or a joystick commanding the channel aborts with reason
+``"pilot"``. Without the echo the experiment cannot see the pilot, so it refuses to run blind (reason
+``"no_echo"``) unless the profile turned the echo off (``link.echo_rate_hz = 0``), in which case it warns
+and says so in the record.
+
+The record is journaled while the experiment runs (``*.record.jsonl``, crash-safe) and written whole at
+the end (``*.record.json``); see :mod:`selfosc_mav.experiment.record`.
 """
 
 from __future__ import annotations
@@ -18,7 +28,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
-from selfosc_mav.experiment.record import RunRecord
+from selfosc_mav.experiment.pilot import PilotWatch
+from selfosc_mav.experiment.record import RecordJournal, RunRecord, journal_path
 from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze_limit_cycle, is_steady
 from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
@@ -36,7 +47,9 @@ from selfosc_mav.link.override import OverrideSession
 log = logging.getLogger(__name__)
 
 APPROACH_MARGIN_M = 0.5  # how much further out than its start a vehicle approaching the depth envelope may go
-
+#: Without an echo newer than this [s of vehicle time] (or 20 report intervals, if longer), the pilot watch is
+#: blind; at 20 % loss a gap of even 20 reports happens with probability 0.2^20.
+ECHO_STALE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -76,8 +89,15 @@ class ExperimentPlan:
     max_cycles: int | None = None
     """Stop after this many analysed cycles (beyond the discarded ones) whatever the evidence; None: no cap."""
     echo_rate_hz: float | None = None
-    """RC_CHANNELS rate asked for, to record the override echo (command-path delay); None: ``telemetry_rate_hz``;
-    0: do not ask (and record none)."""
+    """RC_CHANNELS rate asked for, to record the override echo (command-path delay) and watch for pilot input;
+    None: ``telemetry_rate_hz``; 0: do not ask (record none, and run without the pilot watch, warned)."""
+    require_pilot_watch: bool = True
+    """With the echo asked for (``echo_rate_hz`` not 0) but refused or not arriving: abort (reason
+    ``"no_echo"``) rather than run without seeing the pilot. False: warn, note it in the record, go on."""
+    pilot_window_s: float = 0.5
+    """Least command-path allowance of the pilot watch [s of vehicle time] (PilotWatch ``window_s``)."""
+    pilot_mismatches: int = 2
+    """Echoes (distinct stamps, within 0.5 s) not explained by our commands that make pilot input."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +121,8 @@ class ExperimentResult:
     limit_cycle: LimitCycle
     stop_reason: str = "steady"
     """Why the relay stopped: "evidence" (estimates confident enough), "steady", "max_cycles" or "time_limit"."""
+    release_confirmed: bool | None = None
+    """Whether the vehicle confirmed the release of the override (None: the link cannot tell)."""
 
 
 ProgressCallback = Callable[[Progress], None]
@@ -130,6 +152,10 @@ class RelayExperiment:
         self._mode_before: int | None = None
         self._entered_envelope = False
         self._approach_from_m: float | None = None
+        self._journal: RecordJournal | None = None
+        self._watch: PilotWatch | None = None
+        self._watch_from_s: float | None = None
+        self._last_time_s: float | None = None
 
     def run(self) -> ExperimentResult:
         plan, link = self._plan, self._link
@@ -142,6 +168,9 @@ class RelayExperiment:
             setpoint=plan.setpoint if plan.setpoint is not None else math.nan,
             started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
         )
+        if self._record_path is not None:
+            self._journal = RecordJournal(journal_path(self._record_path), record)
+        reason_aborted: str | None = None
         try:
             self._precheck(record)
             with OverrideSession(link, [plan.channel]) as session:
@@ -150,21 +179,25 @@ class RelayExperiment:
                 cycle, reason = self._relay(record)
             record.outcome = "complete"
             record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}, stopped by {reason}"
+            self._note_release(record, None)
             return ExperimentResult(record=record, record_path=self._record_path, limit_cycle=cycle,
-                                    stop_reason=reason)
+                                    stop_reason=reason, release_confirmed=record.release_confirmed)
         except ExperimentAbort as abort:
+            reason_aborted = abort.reason
             self._mark_aborted(record, abort.reason, str(abort))
+            abort.args = (record.message,)  # with the release outcome when it was not confirmed
             raise
         except KeyboardInterrupt:
             self._mark_aborted(record, "interrupted", "interrupted by the user (Ctrl-C or SIGTERM)")
             raise
         except LinkError as exc:
-            self._mark_aborted(record, "link_lost", f"link lost: {exc}")
-            raise ExperimentAbort("link_lost", f"link lost during the {plan.axis} experiment: {exc}") from exc
+            self._mark_aborted(record, "link_lost", f"link lost during the {plan.axis} experiment: {exc}")
+            raise ExperimentAbort("link_lost", record.message) from exc
         finally:
             if self._session is not None:
                 self._session.release()  # idempotent; the session's exit already did it on every path
-            self._restore_mode(self._mode_before)
+            if reason_aborted != "pilot":  # the pilot has the vehicle: leave its mode alone
+                self._restore_mode(self._mode_before)
             self._save(record)
 
     # -- phases ---------------------------------------------------------------------------------------
@@ -199,25 +232,71 @@ class RelayExperiment:
         log.info("%s at %.1f Hz (asked %.0f Hz)", message, achieved, plan.telemetry_rate_hz)
         self._request_echo(record)
 
-    def _request_echo(self, record: RunRecord) -> None:
-        """Ask for RC_CHANNELS, whose reports of our channel time the command path; optional, never fatal."""
+    def _echo_rate_hz(self) -> float:
         plan = self._plan
-        rate = plan.telemetry_rate_hz if plan.echo_rate_hz is None else plan.echo_rate_hz
+        return plan.telemetry_rate_hz if plan.echo_rate_hz is None else plan.echo_rate_hz
+
+    def _request_echo(self, record: RunRecord) -> None:
+        """Ask for RC_CHANNELS: its reports of our channel show pilot input and time the command path."""
+        plan = self._plan
+        rate = self._echo_rate_hz()
         if rate <= 0.0:
+            self._blind(record, "the profile turned the override echo off (link.echo_rate_hz = 0)", fatal=False)
             return
         try:
             self._link.request_rate("RC_CHANNELS", rate)
-        except (CommandRejectedError, LinkError) as exc:
-            log.warning("RC_CHANNELS not available (%s): the override echo is not recorded", exc)
+        except CommandRejectedError as exc:
+            self._blind(record, f"the vehicle refused RC_CHANNELS ({exc})")
             return
         record.echo_channel = plan.channel
+        record.pilot_watch = True
+        self._watch = PilotWatch(plan.channel, window_s=plan.pilot_window_s, mismatches=plan.pilot_mismatches)
+        self._link.channel_echoes(plan.channel)  # start collecting now; what came before is not ours to judge
 
-    def _collect_echo(self, record: RunRecord) -> None:
+    def _blind(self, record: RunRecord, why: str, fatal: bool = True) -> None:
+        """The pilot watch cannot work: refuse (``require_pilot_watch``) or warn loudly and note it."""
+        plan = self._plan
+        self._watch = None
+        if fatal and plan.require_pilot_watch:
+            raise ExperimentAbort(
+                "no_echo",
+                f"{why}: the experiment cannot see pilot input on RC{plan.channel} and will not fight a pilot "
+                "blind; use a link that carries RC_CHANNELS, or set link.echo_rate_hz = 0 in the vehicle profile "
+                "to run without the pilot watch",
+            )
+        note = (f"pilot input on RC{plan.channel} is NOT watched: {why}; a pilot's stick input would be fought, "
+                "not yielded to (a mode change or disarming still stops the experiment)")
+        log.warning("%s", note)
+        record.pilot_watch = False
+        record.notes.append(note)
+        if self._journal is not None:
+            self._journal.update(pilot_watch=False, notes=list(record.notes))
+
+    def _collect_echo(self, record: RunRecord, sample: Sample, keep: bool) -> None:
+        """Fetch the new echoes, record them (``keep``: relay phase) and judge them for pilot input."""
         if record.echo_channel is None:
             return
-        for echo in self._link.channel_echoes(record.echo_channel):
-            record.echo_time_s.append(echo.time_s)
-            record.echo_pwm_us.append(echo.pwm_us)
+        echoes = self._link.channel_echoes(record.echo_channel)
+        if keep:
+            for echo in echoes:
+                record.echo_time_s.append(echo.time_s)
+                record.echo_pwm_us.append(echo.pwm_us)
+                if self._journal is not None:
+                    self._journal.echo(echo.time_s, echo.pwm_us)
+        watch = self._watch
+        if watch is None:
+            return
+        pilot = watch.check(echoes)
+        if pilot is not None:
+            log.warning("%s", pilot.describe())
+            raise ExperimentAbort("pilot", pilot.describe())
+        if self._watch_from_s is None:
+            self._watch_from_s = sample.time_s
+        newest = watch.last_echo_s if watch.last_echo_s is not None else self._watch_from_s
+        stale = max(ECHO_STALE_S, 20.0 / self._echo_rate_hz())
+        if sample.time_s - newest > stale:
+            what = "no RC_CHANNELS report arrived" if watch.last_echo_s is None else "RC_CHANNELS reports stopped"
+            self._blind(record, f"{what} for {sample.time_s - newest:.1f} s of vehicle time")
 
     def _settle(self, record: RunRecord) -> None:
         plan = self._plan
@@ -227,9 +306,10 @@ class RelayExperiment:
         sample = first
         while True:
             self._check(sample, reference=None)
+            self._collect_echo(record, sample, keep=False)
             pwm = command_to_pwm(0.0)
             self._send(sample, pwm)
-            record.append(sample.time_s, sample.value, sample.rate, 0.0, 0.0)
+            self._append(record, sample.time_s, sample.value, sample.rate, 0.0, 0.0)
             elapsed = sample.time_s - start
             self._progress(Progress("settle", elapsed, 0, None, None, max(plan.settle_s - elapsed, 0.0)))
             if elapsed >= plan.settle_s:
@@ -238,8 +318,9 @@ class RelayExperiment:
         if plan.setpoint is None:
             record.setpoint = sample.value
         record.relay_start_index = len(record.time_s)
-        if record.echo_channel is not None:
-            self._link.channel_echoes(record.echo_channel)  # the echo is kept from the relay phase on
+        if self._journal is not None:
+            self._journal.update(setpoint=record.setpoint, relay_start_index=record.relay_start_index,
+                                 echo_channel=record.echo_channel, telemetry_rate_hz=record.telemetry_rate_hz)
 
     def _relay(self, record: RunRecord) -> tuple[LimitCycle, str]:
         plan = self._plan
@@ -250,12 +331,12 @@ class RelayExperiment:
         while True:
             sample = self._next()
             self._check(sample, reference=setpoint)
+            self._collect_echo(record, sample, keep=True)  # before deciding: a pilot gets no further relay command
             error = self._error(setpoint, sample.value)
             pwm = command_to_pwm(relay.update(error))
             self._send(sample, pwm)
             command = pwm_to_command(pwm)
-            record.append(sample.time_s, sample.value, sample.rate, error, command)
-            self._collect_echo(record)
+            self._append(record, sample.time_s, sample.value, sample.rate, error, command)
             if start is None:
                 start = sample.time_s
             elapsed = sample.time_s - start
@@ -344,12 +425,30 @@ class RelayExperiment:
         return setpoint - value
 
     def _next(self) -> Sample:
-        return self._link.next_sample(self._plan.axis, timeout_s=self._plan.link_timeout_s)
+        """The next sample; a non-finite one or vehicle time going back (a reboot) aborts: neither can be
+        answered sensibly, and neither may enter the record."""
+        sample = self._link.next_sample(self._plan.axis, timeout_s=self._plan.link_timeout_s)
+        if not all(math.isfinite(x) for x in (sample.time_s, sample.value, sample.rate)):
+            raise ExperimentAbort("bad_sample", f"the vehicle sent a {SAMPLE_MESSAGE[self._plan.axis]} sample that "
+                                                f"is not a number (t={sample.time_s!r} s, value={sample.value!r}, "
+                                                f"rate={sample.rate!r})")
+        if self._last_time_s is not None and sample.time_s <= self._last_time_s:
+            raise ExperimentAbort("link_lost", f"vehicle time went back from {self._last_time_s:.3f} s to "
+                                               f"{sample.time_s:.3f} s (did the vehicle reboot?)")
+        self._last_time_s = sample.time_s
+        return sample
 
     def _send(self, sample: Sample, pwm: int) -> None:
         """Answer ``sample`` with one override (the lock-step rule of docs/contracts.md)."""
         assert self._session is not None
-        self._session.answer(sample, {self._plan.channel: pwm})
+        if self._session.answer(sample, {self._plan.channel: pwm}) and self._watch is not None:
+            self._watch.sent(sample.time_s, pwm)
+
+    def _append(self, record: RunRecord, time_s: float, value: float, rate: float, error: float,
+                command: float) -> None:
+        record.append(time_s, value, rate, error, command)
+        if self._journal is not None:
+            self._journal.sample(time_s, value, rate, error, command)
 
     def _check(self, sample: Sample, reference: float | None) -> None:
         plan = self._plan
@@ -419,11 +518,40 @@ class RelayExperiment:
         record.outcome = "aborted"
         record.abort_reason = reason
         record.message = message
+        self._note_release(record, reason)
+
+    def _note_release(self, record: RunRecord, reason: str | None) -> None:
+        """Put the release outcome in the record; an unconfirmed one also in its message, loudly."""
+        if self._session is None:
+            return
+        # OverrideSession.release_confirmed: True/False once released (None: the link cannot tell)
+        confirmed: bool | None = getattr(self._session, "release_confirmed", None)
+        record.release_confirmed = confirmed
+        if confirmed is not False:
+            return
+        ch = self._plan.channel
+        text = (f"override release NOT confirmed: the vehicle did not report RC{ch} back at neutral; check that "
+                "it is not still applying the last relay command (ArduSub latches an override without an RC "
+                "receiver)")
+        if reason == "pilot":
+            text = (f"override release NOT confirmed on RC{ch} (expected while the pilot commands the channel: "
+                    "the vehicle reports the pilot's input)")
+        log.error("%s", text)
+        record.notes.append(text)
+        record.message = f"{record.message}; {text}"
 
     def _save(self, record: RunRecord) -> None:
         if self._record_path is None:
             return
+        saved = False
         try:
             record.save(self._record_path)
+            saved = True
         except OSError as exc:
             log.error("could not save the run record to %s: %s", self._record_path, exc)
+        if self._journal is not None:
+            if not saved:  # the journal is all there is: end it with the outcome
+                self._journal.update(**{k: v for k, v in record.metadata().items()
+                                        if k in ("outcome", "abort_reason", "message", "release_confirmed",
+                                                 "notes", "pilot_watch")})
+            self._journal.close(remove=saved)

@@ -41,6 +41,10 @@ Fault injection (all deterministic, in vehicle time)
 ``inject_link_drop()``                          drop now
 ``inject_mode_change(at_time_s=T, mode=m)``     the pilot switches to mode m at T
 ``inject_disarm(at_time_s=T)``                  the pilot disarms at T
+``inject_pilot(ch, pwm, at_time_s=T, ...)``      a second GCS (the pilot) overrides channel ch with pwm
+                                                at T (and every ``every_s`` until ``until_s``): the latest
+                                                override wins, as in ArduSub, so it acts and shows in the
+                                                echo until the next override of ours replaces it
 ``inject_param_no_echo(name, store=False)``     PARAM_SET of ``name`` is never echoed
 ``inject_param_echo(name, value)``              PARAM_SET of ``name`` is echoed (and stored) as ``value``
 ``inject_param_missing(name)``                  the vehicle does not have ``name``
@@ -345,6 +349,19 @@ class FakeLink:
             self._scheduled.append((float(at_time_s), "disarm", 0))
             self._scheduled.sort()
 
+    def inject_pilot(self, channel: int, pwm_us: int, at_time_s: float, every_s: float | None = None,
+                     until_s: float | None = None) -> None:
+        """A pilot's RC override (or joystick) on ``channel``: ``pwm_us`` at ``at_time_s`` [vehicle s], then
+        every ``every_s`` until ``until_s`` (default: once). Not recorded in :attr:`overrides` (not ours)."""
+        validate_override({channel: pwm_us})
+        times = [float(at_time_s)]
+        if every_s is not None and every_s > 0 and until_s is not None:
+            n = math.floor((until_s - at_time_s) / every_s + _TIME_EPS_S)
+            times = [at_time_s + k * every_s for k in range(n + 1)]
+        with self._lock:
+            self._scheduled.extend((t, f"pilot:{int(channel)}", int(pwm_us)) for t in times)
+            self._scheduled.sort()
+
     def inject_param_no_echo(self, name: str, store: bool = False) -> None:
         """PARAM_SET of ``name`` is never echoed (the value is stored only if ``store``)."""
         self._no_echo[name] = store
@@ -443,6 +460,8 @@ class FakeLink:
             if kind == "mode":
                 self.mode = value
                 self.events.append((self.time_s, f"pilot set mode {value}"))
+            elif kind.startswith("pilot:"):
+                self._rc[int(kind[6:])] = value  # the latest override per channel wins (ardusub-mavlink §3.2)
             else:
                 self.armed = False
                 self.events.append((self.time_s, "pilot disarmed"))

@@ -109,6 +109,6 @@ def test_no_rc_channels_means_no_echo_and_no_delay() -> None:
     link = FakeLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, full_scale=600.0), sample_rate_hz=50.0, armed=True,
                     rc_channels=False)
     plan = ExperimentPlan(axis="yaw", channel=4, relay=RelaySettings(math.radians(10.0), 0.5), settle_s=0.5,
-                          max_duration_s=30.0, telemetry_rate_hz=50.0)
+                          max_duration_s=30.0, telemetry_rate_hz=50.0, require_pilot_watch=False)
     record = RelayExperiment(link, plan).run().record
     assert record.echo_time_s == [] and record_echo_delay(record) is None

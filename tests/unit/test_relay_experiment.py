@@ -236,6 +236,7 @@ def test_override_echo_is_recorded_at_the_telemetry_rate_and_times_the_command_p
     assert ("RC_CHANNELS", RATE_HZ, "SET_MESSAGE_INTERVAL") in link.rate_requests
     assert record.echo_channel == 4 and len(record.echo_time_s) == len(record.echo_pwm_us) > 100
     assert record.echo_time_s[0] >= record.time_s[record.relay_start_index]  # kept from the relay phase on
+    assert record.pilot_watch is True and not record.notes
     echo = record_echo_delay(record)
     assert echo is not None and echo.switches >= 6
     assert echo.lower_s == pytest.approx(0.0, abs=1e-9)
@@ -249,8 +250,27 @@ def test_no_echo_when_disabled_or_not_reported(tmp_path: Path) -> None:
     record = RelayExperiment(link, yaw_plan(echo_rate_hz=0.0), tmp_path / "a.json").run().record
     assert record.echo_channel is None and not record.echo_time_s
     assert all(message != "RC_CHANNELS" for message, _, _ in link.rate_requests)
-    # a vehicle that never sends RC_CHANNELS: asked, nothing recorded, no delay claimed
+    # turned off by the profile: runs, but warned and noted in the record (no pilot watch)
+    assert record.pilot_watch is False and "RC4 is NOT watched" in record.notes[0]
+    assert RunRecord.load(tmp_path / "a.json").pilot_watch is False
+    # a vehicle that never sends RC_CHANNELS, allowed to run blind: asked, nothing recorded, no delay claimed
     silent = falcon_link(rc_channels=False)
-    record = RelayExperiment(silent, yaw_plan(), tmp_path / "b.json").run().record
+    record = RelayExperiment(silent, yaw_plan(require_pilot_watch=False), tmp_path / "b.json").run().record
     assert record.echo_channel == 4 and not record.echo_time_s
     assert record_echo_delay(record) is None
+    assert record.pilot_watch is False and "no RC_CHANNELS report arrived for 1.0 s" in record.notes[0]
+
+
+def test_no_echo_refuses_to_run_blind(tmp_path: Path) -> None:
+    # The vehicle never reports RC_CHANNELS: after ECHO_STALE_S (1 s of vehicle time) without one the
+    # experiment stops instead of fighting a pilot it cannot see; released, nothing identified.
+    silent = falcon_link(rc_channels=False)
+    path = tmp_path / "c.record.json"
+    with pytest.raises(ExperimentAbort, match="cannot see pilot input on RC4") as info:
+        RelayExperiment(silent, yaw_plan(), path).run()
+    assert info.value.reason == "no_echo"
+    assert silent.was_released([4])
+    record = RunRecord.load(path)
+    assert (record.outcome, record.abort_reason) == ("aborted", "no_echo")
+    # stopped 1 s (ECHO_STALE_S) after the first sample the watch judged, within one sample interval
+    assert record.time_s[-1] - record.time_s[0] == pytest.approx(1.0, abs=2.0 / RATE_HZ)
