@@ -88,7 +88,7 @@ class PilotWatch:
         Longest any value of ours may stay in force after we stopped sending it [s of vehicle time].
     """
 
-    def __init__(self, channel: int, window_s: float = 0.5, mismatches: int = 2, within_s: float = 0.5,
+    def __init__(self, channel: int, window_s: float = 0.5, mismatches: int = 1, within_s: float = 0.5,
                  max_stale_s: float = 3.0) -> None:
         if not (math.isfinite(window_s) and window_s > 0.0):
             raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")

@@ -96,8 +96,10 @@ class ExperimentPlan:
     ``"no_echo"``) rather than run without seeing the pilot. False: warn, note it in the record, go on."""
     pilot_window_s: float = 0.5
     """Least command-path allowance of the pilot watch [s of vehicle time] (PilotWatch ``window_s``)."""
-    pilot_mismatches: int = 2
-    """Echoes (distinct stamps, within 0.5 s) not explained by our commands that make pilot input."""
+    pilot_mismatches: int = 1
+    """Echoes (distinct stamps, within 0.5 s) not explained by our commands that make pilot input. One: a
+    pilot fighting a 100–200 Hz override stream shows in only a few reports (the latest override per
+    channel wins, and ours come far more often), so waiting for a second one can take seconds."""
 
 
 @dataclass(frozen=True)
@@ -320,7 +322,8 @@ class RelayExperiment:
         record.relay_start_index = len(record.time_s)
         if self._journal is not None:
             self._journal.update(setpoint=record.setpoint, relay_start_index=record.relay_start_index,
-                                 echo_channel=record.echo_channel, telemetry_rate_hz=record.telemetry_rate_hz)
+                                 echo_channel=record.echo_channel, telemetry_rate_hz=record.telemetry_rate_hz,
+                                 pilot_watch=record.pilot_watch)
 
     def _relay(self, record: RunRecord) -> tuple[LimitCycle, str]:
         plan = self._plan

@@ -196,9 +196,10 @@ def test_pilot_mid_relay_aborts_within_half_a_second_and_releases(tmp_path: Path
     assert link.was_released([4])
     record = RunRecord.load(path)
     assert (record.outcome, record.abort_reason, record.pilot_watch) == ("aborted", "pilot", True)
-    # issue 10 target: aborted within 0.5 s of vehicle time of the first pilot message; here the second
-    # pilot message (40 ms later) decides, seen in the next report (one 5 ms sample later)
-    assert 4.0 < record.time_s[-1] <= 4.0 + 0.04 + 2.0 / RATE_HZ + 1e-9
+    # issue 10 target: aborted within 0.5 s of vehicle time of the first pilot message; here that message
+    # decides, seen in the next report (one 5 ms sample later); that sample got no relay command
+    assert 4.0 - 1e-9 < link.time_s <= 4.0 + 1.0 / RATE_HZ + 1e-9
+    assert record.time_s[-1] < link.time_s
     # no relay command went out after the abort: the last ones sent are the release
     assert link.override_values(4)[-2:] == [1500, 0]
     assert not (tmp_path / "yaw.record.jsonl").exists()  # the final record replaced the journal
@@ -212,8 +213,8 @@ def test_pilot_while_settling_aborts_before_the_relay(tmp_path: Path) -> None:
         RelayExperiment(link, yaw_plan(), tmp_path / "s.record.json").run()
     assert info.value.reason == "pilot"
     record = RunRecord.load(tmp_path / "s.record.json")
-    # decided by the second pilot report after our first command showed: two pilot messages, one sample
-    assert record.relay_start_index == 0 and record.time_s[-1] - record.time_s[0] <= 2 * 0.02 + 2.0 / RATE_HZ
+    # decided by the first pilot report after our first command showed: one pilot message, one sample
+    assert record.relay_start_index == 0 and link.time_s - record.time_s[0] <= 0.02 + 1.0 / RATE_HZ + 1e-9
     assert all(v in (1500, 0) for v in link.override_values(4))  # the relay never started
 
 
@@ -229,10 +230,9 @@ def test_pilot_mode_is_left_alone_after_a_pilot_abort() -> None:
 def test_no_false_pilot_over_a_whole_lossy_run(seed: int) -> None:
     # 150 ms ± 30 ms each way, 20 % loss, 10 % duplication, reordered echoes: stale, late and duplicated
     # reports of our own values are never taken for a pilot, over the whole settle and relay.
-    # One unexplained report would abort here (pilot_mismatches=1, stricter than the default 2): none occurs.
+    # One unexplained report aborts (pilot_mismatches = 1, the default): none occurs.
     link = lossy_falcon(seed)
-    result = RelayExperiment(link, yaw_plan(max_duration_s=25.0, evidence_min_cycles=None,
-                                            pilot_mismatches=1)).run()
+    result = RelayExperiment(link, yaw_plan(max_duration_s=25.0, evidence_min_cycles=None)).run()
     assert result.record.outcome == "complete"
     assert len(result.record.echo_time_s) > 1000
     assert result.stop_reason in ("steady", "time_limit")
@@ -253,7 +253,6 @@ def test_slow_command_path_is_learned_not_taken_for_a_pilot() -> None:
     # A 1.2 s command path (beyond the 0.5 s window; the simulator's --command-latency-s goes to 2 s): the
     # first switch is judged by "not yet shown", later ones by the measured delay.
     link = lossy_falcon(7, rtt_s=1.2)
-    result = RelayExperiment(link, yaw_plan(max_duration_s=60.0, evidence_min_cycles=None,
-                                            pilot_mismatches=1)).run()
+    result = RelayExperiment(link, yaw_plan(max_duration_s=60.0, evidence_min_cycles=None)).run()
     assert result.record.outcome == "complete"
     assert result.record.relay_duration_s() > 20.0  # many switches judged
