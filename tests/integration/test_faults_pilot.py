@@ -121,6 +121,8 @@ def test_pilot_takes_the_channel_mid_relay(start_sim: Callable[..., SimProcess],
         # wall time: the last report of a relay value the pilot saw, after its first message (bounded loosely:
         # a loaded machine slows both sides; measured ~0.05 s on an idle one)
         assert seen["last_relay_wall"] - first_pilot_wall < 2.0
+        print(f"pilot ({how}) seen {decided_s - first_pilot_t_s:.3f} s of vehicle time after its first message; "
+              f"last relay value reported {seen['last_relay_wall'] - first_pilot_wall:.3f} s of wall time after it")
         # nothing written: no backup, no tuned file, the vehicle's gains as they were
         assert not list(tmp_path.glob("backup-*")) and not list(tmp_path.glob("*.tuned.parm"))
         assert {n: pilot.read_param(n) for n in IPD_YAW} == before
@@ -180,3 +182,25 @@ def journal_relay_s(path: Path) -> float:
     if start is None or len(times) <= start + 1:
         return 0.0
     return times[-1] - times[start]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(3))
+def test_no_false_pilot_through_a_lossy_link(tmp_path: Path, seed: int) -> None:
+    # Issue 10's campaign link (20 % loss, 150 ms ± 30 ms each way, 10 % duplication, reordering) in real
+    # time (no lock-step: the proxy's latency would make every frame wait for the fallback): stale, late
+    # and duplicated echoes of our own commands never look like a pilot. A dry run, so nothing is written.
+    from tests.support.lossy_proxy import LossyProxy
+
+    with SimProcess(["--profile", "falcon", "--speedup", "1"]) as sim, \
+            LossyProxy(sim.address, loss=0.2, latency_s=0.15, jitter_s=0.03, duplicate=0.1, seed=seed) as proxy:
+        run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", "falcon", "tune-yaw", "--arm",
+                      "--quiet", "--dry-run", "--dialect", "ipd", "--out", str(tmp_path), timeout_s=200.0)
+    assert "(pilot)" not in run.stderr, run.stderr
+    done = records(tmp_path)
+    assert all(r["abort_reason"] != "pilot" for r in done)
+    # at 20 % loss the measured rate is about 80 % of the 200 Hz asked, so an experiment may be refused
+    # (telemetry_rate, exit 1): an honest abort, not a false pilot; at least one ran its relay to the end
+    complete = [r for r in done if r["outcome"] == "complete"]
+    assert complete and all(r["pilot_watch"] is True and len(r["echo_time_s"]) > 500 for r in complete)
+    assert run.code in (0, 1), run.stdout + run.stderr

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from selfosc_mav.errors import ExperimentAbort
+from selfosc_mav.errors import CommandRejectedError, ExperimentAbort
 from selfosc_mav.experiment.pilot import PilotWatch
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
@@ -92,12 +92,13 @@ class LossyLink(FakeLink):
         self._net.shuffle(arrived)  # arrival order is not stamp order
         return arrived
 
-    def release_override(self, channels: object) -> None:  # type: ignore[override]
+    def release_override(self, channels: object) -> bool:  # type: ignore[override]
         chans = sorted({int(c) for c in channels})  # type: ignore[attr-defined]
         for value in (1500, 0):  # sent twice: a lossy release is helper "link"'s topic, not this test's
             for _ in range(2):
                 self.send_override({c: value for c in chans})
         self._rc.clear()
+        return True
 
 
 def lossy_falcon(seed: int, rtt_s: float = 0.3, **kwargs: object) -> LossyLink:
@@ -256,3 +257,31 @@ def test_slow_command_path_is_learned_not_taken_for_a_pilot() -> None:
     result = RelayExperiment(link, yaw_plan(max_duration_s=60.0, evidence_min_cycles=None)).run()
     assert result.record.outcome == "complete"
     assert result.record.relay_duration_s() > 20.0  # many switches judged
+
+
+class RefusingLink(FakeLink):
+    """A vehicle that refuses RC_CHANNELS (SET_MESSAGE_INTERVAL denied, no data stream to fall back to)."""
+
+    def request_rate(self, message: str, rate_hz: float) -> None:
+        if message == "RC_CHANNELS":
+            raise CommandRejectedError("SET_MESSAGE_INTERVAL for RC_CHANNELS at 200 Hz MAV_RESULT_DENIED")
+        super().request_rate(message, rate_hz)
+
+
+def test_refused_echo_stops_before_any_override(tmp_path: Path) -> None:
+    link = RefusingLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=True)  # type: ignore[arg-type]
+    with pytest.raises(ExperimentAbort, match=r"the vehicle refused RC_CHANNELS .*cannot see pilot input on RC4"
+                       ) as info:
+        RelayExperiment(link, yaw_plan(), tmp_path / "r.record.json").run()
+    assert info.value.reason == "no_echo"
+    assert link.overrides == []  # refused in the precheck: the override was never taken
+    assert RunRecord.load(tmp_path / "r.record.json").abort_reason == "no_echo"
+
+
+def test_refused_echo_allowed_to_run_blind_is_noted(tmp_path: Path) -> None:
+    link = RefusingLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=True)  # type: ignore[arg-type]
+    result = RelayExperiment(link, yaw_plan(require_pilot_watch=False), tmp_path / "r.record.json").run()
+    record = RunRecord.load(tmp_path / "r.record.json")
+    assert result.record.outcome == record.outcome == "complete"
+    assert record.pilot_watch is False and record.echo_channel is None
+    assert "pilot input on RC4 is NOT watched: the vehicle refused RC_CHANNELS" in record.notes[0]
