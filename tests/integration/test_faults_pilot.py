@@ -29,7 +29,10 @@ from tests.integration.conftest import ROOT, Observer, run_cli
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 RELAY_PWM = (1300, 1700)  # C = 0.5 of full stick on RC 4 (FALCON yaw profile, 300 of 600 N·m)
 PILOT_PWM = 1580  # the pilot's yaw: RC override 1580 µs, or MANUAL_CONTROL r = 400 at JS_GAIN_DEFAULT 0.5
-PILOT_PERIOD_S = 0.05  # 20 Hz, a joystick's MANUAL_CONTROL rate
+# A joystick's MANUAL_CONTROL comes at 20-25 Hz of real time (QGroundControl's default 25 Hz). The lock-step
+# simulator runs vehicle time several times faster than the wall clock here, so the pilot is paced by the
+# vehicle time it sees: one message per 40 ms of it, a 25 Hz joystick in the vehicle's terms.
+PILOT_PERIOD_S = 0.04
 
 
 def long_falcon(tmp_path: Path) -> Path:
@@ -99,9 +102,13 @@ def test_pilot_takes_the_channel_mid_relay(start_sim: Callable[..., SimProcess],
             drain(pilot, seen)
             first_pilot_t_s, first_pilot_wall = seen["t_s"], time.monotonic()
             deadline = first_pilot_wall + 30.0
+            next_pilot_s = first_pilot_t_s
             while proc.poll() is None and time.monotonic() < deadline:
-                send_pilot(pilot, how)
-                time.sleep(PILOT_PERIOD_S)
+                if seen["t_s"] >= next_pilot_s:
+                    send_pilot(pilot, how)
+                    seen["pilot_messages"] = seen.get("pilot_messages", 0) + 1
+                    next_pilot_s = seen["t_s"] + PILOT_PERIOD_S
+                time.sleep(0.001)
                 drain(pilot, seen)
             _, stderr = proc.communicate(timeout=30)
         finally:
@@ -116,13 +123,17 @@ def test_pilot_takes_the_channel_mid_relay(start_sim: Callable[..., SimProcess],
         found = re.search(rf"applied {PILOT_PWM} µs at t=(\d+\.\d+) s", stderr)
         assert found is not None
         decided_s = float(found.group(1))
-        assert 0.0 < decided_s - first_pilot_t_s <= 0.5, (decided_s, first_pilot_t_s)
-        assert record["time_s"][-1] < decided_s  # no relay command answered the sample it was seen with
+        # a frame's report may arrive after its sample was answered: then it is judged with the next sample,
+        # which gets no relay command (so the last sample recorded is at most that report's frame)
+        assert record["time_s"][-1] <= decided_s
+        frame_s = 1.0 / 200.0  # FALCON telemetry rate (params/vehicles/falcon.toml): one lock-step frame
+        assert 0.0 < decided_s + frame_s - first_pilot_t_s <= 0.5, (decided_s, first_pilot_t_s)
         # wall time: the last report of a relay value the pilot saw, after its first message (bounded loosely:
         # a loaded machine slows both sides; measured ~0.05 s on an idle one)
         assert seen["last_relay_wall"] - first_pilot_wall < 2.0
         print(f"pilot ({how}) seen {decided_s - first_pilot_t_s:.3f} s of vehicle time after its first message; "
-              f"last relay value reported {seen['last_relay_wall'] - first_pilot_wall:.3f} s of wall time after it")
+              f"last relay value reported {seen['last_relay_wall'] - first_pilot_wall:.3f} s of wall time after it; "
+              f"{seen['pilot_messages']} pilot messages")
         # nothing written: no backup, no tuned file, the vehicle's gains as they were
         assert not list(tmp_path.glob("backup-*")) and not list(tmp_path.glob("*.tuned.parm"))
         assert {n: pilot.read_param(n) for n in IPD_YAW} == before
