@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
 import pytest
@@ -123,9 +124,19 @@ def test_abort_keeps_the_final_record_and_its_release_outcome(tmp_path: Path, mo
     assert any("NOT confirmed" in n for n in record.notes)
 
 
+class UnconfirmedLink(FakeLink):
+    """The release goes out but the vehicle never reports neutral again (helper "link"'s contract: False)."""
+
+    def release_override(self, channels: Iterable[int]) -> bool:  # type: ignore[override]
+        super().release_override(channels)
+        return False
+
+
 def test_unconfirmed_release_after_a_complete_run_is_in_record_and_result(monkeypatch: pytest.MonkeyPatch) -> None:
+    # before helper "link"'s OverrideSession.release_confirmed exists, stand in for it
     monkeypatch.setattr(OverrideSession, "release_confirmed", False, raising=False)
-    result = RelayExperiment(falcon_link(), yaw_plan()).run()
+    link = UnconfirmedLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=True)  # type: ignore[arg-type]
+    result = RelayExperiment(link, yaw_plan()).run()
     assert result.release_confirmed is False
     assert "override release NOT confirmed: the vehicle did not report RC4 back at neutral" in result.record.message
 
