@@ -278,7 +278,9 @@ def _run_tune(args: argparse.Namespace, axis: str) -> int:
         except ExperimentAbort as abort:
             printer.end()
             print(f"experiment aborted ({abort.reason}): {abort}", file=sys.stderr)
-            print(f"RC override released, no parameter written; records in {args.out}", file=sys.stderr)
+            released = ("RC override released" if abort.release_confirmed is not False else
+                        "RC override release NOT confirmed by the vehicle: check it now (send neutral or disarm)")
+            print(f"{released}, no parameter written; records in {args.out}", file=sys.stderr)
             return EXIT_VERDICT
         finally:
             printer.end()

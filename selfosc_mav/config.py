@@ -163,9 +163,11 @@ class LinkProfile(_Strict):
     echo_rate_hz: float | None = Field(default=None, ge=0, le=1000)
     """RC_CHANNELS rate asked for during the relay, to time the command path from the override echo (about
     2.7 kB/s at 50 Hz: nothing on a network, a load on a 57600 baud telemetry radio); None (default): the
-    telemetry rate, so the echo resolves each switch to one sample interval; 0: do not ask. A lock-step
-    simulator makes a frame of every timestamped message, so a faster echo there stalls frames waiting for
-    replies that only come with samples."""
+    telemetry rate, so the echo resolves each switch to one sample interval; 0: do not ask — which also turns
+    off the pilot watch (the echo is how pilot input on the tuned channel is seen), with a warning in the log and
+    the record; with the echo asked for, a vehicle that refuses RC_CHANNELS is refused (``no_echo``). A
+    lock-step simulator makes a frame of every timestamped message, so a faster echo there stalls frames
+    waiting for replies that only come with samples."""
 
 
 class VehicleProfile(_Strict):

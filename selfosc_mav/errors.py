@@ -56,15 +56,21 @@ class ParameterMissingError(ParameterError, LookupError):
 
 
 class ExperimentAbort(SelfOscError, RuntimeError):
-    """A relay experiment stopped before it finished: overrides were released, the record kept.
+    """A relay experiment stopped before it finished: overrides were released, the record kept, nothing written.
 
     Attributes
     ----------
     reason : str
-        Short machine-readable reason (``"excursion"``, ``"link_lost"``, ``"mode_changed"``,
-        ``"disarmed"``, ``"timeout"``, ``"interrupted"``).
+        Short machine-readable reason (``"excursion"``, ``"link_lost"``, ``"mode_changed"``, ``"disarmed"``,
+        ``"timeout"``, ``"interrupted"``, ``"telemetry_rate"``, ``"pilot"`` (pilot input on the tuned channel),
+        ``"no_echo"`` (no RC_CHANNELS to watch for the pilot), ``"bad_sample"``, ``"release_unconfirmed"`` (the
+        vehicle never showed the override released: the tune stops there)).
+    release_confirmed : bool or None
+        Whether the vehicle confirmed the release of the override (None: no override was held, or the link
+        cannot tell).
     """
 
-    def __init__(self, reason: str, message: str) -> None:
+    def __init__(self, reason: str, message: str, release_confirmed: bool | None = None) -> None:
         super().__init__(message)
         self.reason = reason
+        self.release_confirmed = release_confirmed

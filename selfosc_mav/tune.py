@@ -28,6 +28,7 @@ from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
 from selfosc_mav.errors import (
     ConfigError,
+    ExperimentAbort,
     IdentificationError,
     LinkError,
     ParameterError,
@@ -835,6 +836,9 @@ def tune(
         record_paths.append(record_path)
         log.info("experiment %d: x_a %.4g, C %.3g", number, plan.relay.hysteresis, plan.relay.amplitude)
         result = RelayExperiment(link, plan, record_path, progress).run()
+        if result.release_confirmed is False:
+            # the vehicle may still apply the last relay command: nothing more is done to it, nothing written
+            raise ExperimentAbort("release_unconfirmed", f"experiment {number}: {result.record.message}", False)
         exp = analyze_record(result.record, ax, record_path, options.extra_delay_s, cycle=result.limit_cycle)
         exp.stop_reason = result.stop_reason
         analyzed.append(exp)

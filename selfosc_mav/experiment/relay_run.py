@@ -181,20 +181,21 @@ class RelayExperiment:
                 cycle, reason = self._relay(record)
             record.outcome = "complete"
             record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}, stopped by {reason}"
-            self._note_release(record, None)
+            self._note_release(record)
             return ExperimentResult(record=record, record_path=self._record_path, limit_cycle=cycle,
                                     stop_reason=reason, release_confirmed=record.release_confirmed)
         except ExperimentAbort as abort:
             reason_aborted = abort.reason
             self._mark_aborted(record, abort.reason, str(abort))
             abort.args = (record.message,)  # with the release outcome when it was not confirmed
+            abort.release_confirmed = record.release_confirmed
             raise
         except KeyboardInterrupt:
             self._mark_aborted(record, "interrupted", "interrupted by the user (Ctrl-C or SIGTERM)")
             raise
         except LinkError as exc:
             self._mark_aborted(record, "link_lost", f"link lost during the {plan.axis} experiment: {exc}")
-            raise ExperimentAbort("link_lost", record.message) from exc
+            raise ExperimentAbort("link_lost", record.message, record.release_confirmed) from exc
         finally:
             if self._session is not None:
                 self._session.release()  # idempotent; the session's exit already did it on every path
@@ -521,14 +522,13 @@ class RelayExperiment:
         record.outcome = "aborted"
         record.abort_reason = reason
         record.message = message
-        self._note_release(record, reason)
+        self._note_release(record)
 
-    def _note_release(self, record: RunRecord, reason: str | None) -> None:
+    def _note_release(self, record: RunRecord) -> None:
         """Put the release outcome in the record; an unconfirmed one also in its message, loudly."""
         if self._session is None:
             return
-        # OverrideSession.release_confirmed: True/False once released (None: the link cannot tell)
-        confirmed: bool | None = getattr(self._session, "release_confirmed", None)
+        confirmed = self._session.release_confirmed  # True/False once released
         record.release_confirmed = confirmed
         if confirmed is not False:
             return
@@ -536,9 +536,6 @@ class RelayExperiment:
         text = (f"override release NOT confirmed: the vehicle did not report RC{ch} back at neutral; check that "
                 "it is not still applying the last relay command (ArduSub latches an override without an RC "
                 "receiver)")
-        if reason == "pilot":
-            text = (f"override release NOT confirmed on RC{ch} (expected while the pilot commands the channel: "
-                    "the vehicle reports the pilot's input)")
         log.error("%s", text)
         record.notes.append(text)
         record.message = f"{record.message}; {text}"

@@ -18,9 +18,11 @@ every ``resend_s`` until the vehicle's own RC_CHANNELS reports show neutral on e
 RC_CHANNELS if it is not streaming — and then (2) sends 0 (release to the receiver) ``zero_count`` times: with
 neutral latched, a lost 0 is harmless. All of it is bounded by ``release_timeout_s``; if the echo never
 confirmed neutral the release returns False and logs an error saying that the vehicle may still apply the
-last override. SIGINT/SIGTERM arriving during a release are deferred to its end (main thread only), and the
-keeper's lock is not held while waiting, so the link's timer thread (GCS heartbeat, keep-alive of other
-channels) keeps running.
+last override. A report showing a value we never sent on that channel (neither neutral nor any of our held
+values) counts as released too: somebody else — the pilot's joystick or ground station — has the channel, and
+what must not happen is our own last value staying latched; resending neutral then would fight the pilot.
+SIGINT/SIGTERM arriving during a release are deferred to its end (main thread only), and the keeper's lock is
+not held while waiting, so the link's timer thread (GCS heartbeat, keep-alive of other channels) keeps running.
 * :class:`OverrideSession` is what experiment code uses, over any :class:`~selfosc_mav.link.base.VehicleLink`::
 
       with OverrideSession(link, channels=[4]) as session:
@@ -119,6 +121,13 @@ class ReleaseMonitor(Protocol):
     def reports_streaming(self) -> bool:
         """Whether RC_CHANNELS has been arriving often enough that no request is needed."""
         ...
+
+
+def _off_our_values(pwm: int | None, ours: set[int]) -> bool:
+    """Whether a reported channel value shows that none of our overrides is applied any more: neutral, or a value
+    we never sent (someone else's input). Any value of ours may be a latched one (reordered datagrams can land an
+    older value last); a channel missing from the report proves nothing."""
+    return pwm is not None and (pwm == PWM_NEUTRAL_US or (pwm != 0 and pwm not in ours))
 
 
 def validate_override(channels: Mapping[int, int]) -> dict[int, int]:
@@ -240,6 +249,7 @@ class OverrideKeeper:
         self.zero_count = zero_count
         self._lock = threading.RLock()
         self._held: dict[int, int] = {}
+        self._ours: dict[int, set[int]] = {}  # every value held on a channel since its last release
         self._last_sent = -float("inf")
         self.sent_count = 0
         self.keepalive_count = 0
@@ -272,6 +282,7 @@ class OverrideKeeper:
                     self._held.pop(ch, None)
                 else:
                     self._held[ch] = pwm
+                    self._ours.setdefault(ch, set()).add(pwm)
 
     def tick(self) -> bool:
         """Send a keep-alive if channels are held and none went out for ``keepalive_s``; True if sent."""
@@ -312,11 +323,12 @@ class OverrideKeeper:
             chans = sorted(self._held) if channels is None else sorted({int(c) for c in channels})
             if not chans:
                 return True
+            ours = {ch: self._ours.pop(ch, set()) - {PWM_NEUTRAL_US} for ch in chans}
             for ch in chans:
                 self._held.pop(ch, None)  # the keep-alive stops resending the relay value at once
         with _signals_deferred(redeliver=True):
             try:
-                confirmed = self._release_confirmed(chans)
+                confirmed = self._release_confirmed(chans, ours)
             except Exception:  # never raises: a bug here must not leave the override without its 0s
                 log.exception("RC override release of channels %s failed", chans)
                 confirmed = False
@@ -342,7 +354,8 @@ class OverrideKeeper:
             )
         return confirmed
 
-    def _release_confirmed(self, chans: list[int]) -> bool:
+    def _release_confirmed(self, chans: list[int], ours: Mapping[int, set[int]]) -> bool:
+        """Neutral until ``confirm_reports`` fresh reports show every channel off our values (see module doc)."""
         neutral = {ch: PWM_NEUTRAL_US for ch in chans}
         deadline = self._clock() + self.release_timeout_s
         if self._monitor is None:
@@ -369,7 +382,7 @@ class OverrideKeeper:
                     if last_t is not None and rep.time_s <= last_t:
                         continue  # from before the release began, a duplicate, or reordered: proves nothing
                     last_t = rep.time_s
-                    if all(rep.pwm_us.get(ch) == PWM_NEUTRAL_US for ch in chans):
+                    if all(_off_our_values(rep.pwm_us.get(ch), ours.get(ch, set())) for ch in chans):
                         streak += 1
                         if streak >= self.confirm_reports:
                             return True

@@ -74,6 +74,10 @@ class Observer:
         raise TimeoutError(f"no {msg_type} matching the condition within {timeout_s} s")
 
     def read_param(self, name: str, timeout_s: float = 5.0) -> float:
+        """The vehicle's value now. The simulator sends every PARAM_VALUE (the companion's reads and echoes too)
+        to all its peers, so what is buffered is dropped first: an old echo must not pass for the answer."""
+        while self.conn.recv_match(blocking=False) is not None:
+            pass
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.conn.mav.param_request_read_send(1, 1, name.encode(), -1)

@@ -189,8 +189,9 @@ class EchoDroppingProxy:
 @pytest.fixture
 def lossy(falcon: tuple[SimProcess, Observer]) -> Iterator[EchoDroppingProxy]:
     sim, _ = falcon
-    # 4 = every attempt of one verified write (1 + 3 retries); the rollback's echo then gets through.
-    proxy = EchoDroppingProxy((sim.host, sim.port), "IPD_YAW_KD", drops=4)
+    # 8 = every attempt of one verified write (1 + 7 retries, MavlinkLink.write_param); the rollback's echo then
+    # gets through.
+    proxy = EchoDroppingProxy((sim.host, sim.port), "IPD_YAW_KD", drops=8)
     yield proxy
     proxy.close()
 
@@ -203,7 +204,7 @@ def test_param_echo_lost_rolls_back(falcon: tuple[SimProcess, Observer], lossy: 
                   "--out", str(tmp_path))
     assert run.code == 1, run.stdout + run.stderr
     assert "IPD_YAW_KD" in run.stderr and "restored IPD_YAW_KI, IPD_YAW_KP, IPD_YAW_KD from the backup" in run.stderr
-    assert lossy.dropped == 4
+    assert lossy.dropped == 8
     assert {n: obs.read_param(n) for n in IPD_YAW} == before
     [backup] = tmp_path.glob("backup-*.parm")
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())

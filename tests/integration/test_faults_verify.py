@@ -80,10 +80,7 @@ def heartbeat_modes(obs: Observer, proc: subprocess.Popen[str], act: Callable[[]
 
 
 def params_now(obs: Observer, names: list[str]) -> dict[str, float]:
-    """The vehicle's values now: the simulator sends every PARAM_VALUE (the companion's reads and echoes) to all
-    its peers, so drop what the observer has buffered before asking."""
-    while obs.conn.recv_match(blocking=False) is not None:
-        pass
+    """The vehicle's values now (Observer.read_param drops stale buffered PARAM_VALUEs first)."""
     return {n: obs.read_param(n) for n in names}
 
 

@@ -168,6 +168,22 @@ def test_release_waits_for_two_fresh_neutral_reports_then_sends_zeros() -> None:
     assert len(values[1:-3]) == 5  # neutral re-sent every resend_s until confirmed
 
 
+def test_release_yields_to_a_pilot_value_but_not_to_an_older_value_of_ours() -> None:
+    clock = Clock()
+    # 1300 is an earlier relay value of ours (a reordered datagram may latch it): not released; then the pilot's
+    # 1580, which we never sent, twice: somebody else has the channel, stop sending neutral over it
+    script = [[rep(10.02, 1300)], [rep(10.04, 1580)], [rep(10.06, 1580)]]
+    mon = FakeMonitor(clock, 10.0, script, streaming=True)
+    sent: list[dict[int, int]] = []
+    k = keeper_with(mon, sent, clock)
+    k.send({4: 1300})
+    k.send({4: 1700})
+    assert k.release([4]) is True
+    assert mon.calls == 3  # confirmed at the second pilot report, not at the deadline
+    neutrals = [m[4] for m in sent[2:-3]]
+    assert set(neutrals) == {1500} and len(neutrals) == 3
+
+
 def test_release_unconfirmed_at_deadline_asks_for_rc_channels_and_logs(caplog: pytest.LogCaptureFixture) -> None:
     clock = Clock()
     mon = FakeMonitor(clock, 10.0, [], streaming=False)  # nothing ever arrives: a dead link

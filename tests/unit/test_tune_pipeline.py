@@ -133,6 +133,19 @@ def test_aborted_experiment_writes_nothing(tmp_path: Path) -> None:
     assert records, "the record of the aborted run must be saved"
 
 
+def test_unconfirmed_release_stops_the_tune_before_anything_is_written(tmp_path: Path) -> None:
+    # the vehicle may still apply the last relay command: no second experiment, no write, the record kept
+    link = falcon_link()
+    link.inject_release_unconfirmed()
+    with pytest.raises(ExperimentAbort) as caught:
+        tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path))
+    assert caught.value.reason == "release_unconfirmed" and caught.value.release_confirmed is False
+    assert "override release NOT confirmed" in str(caught.value)
+    assert link.param_writes == []
+    [record] = sorted(tmp_path.glob("*-exp*.record.json"))
+    assert json.loads(record.read_text())["release_confirmed"] is False
+
+
 def test_restore_puts_backup_back(tmp_path: Path) -> None:
     link = falcon_link()
     before = {n: link.read_param(n) for n in IPD_YAW}
