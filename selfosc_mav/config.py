@@ -84,9 +84,10 @@ class AxisProfile(_Strict):
     """Stop an experiment by evidence after this many analysed cycles (None: only when steady)."""
     evidence_rel_std: float = Field(default=0.01, gt=0, lt=1)
     """Relative standard error of α̃ and the drags below which the evidence is enough."""
-    max_cycles: int | None = Field(default=6, ge=2, le=100)
+    max_cycles: int | None = Field(default=6, ge=2, le=1000)
     """Stop after this many analysed cycles (beyond the discarded ones) even without the evidence or a steady
-    cycle: the refinement uses every sample, so more cycles add little (None: up to the time limit)."""
+    cycle: the refinement uses every sample, so more cycles add little (None: up to the time limit). The bound
+    of 1000 is on the count only: max_duration_s is what keeps a relay from running on."""
 
     @model_validator(mode="after")
     def _physical_needs_full_scale(self) -> AxisProfile:

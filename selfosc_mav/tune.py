@@ -596,18 +596,24 @@ def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: floa
         if requested not in DIALECTS:
             raise ConfigError(f"unknown dialect {requested!r}; use auto or one of {', '.join(DIALECTS)}")
         return requested
-    for name, dialect in DIALECT_PROBES:
+    names = [name for name, _ in DIALECT_PROBES]
+    present: dict[str, bool] = {}
+    # the first probe alone (the simulator answers it at once), then the others together: one read window and at
+    # most one more parameter list between them, on a firmware that is silent about unknown names
+    for group in (names[:1], names[1:]):
         try:
-            present = param_presence(link, [name], probe_timeout_s)[name]
+            present.update(param_presence(link, group, probe_timeout_s))
         except ParameterTimeoutError as exc:
             raise ParameterTimeoutError(
-                f"cannot tell the parameter dialect: no answer from the vehicle about {name} ({exc}); nothing was "
-                "done. Check the link, or pass --dialect"
+                f"cannot tell the parameter dialect: no answer from the vehicle about {', '.join(group)} ({exc}); "
+                "nothing was done. Check the link, or pass --dialect"
             ) from exc
-        if present:
-            log.info("dialect %s (the vehicle has %s)", dialect, name)
-            return dialect
-        log.info("the vehicle has no %s", name)
+        for name, dialect in DIALECT_PROBES:
+            if present.get(name):
+                log.info("dialect %s (the vehicle has %s)", dialect, name)
+                return dialect
+            if name not in present:
+                break  # an earlier probe is undecided yet: a later one cannot win
     raise ConfigError(
         "the vehicle has none of " + ", ".join(n for n, _ in DIALECT_PROBES) + ": cannot tell which gains to "
         "write; pass --dialect, or run with --dry-run to get the design"

@@ -27,6 +27,8 @@ log = logging.getLogger(__name__)
 READ_DEADLINE_S = 10.0
 #: How long a restore keeps re-sending the parameters not yet confirmed [s].
 RESTORE_DEADLINE_S = 30.0
+#: A restore stops re-sending a parameter the vehicle answered this many times with another value.
+_RESTORE_REFUSALS = 2
 #: Wait of one PARAM_SET attempt for its echo inside a restore [s].
 _RESTORE_ATTEMPT_S = 2.0
 #: Wait of one PARAM_REQUEST_READ attempt [s] (the link re-sends inside it).
@@ -143,7 +145,8 @@ def restore_backup(link: VehicleLink, backup: Mapping[str, float], deadline_s: f
     """Write a backup's values back, each verified by its echo; retried until ``deadline_s`` [s].
 
     Every parameter not yet confirmed is sent again, round after round, until all are confirmed or the
-    deadline passes. Returns the values the vehicle stored.
+    deadline passes; one the vehicle answered twice with another value (it clamps or refuses it) is not sent
+    again: that is an answer, not a lost datagram. Returns the values the vehicle stored.
 
     Raises
     ------
@@ -153,6 +156,8 @@ def restore_backup(link: VehicleLink, backup: Mapping[str, float], deadline_s: f
     """
     stored: dict[str, float] = {}
     pending = dict(backup)
+    refused: dict[str, float] = {}  # the vehicle answered with another value, twice: resending will not help
+    answers: dict[str, int] = {}
     problems: dict[str, str] = {}
     deadline = time.monotonic() + deadline_s
     rounds = 0
@@ -170,20 +175,25 @@ def restore_backup(link: VehicleLink, backup: Mapping[str, float], deadline_s: f
                     problems.pop(name, None)
                 except (ParameterError, LinkError) as exc:
                     problems[name] = str(exc)
+                    if isinstance(exc, ParameterError) and not isinstance(exc, ParameterTimeoutError):
+                        answers[name] = answers.get(name, 0) + 1  # an answer, not a loss (the 2nd: no race)
+                        if answers[name] >= _RESTORE_REFUSALS:
+                            refused[name] = pending.pop(name)
             if not pending or time.monotonic() >= deadline:
                 break
             time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
     except BaseException:
-        if pending:
-            log.error("restore interrupted: %s", _unknown_text(pending, backup_path))
+        if pending or refused:
+            log.error("restore interrupted: %s", _unknown_text({**pending, **refused}, backup_path))
         raise
-    if pending:
-        detail = "; ".join(f"{n}: {problems.get(n, 'not attempted')}" for n in pending)
+    unconfirmed = {**pending, **refused}
+    if unconfirmed:
+        detail = "; ".join(f"{n}: {problems.get(n, 'not attempted')}" for n in unconfirmed)
         done = f"restored {', '.join(stored)} from the backup; " if stored else ""
         raise RestoreIncompleteError(
             f"{done}could not confirm the restore of the rest within {deadline_s:g} s ({rounds} round(s)): "
-            f"{_unknown_text(pending, backup_path)} (last errors: {detail})",
-            pending, list(stored),
+            f"{_unknown_text(unconfirmed, backup_path)} (last errors: {detail})",
+            unconfirmed, list(stored),
         )
     if rounds > 1:
         log.info("restore confirmed after %d rounds", rounds)

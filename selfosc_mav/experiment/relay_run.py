@@ -228,7 +228,7 @@ class RelayExperiment:
         if achieved < plan.min_rate_fraction * plan.telemetry_rate_hz:
             raise ExperimentAbort(
                 "telemetry_rate",
-                f"{message} arrives at {achieved:.1f} Hz, below {plan.min_rate_fraction:.0%} of the "
+                f"the vehicle sends {message} at {achieved:.1f} Hz, below {plan.min_rate_fraction:.0%} of the "
                 f"{plan.telemetry_rate_hz:.0f} Hz the experiment needs; use a faster link or lower "
                 "telemetry_rate_hz in the vehicle profile",
             )

@@ -125,7 +125,9 @@ class VehicleLink(Protocol):
         ...
 
     def measure_rate(self, message: str, duration_s: float) -> float:
-        """Count ``message`` arrivals over ``duration_s`` of vehicle time (wall-clock bounded); returns Hz."""
+        """The rate the vehicle sends ``message`` at [Hz], from ``duration_s`` of vehicle time (wall-clock
+        bounded): one over the median spacing of the vehicle timestamps, so random datagram loss does not lower
+        it and a real slow-down (a router resetting stream rates) does."""
         ...
 
     def next_sample(self, axis: Axis, timeout_s: float) -> Sample:

@@ -53,6 +53,7 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
+import numpy as np
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -1063,9 +1064,15 @@ class MavlinkLink:
         )
 
     def measure_rate(self, message: str, duration_s: float, wall_timeout_s: float | None = None) -> float:
-        """Arrivals of ``message`` per second of vehicle time (time_boot_ms/time_usec; host time if the
-        message has neither), over ``duration_s`` of vehicle time or until ``wall_timeout_s`` (default
-        2·duration + 2 s) passes. Returns 0.0 if fewer than two arrived."""
+        """The rate the vehicle sends ``message`` at [Hz], over ``duration_s`` of vehicle time
+        (time_boot_ms/time_usec; host time if the message has neither) or until ``wall_timeout_s`` (default
+        2·duration + 2 s) passes. Returns 0.0 if fewer than two arrived.
+
+        The rate is one over the median spacing of the vehicle timestamps that arrived: datagrams lost at
+        random (up to about half of them) leave most spacings at one send interval, so a lossy link does not
+        read as a slow vehicle, while a stream the vehicle or a router really slowed down does. The arrival
+        rate and the share lost are logged beside it.
+        """
         name = message.upper()
         message_id(name)
         wall = 2.0 * duration_s + 2.0 if wall_timeout_s is None else wall_timeout_s
@@ -1082,8 +1089,12 @@ class MavlinkLink:
         if len(stamps) < 2 or stamps[-1] <= stamps[0]:
             log.warning("%s: %d arrivals in %.1f s of wall time", name, len(stamps), wall)
             return 0.0
-        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
-        log.info("%s arrives at %.1f Hz (vehicle time, %d messages)", name, rate, len(stamps))
+        arrivals = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        spacing = float(np.median(np.diff(stamps)))
+        rate = 1.0 / spacing if spacing > 0.0 else arrivals
+        lost = max(0.0, 1.0 - arrivals / rate)
+        log.info("%s sent at %.1f Hz (median spacing in vehicle time), %.1f Hz arrive (%.0f%% lost; %d messages)",
+                 name, rate, arrivals, 100.0 * lost, len(stamps))
         return rate
 
     # ---------------------------------------------------------------- samples

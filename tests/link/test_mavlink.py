@@ -243,6 +243,36 @@ def test_measure_rate_uses_vehicle_time(peer: ScriptedVehicle, link: MavlinkLink
     assert link.measure_rate("VFR_HUD", 0.2, wall_timeout_s=0.3) == 0.0
 
 
+@pytest.mark.parametrize(("every_ms", "loss", "expected_hz"), [(20, 0.2, 50.0), (40, 0.0, 25.0)],
+                         ids=["50Hz-20%-lost", "halved-by-a-router"])
+def test_measure_rate_is_the_send_rate_not_the_arrival_rate(peer: ScriptedVehicle, link: MavlinkLink,
+                                                              every_ms: int, loss: float, expected_hz: float) -> None:
+    # 20 % random loss leaves the median spacing at one send interval (50 Hz still reads 50 Hz, not 40); a stream
+    # really slowed to 25 Hz (MAVProxy resetting stream rates, issue 12) reads 25 Hz
+    import random
+    import threading
+
+    rng = random.Random(7)
+    stop = threading.Event()
+
+    def stream() -> None:
+        t_ms = 0
+        while not stop.is_set():
+            if rng.random() >= loss:
+                peer.attitude(t_ms, 0.0, 0.0)
+            t_ms += every_ms
+            time.sleep(every_ms / 1000.0 / 2.0)  # vehicle clock at 2x
+
+    th = threading.Thread(target=stream, daemon=True)
+    th.start()
+    try:
+        rate = link.measure_rate("ATTITUDE", 1.0)
+    finally:
+        stop.set()
+        th.join()
+    assert rate == pytest.approx(expected_hz, rel=0.02)
+
+
 # ---------------------------------------------------------------- parameters
 def test_read_param_and_missing(peer: ScriptedVehicle, link: MavlinkLink) -> None:
     assert link.read_param("TEST_P05") == pytest.approx(0.5)
