@@ -6,19 +6,18 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 
 from sim.testing import SimProcess
 from tests.integration.conftest import ROOT, Observer, run_cli
+from tests.support.lossy_proxy import LossyProxy
+from tests.support.param_droppers import ParamValueDropper
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 RELAY_PWM = (1300, 1700)  # C = 0.5 of full stick on RC 4 (FALCON yaw profile)
@@ -124,87 +123,26 @@ def test_excursion_beyond_envelope(falcon: tuple[SimProcess, Observer], tmp_path
     assert records(tmp_path)[0]["abort_reason"] == "excursion"
 
 
-class EchoDroppingProxy:
-    """UDP relay between companion and vehicle that loses the first ``drops`` PARAM_VALUE echoes of one name
-    after its first PARAM_SET (so the backup's read of it still gets through)."""
-
-    def __init__(self, upstream: tuple[str, int], name: str, drops: int) -> None:
-        self.name, self.drops, self.dropped = name, drops, 0
-        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.front.bind(("127.0.0.1", 0))
-        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.back.connect(upstream)
-        self.client: tuple[str, int] | None = None
-        self.parser = mavutil.mavlink.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.up_parser = mavutil.mavlink.MAVLink(None)
-        self.up_parser.robust_parsing = True
-        self.armed = False
-        self._stop = threading.Event()
-        self.threads = [threading.Thread(target=self._up, daemon=True),
-                        threading.Thread(target=self._down, daemon=True)]
-        for t in self.threads:
-            t.start()
-
-    @property
-    def address(self) -> str:
-        host, port = self.front.getsockname()
-        return f"{host}:{port}"
-
-    def _up(self) -> None:
-        self.front.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                data, self.client = self.front.recvfrom(4096)
-            except OSError:
-                continue
-            msgs = self.up_parser.parse_buffer(data) or []
-            if any(m.get_type() == "PARAM_SET" and m.param_id == self.name for m in msgs):
-                self.armed = True
-            self.back.send(data)
-
-    def _down(self) -> None:
-        self.back.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                data = self.back.recv(4096)
-            except OSError:
-                continue
-            msgs = self.parser.parse_buffer(data) or []
-            if self.armed and self.dropped < self.drops and any(
-                    m.get_type() == "PARAM_VALUE" and m.param_id == self.name for m in msgs):
-                self.dropped += 1
-                continue
-            if self.client is not None:
-                self.front.sendto(data, self.client)
-
-    def close(self) -> None:
-        self._stop.set()
-        for t in self.threads:
-            t.join(timeout=1)
-        self.front.close()
-        self.back.close()
-
-
 @pytest.fixture
-def lossy(falcon: tuple[SimProcess, Observer]) -> Iterator[EchoDroppingProxy]:
+def lossy(falcon: tuple[SimProcess, Observer]) -> Iterator[tuple[LossyProxy, ParamValueDropper]]:
     sim, _ = falcon
     # 8 = every attempt of one verified write (1 + 7 retries, MavlinkLink.write_param); the rollback's echo then
     # gets through.
-    proxy = EchoDroppingProxy((sim.host, sim.port), "IPD_YAW_KD", drops=8)
-    yield proxy
-    proxy.close()
+    dropper = ParamValueDropper("IPD_YAW_KD", drops=8)
+    with LossyProxy(sim.address, drop_filter=dropper) as proxy:
+        yield proxy, dropper
 
 
-def test_param_echo_lost_rolls_back(falcon: tuple[SimProcess, Observer], lossy: EchoDroppingProxy,
-                                    tmp_path: Path) -> None:
+def test_param_echo_lost_rolls_back(falcon: tuple[SimProcess, Observer],
+                                    lossy: tuple[LossyProxy, ParamValueDropper], tmp_path: Path) -> None:
     _, obs = falcon
+    proxy, dropper = lossy
     before = {n: obs.read_param(n) for n in IPD_YAW}
-    run = run_cli("--connect", f"udpout:{lossy.address}", "--profile", "falcon", "tune-yaw", "--arm", "--quiet",
+    run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", "falcon", "tune-yaw", "--arm", "--quiet",
                   "--out", str(tmp_path))
     assert run.code == 1, run.stdout + run.stderr
     assert "IPD_YAW_KD" in run.stderr and "restored IPD_YAW_KI, IPD_YAW_KP, IPD_YAW_KD from the backup" in run.stderr
-    assert lossy.dropped == 8
+    assert dropper.dropped == 8
     assert {n: obs.read_param(n) for n in IPD_YAW} == before
     [backup] = tmp_path.glob("backup-*.parm")
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())

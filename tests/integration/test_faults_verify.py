@@ -6,10 +6,8 @@ tuned parameter file."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -17,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from pymavlink import mavutil
 
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.tune import resolve_dialect
@@ -25,6 +22,7 @@ from sim.testing import SimProcess
 from tests.integration.conftest import ROOT, Observer, run_cli
 from tests.link.peer import PeerParam, ScriptedVehicle, default_params
 from tests.support.lossy_proxy import LossyProxy
+from tests.support.param_droppers import ParamValueDropper
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 MODE_ALT_HOLD, MODE_MANUAL = 2, 19
@@ -88,7 +86,9 @@ def entries(modes: list[int], mode: int) -> int:
     return sum(1 for prev, cur in zip([-1, *modes], modes, strict=False) if cur == mode and prev != mode)
 
 
-@pytest.mark.parametrize("pilot", ["manual", "disarm", "stick"])
+# disarming is the same guard as a mode change over UDP (both come in the HEARTBEAT) and is covered on the
+# FakeLink in tests/unit/test_tune_pipeline.py: over UDP it runs with -m slow
+@pytest.mark.parametrize("pilot", ["manual", pytest.param("disarm", marks=pytest.mark.slow), "stick"])
 def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., SimProcess],
                                                        observer: Callable[[str], Observer], tmp_path: Path,
                                                        pilot: str) -> None:
@@ -146,78 +146,18 @@ def test_verify_step_beyond_the_envelope_is_refused_before_any_motion(start_sim:
     assert params_now(obs, list(before)) == before
 
 
-class ReadBackDroppingProxy:
-    """UDP relay that loses the answers to PARAM_REQUEST_READ (not the PARAM_SET echoes, index 65535) of one
-    parameter once it was written: ``drops`` of them (None: all)."""
-
-    def __init__(self, upstream: tuple[str, int], name: str, drops: int | None) -> None:
-        self.name, self.drops, self.dropped = name, drops, 0
-        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.front.bind(("127.0.0.1", 0))
-        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.back.connect(upstream)
-        self.client: tuple[str, int] | None = None
-        self.down_parser = mavutil.mavlink.MAVLink(None)
-        self.down_parser.robust_parsing = True
-        self.up_parser = mavutil.mavlink.MAVLink(None)
-        self.up_parser.robust_parsing = True
-        self.written = False
-        self._stop = threading.Event()
-        self.threads = [threading.Thread(target=self._up, daemon=True),
-                        threading.Thread(target=self._down, daemon=True)]
-        for t in self.threads:
-            t.start()
-
-    @property
-    def address(self) -> str:
-        host, port = self.front.getsockname()
-        return f"{host}:{port}"
-
-    def _up(self) -> None:
-        self.front.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                data, self.client = self.front.recvfrom(4096)
-            except OSError:
-                continue
-            msgs = self.up_parser.parse_buffer(data) or []
-            if any(m.get_type() == "PARAM_SET" and m.param_id == self.name for m in msgs):
-                self.written = True
-            self.back.send(data)
-
-    def _down(self) -> None:
-        self.back.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                data = self.back.recv(4096)
-            except OSError:
-                continue
-            msgs = self.down_parser.parse_buffer(data) or []
-            if self.written and (self.drops is None or self.dropped < self.drops) and any(
-                    m.get_type() == "PARAM_VALUE" and m.param_id == self.name and m.param_index != 65535
-                    for m in msgs):
-                self.dropped += 1
-                continue
-            if self.client is not None:
-                self.front.sendto(data, self.client)
-
-    def close(self) -> None:
-        self._stop.set()
-        for t in self.threads:
-            t.join(timeout=1)
-        self.front.close()
-        self.back.close()
-
-
 @pytest.fixture
 def read_back_proxy(start_sim: Callable[..., SimProcess]) -> Iterator[Callable[[int | None], Any]]:
-    made: list[ReadBackDroppingProxy] = []
+    """A simulator behind a proxy that loses ``drops`` answers to reads of IPD_YAW_KD once it was written (not
+    the PARAM_SET echoes); returns (sim, proxy, dropper)."""
+    made: list[LossyProxy] = []
 
-    def make(drops: int | None) -> tuple[SimProcess, ReadBackDroppingProxy]:
+    def make(drops: int | None) -> tuple[SimProcess, LossyProxy, ParamValueDropper]:
         sim = start_sim("falcon")
-        proxy = ReadBackDroppingProxy((sim.host, sim.port), "IPD_YAW_KD", drops)
+        dropper = ParamValueDropper("IPD_YAW_KD", drops, which="read")
+        proxy = LossyProxy(sim.address, drop_filter=dropper)
         made.append(proxy)
-        return sim, proxy
+        return sim, proxy, dropper
 
     yield make
     for proxy in made:
@@ -226,7 +166,7 @@ def read_back_proxy(start_sim: Callable[..., SimProcess]) -> Iterator[Callable[[
 
 def test_read_back_without_answer_restores_the_backup(read_back_proxy: Callable[[int | None], Any],
                                                       observer: Callable[[str], Observer], tmp_path: Path) -> None:
-    sim, proxy = read_back_proxy(None)
+    sim, proxy, dropper = read_back_proxy(None)
     obs = observer(sim.address)
     before = {n: obs.read_param(n) for n in IPD_YAW}
     run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", str(one_experiment_profile(tmp_path)),
@@ -235,25 +175,27 @@ def test_read_back_without_answer_restores_the_backup(read_back_proxy: Callable[
     assert "read-back got no answer" in run.stderr and "IPD_YAW_KD: no answer" in run.stderr, run.stderr
     assert "has no parameter" not in run.stderr
     assert "the previous gains were restored" in run.stderr
-    assert proxy.dropped >= 4  # every read-back request of IPD_YAW_KD within the 10 s deadline went unanswered
+    assert dropper.dropped >= 4  # every read-back request of IPD_YAW_KD within the 10 s deadline went unanswered
     assert params_now(obs, IPD_YAW) == before
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] is False and report["verified"] is False
 
 
+@pytest.mark.slow  # the FakeLink twin in tests/unit/test_tune_pipeline.py runs by default
 def test_one_lost_read_back_answer_changes_nothing(read_back_proxy: Callable[[int | None], Any],
                                                    observer: Callable[[str], Observer], tmp_path: Path) -> None:
-    sim, proxy = read_back_proxy(1)
+    sim, proxy, dropper = read_back_proxy(1)
     obs = observer(sim.address)
     run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", str(one_experiment_profile(tmp_path)),
                   "tune-yaw", "--arm", "--quiet", "--out", str(tmp_path), timeout_s=120)
     assert run.code == 0, run.stdout + run.stderr
-    assert proxy.dropped == 1
+    assert dropper.dropped == 1
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] and report["verified"]
     assert params_now(obs, IPD_YAW) == pytest.approx(report["params_written"], rel=1e-6)
 
 
+@pytest.mark.slow  # the FakeLink twin (test_tuned_parameter_file_only_for_an_accepted_design) runs by default
 def test_rejected_design_leaves_no_tuned_parameter_file(start_sim: Callable[..., SimProcess],
                                                         tmp_path: Path) -> None:
     sim = start_sim("falcon")

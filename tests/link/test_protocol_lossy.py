@@ -218,6 +218,7 @@ def test_duplicated_and_reordered_samples_are_delivered_once_in_order() -> None:
         peer.close()
 
 
+@pytest.mark.slow  # the same through the whole CLI, 10 seeds: tests/integration/test_faults_verify.py
 @pytest.mark.skipif(importlib.util.find_spec("sim") is None, reason="bundled simulator not available")
 def test_dialect_probes_against_the_simulator_under_loss() -> None:
     """The simulator's stock-ArduSub mode (≤ 4.6: silent on unknown names; sim/README.md: no IPD_* with
