@@ -220,35 +220,9 @@ def test_request_rate_falls_back_to_data_stream(peer: ScriptedVehicle, link: Mav
         link.request_rate("NAMED_VALUE_FLOAT", 5.0, timeout_s=0.3)
 
 
-def test_measure_rate_uses_vehicle_time(peer: ScriptedVehicle, link: MavlinkLink) -> None:
-    import threading
-
-    stop = threading.Event()
-
-    def stream() -> None:  # 100 Hz of wall time, vehicle clock running 2x: 50 Hz of vehicle time
-        t_ms = 0
-        while not stop.is_set():
-            peer.attitude(t_ms, 0.0, 0.0)
-            t_ms += 20
-            time.sleep(0.01)
-
-    th = threading.Thread(target=stream, daemon=True)
-    th.start()
-    try:
-        rate = link.measure_rate("ATTITUDE", 1.0)
-    finally:
-        stop.set()
-        th.join()
-    assert rate == pytest.approx(50.0, rel=0.02)
-    assert link.measure_rate("VFR_HUD", 0.2, wall_timeout_s=0.3) == 0.0
-
-
-@pytest.mark.parametrize(("every_ms", "loss", "expected_hz"), [(20, 0.2, 50.0), (40, 0.0, 25.0)],
-                         ids=["50Hz-20%-lost", "halved-by-a-router"])
-def test_measure_rate_is_the_send_rate_not_the_arrival_rate(peer: ScriptedVehicle, link: MavlinkLink,
-                                                              every_ms: int, loss: float, expected_hz: float) -> None:
-    # 20 % random loss leaves the median spacing at one send interval (50 Hz still reads 50 Hz, not 40); a stream
-    # really slowed to 25 Hz (MAVProxy resetting stream rates, issue 12) reads 25 Hz
+def _measure_while_streaming(peer: ScriptedVehicle, link: MavlinkLink, every_ms: int, loss: float = 0.0) -> float:
+    """``link.measure_rate("ATTITUDE", 1 s)`` while the peer stamps ATTITUDE every ``every_ms`` of vehicle time
+    with its clock at 2x wall time, losing a seeded share ``loss`` of them."""
     import random
     import threading
 
@@ -261,16 +235,30 @@ def test_measure_rate_is_the_send_rate_not_the_arrival_rate(peer: ScriptedVehicl
             if rng.random() >= loss:
                 peer.attitude(t_ms, 0.0, 0.0)
             t_ms += every_ms
-            time.sleep(every_ms / 1000.0 / 2.0)  # vehicle clock at 2x
+            time.sleep(every_ms / 1000.0 / 2.0)
 
     th = threading.Thread(target=stream, daemon=True)
     th.start()
     try:
-        rate = link.measure_rate("ATTITUDE", 1.0)
+        return link.measure_rate("ATTITUDE", 1.0)
     finally:
         stop.set()
         th.join()
-    assert rate == pytest.approx(expected_hz, rel=0.02)
+
+
+def test_measure_rate_uses_vehicle_time(peer: ScriptedVehicle, link: MavlinkLink) -> None:
+    # 100 Hz of wall time, vehicle clock running 2x: 50 Hz of vehicle time
+    assert _measure_while_streaming(peer, link, every_ms=20) == pytest.approx(50.0, rel=0.02)
+    assert link.measure_rate("VFR_HUD", 0.2, wall_timeout_s=0.3) == 0.0
+
+
+@pytest.mark.parametrize(("every_ms", "loss", "expected_hz"), [(20, 0.2, 50.0), (40, 0.0, 25.0)],
+                         ids=["50Hz-20%-lost", "halved-by-a-router"])
+def test_measure_rate_is_the_send_rate_not_the_arrival_rate(peer: ScriptedVehicle, link: MavlinkLink,
+                                                              every_ms: int, loss: float, expected_hz: float) -> None:
+    # 20 % random loss leaves the median spacing at one send interval (50 Hz still reads 50 Hz, not 40); a stream
+    # really slowed to 25 Hz (MAVProxy resetting stream rates, issue 12) reads 25 Hz
+    assert _measure_while_streaming(peer, link, every_ms, loss) == pytest.approx(expected_hz, rel=0.02)
 
 
 # ---------------------------------------------------------------- parameters
