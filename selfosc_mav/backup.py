@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from selfosc_mav.design.dialects import DIALECT_PROBES
 from selfosc_mav.errors import ConfigError, LinkError, ParameterError
-from selfosc_mav.files import write_new
+from selfosc_mav.files import read_text, write_new
 from selfosc_mav.link.base import VehicleIdentity, VehicleLink
 from selfosc_mav.link.params import param_presence, values_match
 from selfosc_mav.paramfile import format_params, parse_params
@@ -185,12 +185,7 @@ def read_backup(path: Path) -> Backup:
         The file cannot be read, a line is not ``NAME VALUE`` with a finite value, a name is repeated, it has
         no parameters, or its header is malformed (the message names the file, and the line or key).
     """
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read backup {path}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"backup {path} is not a text parameter file ({exc.reason})") from exc
+    text = read_text(path, "backup")
     values = parse_params(text, str(path))
     if not values:
         raise ConfigError(f"backup {path} has no parameters")

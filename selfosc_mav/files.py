@@ -1,10 +1,23 @@
-"""Atomic file writes: a reader never sees half a file, and a backup is never overwritten."""
+"""Atomic file writes (a reader never sees half a file, and a backup is never overwritten), and reading a text
+file with an error that names it."""
 
 from __future__ import annotations
 
 import os
 import tempfile
 from pathlib import Path
+
+from selfosc_mav.errors import ConfigError
+
+
+def read_text(path: Path, what: str) -> str:
+    """The UTF-8 text of ``path``; ConfigError naming ``what`` (e.g. "backup") and the file when it cannot be read."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} {path} is not text ({exc.reason})") from exc
 
 
 def write_atomic(path: Path, text: str) -> Path:

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from selfosc_mav.errors import ConfigError
+from selfosc_mav.files import read_text
 
 _NAME = re.compile(r"^[A-Z0-9_]{1,16}$")
 
@@ -51,11 +52,7 @@ def parse_params(text: str, source: str) -> dict[str, float]:
 
 def read_params(path: Path) -> dict[str, float]:
     """Read a parameter file (ConfigError naming the file on any problem)."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read parameter file {path}: {exc.strerror}") from exc
-    return parse_params(text, str(path))
+    return parse_params(read_text(path, "parameter file"), str(path))
 
 
 def _check_name(name: str, where: str) -> None:

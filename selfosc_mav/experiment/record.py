@@ -31,7 +31,7 @@ from typing import IO, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from selfosc_mav.errors import ConfigError
-from selfosc_mav.files import write_atomic
+from selfosc_mav.files import read_text, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -130,12 +130,7 @@ class RunRecord(BaseModel):
             finite number, or vehicle time that does not increase. A journal's last line cut short (the run
             was killed while writing it) is ignored with a warning.
         """
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"cannot read run record {path}: {exc.strerror}") from exc
-        except UnicodeDecodeError as exc:
-            raise ConfigError(f"run record {path} is not text: {exc}") from exc
+        text = read_text(path, "run record")
         if path.suffix == ".jsonl" or text.startswith('{"journal"'):
             raw = _read_journal(path, text)
         else:
