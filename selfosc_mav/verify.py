@@ -26,7 +26,7 @@ from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
 from selfosc_mav.experiment.relay_run import wrap_angle
-from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink
+from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink, heartbeat_loss_s
 from selfosc_mav.report import VerificationSummary
 
 log = logging.getLogger(__name__)
@@ -157,7 +157,7 @@ class _GuardedStep:
             status = self.link.status()
         except LinkError as exc:
             raise self.abort("link_lost", f"vehicle heartbeat lost ({exc})") from exc
-        if status.heartbeat_age_s > self.guard.link_timeout_s:
+        if status.heartbeat_age_s > heartbeat_loss_s(self.guard.link_timeout_s):
             raise self.abort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
         if not status.armed:
             raise self.abort("disarmed", "the vehicle was disarmed (the pilot has control)")

@@ -40,11 +40,15 @@ from selfosc_mav.link.base import (
     Sample,
     VehicleLink,
     command_to_pwm,
+    heartbeat_loss_s,
     pwm_to_command,
 )
 from selfosc_mav.link.override import OverrideSession
 
 log = logging.getLogger(__name__)
+
+#: Requests of the telemetry rate (each followed by a measurement) before the experiment is refused.
+RATE_ATTEMPTS = 2
 
 APPROACH_MARGIN_M = 0.5  # how much further out than its start a vehicle approaching the depth envelope may go
 #: Without an echo newer than this [s of vehicle time] (or 20 report intervals, if longer), the pilot watch is
@@ -222,10 +226,19 @@ class RelayExperiment:
             except CommandRejectedError as exc:
                 raise ExperimentAbort("mode_changed", f"the vehicle refused MANUAL mode: {exc}") from exc
         message = SAMPLE_MESSAGE[plan.axis]
-        link.request_rate(message, plan.telemetry_rate_hz)
-        achieved = link.measure_rate(message, plan.rate_check_s)
+        floor = plan.min_rate_fraction * plan.telemetry_rate_hz
+        achieved = 0.0
+        for attempt in range(1, RATE_ATTEMPTS + 1):
+            # asked again once: a lost request, or messages still in flight at the old rate on a slow link,
+            # must not refuse the run; a stream that stays slow (a router resetting rates) still does
+            link.request_rate(message, plan.telemetry_rate_hz)
+            achieved = link.measure_rate(message, plan.rate_check_s)
+            if achieved >= floor:
+                break
+            log.warning("%s at %.1f Hz after request %d of %d (asked %.0f Hz)", message, achieved, attempt,
+                        RATE_ATTEMPTS, plan.telemetry_rate_hz)
         record.telemetry_rate_hz = achieved
-        if achieved < plan.min_rate_fraction * plan.telemetry_rate_hz:
+        if achieved < floor:
             raise ExperimentAbort(
                 "telemetry_rate",
                 f"the vehicle sends {message} at {achieved:.1f} Hz, below {plan.min_rate_fraction:.0%} of the "
@@ -467,7 +480,7 @@ class RelayExperiment:
         if plan.axis == "heave":
             self._check_depth(-sample.value, relay_phase=reference is not None)
         status = self._link.status()
-        if status.heartbeat_age_s > plan.link_timeout_s:
+        if status.heartbeat_age_s > heartbeat_loss_s(plan.link_timeout_s):
             raise ExperimentAbort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
         if not status.armed:
             raise ExperimentAbort("disarmed", "the vehicle was disarmed during the experiment")

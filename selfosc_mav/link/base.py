@@ -36,6 +36,17 @@ PWM_NEUTRAL_US = 1500
 PWM_HALF_RANGE_US = 400
 
 
+def heartbeat_loss_s(link_timeout_s: float) -> float:
+    """How long the vehicle's HEARTBEAT may be silent [s] before the link counts as lost, for a link timeout
+    ``link_timeout_s`` [s] that telemetry (tens of Hz) is held to.
+
+    ArduSub sends HEARTBEAT at 1 Hz, so 3 s is only three of them: a link losing 20 % of its datagrams loses
+    three in a row about once a minute (0.2³ per beat) while telemetry still flows. Twice the link timeout
+    (six in a row, 0.2⁶ ≈ 6e-5 per beat: once in about four hours) tells a lost link from a lossy one.
+    """
+    return 2.0 * link_timeout_s
+
+
 def command_to_pwm(command: float) -> int:
     """Normalized command u in [-1, 1] to RC PWM in µs (1500 + 400·u, rounded, clamped to 1100..1900)."""
     clamped = max(-1.0, min(1.0, command))

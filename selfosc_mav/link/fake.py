@@ -54,6 +54,8 @@ Fault injection (all deterministic, in vehicle time)
 ``inject_release_unconfirmed()``                ``release_override`` sends neutral and 0 but the echo
                                                 never confirms it: returns False
 ``inject_telemetry_rate_limit(rate_hz)``        telemetry never faster than ``rate_hz``
+``inject_telemetry_rate_limit(r, measurements=n)``  only for the next ``n`` ``measure_rate`` calls (a
+                                                rate request that took effect late)
 ``inject_arm_refusal(text)``                    arm refused (FAILED) with a PreArm text
 ``inject_mode_refusal(mode)``                   that mode refused (FAILED)
 ``inject_rate_request_unanswered()``            SET_MESSAGE_INTERVAL unanswered: request_rate falls
@@ -331,6 +333,7 @@ class FakeLink:
         self._release_unconfirmed = False
         self.release_outcomes: list[bool] = []
         self._rate_limit_hz: float | None = None
+        self._rate_limit_measurements: int | None = None  # None: for ever
         self._arm_refusal: str | None = None
         self._refused_modes: set[int] = set()
         self._interval_unanswered = False
@@ -399,11 +402,13 @@ class FakeLink:
         and returns False (as MavlinkLink does when no RC_CHANNELS report shows neutral in time)."""
         self._release_unconfirmed = True
 
-    def inject_telemetry_rate_limit(self, rate_hz: float) -> None:
-        """Telemetry never arrives faster than ``rate_hz``, whatever is requested."""
+    def inject_telemetry_rate_limit(self, rate_hz: float, measurements: int | None = None) -> None:
+        """Telemetry never arrives faster than ``rate_hz``, whatever is requested; with ``measurements``, only
+        until that many ``measure_rate`` calls have seen it."""
         if rate_hz <= 0:
             raise ConfigError(f"rate limit must be > 0, got {rate_hz}")
         self._rate_limit_hz = float(rate_hz)
+        self._rate_limit_measurements = measurements
 
     def inject_arm_refusal(self, text: str = "PreArm: injected refusal") -> None:
         """``arm()`` is answered MAV_RESULT_FAILED with ``text``; ``None`` clears it."""
@@ -554,7 +559,12 @@ class FakeLink:
         with self._lock:
             self._check_alive(f"measure_rate {message}")
             self._advance(duration_s)
-            return self._rate(message.upper())
+            rate = self._rate(message.upper())
+            if self._rate_limit_measurements is not None:
+                self._rate_limit_measurements -= 1
+                if self._rate_limit_measurements <= 0:
+                    self._rate_limit_hz = self._rate_limit_measurements = None
+            return rate
 
     def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
         with self._lock:

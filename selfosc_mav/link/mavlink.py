@@ -346,7 +346,9 @@ class MavlinkLink:
     baud : int
         Serial baud rate.
     heartbeat_timeout_s : float
-        :meth:`status` raises LinkTimeoutError when the last vehicle heartbeat is older than this.
+        :meth:`status` raises LinkTimeoutError when the last vehicle heartbeat is older than this [s]; 6 s =
+        ``heartbeat_loss_s`` of the default 3 s link timeout (six 1 Hz heartbeats lost in a row, not three:
+        a link losing 20 % of its datagrams loses three in a row about once a minute).
     keepalive_s : float
         RC override keep-alive period [s of wall time].
     sample_queue_max : int
@@ -371,7 +373,7 @@ class MavlinkLink:
         source_system: int = DEFAULT_SOURCE_SYSTEM,
         source_component: int = DEFAULT_SOURCE_COMPONENT,
         baud: int = 115200,
-        heartbeat_timeout_s: float = 3.0,
+        heartbeat_timeout_s: float = 6.0,
         keepalive_s: float = DEFAULT_KEEPALIVE_S,
         sample_queue_max: int = 100_000,
         signing_key: bytes | None = None,

@@ -151,6 +151,17 @@ def test_slow_telemetry_is_refused_before_any_override() -> None:
     assert link.overrides == []
 
 
+def test_a_rate_request_that_takes_effect_late_is_asked_again_not_refused() -> None:
+    # one measurement at the old rate (a lost SET_MESSAGE_INTERVAL, or old-rate messages still in flight on a
+    # 150 ms link): the rate is asked for again and measured again before anything is refused
+    link = falcon_link()
+    link.inject_telemetry_rate_limit(20.0, measurements=1)
+    result = RelayExperiment(link, yaw_plan()).run()
+    assert result.record.outcome == "complete"
+    assert result.record.telemetry_rate_hz == pytest.approx(RATE_HZ)
+    assert [r[:2] for r in link.rate_requests if r[0] == "ATTITUDE"] == [("ATTITUDE", RATE_HZ)] * 2
+
+
 def test_ctrl_c_releases_and_saves(tmp_path: Path) -> None:
     link = falcon_link()
 
