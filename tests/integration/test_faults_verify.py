@@ -195,7 +195,6 @@ def test_one_lost_read_back_answer_changes_nothing(read_back_proxy: Callable[[in
     assert params_now(obs, IPD_YAW) == pytest.approx(report["params_written"], rel=1e-6)
 
 
-@pytest.mark.slow  # the FakeLink twin (test_tuned_parameter_file_only_for_an_accepted_design) runs by default
 def test_rejected_design_leaves_no_tuned_parameter_file(start_sim: Callable[..., SimProcess],
                                                         tmp_path: Path) -> None:
     sim = start_sim("falcon")
