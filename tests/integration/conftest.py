@@ -60,15 +60,19 @@ class Observer:
         self.conn: Any = mavutil.mavlink_connection(f"udpout:{address}", source_system=sysid, source_component=190,
                                                     dialect="ardupilotmega")
         self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+        self._last_hb = time.monotonic()
+
+    def recv(self, msg_type: str, timeout_s: float) -> Any:
+        """The next ``msg_type`` within ``timeout_s`` (None if none), keeping our GCS heartbeat going at 2 Hz."""
+        if time.monotonic() - self._last_hb > 0.5:
+            self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
+            self._last_hb = time.monotonic()
+        return self.conn.recv_match(type=msg_type, blocking=True, timeout=timeout_s)
 
     def wait(self, predicate: Callable[[Any], bool], msg_type: str, timeout_s: float) -> Any:
         deadline = time.monotonic() + timeout_s
-        last_hb = 0.0
         while time.monotonic() < deadline:
-            if time.monotonic() - last_hb > 0.5:
-                self.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
-                last_hb = time.monotonic()
-            msg = self.conn.recv_match(type=msg_type, blocking=True, timeout=0.2)
+            msg = self.recv(msg_type, 0.2)
             if msg is not None and predicate(msg):
                 return msg
         raise TimeoutError(f"no {msg_type} matching the condition within {timeout_s} s")

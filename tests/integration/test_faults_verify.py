@@ -58,12 +58,8 @@ def heartbeat_modes(obs: Observer, proc: subprocess.Popen[str], act: Callable[[]
     acted = False
     alt_hold_at: float | None = None
     deadline = time.monotonic() + timeout_s
-    last_hb = 0.0
     while time.monotonic() < deadline:
-        if time.monotonic() - last_hb > 0.5:
-            obs.conn.mav.heartbeat_send(6, 8, 0, 0, 0)
-            last_hb = time.monotonic()
-        msg = obs.conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.05)
+        msg = obs.recv("HEARTBEAT", 0.05)
         if msg is not None and msg.get_srcSystem() == 1:
             modes.append(int(msg.custom_mode))
             if alt_hold_at is None and msg.custom_mode == MODE_ALT_HOLD:
