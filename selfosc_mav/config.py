@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -23,7 +24,8 @@ from selfosc_mav.errors import ConfigError
 Dialect = Literal["auto", "ipd", "ardusub-4.6", "ardusub-4.7"]
 ModelFunctionKind = Literal["bessel", "butterworth"]
 
-PROFILE_DIR = Path(__file__).resolve().parent.parent / "params" / "vehicles"
+#: The bundled vehicle profiles (params/vehicles/, installed as the data package selfosc_params).
+PROFILE_DIR = Path(str(resources.files("selfosc_params") / "vehicles"))
 
 #: Upper bound of a model function frequency ω0 [rad/s] (profile ``omega0_rad_s`` and ``--omega0``): far above any
 #: hold loop an underwater vehicle's thrusters can follow (the paper's vehicles use 0.8-1.5 rad/s).

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -147,7 +148,7 @@ def profile_dirs() -> list[Path]:
     env = os.environ.get(PROFILE_DIR_ENV)
     if env:
         dirs.append(Path(env))
-    dirs.append(Path(__file__).resolve().parents[1] / "params" / "sim")
+    dirs.append(Path(str(resources.files("selfosc_params") / "sim")))  # params/sim/, installed with the package
     return dirs
 
 
