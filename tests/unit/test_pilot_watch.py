@@ -94,7 +94,7 @@ class LossyLink(FakeLink):
 
     def release_override(self, channels: object) -> bool:  # type: ignore[override]
         chans = sorted({int(c) for c in channels})  # type: ignore[attr-defined]
-        for value in (1500, 0):  # sent twice: a lossy release is helper "link"'s topic, not this test's
+        for value in (1500, 0):  # sent twice: a lossy release is tests/link/test_release_udp.py's topic
             for _ in range(2):
                 self.send_override({c: value for c in chans})
         self._rc.clear()

@@ -6,7 +6,6 @@ import json
 import logging
 import math
 import shutil
-from collections.abc import Iterable
 from pathlib import Path
 
 import pytest
@@ -18,7 +17,6 @@ from selfosc_mav.experiment.record import JOURNAL_FORMAT, RecordJournal, RunReco
 from selfosc_mav.experiment.relay_run import ExperimentPlan, Progress, RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.fake import FakeLink, FakePlant
-from selfosc_mav.link.override import OverrideSession
 
 # FALCON yaw, paper Table 1 (I_r 80, k_r 300), through a 600 N·m full-scale yaw command.
 FALCON_YAW = {"alpha": 80.0, "k_lin": 300.0, "full_scale": 600.0}
@@ -109,9 +107,9 @@ def test_normal_end_replaces_the_journal_by_the_final_record(tmp_path: Path) -> 
     assert saved.time_s == result.record.time_s and saved.outcome == "complete"
 
 
-def test_abort_keeps_the_final_record_and_its_release_outcome(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # helper "link"'s OverrideSession.release_confirmed (False: the vehicle never showed neutral again)
-    monkeypatch.setattr(OverrideSession, "release_confirmed", False, raising=False)
+def test_abort_keeps_the_final_record_and_its_release_outcome(tmp_path: Path) -> None:
+    # a dropped link cannot confirm the release (FakeLink.release_override returns False, as MavlinkLink does
+    # when no RC_CHANNELS report shows neutral in time)
     link = falcon_link()
     link.inject_link_drop(at_time_s=5.0)
     path = tmp_path / "yaw.record.json"
@@ -124,18 +122,9 @@ def test_abort_keeps_the_final_record_and_its_release_outcome(tmp_path: Path, mo
     assert any("NOT confirmed" in n for n in record.notes)
 
 
-class UnconfirmedLink(FakeLink):
-    """The release goes out but the vehicle never reports neutral again (helper "link"'s contract: False)."""
-
-    def release_override(self, channels: Iterable[int]) -> bool:  # type: ignore[override]
-        super().release_override(channels)
-        return False
-
-
-def test_unconfirmed_release_after_a_complete_run_is_in_record_and_result(monkeypatch: pytest.MonkeyPatch) -> None:
-    # before helper "link"'s OverrideSession.release_confirmed exists, stand in for it
-    monkeypatch.setattr(OverrideSession, "release_confirmed", False, raising=False)
-    link = UnconfirmedLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=True)  # type: ignore[arg-type]
+def test_unconfirmed_release_after_a_complete_run_is_in_record_and_result() -> None:
+    link = FakeLink(yaw=FakePlant(**FALCON_YAW), sample_rate_hz=RATE_HZ, armed=True)
+    link.inject_release_unconfirmed()  # the release goes out, the vehicle never reports neutral again
     result = RelayExperiment(link, yaw_plan()).run()
     assert result.release_confirmed is False
     assert "override release NOT confirmed: the vehicle did not report RC4 back at neutral" in result.record.message
