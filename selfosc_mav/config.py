@@ -19,6 +19,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from selfosc_mav.axes import Axis
 from selfosc_mav.errors import ConfigError
 
 Dialect = Literal["auto", "ipd", "ardusub-4.6", "ardusub-4.7"]
@@ -183,6 +184,10 @@ class VehicleProfile(_Strict):
     link: LinkProfile = LinkProfile()
     yaw: YawProfile
     heave: HeaveProfile
+
+    def for_axis(self, axis: str) -> YawProfile | HeaveProfile:
+        """The profile section of ``axis`` (an :class:`selfosc_mav.axes.Axis` or its value)."""
+        return self.yaw if Axis(axis) is Axis.YAW else self.heave
 
 
 def load_profile(name_or_path: str | Path) -> VehicleProfile:

@@ -1,0 +1,60 @@
+"""The closed vocabularies that cross module boundaries: model structure, estimator, why things stopped.
+
+Each is a ``StrEnum``, so it compares equal to and serialises as its value (``Structure.AFFINE == "affine"``):
+the JSON report and the records keep the strings they always had. Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+__all__ = ["AbortReason", "DelaySource", "Estimator", "StopReason", "Structure"]
+
+
+class Structure(StrEnum):
+    """Drag structure of the plant model: eq. (1) linear, eq. (2) quadratic ("nonlinear"), eq. (15) both."""
+
+    LINEAR = "linear"
+    NONLINEAR = "nonlinear"
+    AFFINE = "affine"
+
+
+class Estimator(StrEnum):
+    """Which estimates a design uses: the output-error refinement or the describing function (eqs. 3–6)."""
+
+    REFINED = "refined"
+    DF = "df"
+
+
+class DelaySource(StrEnum):
+    """Where a record's transport delay came from."""
+
+    FITTED = "fitted"
+    GIVEN = "given"
+    ECHO = "echo"
+    NONE = "none"
+
+
+class StopReason(StrEnum):
+    """Why a relay experiment ended normally."""
+
+    STEADY = "steady"
+    EVIDENCE = "evidence"
+    MAX_CYCLES = "max_cycles"
+    TIME_LIMIT = "time_limit"
+
+
+class AbortReason(StrEnum):
+    """Why an experiment or a verification step was aborted (``ExperimentAbort.reason``)."""
+
+    EXCURSION = "excursion"
+    LINK_LOST = "link_lost"
+    MODE_CHANGED = "mode_changed"
+    DISARMED = "disarmed"
+    TIMEOUT = "timeout"
+    INTERRUPTED = "interrupted"
+    TELEMETRY_RATE = "telemetry_rate"
+    PILOT = "pilot"
+    NO_ECHO = "no_echo"
+    BAD_SAMPLE = "bad_sample"
+    RELEASE_UNCONFIRMED = "release_unconfirmed"
