@@ -1,8 +1,11 @@
 """The narrow interface between the companion and a vehicle.
 
-Everything above ``selfosc_mav.link`` talks to a vehicle only through :class:`VehicleLink`. There are two
-implementations: :class:`selfosc_mav.link.mavlink.MavlinkLink` (pymavlink, real UDP/TCP/serial) and
-:class:`selfosc_mav.link.fake.FakeLink` (in-process vehicle for unit tests). Wire-level rules are in
+Everything above ``selfosc_mav.link`` talks to a vehicle only through :class:`VehicleLink`, or through the
+narrowest of its roles a piece of code needs: :class:`VehicleStatusSource` (who and how is the vehicle),
+:class:`VehicleCommands` (mode, arming, hold targets), :class:`TelemetrySource` (stream rates and per-axis
+samples), :class:`OverrideChannel` (RC override and its echo) and :class:`ParameterAccess` (the parameter
+protocol). There are two implementations: :class:`selfosc_mav.link.mavlink.MavlinkLink` (pymavlink, real
+UDP/TCP/serial) and :class:`selfosc_mav.link.fake.FakeLink` (in-process vehicle for unit tests). Wire-level rules are in
 ``docs/contracts.md``.
 
 Conventions: vehicle time in seconds from the vehicle's own timestamps (``time_boot_ms``); timeouts in
@@ -15,9 +18,12 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Literal, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-Axis = Literal["yaw", "heave"]
+from selfosc_mav.axes import AXES, Axis
+
+if TYPE_CHECKING:
+    from selfosc_mav.link.params import ParamReads
 
 #: ArduSub custom mode numbers (ArduSub/mode.h).
 MODE_STABILIZE = 0
@@ -29,8 +35,9 @@ MODE_SURFACE = 9
 MODE_POSHOLD = 16
 MODE_MANUAL = 19
 
-#: The MAVLink message each axis is measured from.
-SAMPLE_MESSAGE: dict[Axis, str] = {"yaw": "ATTITUDE", "heave": "GLOBAL_POSITION_INT"}
+#: The MAVLink message each axis is measured from (kept for its importers; new code asks
+#: ``selfosc_mav.axes.spec(axis).measurement_message``).
+SAMPLE_MESSAGE: dict[Axis, str] = {axis: s.measurement_message for axis, s in AXES.items()}
 
 PWM_NEUTRAL_US = 1500
 PWM_HALF_RANGE_US = 400
@@ -102,8 +109,8 @@ class ChannelEcho:
 
 
 @runtime_checkable
-class VehicleLink(Protocol):
-    """What the experiment and the tuning pipeline need from a vehicle."""
+class VehicleStatusSource(Protocol):
+    """Who the vehicle is and how it is: identity, latest heartbeat state, closing the link."""
 
     @property
     def identity(self) -> VehicleIdentity:
@@ -119,6 +126,15 @@ class VehicleLink(Protocol):
         """
         ...
 
+    def close(self) -> None:
+        """Release anything still overridden, stop the GCS heartbeat, close the connection."""
+        ...
+
+
+@runtime_checkable
+class VehicleCommands(Protocol):
+    """Flight mode, arming and the hold modes' targets."""
+
     def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
         """Change flight mode and wait until the HEARTBEAT shows it (CommandRejectedError if refused)."""
         ...
@@ -130,6 +146,19 @@ class VehicleLink(Protocol):
     def disarm(self, timeout_s: float = 5.0) -> None:
         """Disarm and wait for the armed flag to clear."""
         ...
+
+    def set_heading_target(self, heading_rad: float) -> None:
+        """Heading target for the hold modes (SET_ATTITUDE_TARGET, yaw only, THROTTLE_IGNORE); no ACK exists."""
+        ...
+
+    def set_depth_target(self, depth_m: float) -> None:
+        """Depth target in ALT_HOLD (SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m); no ACK exists."""
+        ...
+
+
+@runtime_checkable
+class TelemetrySource(Protocol):
+    """Telemetry stream rates and the per-axis measurement samples."""
 
     def request_rate(self, message: str, rate_hz: float) -> None:
         """Ask for ``message`` at ``rate_hz`` (SET_MESSAGE_INTERVAL, falling back to REQUEST_DATA_STREAM)."""
@@ -155,13 +184,10 @@ class VehicleLink(Protocol):
         """Discard every queued sample of ``axis`` (and start queueing it); returns how many were dropped."""
         ...
 
-    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
-        """RC_CHANNELS reports of ``channel`` (1..18) received since the last call for it, oldest first.
 
-        Collection of a channel starts at the first call (which returns what arrived since, usually nothing).
-        Empty if the vehicle sends no RC_CHANNELS; ask for them with :meth:`request_rate`.
-        """
-        ...
+@runtime_checkable
+class OverrideChannel(Protocol):
+    """RC override: send, confirmed release, and the vehicle's echo of the channels."""
 
     def send_override(self, channels: Mapping[int, int]) -> None:
         """RC_CHANNELS_OVERRIDE with PWM [µs] for the given 1-based channels (1..18); others left as they are.
@@ -181,13 +207,23 @@ class VehicleLink(Protocol):
         """
         ...
 
-    def set_heading_target(self, heading_rad: float) -> None:
-        """Heading target for the hold modes (SET_ATTITUDE_TARGET, yaw only, THROTTLE_IGNORE); no ACK exists."""
+    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
+        """RC_CHANNELS reports of ``channel`` (1..18) received since the last call for it, oldest first.
+
+        Collection of a channel starts at the first call (which returns what arrived since, usually nothing).
+        Empty if the vehicle sends no RC_CHANNELS; ask for them with :meth:`request_rate`.
+        """
         ...
 
-    def set_depth_target(self, depth_m: float) -> None:
-        """Depth target in ALT_HOLD (SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m); no ACK exists."""
+    @property
+    def held_overrides(self) -> dict[int, int]:
+        """Channels this link currently overrides, with the last PWM sent [µs]."""
         ...
+
+
+@runtime_checkable
+class ParameterAccess(Protocol):
+    """The parameter protocol: read by name (one or several), read the full list, verified write."""
 
     def read_param(self, name: str, timeout_s: float = 5.0) -> float:
         """Read one parameter, re-requesting within ``timeout_s``.
@@ -196,6 +232,12 @@ class VehicleLink(Protocol):
         ParameterTimeoutError when nothing answered (never proof of absence: ArduSub ≤ 4.6 ignores unknown
         names; :func:`selfosc_mav.link.params.param_presence` decides presence).
         """
+        ...
+
+    def read_params(self, names: Iterable[str], timeout_s: float = 5.0) -> ParamReads:
+        """Read several parameters by name at once, every unanswered name re-requested until answered
+        (PARAM_VALUE or PARAM_ERROR) or ``timeout_s``. Never raises for one name: each ends up in the
+        result's ``values``, ``errors`` (MAV_PARAM_ERROR code) or ``unanswered``."""
         ...
 
     def read_all_params(self, timeout_s: float = 60.0) -> dict[str, float]:
@@ -209,6 +251,7 @@ class VehicleLink(Protocol):
         applied), ParameterError naming the parameter, the value sent and what came back otherwise."""
         ...
 
-    def close(self) -> None:
-        """Release anything still overridden, stop the GCS heartbeat, close the connection."""
-        ...
+
+@runtime_checkable
+class VehicleLink(VehicleStatusSource, VehicleCommands, TelemetrySource, OverrideChannel, ParameterAccess, Protocol):
+    """What the experiment and the tuning pipeline need from a vehicle: every role at once."""

@@ -10,7 +10,7 @@ Threads and locks
   cache, and subscriptions (each a ``queue.Queue`` that command/parameter waiters read).
 * The **timer thread** sends the GCS HEARTBEAT at 1 Hz for the whole life of the link (from construction,
   so a ``udpout:`` vehicle learns our address) and runs the RC override keep-alive
-  (:class:`~selfosc_mav.link.override.OverrideKeeper`, 0.5 s).
+  (:class:`~selfosc_mav.link.override_keeper.OverrideKeeper`, 0.5 s).
 * Lock order: OverrideKeeper lock → ``_io_lock``. ``_cond`` is never held while sending.
 
 Public API: :meth:`MavlinkLink.connect` (open + wait for a vehicle), or the constructor followed by
@@ -74,12 +74,12 @@ from selfosc_mav.link.base import (
     VehicleIdentity,
     VehicleStatus,
 )
-from selfosc_mav.link.override import (
+from selfosc_mav.link.override import encode_override
+from selfosc_mav.link.override_keeper import (
     DEFAULT_KEEPALIVE_S,
     DEFAULT_RELEASE_TIMEOUT_S,
     OverrideKeeper,
     RcReport,
-    encode_override,
 )
 from selfosc_mav.link.params import (
     PARAM_TYPE_REAL32,
@@ -291,7 +291,7 @@ class StatusText:
 
 
 class _RcMonitor:
-    """RC_CHANNELS reports for one confirmed release (see :class:`~selfosc_mav.link.override.ReleaseMonitor`)."""
+    """RC_CHANNELS reports for one confirmed release (see :class:`~selfosc_mav.link.override_keeper.ReleaseMonitor`)."""
 
     def __init__(self, link: MavlinkLink, q: queue.Queue[Any], start_vehicle_time_s: float | None) -> None:
         self._link = link

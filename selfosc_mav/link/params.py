@@ -1,7 +1,8 @@
 """Parameter helpers shared by every link: float32 comparison, presence and look-up by several names.
 
 The wire protocol itself (PARAM_REQUEST_READ / _LIST / PARAM_SET and their PARAM_VALUE answers) is in
-:class:`selfosc_mav.link.mavlink.MavlinkLink`; :class:`selfosc_mav.link.fake.FakeLink` imitates it.
+:class:`selfosc_mav.link.param_protocol.ParameterProtocol` (the parameter role of
+:class:`selfosc_mav.link.mavlink.MavlinkLink`); :class:`selfosc_mav.link.fake.FakeLink` imitates it.
 
 "No answer" is never "no such parameter". ArduSub ≤ 4.6 does not answer a PARAM_REQUEST_READ of an unknown
 name at all; 4.7 answers PARAM_ERROR DOES_NOT_EXIST (libraries/GCS_MAVLink/GCS_Param.cpp, param_io_timer and
@@ -26,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from selfosc_mav.errors import ParameterError, ParameterMissingError, ParameterTimeoutError
-from selfosc_mav.link.base import VehicleLink
+from selfosc_mav.link.base import ParameterAccess
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,8 @@ PARAM_TYPE_UINT32 = 5
 PARAM_TYPE_INT32 = 6
 PARAM_TYPE_REAL32 = 9
 INTEGER_PARAM_TYPES = frozenset({1, 2, 3, 4, 5, 6, 7, 8})
+#: MAV_PARAM_ERROR_DOES_NOT_EXIST (ArduPilot 4.7 answers a read or set of an unknown name with it).
+PARAM_ERROR_DOES_NOT_EXIST = 1
 
 #: Names one quantity has had in different firmware versions, newest first (reference, version caveat).
 PARAM_ALIASES: dict[str, tuple[str, ...]] = {
@@ -76,7 +79,7 @@ def values_match(sent: float, echoed: float, param_type: int = PARAM_TYPE_REAL32
 
 @dataclass
 class ParamReads:
-    """Outcome of reading several parameters by name (``MavlinkLink.read_params``)."""
+    """Outcome of reading several parameters by name (``ParameterAccess.read_params``)."""
 
     values: dict[str, float] = field(default_factory=dict)
     """Answered with PARAM_VALUE."""
@@ -110,36 +113,24 @@ def _read_window(timeout_s: float) -> float:
 
 
 def _read_by_name(
-    link: VehicleLink, names: Sequence[str], timeout_s: float
+    link: ParameterAccess, names: Sequence[str], timeout_s: float
 ) -> tuple[dict[str, float], set[str], list[str]]:
-    """(values, missing, undecided) from reading each name with retries (all at once where the link can)."""
+    """(values, missing, undecided) from reading the names with retries, all at once (``read_params``)."""
     values: dict[str, float] = {}
     missing: set[str] = set()
     undecided: list[str] = []
-    read_params = getattr(link, "read_params", None)
-    if callable(read_params):
-        reads = read_params(names, timeout_s=timeout_s)
-        values.update(reads.values)
-        for name, code in reads.errors.items():
-            if code == 1:  # MAV_PARAM_ERROR_DOES_NOT_EXIST
-                missing.add(name)
-            else:
-                undecided.append(name)
-        undecided.extend(reads.unanswered)
-        return values, missing, [n for n in names if n in set(undecided)]
-    deadline = time.monotonic() + timeout_s
-    for name in names:
-        remaining = max(0.5, deadline - time.monotonic())
-        try:
-            values[name] = link.read_param(name, timeout_s=remaining)
-        except ParameterMissingError:
+    reads = link.read_params(names, timeout_s=timeout_s)
+    values.update(reads.values)
+    for name, code in reads.errors.items():
+        if code == PARAM_ERROR_DOES_NOT_EXIST:
             missing.add(name)
-        except ParameterError:  # a timeout, or a PARAM_ERROR other than "does not exist"
+        else:
             undecided.append(name)
-    return values, missing, undecided
+    undecided.extend(reads.unanswered)
+    return values, missing, [n for n in names if n in set(undecided)]
 
 
-def _decide_from_list(link: VehicleLink, undecided: Sequence[str], timeout_s: float) -> dict[str, bool]:
+def _decide_from_list(link: ParameterAccess, undecided: Sequence[str], timeout_s: float) -> dict[str, bool]:
     """Presence of ``undecided`` names from the full parameter list (only a complete list proves absence)."""
     log.info("parameters %s unanswered: reading the full parameter list to decide", ", ".join(undecided))
     try:
@@ -161,7 +152,7 @@ def _decide_from_list(link: VehicleLink, undecided: Sequence[str], timeout_s: fl
     return {n: n in params for n in undecided}
 
 
-def param_presence(link: VehicleLink, names: Sequence[str], timeout_s: float = 60.0) -> dict[str, bool]:
+def param_presence(link: ParameterAccess, names: Sequence[str], timeout_s: float = 60.0) -> dict[str, bool]:
     """Which of ``names`` the vehicle has: ``{name: True (present) | False (definitely missing)}``.
 
     Each name is read with retries (PARAM_VALUE → present, PARAM_ERROR DOES_NOT_EXIST → missing). A name
@@ -189,7 +180,7 @@ def param_presence(link: VehicleLink, names: Sequence[str], timeout_s: float = 6
     return result
 
 
-def read_param_any(link: VehicleLink, names: Sequence[str], timeout_s: float = 30.0) -> tuple[str, float]:
+def read_param_any(link: ParameterAccess, names: Sequence[str], timeout_s: float = 30.0) -> tuple[str, float]:
     """Read the first parameter of ``names`` that the vehicle has; returns ``(name, value)``.
 
     Example: ``read_param_any(link, PARAM_ALIASES["gcs_sysid"])`` → ``("SYSID_MYGCS", 255.0)`` on ArduSub 4.6.
@@ -222,6 +213,6 @@ def read_param_any(link: VehicleLink, names: Sequence[str], timeout_s: float = 3
     raise ParameterMissingError(f"none of the parameters {', '.join(wanted)} exists on the vehicle")
 
 
-def resolve_param_name(link: VehicleLink, names: Sequence[str], timeout_s: float = 30.0) -> str:
+def resolve_param_name(link: ParameterAccess, names: Sequence[str], timeout_s: float = 30.0) -> str:
     """The first of ``names`` that the vehicle has (see :func:`read_param_any`)."""
     return read_param_any(link, names, timeout_s=timeout_s)[0]

@@ -8,13 +8,8 @@ import pytest
 
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.link.fake import FakeLink
-from selfosc_mav.link.override import (
-    OverrideKeeper,
-    OverrideSession,
-    RcReport,
-    encode_override,
-    validate_override,
-)
+from selfosc_mav.link.override import OverrideSession, encode_override, validate_override
+from selfosc_mav.link.override_keeper import OverrideKeeper, RcReport
 from selfosc_mav.link.params import float32, values_match
 
 pytestmark = pytest.mark.timeout(10)

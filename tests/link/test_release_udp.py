@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 
 from selfosc_mav.link.base import MODE_MANUAL
 from selfosc_mav.link.mavlink import MavlinkLink
-from selfosc_mav.link.override import OverrideKeeper
+from selfosc_mav.link.override_keeper import OverrideKeeper
 from tests.link.peer import ScriptedVehicle
 from tests.support.lossy_proxy import LossyProxy
 
@@ -152,7 +152,7 @@ def test_release_on_a_dead_link_returns_false_within_its_deadline(
     wait_echo(link, 4, lambda pwm: pwm == 1700, 5.0, keep_sending={4: 1700})
     proxy.blackout(30.0)
     t0 = time.monotonic()
-    with caplog.at_level(logging.ERROR, logger="selfosc_mav.link.override"):
+    with caplog.at_level(logging.ERROR, logger="selfosc_mav.link.override_keeper"):
         assert link.release_override([4]) is False
     elapsed = time.monotonic() - t0
     assert 3.0 <= elapsed < 4.5  # release_timeout_s = 3 s, then the three 0s
