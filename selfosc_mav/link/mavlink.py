@@ -1,87 +1,65 @@
 """VehicleLink over pymavlink: UDP, TCP or serial, MAVLink 2.
 
-Threads and locks
------------------
-* ``_io_lock`` serialises every use of the pymavlink connection object (pymavlink is not thread safe):
-  each send, and each non-blocking ``recv_msg`` of the receive thread. Waiting for data (``select``) happens
-  outside the lock, so sends are never held up by an idle link.
-* The **receive thread** parses messages and dispatches them, under ``_cond`` (one Condition guarding all
-  received state): vehicle candidates, latest heartbeat, per-axis sample queues, STATUSTEXT log, parameter
-  cache, and subscriptions (each a ``queue.Queue`` that command/parameter waiters read).
-* The **timer thread** sends the GCS HEARTBEAT at 1 Hz for the whole life of the link (from construction,
-  so a ``udpout:`` vehicle learns our address) and runs the RC override keep-alive
-  (:class:`~selfosc_mav.link.override_keeper.OverrideKeeper`, 0.5 s).
-* Lock order: OverrideKeeper lock → ``_io_lock``. ``_cond`` is never held while sending.
-
 Public API: :meth:`MavlinkLink.connect` (open + wait for a vehicle), or the constructor followed by
 :meth:`MavlinkLink.wait_vehicle`, then the :class:`~selfosc_mav.link.base.VehicleLink` methods.
+
+:class:`MavlinkLink` is a façade over one role object per job, all sharing one
+:class:`~selfosc_mav.link.connection.MavlinkConnection` (``link.transport``: socket, signing, receive and timer
+threads, dispatch, sending, spoof filtering; its module docstring gives the threads and locks):
+
+* ``link.heartbeat`` — :class:`~selfosc_mav.link.heartbeat.VehicleHeartbeat`, the vehicle's status;
+  discovery (:func:`~selfosc_mav.link.discovery.wait_vehicle`) chooses the vehicle;
+* ``link.commands`` — :class:`~selfosc_mav.link.commands.VehicleCommander`: mode, arming, hold targets;
+* ``link.telemetry`` — :class:`~selfosc_mav.link.telemetry.TelemetryStreams`: rates and per-axis samples;
+* ``link.rc`` — :class:`~selfosc_mav.link.rc.RcOverrideChannel`: override, echoes, confirmed release;
+* ``link.parameters`` — :class:`~selfosc_mav.link.param_protocol.ParameterProtocol`: the parameter protocol.
 
 Faults and hostile input
 ------------------------
 * Every protocol step retries within a deadline: commands are re-sent until the HEARTBEAT confirms them
-  (a lost COMMAND_ACK does not matter, a duplicate or late one does no harm); parameter reads and writes are
-  re-sent until answered, and "no answer" (:class:`~selfosc_mav.errors.ParameterTimeoutError`) is never
-  reported as "no such parameter" (:class:`~selfosc_mav.errors.ParameterMissingError`: PARAM_ERROR, or a
-  complete parameter list without the name).
+  (:mod:`~selfosc_mav.link.commands`); parameter reads and writes are re-sent until answered, and "no answer"
+  is never reported as "no such parameter" (:mod:`~selfosc_mav.link.param_protocol`).
 * Duplicated or reordered telemetry is delivered once, in vehicle-time order; RC_CHANNELS reports that are
-  not newer than the last one are not recorded twice.
-* Vehicle state (armed, mode) is taken only from HEARTBEATs of the chosen vehicle's (sysid, compid) with the
-  MAV_TYPE and autopilot discovery saw, and — on UDP — only from the address the vehicle was discovered at;
-  any message claiming the vehicle's ids from another address is dropped (counted, logged once). Without
-  signing, a spoofer that copies all of that (including the source address) can still inject state; the
-  experiment then aborts, which is the safe direction.
-* MAVLink 2 signing (``signing_key``): outgoing messages are signed; unsigned or badly signed messages are
-  dropped (counted in :attr:`MavlinkLink.signing_rejected`, logged once). A stream's replay timestamp moves
-  only on a valid signature (pymavlink moves it before checking, which would let a forger lock the vehicle's
-  stream out).
+  not newer than the last one are not recorded twice (:mod:`~selfosc_mav.link.telemetry`,
+  :mod:`~selfosc_mav.link.rc`).
+* Vehicle state comes only from the chosen vehicle, from the address it was discovered at
+  (:mod:`~selfosc_mav.link.connection`); with MAVLink 2 signing, unsigned or badly signed messages are dropped
+  (:mod:`~selfosc_mav.link.wire`).
 """
 
 from __future__ import annotations
 
 import bisect
-import hashlib
-import hmac
 import logging
 import math
 import queue
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
 import numpy as np
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from selfosc_mav.axes import Axis, spec, wrap_pi
 from selfosc_mav.errors import (
     CommandRejectedError,
     ConfigError,
-    LinkError,
     LinkTimeoutError,
     ParameterError,
     ParameterMissingError,
     ParameterTimeoutError,
 )
-from selfosc_mav.link.base import (
-    SAMPLE_MESSAGE,
-    Axis,
-    ChannelEcho,
-    Sample,
-    VehicleIdentity,
-    VehicleStatus,
-)
-from selfosc_mav.link.override import encode_override
-from selfosc_mav.link.override_keeper import (
-    DEFAULT_KEEPALIVE_S,
-    DEFAULT_RELEASE_TIMEOUT_S,
-    OverrideKeeper,
-    RcReport,
-)
+from selfosc_mav.link.base import ChannelEcho, Sample, VehicleIdentity, VehicleStatus
+from selfosc_mav.link.connection import REBOOT_BACKSTEP_S, MavlinkConnection, StatusText
+from selfosc_mav.link.discovery import wait_vehicle
+from selfosc_mav.link.heartbeat import VehicleHeartbeat
+from selfosc_mav.link.override import RC_CHANNEL_COUNT, encode_override
+from selfosc_mav.link.override_keeper import DEFAULT_KEEPALIVE_S, DEFAULT_RELEASE_TIMEOUT_S, OverrideKeeper, RcReport
 from selfosc_mav.link.params import (
+    PARAM_ERROR_DOES_NOT_EXIST,
     PARAM_TYPE_REAL32,
     ParameterListIncompleteError,
     ParamReads,
@@ -89,119 +67,33 @@ from selfosc_mav.link.params import (
     is_integer_type,
     values_match,
 )
+from selfosc_mav.link.wire import get_before, message_id
 
 log = logging.getLogger(__name__)
-vehicle_log = logging.getLogger("selfosc_mav.link.vehicle")
 
-#: Our default identity: ArduSub's GCS system id, onboard-computer component.
-DEFAULT_SOURCE_SYSTEM = 255
-DEFAULT_SOURCE_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-
-MAV_MODE_FLAG_SAFETY_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
 CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE  # 176
+
+
 CMD_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM  # 400
+
+
 CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
+
+
 #: ArduPilot answers SET_MODE with a COMMAND_ACK whose command field is the message id 11.
 SET_MODE_ACK_COMMAND = mavlink2.MAVLINK_MSG_ID_SET_MODE
+
+
 RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+
+
 RESULT_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
+
+
 RESULT_UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
-
-#: REQUEST_DATA_STREAM group carrying a message in ArduPilot (reference §5.3), for the fallback.
-DATA_STREAM_OF: dict[str, int] = {
-    "ATTITUDE": mavlink2.MAV_DATA_STREAM_EXTRA1,
-    "AHRS2": mavlink2.MAV_DATA_STREAM_EXTRA1,
-    "VFR_HUD": mavlink2.MAV_DATA_STREAM_EXTRA2,
-    "GLOBAL_POSITION_INT": mavlink2.MAV_DATA_STREAM_POSITION,
-    "LOCAL_POSITION_NED": mavlink2.MAV_DATA_STREAM_POSITION,
-    "RAW_IMU": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
-    "SCALED_PRESSURE": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
-    "SCALED_PRESSURE2": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
-    "SYS_STATUS": mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS,
-    "RC_CHANNELS": mavlink2.MAV_DATA_STREAM_RC_CHANNELS,
-    "SERVO_OUTPUT_RAW": mavlink2.MAV_DATA_STREAM_RC_CHANNELS,
-}
-
-_STATUSTEXT_LEVEL = {
-    0: logging.CRITICAL,
-    1: logging.CRITICAL,
-    2: logging.CRITICAL,
-    3: logging.ERROR,
-    4: logging.WARNING,
-    5: logging.INFO,
-    6: logging.INFO,
-    7: logging.DEBUG,
-}
-
-_TICK_S = 0.05
-_GCS_HEARTBEAT_PERIOD_S = 1.0
-#: A vehicle timestamp this far behind the last one returned is taken as a vehicle reboot, not a duplicate.
-_REBOOT_BACKSTEP_S = 5.0
-#: HEARTBEATs carry no time stamp: one that arrives within this many host seconds of the last one taken and
-#: whose MAVLink sequence number is 1.._HB_SEQ_BEHIND_MAX behind it was sent before it (overtaken on the way).
-#: Both bounds are small so that a fast stream (many messages between heartbeats, the 8-bit sequence
-#: wrapping) is almost never mistaken for it, and if it is, the next heartbeat is taken.
-_HB_REORDER_WINDOW_S = 0.3
-_HB_SEQ_BEHIND_MAX = 8
-#: MAV_PARAM_ERROR_DOES_NOT_EXIST (ArduPilot 4.7 answers a read or set of an unknown name with it).
-PARAM_ERROR_DOES_NOT_EXIST = 1
-#: RC_CHANNELS counts as streaming for a release when this many arrived in the last second.
-_RC_STREAMING_MIN = 3
-#: Rate a release asks RC_CHANNELS at when it is not streaming [Hz].
-_RELEASE_RC_RATE_HZ = 10.0
-#: Signing: a new stream may start at most this far behind our timestamp [10 µs units] (60 s, MAVLink spec).
-_SIGNING_NEW_STREAM_WINDOW = 6_000_000
-
-
-def _param_error_name(code: int) -> str:
-    entry = mavlink2.enums.get("MAV_PARAM_ERROR", {}).get(int(code))
-    return str(entry.name) if entry is not None else f"MAV_PARAM_ERROR({code})"
-
-
-class _SigningMAVLink(mavlink2.MAVLink):  # type: ignore[misc]
-    """pymavlink's MAVLink 2 encoder/parser with a stricter signature check (MAVLink spec, "Message signing").
-
-    pymavlink records a stream's timestamp *before* it checks the signature, so one forged frame with a
-    far-future timestamp would make every genuine frame of that stream look replayed. Here the timestamp of a
-    stream moves only when the signature is valid; the comparison is constant-time.
-    """
-
-    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        key = self.signing.secret_key
-        if key is None:
-            return False
-        link_id = msgbuf[-13]
-        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
-        stamp = int(tlow) + (int(thigh) << 32)
-        stream = (link_id, srcSystem, srcComponent)
-        last = self.signing.stream_timestamps.get(stream)
-        if last is not None and stamp <= last:
-            return False  # replayed or reordered frame
-        if last is None and stamp + _SIGNING_NEW_STREAM_WINDOW < self.signing.timestamp:
-            return False  # a "new" stream far in the past: a replay of an old session
-        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
-        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
-            return False
-        self.signing.stream_timestamps[stream] = stamp
-        self.signing.timestamp = max(self.signing.timestamp, stamp)
-        return True
-
-
-class _AddressRecordingSocket:
-    """Wraps a UDP socket so the link knows which address each datagram came from (pymavlink does not say)."""
-
-    def __init__(self, sock: Any) -> None:
-        self._sock = sock
-        self.last_from: tuple[str, int] | None = None
-
-    def recvfrom(self, n: int, *args: Any) -> tuple[bytes, Any]:
-        data, addr = self._sock.recvfrom(n, *args)
-        self.last_from = (str(addr[0]), int(addr[1]))
-        return data, addr
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._sock, name)
 
 
 def result_name(result: int) -> str:
@@ -239,32 +131,32 @@ def mode_name(custom_mode: int) -> str:
     return f"{int(custom_mode)} ({name})" if name else str(int(custom_mode))
 
 
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to (−π, π]."""
-    wrapped = math.remainder(angle_rad, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
+#: REQUEST_DATA_STREAM group carrying a message in ArduPilot (reference §5.3), for the fallback.
+DATA_STREAM_OF: dict[str, int] = {
+    "ATTITUDE": mavlink2.MAV_DATA_STREAM_EXTRA1,
+    "AHRS2": mavlink2.MAV_DATA_STREAM_EXTRA1,
+    "VFR_HUD": mavlink2.MAV_DATA_STREAM_EXTRA2,
+    "GLOBAL_POSITION_INT": mavlink2.MAV_DATA_STREAM_POSITION,
+    "LOCAL_POSITION_NED": mavlink2.MAV_DATA_STREAM_POSITION,
+    "RAW_IMU": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
+    "SCALED_PRESSURE": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
+    "SCALED_PRESSURE2": mavlink2.MAV_DATA_STREAM_RAW_SENSORS,
+    "SYS_STATUS": mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS,
+    "RC_CHANNELS": mavlink2.MAV_DATA_STREAM_RC_CHANNELS,
+    "SERVO_OUTPUT_RAW": mavlink2.MAV_DATA_STREAM_RC_CHANNELS,
+}
 
 
-def message_id(message: str) -> int:
-    """MAVLink message name → id (ConfigError if unknown)."""
-    mid = getattr(mavlink2, f"MAVLINK_MSG_ID_{message.upper()}", None)
-    if mid is None:
-        raise ConfigError(f"unknown MAVLink message {message!r}")
-    return int(mid)
-
-
-def _get_before(q: queue.Queue[Any], deadline: float) -> Any | None:
-    """The next message in ``q``, or None once host-monotonic ``deadline`` has passed without one."""
-    remaining = deadline - time.monotonic()
-    if remaining <= 0:
-        return None
-    try:
-        return q.get(timeout=remaining)
-    except queue.Empty:
-        return None
+#: How each measurement message reads as (value, rate): ATTITUDE heading [rad] and yaw rate [rad/s];
+#: GLOBAL_POSITION_INT height [m] and vertical speed [m/s], both up positive (= −depth, −vz).
+_VALUE_AND_RATE: dict[str, Callable[[Any], tuple[float, float]]] = {
+    "ATTITUDE": lambda m: (float(m.yaw), float(m.yawspeed)),
+    "GLOBAL_POSITION_INT": lambda m: (m.relative_alt / 1000.0, -m.vz / 100.0),
+}
 
 
 def _vehicle_time_s(msg: Any) -> float | None:
+    """A message's vehicle time [s] from ``time_boot_ms`` or ``time_usec`` (None if it has neither)."""
     t_ms = getattr(msg, "time_boot_ms", None)
     if t_ms is not None:
         return float(t_ms) / 1000.0
@@ -274,27 +166,19 @@ def _vehicle_time_s(msg: Any) -> float | None:
     return None
 
 
-@dataclass
-class _Subscription:
-    types: frozenset[str]
-    predicate: Callable[[Any], bool] | None
-    queue: queue.Queue[Any]
+#: RC_CHANNELS counts as streaming for a release when this many arrived in the last second.
+_RC_STREAMING_MIN = 3
 
 
-@dataclass(frozen=True)
-class StatusText:
-    """One STATUSTEXT from the vehicle, stamped with host monotonic time."""
-
-    received_s: float
-    severity: int
-    text: str
+#: Rate a release asks RC_CHANNELS at when it is not streaming [Hz].
+_RELEASE_RC_RATE_HZ = 10.0
 
 
 class _RcMonitor:
     """RC_CHANNELS reports for one confirmed release (see :class:`~selfosc_mav.link.override_keeper.ReleaseMonitor`)."""
 
-    def __init__(self, link: MavlinkLink, q: queue.Queue[Any], start_vehicle_time_s: float | None) -> None:
-        self._link = link
+    def __init__(self, rc: MavlinkLink, q: queue.Queue[Any], start_vehicle_time_s: float | None) -> None:
+        self._rc = rc
         self._q = q
         self._start = start_vehicle_time_s
 
@@ -310,10 +194,10 @@ class _RcMonitor:
 
     @property
     def reports_streaming(self) -> bool:
-        return self._link._rc_streaming()
+        return self._rc.rc_streaming()
 
     def request_reports(self) -> None:
-        self._link._request_rc_channels()
+        self._rc.request_rc_channels()
 
     def reports(self, timeout_s: float) -> list[RcReport]:
         out: list[Any] = []
@@ -327,9 +211,22 @@ class _RcMonitor:
             except queue.Empty:
                 break
         return [
-            RcReport(m.time_boot_ms / 1000.0, {ch: int(getattr(m, f"chan{ch}_raw", 0)) for ch in range(1, 19)})
+            RcReport(
+                m.time_boot_ms / 1000.0,
+                {ch: int(getattr(m, f"chan{ch}_raw", 0)) for ch in range(1, RC_CHANNEL_COUNT + 1)},
+            )
             for m in out
         ]
+
+
+def _param_error_name(code: int) -> str:
+    entry = mavlink2.enums.get("MAV_PARAM_ERROR", {}).get(int(code))
+    return str(entry.name) if entry is not None else f"MAV_PARAM_ERROR({code})"
+
+
+#: Our default identity: ArduSub's GCS system id, onboard-computer component.
+DEFAULT_SOURCE_SYSTEM = 255
+DEFAULT_SOURCE_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
 
 class MavlinkLink:
@@ -360,7 +257,7 @@ class MavlinkLink:
     signing_link_id : int
         MAVLink 2 signing link id of our stream (0..255).
     release_timeout_s : float
-        Bound of a confirmed override release [s] (see :mod:`selfosc_mav.link.override`).
+        Bound of a confirmed override release [s] (see :mod:`selfosc_mav.link.override_keeper`).
 
     The constructor opens the connection and starts the receive and timer threads but does not wait for a
     vehicle: use :meth:`connect`, or call :meth:`wait_vehicle` next.
@@ -380,85 +277,58 @@ class MavlinkLink:
         signing_link_id: int = 0,
         release_timeout_s: float = DEFAULT_RELEASE_TIMEOUT_S,
     ) -> None:
-        self.connection = connection
-        self.source_system = source_system
-        self.source_component = source_component
-        self.heartbeat_timeout_s = heartbeat_timeout_s
-        if signing_key is not None and (not isinstance(signing_key, bytes | bytearray) or len(signing_key) != 32):
-            # the message never shows the key, only what is wrong with it
-            got = f"{len(signing_key)} bytes" if isinstance(signing_key, bytes | bytearray) else "not bytes"
-            raise ConfigError(f"MAVLink signing key must be 32 bytes (got {got})")
-        if not 0 <= int(signing_link_id) <= 255:
-            raise ConfigError(f"signing_link_id must be 0..255, got {signing_link_id!r}")
-        try:
-            conn = mavutil.mavlink_connection(
-                connection, baud=baud, source_system=source_system, source_component=source_component
-            )
-        except Exception as exc:
-            raise LinkError(f"cannot open MAVLink connection {connection!r}: {exc}") from exc
-        # MAVLink 2 on our side without touching pymavlink's process-wide dialect/env state: give the
-        # connection its own v2.0 encoder/parser (which also parses v1 frames) and stop auto-switching.
-        conn.mav = _SigningMAVLink(conn, srcSystem=source_system, srcComponent=source_component)
-        conn.mav.robust_parsing = True
-        conn.WIRE_PROTOCOL_VERSION = "2.0"
-        conn.first_byte = False
-        self._rx_sock: _AddressRecordingSocket | None = None
-        if isinstance(conn, mavutil.mavudp):
-            self._rx_sock = _AddressRecordingSocket(conn.port)
-            conn.port = self._rx_sock
-        self.signing = signing_key is not None
-        self.signing_rejected = 0
-        if signing_key is not None:
-            conn.setup_signing(
-                bytes(signing_key),
-                sign_outgoing=True,
-                allow_unsigned_callback=self._unsigned_callback,
-                initial_timestamp=None,  # pymavlink: 10 µs units since 2015-01-01 from the wall clock
-                link_id=int(signing_link_id),
-            )
-        self._conn: Any = conn
-        self._io_lock = threading.RLock()
-        self._cond = threading.Condition()
-        self._stop = threading.Event()
-        self._closed = False
-        self._t0 = time.monotonic()
-
-        self._candidates: dict[tuple[int, int], tuple[VehicleIdentity, float, Any, tuple[str, int] | None]] = {}
-        self._vehicle: VehicleIdentity | None = None
-        self._vehicle_addr: tuple[str, int] | None = None
-        self.spoofed_dropped = 0
-        """Messages claiming the vehicle's ids that were dropped (other address, or a HEARTBEAT whose
-        MAV_TYPE/autopilot differ from discovery's)."""
-        self._spoof_logged = False
-        self._latest_vehicle_time_s: float | None = None
-        self._last_rc_time_s: float | None = None
-        self._last_hb_seq: int | None = None
-        self._rc_arrivals: deque[float] = deque(maxlen=_RC_STREAMING_MIN)
-        self.duplicates_dropped = 0
-        self._last_hb: Any = None
-        self._last_hb_s = 0.0
-        self._queues: dict[Axis, deque[Sample]] = {"yaw": deque(), "heave": deque()}
-        self._collecting: dict[Axis, bool] = {"yaw": False, "heave": False}
-        self._last_returned: dict[Axis, float | None] = {"yaw": None, "heave": None}
-        self._queue_max = sample_queue_max
-        self._overflowed: dict[Axis, int] = {"yaw": 0, "heave": 0}
-        self._subs: list[_Subscription] = []
-        self._echoes: dict[int, deque[ChannelEcho]] = {}
-        self._statustext: deque[StatusText] = deque(maxlen=200)
-        self._param_cache: dict[str, tuple[float, int]] = {}
-        self.gcs_heartbeats_sent = 0
-
-        self._keeper = OverrideKeeper(
-            self._send_override_raw,
-            keepalive_s=keepalive_s,
-            monitor=self._release_monitor,
-            release_timeout_s=release_timeout_s,
+        self.transport = MavlinkConnection(
+            connection,
+            source_system=source_system,
+            source_component=source_component,
+            baud=baud,
+            heartbeat_timeout_s=heartbeat_timeout_s,
+            signing_key=signing_key,
+            signing_link_id=signing_link_id,
         )
-        self._rx_thread = threading.Thread(target=self._rx_loop, name=f"mavlink-rx {connection}", daemon=True)
-        self._tick_thread = threading.Thread(target=self._tick_loop, name=f"mavlink-timer {connection}", daemon=True)
-        self._rx_thread.start()
-        self._tick_thread.start()
-        log.info("MAVLink connection %s open as %d/%d", connection, source_system, source_component)
+        try:
+            self.heartbeat = VehicleHeartbeat(self.transport)
+            self.commands = self
+            transport, heartbeat = self.transport, self.heartbeat
+            self._transport = transport
+            self._heartbeat = heartbeat
+            self._t0 = time.monotonic()
+            self.telemetry = self
+            transport, commands = self.transport, self.commands
+            self._transport = transport
+            self._commands = commands
+            self._queues: dict[Axis, deque[Sample]] = {axis: deque() for axis in Axis}
+            self._collecting: dict[Axis, bool] = {axis: False for axis in Axis}
+            self._last_returned: dict[Axis, float | None] = {axis: None for axis in Axis}
+            self._queue_max = sample_queue_max
+            self._overflowed: dict[Axis, int] = {axis: 0 for axis in Axis}
+            for axis in Axis:
+                transport.on_message(spec(axis).measurement_message, self._sample_handler(axis))
+            self.rc = self
+            transport, echo_queue_max = self.transport, sample_queue_max
+            self._transport = transport
+            self._echo_max = echo_queue_max
+            self._last_rc_time_s: float | None = None
+            self._rc_arrivals: deque[float] = deque(maxlen=_RC_STREAMING_MIN)
+            self._echoes: dict[int, deque[ChannelEcho]] = {}
+            self.keeper = OverrideKeeper(
+                self.send_raw,
+                keepalive_s=keepalive_s,
+                monitor=self._release_monitor,
+                release_timeout_s=release_timeout_s,
+            )
+            transport.on_message("RC_CHANNELS", self._on_rc_channels)
+            transport.on_tick(self.keeper.tick)
+            self.parameters = self
+            transport, heartbeat = self.transport, self.heartbeat
+            self._transport = transport
+            self._heartbeat = heartbeat
+            self._param_cache: dict[str, tuple[float, int]] = {}
+            transport.on_message("PARAM_VALUE", self._on_param_value)
+        except BaseException:
+            self.transport.close()
+            raise
+        self.transport.start()
 
     # ---------------------------------------------------------------- construction / vehicle choice
     @classmethod
@@ -494,371 +364,94 @@ class MavlinkLink:
         component_id: int | None = None,
         discovery_s: float = 1.2,
     ) -> VehicleIdentity:
-        """Wait for a vehicle HEARTBEAT and choose the vehicle this link talks to.
-
-        A vehicle is a heartbeat source that is not a GCS and whose autopilot is not MAV_AUTOPILOT_INVALID.
-        With ``system_id`` given, the first matching heartbeat wins (with several components of that
-        system and no ``component_id``, component 1 is preferred). With no ``system_id``, the link listens
-        ``discovery_s`` after the first vehicle heartbeat and raises LinkError listing them if more than
-        one vehicle answered.
-
-        Raises
-        ------
-        LinkTimeoutError
-            No matching heartbeat within ``timeout_s`` (names the connection string and the timeout).
-        LinkError
-            Several vehicles and none chosen.
-        """
-        start = time.monotonic()
-        deadline = start + timeout_s
-        first_seen: float | None = None
-        with self._cond:
-            while True:
-                now = time.monotonic()
-                matches = [
-                    ident
-                    for (ident, _, _, _) in self._candidates.values()
-                    if (system_id is None or ident.system_id == system_id)
-                    and (component_id is None or ident.component_id == component_id)
-                ]
-                chosen: VehicleIdentity | None = None
-                if matches and system_id is not None:
-                    if len(matches) == 1:
-                        chosen = matches[0]
-                    else:
-                        ones = [m for m in matches if m.component_id == 1]
-                        if len(ones) == 1:
-                            chosen = ones[0]
-                        else:
-                            raise LinkError(self._several_message(matches, "several components of that system"))
-                elif matches:
-                    if len(matches) > 1:
-                        raise LinkError(self._several_message(matches, "several vehicles"))
-                    if first_seen is None:
-                        first_seen = now
-                    if now - first_seen >= discovery_s or now >= deadline:
-                        chosen = matches[0]
-                if chosen is not None:
-                    self._vehicle = chosen
-                    _, seen, hb, addr = next(v for v in self._candidates.values() if v[0] == chosen)
-                    self._vehicle_addr = addr
-                    self._last_hb_s = seen
-                    self._last_hb = hb
-                    break
-                if now >= deadline:
-                    heard = ", ".join(f"{i.system_id}/{i.component_id}" for i, _, _, _ in self._candidates.values())
-                    want = "" if system_id is None else f" from system {system_id}"
-                    if component_id is not None:
-                        want += f" component {component_id}"
-                    raise LinkTimeoutError(
-                        f"no vehicle HEARTBEAT{want} on {self.connection} within {timeout_s:g} s"
-                        + (f" (heard vehicles {heard})" if heard else "")
-                    )
-                wait = deadline - now
-                if first_seen is not None:
-                    wait = min(wait, first_seen + discovery_s - now)
-                self._cond.wait(max(0.01, min(wait, 0.2)))
-        log.info(
-            "vehicle %d/%d (type %d, autopilot %d) on %s",
-            chosen.system_id,
-            chosen.component_id,
-            chosen.mav_type,
-            chosen.autopilot,
-            self.connection,
+        """Wait for a vehicle HEARTBEAT and choose the vehicle this link talks to (LinkTimeoutError if none
+        answers within ``timeout_s``, LinkError if several do and none is chosen; see
+        :func:`selfosc_mav.link.discovery.wait_vehicle`)."""
+        return wait_vehicle(
+            self.transport,
+            self.heartbeat,
+            timeout_s=timeout_s,
+            system_id=system_id,
+            component_id=component_id,
+            discovery_s=discovery_s,
         )
-        return chosen
-
-    def _several_message(self, matches: list[VehicleIdentity], what: str) -> str:
-        listing = "; ".join(
-            f"system {m.system_id} component {m.component_id} (type {m.mav_type}, autopilot {m.autopilot})"
-            for m in sorted(matches, key=lambda m: (m.system_id, m.component_id))
-        )
-        return f"{what} on {self.connection}: {listing} — choose one by system_id/component_id"
 
     @property
     def identity(self) -> VehicleIdentity:
         """The chosen vehicle (LinkError before :meth:`wait_vehicle` succeeded)."""
-        if self._vehicle is None:
-            raise LinkError(f"no vehicle chosen yet on {self.connection}")
-        return self._vehicle
+        return self.transport.identity
 
     @property
     def local_address(self) -> tuple[str, int] | None:
         """(host, port) of our socket for UDP/TCP connections (e.g. after binding ``udpin:127.0.0.1:0``)."""
-        port = getattr(self._conn, "port", None)
-        getsockname = getattr(port, "getsockname", None)
-        if getsockname is None:
-            return None
-        host, p = getsockname()[:2]
-        return str(host), int(p)
+        return self.transport.local_address
 
-    # ---------------------------------------------------------------- threads
-    def _recv_datagram(self) -> list[tuple[Any, tuple[str, int] | None]]:
-        """Every message of the next datagram (or chunk), each with the address it came from (UDP)."""
-        msg = self._conn.recv_msg()
-        if msg is None:
-            return []
-        addr = self._rx_sock.last_from if self._rx_sock is not None else None
-        out = [(msg, addr)]
-        # drain what else that datagram held before reading the next one, so each message is attributed to
-        # the datagram (and address) it came in
-        while (more := self._conn.mav.parse_char(b"")) is not None:
-            try:
-                self._conn.post_message(more)
-            except Exception:  # bookkeeping of pymavlink only
-                log.debug("post_message failed", exc_info=True)
-            out.append((more, addr))
-        return out
+    # ---------------------------------------------------------------- the shared connection's state
+    @property
+    def connection(self) -> str:
+        """The pymavlink connection string."""
+        return self.transport.connection
 
-    def _rx_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                with self._io_lock:
-                    batch = self._recv_datagram()
-            except Exception as exc:
-                if self._stop.is_set():
-                    break
-                log.warning("receive error on %s: %s", self.connection, exc)
-                time.sleep(0.05)
-                continue
-            if not batch:
-                try:
-                    self._conn.select(_TICK_S)
-                except Exception:
-                    time.sleep(_TICK_S)
-                continue
-            for msg, addr in batch:
-                try:
-                    self._dispatch(msg, addr)
-                except Exception:
-                    log.exception("error dispatching %s", msg.get_type())
+    @property
+    def source_system(self) -> int:
+        """Our MAVLink system id."""
+        return self.transport.source_system
 
-    def _unsigned_callback(self, mav: Any, msg_id: int) -> bool:
-        """pymavlink asks this for every unsigned or badly signed frame once a key is set: drop and count."""
-        self.signing_rejected += 1
-        if self.signing_rejected == 1:
-            log.warning(
-                "MAVLink signing is on: dropped an unsigned or badly signed message (id %d) on %s; further "
-                "drops are only counted",
-                int(msg_id),
-                self.connection,
-            )
-        return False
+    @property
+    def source_component(self) -> int:
+        """Our MAVLink component id."""
+        return self.transport.source_component
 
-    def _note_spoof(self, what: str) -> None:
-        self.spoofed_dropped += 1
-        if not self._spoof_logged:
-            self._spoof_logged = True
-            log.warning("ignoring %s on %s (further ones are only counted)", what, self.connection)
+    @property
+    def heartbeat_timeout_s(self) -> float:
+        """How old the vehicle HEARTBEAT may be before :meth:`status` raises [s]."""
+        return self.transport.heartbeat_timeout_s
 
-    def _dispatch(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            return
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        now = time.monotonic()
-        with self._cond:
-            if (
-                mtype == "HEARTBEAT"
-                and msg.type != mavlink2.MAV_TYPE_GCS
-                and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
-                and src != (self.source_system, self.source_component)
-                and self._vehicle is None
-            ):
-                ident = VehicleIdentity(src[0], src[1], int(msg.type), int(msg.autopilot))
-                self._candidates[src] = (ident, now, msg, addr)
-            vehicle = self._vehicle
-            if vehicle is None or src != (vehicle.system_id, vehicle.component_id):
-                if mtype == "HEARTBEAT":
-                    self._cond.notify_all()
-                return
-            if self._vehicle_addr is not None and addr is not None and addr != self._vehicle_addr:
-                self._note_spoof(
-                    f"messages claiming vehicle {src[0]}/{src[1]} from {addr[0]}:{addr[1]} (the vehicle is at "
-                    f"{self._vehicle_addr[0]}:{self._vehicle_addr[1]})"
-                )
-                return
-            t_boot_ms = getattr(msg, "time_boot_ms", None)
-            if t_boot_ms is not None:
-                # time_boot_ms only: some time_usec fields are UNIX time (GPS_RAW_INT) or wrap (SERVO_OUTPUT_RAW)
-                self._latest_vehicle_time_s = float(t_boot_ms) / 1000.0
-            if mtype == "HEARTBEAT":
-                if int(msg.type) != vehicle.mav_type or int(msg.autopilot) != vehicle.autopilot:
-                    self._note_spoof(
-                        f"a HEARTBEAT of {src[0]}/{src[1]} with type {int(msg.type)}/autopilot "
-                        f"{int(msg.autopilot)} (discovery saw {vehicle.mav_type}/{vehicle.autopilot})"
-                    )
-                    return
-                seq = int(msg.get_seq())
-                if self._last_hb_seq is not None and now - self._last_hb_s < _HB_REORDER_WINDOW_S:
-                    behind = (self._last_hb_seq - seq) % 256
-                    if 1 <= behind <= _HB_SEQ_BEHIND_MAX:
-                        # an older heartbeat overtaken by a newer one (e.g. by ArduSub's extra heartbeat after a
-                        # mode change): it would flip the state back (a duplicate, behind 0, changes nothing)
-                        self.duplicates_dropped += 1
-                        return
-                self._last_hb_seq = seq
-                self._last_hb = msg
-                self._last_hb_s = now
-            elif mtype == "ATTITUDE":
-                self._queue_sample("yaw", Sample(msg.time_boot_ms / 1000.0, wrap_pi(msg.yaw), float(msg.yawspeed)))
-            elif mtype == "GLOBAL_POSITION_INT":
-                self._queue_sample(
-                    "heave", Sample(msg.time_boot_ms / 1000.0, msg.relative_alt / 1000.0, -msg.vz / 100.0)
-                )
-            elif mtype == "RC_CHANNELS":
-                t_s = msg.time_boot_ms / 1000.0
-                last = self._last_rc_time_s
-                if last is not None and last - _REBOOT_BACKSTEP_S <= t_s <= last:
-                    self.duplicates_dropped += 1
-                    return  # a duplicate or reordered report: recorded once, in order
-                self._last_rc_time_s = t_s
-                self._rc_arrivals.append(now)
-                for ch, echoes in self._echoes.items():
-                    pwm = getattr(msg, f"chan{ch}_raw", None)
-                    if pwm is not None:  # chancount counts receiver channels only; overrides show anyway
-                        echoes.append(ChannelEcho(t_s, int(pwm)))
-            elif mtype == "STATUSTEXT":
-                text = str(msg.text)
-                self._statustext.append(StatusText(now, int(msg.severity), text))
-                vehicle_log.log(_STATUSTEXT_LEVEL.get(int(msg.severity), logging.INFO), "vehicle: %s", text)
-            elif mtype == "PARAM_VALUE":
-                self._param_cache[str(msg.param_id)] = (float(msg.param_value), int(msg.param_type))
-            for sub in self._subs:
-                if mtype in sub.types and (sub.predicate is None or sub.predicate(msg)):
-                    sub.queue.put(msg)
-            self._cond.notify_all()
+    @property
+    def signing(self) -> bool:
+        """Whether MAVLink 2 signing is on."""
+        return self.transport.signing
 
-    def _queue_sample(self, axis: Axis, sample: Sample) -> None:
-        if not self._collecting[axis]:
-            return
-        q = self._queues[axis]
-        last = self._last_returned[axis]
-        if last is not None and last - _REBOOT_BACKSTEP_S <= sample.time_s <= last:
-            self.duplicates_dropped += 1
-            return  # not newer than what was delivered: a duplicate or a late (reordered) datagram
-        if q and sample.time_s <= q[-1].time_s and q[-1].time_s - sample.time_s < _REBOOT_BACKSTEP_S:
-            # reordered (or duplicated) while queued: keep vehicle-time order, once per time stamp
-            times = [s.time_s for s in q]
-            i = bisect.bisect_left(times, sample.time_s)
-            if i < len(times) and times[i] == sample.time_s:
-                self.duplicates_dropped += 1
-                return
-            q.insert(i, sample)
-            return
-        if len(q) >= self._queue_max:
-            q.popleft()
-            self._overflowed[axis] += 1
-            if self._overflowed[axis] in (1, 10, 100, 1000) or self._overflowed[axis] % 10000 == 0:
-                log.warning(
-                    "%s sample queue full (%d): dropped %d oldest", axis, self._queue_max, self._overflowed[axis]
-                )
-        q.append(sample)
+    @property
+    def signing_rejected(self) -> int:
+        """Unsigned or badly signed messages dropped."""
+        return self.transport.signing_rejected
 
-    def _tick_loop(self) -> None:
-        next_hb = time.monotonic()
-        while not self._stop.is_set():
-            now = time.monotonic()
-            if now >= next_hb:
-                try:
-                    self._send_gcs_heartbeat()
-                except Exception as exc:
-                    log.warning("GCS heartbeat send failed on %s: %s", self.connection, exc)
-                next_hb += _GCS_HEARTBEAT_PERIOD_S
-                if next_hb < now:
-                    next_hb = now + _GCS_HEARTBEAT_PERIOD_S
-            if self._vehicle is not None:
-                self._keeper.tick()
-            self._stop.wait(min(_TICK_S, max(0.0, next_hb - time.monotonic())))
+    @property
+    def spoofed_dropped(self) -> int:
+        """Messages claiming the vehicle's ids that were dropped (other address, or a HEARTBEAT whose
+        MAV_TYPE/autopilot differ from discovery's)."""
+        return self.transport.spoofed_dropped
 
-    # ---------------------------------------------------------------- sending
-    def _send(self, build: Callable[[Any], None]) -> None:
-        """Run ``build(mav)`` (a ``*_send`` call) under the I/O lock."""
-        if self._closed:
-            raise LinkError(f"link {self.connection} is closed")
-        try:
-            with self._io_lock:
-                build(self._conn.mav)
-        except LinkError:
-            raise
-        except Exception as exc:
-            raise LinkError(f"send failed on {self.connection}: {exc}") from exc
+    @property
+    def duplicates_dropped(self) -> int:
+        """Duplicated or reordered messages dropped (heartbeats, samples, RC_CHANNELS reports)."""
+        return self.transport.duplicates_dropped
 
-    def _target(self) -> tuple[int, int]:
-        v = self.identity
-        return v.system_id, v.component_id
-
-    def _send_gcs_heartbeat(self) -> None:
-        self._send(
-            lambda mav: mav.heartbeat_send(
-                mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
-            )
-        )
-        self.gcs_heartbeats_sent += 1
-
-    def _send_override_raw(self, channels: Mapping[int, int]) -> None:
-        fields = encode_override(channels)
-        sysid, compid = self._target()
-        self._send(lambda mav: mav.rc_channels_override_send(sysid, compid, *fields))
-
-    def _request_heartbeat(self) -> None:
-        """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT), fire and forget: a fresh HEARTBEAT confirms a state change."""
-        self._command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, [mavlink2.MAVLINK_MSG_ID_HEARTBEAT])
-
-    def _command_long(self, command: int, params: Iterable[float], confirmation: int = 0) -> None:
-        sysid, compid = self._target()
-        p = [float(x) for x in params] + [0.0] * 7
-        self._send(lambda mav: mav.command_long_send(sysid, compid, command, confirmation, *p[:7]))
-
-    @contextmanager
-    def _subscribe(
-        self, types: Iterable[str], predicate: Callable[[Any], bool] | None = None
-    ) -> Iterator[queue.Queue[Any]]:
-        sub = _Subscription(frozenset(types), predicate, queue.Queue())
-        with self._cond:
-            self._subs.append(sub)
-        try:
-            yield sub.queue
-        finally:
-            with self._cond:
-                self._subs.remove(sub)
-
-    def _statustexts_since(self, since_s: float) -> list[str]:
-        with self._cond:
-            return [s.text for s in self._statustext if s.received_s >= since_s]
+    @property
+    def gcs_heartbeats_sent(self) -> int:
+        """GCS HEARTBEATs sent so far (1 Hz from construction)."""
+        return self.transport.gcs_heartbeats_sent
 
     def statustexts(self) -> list[StatusText]:
         """The last (up to 200) STATUSTEXT messages from the vehicle, oldest first."""
-        with self._cond:
-            return list(self._statustext)
+        return self.transport.statustexts()
 
-    # ---------------------------------------------------------------- VehicleLink: state and commands
+    # ---------------------------------------------------------------- VehicleStatusSource
     def status(self) -> VehicleStatus:
-        with self._cond:
-            hb = self._last_hb
-            age = time.monotonic() - self._last_hb_s
-        if hb is None:
-            raise LinkTimeoutError(f"no vehicle HEARTBEAT seen yet on {self.connection}")
-        if age > self.heartbeat_timeout_s:
-            raise LinkTimeoutError(
-                f"vehicle HEARTBEAT lost on {self.connection}: last one {age:.1f} s ago "
-                f"(> {self.heartbeat_timeout_s:g} s)"
-            )
-        return VehicleStatus(
-            armed=bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
-            custom_mode=int(hb.custom_mode),
-            system_status=int(hb.system_status),
-            heartbeat_age_s=age,
-        )
+        """Latest heartbeat state (see :meth:`VehicleHeartbeat.status`)."""
+        return self.heartbeat.status()
 
-    def _hb_state(self) -> tuple[bool, int] | None:
-        with self._cond:
-            hb = self._last_hb
-        if hb is None:
-            return None
-        return bool(hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED), int(hb.custom_mode)
+    # ---------------------------------------------------------------- roles not moved out yet
+    def _boot_ms(self) -> int:
+        """Our ``time_boot_ms`` [ms since the link opened, 32-bit]."""
+        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
 
-    def _run_command(
+    def request_heartbeat(self) -> None:
+        """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT), fire and forget: a fresh HEARTBEAT confirms a state change."""
+        self._transport.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, [mavlink2.MAVLINK_MSG_ID_HEARTBEAT])
+
+    def run_command(
         self,
         what: str,
         send: Callable[[int], None],
@@ -891,7 +484,7 @@ class MavlinkLink:
         only_fallback = False
         attempt = 0
         refused: tuple[CommandRejectedError, float] | None = None
-        vehicle = self.identity
+        vehicle = self._transport.identity
 
         def interesting(m: Any) -> bool:
             if m.get_type() == "HEARTBEAT":
@@ -908,7 +501,7 @@ class MavlinkLink:
             finally:
                 attempt += 1
 
-        with self._subscribe({"COMMAND_ACK", "HEARTBEAT"}, interesting) as q:
+        with self._transport.subscribe({"COMMAND_ACK", "HEARTBEAT"}, interesting) as q:
             send_next()
             next_resend = started + resend_s
             while True:
@@ -919,16 +512,16 @@ class MavlinkLink:
                 if refused is not None and now >= refused[1]:
                     raise refused[0]
                 if now >= deadline:
-                    state = self._hb_state()
+                    state = self._heartbeat.state()
                     seen = "no heartbeat" if state is None else f"armed={state[0]} mode={state[1]}"
                     raise LinkTimeoutError(
-                        f"{what}: not confirmed by HEARTBEAT within {timeout_s:g} s on {self.connection} "
+                        f"{what}: not confirmed by HEARTBEAT within {timeout_s:g} s on {self._transport.connection} "
                         f"after {attempt} request(s) ({'acknowledged' if acked else 'no COMMAND_ACK'}; "
                         f"vehicle shows {seen})"
                     )
                 if now >= next_resend:
                     if now < ack_hold_until:
-                        self._request_heartbeat()
+                        self.request_heartbeat()
                     else:
                         send_next()
                     next_resend = now + resend_s
@@ -952,7 +545,7 @@ class MavlinkLink:
                 elif done():
                     continue
                 else:
-                    texts = self._statustexts_since(started - 0.5)
+                    texts = self._transport.statustexts_since(started - 0.5)
                     why = f" (vehicle said: {' | '.join(texts)})" if texts else ""
                     error = CommandRejectedError(
                         f"{what}: vehicle {vehicle.system_id}/{vehicle.component_id} answered "
@@ -965,34 +558,34 @@ class MavlinkLink:
 
     def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
         """MAV_CMD_DO_SET_MODE alternating with SET_MODE, confirmed by HEARTBEAT custom_mode."""
-        sysid, _ = self._target()
+        sysid, _ = self._transport.target()
         mode = int(custom_mode)
 
         def send(attempt: int) -> None:
-            self._command_long(
+            self._transport.command_long(
                 CMD_DO_SET_MODE, [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode], confirmation=min(attempt, 255)
             )
 
         def fallback() -> None:
-            self._send(lambda mav: mav.set_mode_send(sysid, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode))
+            self._transport.send(lambda mav: mav.set_mode_send(sysid, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode))
 
         def done() -> bool:
-            state = self._hb_state()
+            state = self._heartbeat.state()
             return state is not None and state[1] == mode
 
-        self._run_command(
+        self.run_command(
             f"set mode {mode_name(mode)}", send, {CMD_DO_SET_MODE, SET_MODE_ACK_COMMAND}, done, timeout_s, fallback
         )
 
     def _arm_disarm(self, arm: bool, timeout_s: float) -> None:
         def send(attempt: int) -> None:
-            self._command_long(CMD_ARM_DISARM, [1.0 if arm else 0.0], confirmation=min(attempt, 255))
+            self._transport.command_long(CMD_ARM_DISARM, [1.0 if arm else 0.0], confirmation=min(attempt, 255))
 
         def done() -> bool:
-            state = self._hb_state()
+            state = self._heartbeat.state()
             return state is not None and state[0] == arm
 
-        self._run_command("arm" if arm else "disarm", send, {CMD_ARM_DISARM}, done, timeout_s)
+        self.run_command("arm" if arm else "disarm", send, {CMD_ARM_DISARM}, done, timeout_s)
 
     def arm(self, timeout_s: float = 5.0) -> None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1), confirmed by the armed bit of HEARTBEAT."""
@@ -1002,12 +595,14 @@ class MavlinkLink:
         """MAV_CMD_COMPONENT_ARM_DISARM(0), confirmed by the armed bit clearing."""
         self._arm_disarm(False, timeout_s)
 
-    def _command_ack(self, command: int, params: list[float], timeout_s: float, resend_s: float = 0.5) -> int | None:
+    def command_until_ack(
+        self, command: int, params: list[float], timeout_s: float, resend_s: float = 0.5
+    ) -> int | None:
         """Send a COMMAND_LONG every ``resend_s`` until a final COMMAND_ACK or ``timeout_s``; returns the
-        MAV_RESULT, or None if never answered (internal). IN_PROGRESS extends the wait, resends stop."""
+        MAV_RESULT, or None if never answered. IN_PROGRESS extends the wait, resends stop."""
         deadline = time.monotonic() + timeout_s
         attempt = 0
-        with self._subscribe({"COMMAND_ACK"}, lambda m: int(m.command) == command) as q:
+        with self._transport.subscribe({"COMMAND_ACK"}, lambda m: int(m.command) == command) as q:
             next_send = time.monotonic()
             in_progress = False
             while True:
@@ -1015,10 +610,10 @@ class MavlinkLink:
                 if now >= deadline:
                     return None
                 if now >= next_send and not in_progress:
-                    self._command_long(command, params, confirmation=min(attempt, 255))
+                    self._transport.command_long(command, params, confirmation=min(attempt, 255))
                     attempt += 1
                     next_send = now + resend_s
-                msg = _get_before(q, min(deadline, next_send) if not in_progress else deadline)
+                msg = get_before(q, min(deadline, next_send) if not in_progress else deadline)
                 if msg is None:
                     continue
                 if int(msg.result) == RESULT_IN_PROGRESS:
@@ -1026,6 +621,84 @@ class MavlinkLink:
                     deadline = max(deadline, time.monotonic() + timeout_s)
                     continue
                 return int(msg.result)
+
+    def set_heading_target(self, heading_rad: float) -> None:
+        """Heading target [rad] for the hold modes: SET_ATTITUDE_TARGET, yaw only, THROTTLE_IGNORE (no ACK)."""
+        sysid, compid = self._transport.target()
+        half = 0.5 * wrap_pi(heading_rad)
+        q = [math.cos(half), 0.0, 0.0, math.sin(half)]
+        mask = (
+            mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+            | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+        )
+        t = self._boot_ms()
+        self._transport.send(lambda mav: mav.set_attitude_target_send(t, sysid, compid, mask, q, 0.0, 0.0, 0.0, 0.5))
+
+    def set_depth_target(self, depth_m: float) -> None:
+        """Depth target [m, down positive] in ALT_HOLD: SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m (no ACK)."""
+        sysid, compid = self._transport.target()
+        # everything ignored but the Z position (bit 4 = Z ignore cleared)
+        mask = 0b0000_1101_1111_1011
+        t = self._boot_ms()
+        self._transport.send(
+            lambda mav: mav.set_position_target_global_int_send(
+                t,
+                sysid,
+                compid,
+                mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                mask,
+                0,
+                0,
+                -float(depth_m),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
+
+    def _sample_handler(self, axis: Axis) -> Callable[[Any, float], bool]:
+        value_and_rate = _VALUE_AND_RATE[spec(axis).measurement_message]
+        wrap = spec(axis).wrap
+
+        def handle(msg: Any, now: float) -> bool:
+            value, rate = value_and_rate(msg)
+            self._queue_sample(axis, Sample(msg.time_boot_ms / 1000.0, wrap(value), rate))
+            return True
+
+        return handle
+
+    def _queue_sample(self, axis: Axis, sample: Sample) -> None:
+        if not self._collecting[axis]:
+            return
+        q = self._queues[axis]
+        last = self._last_returned[axis]
+        if last is not None and last - REBOOT_BACKSTEP_S <= sample.time_s <= last:
+            self._transport.duplicates_dropped += 1
+            return  # not newer than what was delivered: a duplicate or a late (reordered) datagram
+        if q and sample.time_s <= q[-1].time_s and q[-1].time_s - sample.time_s < REBOOT_BACKSTEP_S:
+            # reordered (or duplicated) while queued: keep vehicle-time order, once per time stamp
+            times = [s.time_s for s in q]
+            i = bisect.bisect_left(times, sample.time_s)
+            if i < len(times) and times[i] == sample.time_s:
+                self._transport.duplicates_dropped += 1
+                return
+            q.insert(i, sample)
+            return
+        if len(q) >= self._queue_max:
+            q.popleft()
+            self._overflowed[axis] += 1
+            if self._overflowed[axis] in (1, 10, 100, 1000) or self._overflowed[axis] % 10000 == 0:
+                log.warning(
+                    "%s sample queue full (%d): dropped %d oldest", axis, self._queue_max, self._overflowed[axis]
+                )
+        q.append(sample)
 
     def request_rate(self, message: str, rate_hz: float, timeout_s: float = 3.0) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL (re-sent every 0.5 s until answered or ``timeout_s``); if refused or
@@ -1039,7 +712,7 @@ class MavlinkLink:
         if not math.isfinite(rate_hz):
             raise ConfigError(f"request_rate {message}: rate must be finite, got {rate_hz!r}")
         interval_us = 1e6 / rate_hz if rate_hz > 0 else -1.0
-        result = self._command_ack(CMD_SET_MESSAGE_INTERVAL, [mid, interval_us], timeout_s=timeout_s)
+        result = self._commands.command_until_ack(CMD_SET_MESSAGE_INTERVAL, [mid, interval_us], timeout_s=timeout_s)
         if result == RESULT_ACCEPTED:
             log.info("%s requested at %g Hz (SET_MESSAGE_INTERVAL)", message, rate_hz)
             return
@@ -1048,15 +721,15 @@ class MavlinkLink:
         if stream is None:
             text = (
                 f"SET_MESSAGE_INTERVAL for {message} at {rate_hz:g} Hz {how}"
-                + (f" within {timeout_s:g} s on {self.connection}" if result is None else "")
+                + (f" within {timeout_s:g} s on {self._transport.connection}" if result is None else "")
                 + f", and no REQUEST_DATA_STREAM group is known for {message}"
             )
             raise LinkTimeoutError(text) if result is None else CommandRejectedError(text)
-        sysid, compid = self._target()
+        sysid, compid = self._transport.target()
         rate = max(1, round(rate_hz)) if rate_hz > 0 else 0
         start = 1 if rate_hz > 0 else 0
         for _ in range(3):  # no answer exists: send it a few times so one lost datagram does not matter
-            self._send(lambda mav: mav.request_data_stream_send(sysid, compid, stream, rate, start))
+            self._transport.send(lambda mav: mav.request_data_stream_send(sysid, compid, stream, rate, start))
         log.warning(
             "SET_MESSAGE_INTERVAL for %s %s; fell back to REQUEST_DATA_STREAM stream %d at %d Hz",
             message,
@@ -1080,10 +753,10 @@ class MavlinkLink:
         wall = 2.0 * duration_s + 2.0 if wall_timeout_s is None else wall_timeout_s
         deadline = time.monotonic() + wall
         stamps: list[float] = []
-        with self._subscribe({name}) as q:
-            while (msg := _get_before(q, deadline)) is not None:
+        with self._transport.subscribe({name}) as q:
+            while (msg := get_before(q, deadline)) is not None:
                 t = _vehicle_time_s(msg)
-                if t is not None and stamps and stamps[-1] - _REBOOT_BACKSTEP_S <= t <= stamps[-1]:
+                if t is not None and stamps and stamps[-1] - REBOOT_BACKSTEP_S <= t <= stamps[-1]:
                     continue  # duplicated or reordered datagram: one message, counted once
                 stamps.append(time.monotonic() if t is None else t)
                 if stamps[-1] - stamps[0] >= duration_s:
@@ -1095,17 +768,22 @@ class MavlinkLink:
         spacing = float(np.median(np.diff(stamps)))
         rate = 1.0 / spacing if spacing > 0.0 else arrivals
         lost = max(0.0, 1.0 - arrivals / rate)
-        log.info("%s sent at %.1f Hz (median spacing in vehicle time), %.1f Hz arrive (%.0f%% lost; %d messages)",
-                 name, rate, arrivals, 100.0 * lost, len(stamps))
+        log.info(
+            "%s sent at %.1f Hz (median spacing in vehicle time), %.1f Hz arrive (%.0f%% lost; %d messages)",
+            name,
+            rate,
+            arrivals,
+            100.0 * lost,
+            len(stamps),
+        )
         return rate
 
-    # ---------------------------------------------------------------- samples
     def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
         """Oldest queued sample of ``axis`` newer than the last one returned (see VehicleLink)."""
         if axis not in self._queues:
             raise ConfigError(f"unknown axis {axis!r} (yaw or heave)")
         deadline = time.monotonic() + timeout_s
-        with self._cond:
+        with self._transport.cond:
             self._collecting[axis] = True
             q = self._queues[axis]
             while True:
@@ -1113,7 +791,7 @@ class MavlinkLink:
                     sample = q.popleft()
                     last = self._last_returned[axis]
                     if last is not None and sample.time_s <= last:
-                        if sample.time_s < last - _REBOOT_BACKSTEP_S:
+                        if sample.time_s < last - REBOOT_BACKSTEP_S:
                             log.warning(
                                 "%s: vehicle time went back from %.3f to %.3f s (reboot?)", axis, last, sample.time_s
                             )
@@ -1124,123 +802,103 @@ class MavlinkLink:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise LinkTimeoutError(
-                        f"no {SAMPLE_MESSAGE[axis]} sample for {axis} within {timeout_s:g} s on {self.connection}"
+                        f"no {spec(axis).measurement_message} sample for {axis} within {timeout_s:g} s on "
+                        f"{self._transport.connection}"
                     )
-                self._cond.wait(remaining)
+                self._transport.cond.wait(remaining)
 
     def flush_samples(self, axis: Axis) -> int:
         """Drop the queued samples of ``axis`` and start queueing it; returns how many were dropped."""
-        with self._cond:
+        with self._transport.cond:
             self._collecting[axis] = True
             n = len(self._queues[axis])
             self._queues[axis].clear()
             return n
 
+    def _on_rc_channels(self, msg: Any, now: float) -> bool:
+        t_s = msg.time_boot_ms / 1000.0
+        last = self._last_rc_time_s
+        if last is not None and last - REBOOT_BACKSTEP_S <= t_s <= last:
+            self._transport.duplicates_dropped += 1
+            return False  # a duplicate or reordered report: recorded once, in order
+        self._last_rc_time_s = t_s
+        self._rc_arrivals.append(now)
+        for ch, echoes in self._echoes.items():
+            pwm = getattr(msg, f"chan{ch}_raw", None)
+            if pwm is not None:  # chancount counts receiver channels only; overrides show anyway
+                echoes.append(ChannelEcho(t_s, int(pwm)))
+        return True
+
     def channel_echoes(self, channel: int) -> list[ChannelEcho]:
         """RC_CHANNELS reports of ``channel`` since the last call (see VehicleLink)."""
-        if not 1 <= channel <= 18:
+        if not 1 <= channel <= RC_CHANNEL_COUNT:
             raise ConfigError(f"RC channel must be 1..18, got {channel!r}")
-        with self._cond:
-            echoes = self._echoes.setdefault(channel, deque(maxlen=self._queue_max))
+        with self._transport.cond:
+            echoes = self._echoes.setdefault(channel, deque(maxlen=self._echo_max))
             out = list(echoes)
             echoes.clear()
             return out
 
-    # ---------------------------------------------------------------- RC override and targets
+    def send_raw(self, channels: Mapping[int, int]) -> None:
+        """One RC_CHANNELS_OVERRIDE for ``{channel: pwm or 0}`` (the keeper's raw sender; may raise)."""
+        fields = encode_override(channels)
+        sysid, compid = self._transport.target()
+        self._transport.send(lambda mav: mav.rc_channels_override_send(sysid, compid, *fields))
+
     def send_override(self, channels: Mapping[int, int]) -> None:
-        self.identity  # noqa: B018 - raises LinkError if no vehicle
-        self._keeper.send(channels)
+        self._transport.identity  # noqa: B018 - raises LinkError if no vehicle
+        self.keeper.send(channels)
 
     def release_override(self, channels: Iterable[int]) -> bool:
         """Neutral until RC_CHANNELS confirms it, then 0 (see :mod:`selfosc_mav.link.override`); True if
         confirmed. Never raises; bounded by ``release_timeout_s``."""
         chans = list(channels)
-        if self._vehicle is None or self._closed:
+        if self._transport.vehicle is None or self._transport.closed:
             log.error(
                 "release_override(%s): link %s not usable, nothing sent; the vehicle may still apply the last override",
                 chans,
-                self.connection,
+                self._transport.connection,
             )
             return False
-        return self._keeper.release(chans)
+        return self.keeper.release(chans)
 
     @contextmanager
     def _release_monitor(self, channels: Iterable[int]) -> Iterator[_RcMonitor]:
-        with self._subscribe({"RC_CHANNELS"}) as q:
-            with self._cond:
-                start = self._latest_vehicle_time_s
+        with self._transport.subscribe({"RC_CHANNELS"}) as q:
+            with self._transport.cond:
+                start = self._transport.latest_vehicle_time_s
             yield _RcMonitor(self, q, start)
 
-    def _rc_streaming(self) -> bool:
-        with self._cond:
+    def rc_streaming(self) -> bool:
+        """Whether RC_CHANNELS counts as streaming (at least three arrived in the last second)."""
+        with self._transport.cond:
             arrivals = list(self._rc_arrivals)
         return len(arrivals) >= _RC_STREAMING_MIN and time.monotonic() - arrivals[0] <= 1.0
 
-    def _request_rc_channels(self) -> None:
+    def request_rc_channels(self) -> None:
         """SET_MESSAGE_INTERVAL for RC_CHANNELS without waiting for the ACK (a release must not block)."""
-        self._command_long(CMD_SET_MESSAGE_INTERVAL, [mavlink2.MAVLINK_MSG_ID_RC_CHANNELS, 1e6 / _RELEASE_RC_RATE_HZ])
+        self._transport.command_long(
+            CMD_SET_MESSAGE_INTERVAL, [mavlink2.MAVLINK_MSG_ID_RC_CHANNELS, 1e6 / _RELEASE_RC_RATE_HZ]
+        )
 
     @property
     def held_overrides(self) -> dict[int, int]:
         """Channels this link currently overrides, with the last PWM [µs]."""
-        return self._keeper.held
+        return self.keeper.held
 
-    def _boot_ms(self) -> int:
-        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
-
-    def set_heading_target(self, heading_rad: float) -> None:
-        sysid, compid = self._target()
-        half = 0.5 * wrap_pi(heading_rad)
-        q = [math.cos(half), 0.0, 0.0, math.sin(half)]
-        mask = (
-            mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-            | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-        )
-        t = self._boot_ms()
-        self._send(lambda mav: mav.set_attitude_target_send(t, sysid, compid, mask, q, 0.0, 0.0, 0.0, 0.5))
-
-    def set_depth_target(self, depth_m: float) -> None:
-        sysid, compid = self._target()
-        # everything ignored but the Z position (bit 4 = Z ignore cleared)
-        mask = 0b0000_1101_1111_1011
-        t = self._boot_ms()
-        self._send(
-            lambda mav: mav.set_position_target_global_int_send(
-                t,
-                sysid,
-                compid,
-                mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mask,
-                0,
-                0,
-                -float(depth_m),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            )
-        )
-
-    # ---------------------------------------------------------------- parameters
-    def _heartbeat_fresh(self) -> bool:
-        with self._cond:
-            return self._last_hb_s > 0 and time.monotonic() - self._last_hb_s <= self.heartbeat_timeout_s
+    def _on_param_value(self, msg: Any, now: float) -> bool:
+        self._param_cache[str(msg.param_id)] = (float(msg.param_value), int(msg.param_type))
+        return True
 
     def cached_params(self) -> dict[str, float]:
         """Every parameter value seen in any PARAM_VALUE so far."""
-        with self._cond:
+        with self._transport.cond:
             return {k: v for k, (v, _) in self._param_cache.items()}
 
     def _param_error_for_us(self, m: Any) -> bool:
         target = int(getattr(m, "target_system", 0))
         comp = int(getattr(m, "target_component", 0))
-        return target in (0, self.source_system) and comp in (0, self.source_component)
+        return target in (0, self._transport.source_system) and comp in (0, self._transport.source_component)
 
     def read_param(self, name: str, timeout_s: float = 5.0, resend_s: float = 0.4) -> float:
         """PARAM_REQUEST_READ by name, re-sent every ``resend_s``, until its PARAM_VALUE arrives.
@@ -1265,10 +923,11 @@ class MavlinkLink:
                     f"vehicle has no parameter {name} (it answered PARAM_ERROR {_param_error_name(code)})"
                 )
             raise ParameterError(f"reading {name}: vehicle answered PARAM_ERROR {_param_error_name(code)}")
-        hb = "" if self._heartbeat_fresh() else "; no HEARTBEAT either: the link may be lost"
+        hb = "" if self._heartbeat.fresh() else "; no HEARTBEAT either: the link may be lost"
         raise ParameterTimeoutError(
             f"reading {name}: no answer to {reads.requests} PARAM_REQUEST_READ within {timeout_s:g} s on "
-            f"{self.connection} (the vehicle may still have it: ArduSub <= 4.6 does not answer unknown names){hb}"
+            f"{self._transport.connection} (the vehicle may still have it: ArduSub <= 4.6 does not answer unknown "
+            f"names){hb}"
         )
 
     def read_params(self, names: Iterable[str], timeout_s: float = 5.0, resend_s: float = 0.4) -> ParamReads:
@@ -1279,7 +938,7 @@ class MavlinkLink:
         for n in wanted:
             if not n or len(n) > 16:
                 raise ConfigError(f"parameter name {n!r} is not 1..16 characters")
-        sysid, compid = self._target()
+        sysid, compid = self._transport.target()
         out = ParamReads()
         deadline = time.monotonic() + timeout_s
         pending = set(wanted)
@@ -1289,7 +948,7 @@ class MavlinkLink:
                 return False
             return m.get_type() == "PARAM_VALUE" or self._param_error_for_us(m)
 
-        with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+        with self._transport.subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
             next_send = time.monotonic()
             while pending:
                 now = time.monotonic()
@@ -1301,7 +960,7 @@ class MavlinkLink:
                         self._request_param_name(sysid, compid, n)
                         out.requests += 1
                     next_send = now + resend_s
-                msg = _get_before(q, min(deadline, next_send))
+                msg = get_before(q, min(deadline, next_send))
                 if msg is None:
                     continue
                 n = str(msg.param_id)
@@ -1332,13 +991,13 @@ class MavlinkLink:
             Some indices never arrived (a ParameterTimeoutError; the message says which, ``.received`` holds
             what did arrive).
         """
-        sysid, compid = self._target()
+        sysid, compid = self._transport.target()
         deadline = time.monotonic() + timeout_s
         by_index: dict[int, tuple[str, float]] = {}
         tries: dict[int, int] = {}
         count: int | None = None
-        with self._subscribe({"PARAM_VALUE"}) as q:
-            self._send(lambda mav: mav.param_request_list_send(sysid, compid))
+        with self._transport.subscribe({"PARAM_VALUE"}) as q:
+            self._transport.send(lambda mav: mav.param_request_list_send(sysid, compid))
             list_requests = 1
             last_rx = time.monotonic()
             while True:
@@ -1354,7 +1013,7 @@ class MavlinkLink:
                         continue
                     if count is None:
                         if list_requests < 10:
-                            self._send(lambda mav: mav.param_request_list_send(sysid, compid))
+                            self._transport.send(lambda mav: mav.param_request_list_send(sysid, compid))
                             list_requests += 1
                         last_rx = time.monotonic()
                         continue
@@ -1376,7 +1035,8 @@ class MavlinkLink:
                     by_index[idx] = (str(msg.param_id), float(msg.param_value))
         if count is None:
             raise ParameterTimeoutError(
-                f"no PARAM_VALUE within {timeout_s:g} s on {self.connection} ({list_requests} PARAM_REQUEST_LIST)"
+                f"no PARAM_VALUE within {timeout_s:g} s on {self._transport.connection} "
+                f"({list_requests} PARAM_REQUEST_LIST)"
             )
         received = {name: value for name, value in by_index.values()}
         lost = sorted(set(range(count)) - set(by_index))
@@ -1392,10 +1052,10 @@ class MavlinkLink:
 
     def _request_param_name(self, sysid: int, compid: int, name: str) -> None:
         pid = name.encode("ascii")
-        self._send(lambda mav: mav.param_request_read_send(sysid, compid, pid, -1))
+        self._transport.send(lambda mav: mav.param_request_read_send(sysid, compid, pid, -1))
 
     def _request_param_index(self, sysid: int, compid: int, index: int) -> None:
-        self._send(lambda mav: mav.param_request_read_send(sysid, compid, b"", index))
+        self._transport.send(lambda mav: mav.param_request_read_send(sysid, compid, b"", index))
 
     def write_param(self, name: str, value: float, retries: int = 7, timeout_s: float = 1.0) -> float:
         """PARAM_SET as float32, verified by a PARAM_VALUE echo of ``name``; up to ``retries`` more attempts.
@@ -1418,9 +1078,9 @@ class MavlinkLink:
         """
         if not math.isfinite(value):
             raise ParameterError(f"refusing to write {name} = {value!r} (not finite)")
-        sysid, compid = self._target()
+        sysid, compid = self._transport.target()
         pid = name.encode("ascii")
-        with self._cond:
+        with self._transport.cond:
             cached = self._param_cache.get(name)
         ptype = cached[1] if cached is not None else PARAM_TYPE_REAL32
         if is_integer_type(ptype) and float(value) != round(value):
@@ -1434,10 +1094,10 @@ class MavlinkLink:
             return m.get_type() == "PARAM_VALUE" or self._param_error_for_us(m)
 
         attempts = 1 + max(0, retries)
-        with self._subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
+        with self._transport.subscribe({"PARAM_VALUE", "PARAM_ERROR"}, match) as q:
             for attempt in range(1, attempts + 1):
-                self._send(lambda mav: mav.param_set_send(sysid, compid, pid, sent, ptype))
-                msg = _get_before(q, time.monotonic() + timeout_s)
+                self._transport.send(lambda mav: mav.param_set_send(sysid, compid, pid, sent, ptype))
+                msg = get_before(q, time.monotonic() + timeout_s)
                 if msg is None:
                     log.warning("write %s = %r: no echo (attempt %d/%d)", name, sent, attempt, attempts)
                     continue
@@ -1457,8 +1117,8 @@ class MavlinkLink:
         if last_other is None:
             raise ParameterTimeoutError(
                 f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), got no echo after "
-                f"{attempts} attempt(s) of {timeout_s:g} s on {self.connection}; the write may or may not have "
-                "been applied"
+                f"{attempts} attempt(s) of {timeout_s:g} s on {self._transport.connection}; the write may or may not "
+                "have been applied"
             )
         raise ParameterError(
             f"write of parameter {name} not verified: sent {value!r} (float32 {sent!r}), "
@@ -1468,30 +1128,12 @@ class MavlinkLink:
     # ---------------------------------------------------------------- lifetime
     def close(self) -> None:
         """Release held overrides, stop the threads, close the connection. Idempotent."""
-        if self._closed:
+        if self.transport.closed:
             return
         try:
-            self._keeper.close()  # a signal deferred during the release is re-raised here, after it
+            self.keeper.close()  # a signal deferred during the release is re-raised here, after it
         finally:
-            self._closed = True
-            self._stop.set()
-            for t in (self._tick_thread, self._rx_thread):
-                if t is not threading.current_thread():
-                    t.join(timeout=2.0)
-            with self._io_lock:
-                try:
-                    self._conn.close()
-                except Exception as exc:
-                    log.debug("closing %s: %s", self.connection, exc)
-            if self.signing_rejected or self.spoofed_dropped or self.duplicates_dropped:
-                log.info(
-                    "%s: dropped %d unsigned/badly signed, %d spoofed, %d duplicate or reordered messages",
-                    self.connection,
-                    self.signing_rejected,
-                    self.spoofed_dropped,
-                    self.duplicates_dropped,
-                )
-            log.info("MAVLink connection %s closed", self.connection)
+            self.transport.close()
 
     def __enter__(self) -> MavlinkLink:
         return self

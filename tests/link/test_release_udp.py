@@ -120,9 +120,9 @@ def test_lost_neutral_and_zero_latch_the_relay_value_unless_release_is_confirmed
     # 1. The fault, reproduced: a fire-and-forget release (neutral once, 0 three times) whose datagrams are all
     #    lost leaves the vehicle on the relay value after RC_OVERRIDE_TIME (latched), and it says False.
     wait_echo(link, 4, lambda pwm: pwm == 1700, 5.0, keep_sending={4: 1700})
-    naive = OverrideKeeper(link._send_override_raw, release_timeout_s=0.0)  # no monitor: cannot confirm
+    naive = OverrideKeeper(link.rc.send_raw, release_timeout_s=0.0)  # no monitor: cannot confirm
     naive._held = {4: 1700}
-    link._keeper._held.clear()  # the link's own keeper must not keep the relay value alive
+    link.rc.keeper._held.clear()  # the link's own keeper must not keep the relay value alive
     dropper.budget = {1500: 1, 0: 3}
     dropper.armed = True
     assert naive.release() is False

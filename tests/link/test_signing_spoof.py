@@ -93,7 +93,7 @@ def test_unsigned_and_wrongly_signed_spoofed_heartbeats_are_dropped(
     link, _ = signed_pair
     before = link.status()
     assert (before.armed, before.custom_mode) == (False, MODE_MANUAL)
-    with caplog.at_level(logging.WARNING, logger="selfosc_mav.link.mavlink"):
+    with caplog.at_level(logging.WARNING, logger="selfosc_mav.link.connection"):
         for key in (None, OTHER_KEY):
             spoofer = Spoofer(our_port(link), key=key)
             spoofer.heartbeats(10)
@@ -145,7 +145,7 @@ def test_without_signing_a_heartbeat_from_another_address_or_of_another_type_is_
     peer = ScriptedVehicle()
     link = MavlinkLink.connect(f"udpout:127.0.0.1:{peer.port}", timeout_s=5.0, system_id=1)
     try:
-        with caplog.at_level(logging.WARNING, logger="selfosc_mav.link.mavlink"):
+        with caplog.at_level(logging.WARNING, logger="selfosc_mav.link.connection"):
             spoofer = Spoofer(our_port(link))
             spoofer.heartbeats(10)  # (a)
             spoofer.close()
