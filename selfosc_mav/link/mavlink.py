@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from selfosc_mav.axes import Axis, spec, wrap_pi
+from selfosc_mav.axes import Axis, spec
 from selfosc_mav.errors import (
     CommandRejectedError,
     ConfigError,
@@ -53,6 +53,7 @@ from selfosc_mav.errors import (
     ParameterTimeoutError,
 )
 from selfosc_mav.link.base import ChannelEcho, Sample, VehicleIdentity, VehicleStatus
+from selfosc_mav.link.commands import CMD_SET_MESSAGE_INTERVAL, RESULT_ACCEPTED, VehicleCommander, result_name
 from selfosc_mav.link.connection import REBOOT_BACKSTEP_S, MavlinkConnection, StatusText
 from selfosc_mav.link.discovery import wait_vehicle
 from selfosc_mav.link.heartbeat import VehicleHeartbeat
@@ -70,66 +71,6 @@ from selfosc_mav.link.params import (
 from selfosc_mav.link.wire import get_before, message_id
 
 log = logging.getLogger(__name__)
-
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-
-
-CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE  # 176
-
-
-CMD_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM  # 400
-
-
-CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
-
-
-#: ArduPilot answers SET_MODE with a COMMAND_ACK whose command field is the message id 11.
-SET_MODE_ACK_COMMAND = mavlink2.MAVLINK_MSG_ID_SET_MODE
-
-
-RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
-
-
-RESULT_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
-
-
-RESULT_UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
-
-
-def result_name(result: int) -> str:
-    """MAV_RESULT number → name (e.g. 4 → ``MAV_RESULT_FAILED``)."""
-    entry = mavlink2.enums["MAV_RESULT"].get(int(result))
-    return str(entry.name) if entry is not None else f"MAV_RESULT({result})"
-
-
-def command_name(command: int) -> str:
-    """MAV_CMD number → name (11 → ``SET_MODE``, the message ArduPilot acknowledges under that number)."""
-    if command == SET_MODE_ACK_COMMAND:
-        return "SET_MODE"
-    entry = mavlink2.enums["MAV_CMD"].get(int(command))
-    return str(entry.name) if entry is not None else f"MAV_CMD({command})"
-
-
-_MODE_NAMES = {
-    0: "STABILIZE",
-    1: "ACRO",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    7: "CIRCLE",
-    9: "SURFACE",
-    16: "POSHOLD",
-    19: "MANUAL",
-    20: "MOTOR_DETECT",
-    21: "SURFTRAK",
-}
-
-
-def mode_name(custom_mode: int) -> str:
-    """ArduSub mode number → ``"2 (ALT_HOLD)"`` (the number alone if unknown)."""
-    name = _MODE_NAMES.get(int(custom_mode))
-    return f"{int(custom_mode)} ({name})" if name else str(int(custom_mode))
-
 
 #: REQUEST_DATA_STREAM group carrying a message in ArduPilot (reference §5.3), for the fallback.
 DATA_STREAM_OF: dict[str, int] = {
@@ -288,11 +229,7 @@ class MavlinkLink:
         )
         try:
             self.heartbeat = VehicleHeartbeat(self.transport)
-            self.commands = self
-            transport, heartbeat = self.transport, self.heartbeat
-            self._transport = transport
-            self._heartbeat = heartbeat
-            self._t0 = time.monotonic()
+            self.commands = VehicleCommander(self.transport, self.heartbeat)
             self.telemetry = self
             transport, commands = self.transport, self.commands
             self._transport = transport
@@ -442,227 +379,28 @@ class MavlinkLink:
         """Latest heartbeat state (see :meth:`VehicleHeartbeat.status`)."""
         return self.heartbeat.status()
 
-    # ---------------------------------------------------------------- roles not moved out yet
-    def _boot_ms(self) -> int:
-        """Our ``time_boot_ms`` [ms since the link opened, 32-bit]."""
-        return int((time.monotonic() - self._t0) * 1000) & 0xFFFFFFFF
-
-    def request_heartbeat(self) -> None:
-        """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT), fire and forget: a fresh HEARTBEAT confirms a state change."""
-        self._transport.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, [mavlink2.MAVLINK_MSG_ID_HEARTBEAT])
-
-    def run_command(
-        self,
-        what: str,
-        send: Callable[[int], None],
-        ack_commands: set[int],
-        done: Callable[[], bool],
-        timeout_s: float,
-        fallback: Callable[[], None] | None = None,
-        resend_s: float = 0.5,
-    ) -> None:
-        """Send a command until ``done()`` (HEARTBEAT-confirmed), a refusal, or the deadline.
-
-        The command is re-sent every ``resend_s`` (its ACK may be lost). An ACCEPTED ack pauses the re-sends
-        for ``ack_hold_s``, asking for a HEARTBEAT instead (MAV_CMD_REQUEST_MESSAGE; the confirming one may be
-        lost); if the HEARTBEAT still does not show the state after that, the ack was a late or duplicated one
-        of an earlier request (acks carry no request id) and re-sending resumes. With a ``fallback``
-        (SET_MODE for DO_SET_MODE) the two alternate, and after an UNSUPPORTED answer only the fallback is
-        sent. A refusal is ignored when the HEARTBEAT already shows the wanted state; after a re-send it is
-        believed only if the HEARTBEAT does not show the state within ``refusal_grace_s`` (a firmware may
-        refuse a repeat of a command it already applied, e.g. ArduSub's disarm when disarmed).
-        """
-        refusal_grace_s = 1.5
-        ack_hold_s = 1.0
-        ack_hold_until = -math.inf
-        if done():
-            log.debug("%s: already so", what)
-            return
-        started = time.monotonic()
-        deadline = started + timeout_s
-        acked = False
-        only_fallback = False
-        attempt = 0
-        refused: tuple[CommandRejectedError, float] | None = None
-        vehicle = self._transport.identity
-
-        def interesting(m: Any) -> bool:
-            if m.get_type() == "HEARTBEAT":
-                return True
-            return int(m.command) in ack_commands
-
-        def send_next() -> None:
-            nonlocal attempt
-            try:
-                if fallback is not None and (only_fallback or attempt % 2 == 1):
-                    fallback()
-                else:
-                    send(attempt)
-            finally:
-                attempt += 1
-
-        with self._transport.subscribe({"COMMAND_ACK", "HEARTBEAT"}, interesting) as q:
-            send_next()
-            next_resend = started + resend_s
-            while True:
-                if done():
-                    log.info("%s: confirmed by HEARTBEAT (%d request(s))", what, attempt)
-                    return
-                now = time.monotonic()
-                if refused is not None and now >= refused[1]:
-                    raise refused[0]
-                if now >= deadline:
-                    state = self._heartbeat.state()
-                    seen = "no heartbeat" if state is None else f"armed={state[0]} mode={state[1]}"
-                    raise LinkTimeoutError(
-                        f"{what}: not confirmed by HEARTBEAT within {timeout_s:g} s on {self._transport.connection} "
-                        f"after {attempt} request(s) ({'acknowledged' if acked else 'no COMMAND_ACK'}; "
-                        f"vehicle shows {seen})"
-                    )
-                if now >= next_resend:
-                    if now < ack_hold_until:
-                        self.request_heartbeat()
-                    else:
-                        send_next()
-                    next_resend = now + resend_s
-                try:
-                    msg = q.get(timeout=max(0.005, min(deadline, next_resend) - now))
-                except queue.Empty:
-                    continue
-                if msg.get_type() != "COMMAND_ACK":
-                    continue
-                result = int(msg.result)
-                if result == RESULT_ACCEPTED:
-                    acked = True
-                    ack_hold_until = time.monotonic() + ack_hold_s
-                elif result == RESULT_IN_PROGRESS:
-                    next_resend = max(next_resend, time.monotonic() + resend_s)
-                elif result == RESULT_UNSUPPORTED and fallback is not None and not only_fallback:
-                    log.info("%s: %s unsupported, using the fallback", what, command_name(int(msg.command)))
-                    only_fallback = True
-                    fallback()
-                    next_resend = time.monotonic() + resend_s
-                elif done():
-                    continue
-                else:
-                    texts = self._transport.statustexts_since(started - 0.5)
-                    why = f" (vehicle said: {' | '.join(texts)})" if texts else ""
-                    error = CommandRejectedError(
-                        f"{what}: vehicle {vehicle.system_id}/{vehicle.component_id} answered "
-                        f"{command_name(int(msg.command))} with {result_name(result)}{why}"
-                    )
-                    if attempt <= 1:
-                        raise error
-                    if refused is None:
-                        refused = (error, min(deadline, time.monotonic() + refusal_grace_s))
-
+    # ---------------------------------------------------------------- VehicleCommands
     def set_mode(self, custom_mode: int, timeout_s: float = 5.0) -> None:
-        """MAV_CMD_DO_SET_MODE alternating with SET_MODE, confirmed by HEARTBEAT custom_mode."""
-        sysid, _ = self._transport.target()
-        mode = int(custom_mode)
-
-        def send(attempt: int) -> None:
-            self._transport.command_long(
-                CMD_DO_SET_MODE, [MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode], confirmation=min(attempt, 255)
-            )
-
-        def fallback() -> None:
-            self._transport.send(lambda mav: mav.set_mode_send(sysid, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode))
-
-        def done() -> bool:
-            state = self._heartbeat.state()
-            return state is not None and state[1] == mode
-
-        self.run_command(
-            f"set mode {mode_name(mode)}", send, {CMD_DO_SET_MODE, SET_MODE_ACK_COMMAND}, done, timeout_s, fallback
-        )
-
-    def _arm_disarm(self, arm: bool, timeout_s: float) -> None:
-        def send(attempt: int) -> None:
-            self._transport.command_long(CMD_ARM_DISARM, [1.0 if arm else 0.0], confirmation=min(attempt, 255))
-
-        def done() -> bool:
-            state = self._heartbeat.state()
-            return state is not None and state[0] == arm
-
-        self.run_command("arm" if arm else "disarm", send, {CMD_ARM_DISARM}, done, timeout_s)
+        """See :meth:`VehicleCommander.set_mode`."""
+        self.commands.set_mode(custom_mode, timeout_s)
 
     def arm(self, timeout_s: float = 5.0) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(1), confirmed by the armed bit of HEARTBEAT."""
-        self._arm_disarm(True, timeout_s)
+        """See :meth:`VehicleCommander.arm`."""
+        self.commands.arm(timeout_s)
 
     def disarm(self, timeout_s: float = 5.0) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM(0), confirmed by the armed bit clearing."""
-        self._arm_disarm(False, timeout_s)
-
-    def command_until_ack(
-        self, command: int, params: list[float], timeout_s: float, resend_s: float = 0.5
-    ) -> int | None:
-        """Send a COMMAND_LONG every ``resend_s`` until a final COMMAND_ACK or ``timeout_s``; returns the
-        MAV_RESULT, or None if never answered. IN_PROGRESS extends the wait, resends stop."""
-        deadline = time.monotonic() + timeout_s
-        attempt = 0
-        with self._transport.subscribe({"COMMAND_ACK"}, lambda m: int(m.command) == command) as q:
-            next_send = time.monotonic()
-            in_progress = False
-            while True:
-                now = time.monotonic()
-                if now >= deadline:
-                    return None
-                if now >= next_send and not in_progress:
-                    self._transport.command_long(command, params, confirmation=min(attempt, 255))
-                    attempt += 1
-                    next_send = now + resend_s
-                msg = get_before(q, min(deadline, next_send) if not in_progress else deadline)
-                if msg is None:
-                    continue
-                if int(msg.result) == RESULT_IN_PROGRESS:
-                    in_progress = True
-                    deadline = max(deadline, time.monotonic() + timeout_s)
-                    continue
-                return int(msg.result)
+        """See :meth:`VehicleCommander.disarm`."""
+        self.commands.disarm(timeout_s)
 
     def set_heading_target(self, heading_rad: float) -> None:
-        """Heading target [rad] for the hold modes: SET_ATTITUDE_TARGET, yaw only, THROTTLE_IGNORE (no ACK)."""
-        sysid, compid = self._transport.target()
-        half = 0.5 * wrap_pi(heading_rad)
-        q = [math.cos(half), 0.0, 0.0, math.sin(half)]
-        mask = (
-            mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-            | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-            | mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
-        )
-        t = self._boot_ms()
-        self._transport.send(lambda mav: mav.set_attitude_target_send(t, sysid, compid, mask, q, 0.0, 0.0, 0.0, 0.5))
+        """See :meth:`VehicleCommander.set_heading_target`."""
+        self.commands.set_heading_target(heading_rad)
 
     def set_depth_target(self, depth_m: float) -> None:
-        """Depth target [m, down positive] in ALT_HOLD: SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m (no ACK)."""
-        sysid, compid = self._transport.target()
-        # everything ignored but the Z position (bit 4 = Z ignore cleared)
-        mask = 0b0000_1101_1111_1011
-        t = self._boot_ms()
-        self._transport.send(
-            lambda mav: mav.set_position_target_global_int_send(
-                t,
-                sysid,
-                compid,
-                mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-                mask,
-                0,
-                0,
-                -float(depth_m),
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-                0.0,
-            )
-        )
+        """See :meth:`VehicleCommander.set_depth_target`."""
+        self.commands.set_depth_target(depth_m)
 
+    # ---------------------------------------------------------------- roles not moved out yet
     def _sample_handler(self, axis: Axis) -> Callable[[Any, float], bool]:
         value_and_rate = _VALUE_AND_RATE[spec(axis).measurement_message]
         wrap = spec(axis).wrap
