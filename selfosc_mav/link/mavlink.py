@@ -33,9 +33,7 @@ import logging
 import math
 import queue
 import time
-from collections import deque
-from collections.abc import Iterable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Iterable, Mapping
 from types import TracebackType
 from typing import Any
 
@@ -44,12 +42,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from selfosc_mav.axes import Axis
 from selfosc_mav.errors import ConfigError, ParameterError, ParameterMissingError, ParameterTimeoutError
 from selfosc_mav.link.base import ChannelEcho, Sample, VehicleIdentity, VehicleStatus
-from selfosc_mav.link.commands import CMD_SET_MESSAGE_INTERVAL, VehicleCommander
-from selfosc_mav.link.connection import REBOOT_BACKSTEP_S, MavlinkConnection, StatusText
+from selfosc_mav.link.commands import VehicleCommander
+from selfosc_mav.link.connection import MavlinkConnection, StatusText
 from selfosc_mav.link.discovery import wait_vehicle
 from selfosc_mav.link.heartbeat import VehicleHeartbeat
-from selfosc_mav.link.override import RC_CHANNEL_COUNT, encode_override
-from selfosc_mav.link.override_keeper import DEFAULT_KEEPALIVE_S, DEFAULT_RELEASE_TIMEOUT_S, OverrideKeeper, RcReport
+from selfosc_mav.link.override_keeper import DEFAULT_KEEPALIVE_S, DEFAULT_RELEASE_TIMEOUT_S
 from selfosc_mav.link.params import (
     PARAM_ERROR_DOES_NOT_EXIST,
     PARAM_TYPE_REAL32,
@@ -59,62 +56,11 @@ from selfosc_mav.link.params import (
     is_integer_type,
     values_match,
 )
+from selfosc_mav.link.rc import RcOverrideChannel
 from selfosc_mav.link.telemetry import TelemetryStreams
 from selfosc_mav.link.wire import get_before
 
 log = logging.getLogger(__name__)
-
-#: RC_CHANNELS counts as streaming for a release when this many arrived in the last second.
-_RC_STREAMING_MIN = 3
-
-
-#: Rate a release asks RC_CHANNELS at when it is not streaming [Hz].
-_RELEASE_RC_RATE_HZ = 10.0
-
-
-class _RcMonitor:
-    """RC_CHANNELS reports for one confirmed release (see :class:`~selfosc_mav.link.override_keeper.ReleaseMonitor`)."""
-
-    def __init__(self, rc: MavlinkLink, q: queue.Queue[Any], start_vehicle_time_s: float | None) -> None:
-        self._rc = rc
-        self._q = q
-        self._start = start_vehicle_time_s
-
-    def __enter__(self) -> _RcMonitor:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-    @property
-    def start_vehicle_time_s(self) -> float | None:
-        return self._start
-
-    @property
-    def reports_streaming(self) -> bool:
-        return self._rc.rc_streaming()
-
-    def request_reports(self) -> None:
-        self._rc.request_rc_channels()
-
-    def reports(self, timeout_s: float) -> list[RcReport]:
-        out: list[Any] = []
-        try:
-            out.append(self._q.get(timeout=max(0.0, timeout_s)) if timeout_s > 0 else self._q.get_nowait())
-        except queue.Empty:
-            return []
-        while True:
-            try:
-                out.append(self._q.get_nowait())
-            except queue.Empty:
-                break
-        return [
-            RcReport(
-                m.time_boot_ms / 1000.0,
-                {ch: int(getattr(m, f"chan{ch}_raw", 0)) for ch in range(1, RC_CHANNEL_COUNT + 1)},
-            )
-            for m in out
-        ]
 
 
 def _param_error_name(code: int) -> str:
@@ -188,21 +134,12 @@ class MavlinkLink:
             self.heartbeat = VehicleHeartbeat(self.transport)
             self.commands = VehicleCommander(self.transport, self.heartbeat)
             self.telemetry = TelemetryStreams(self.transport, self.commands, sample_queue_max)
-            self.rc = self
-            transport, echo_queue_max = self.transport, sample_queue_max
-            self._transport = transport
-            self._echo_max = echo_queue_max
-            self._last_rc_time_s: float | None = None
-            self._rc_arrivals: deque[float] = deque(maxlen=_RC_STREAMING_MIN)
-            self._echoes: dict[int, deque[ChannelEcho]] = {}
-            self.keeper = OverrideKeeper(
-                self.send_raw,
+            self.rc = RcOverrideChannel(
+                self.transport,
                 keepalive_s=keepalive_s,
-                monitor=self._release_monitor,
                 release_timeout_s=release_timeout_s,
+                echo_queue_max=sample_queue_max,
             )
-            transport.on_message("RC_CHANNELS", self._on_rc_channels)
-            transport.on_tick(self.keeper.tick)
             self.parameters = self
             transport, heartbeat = self.transport, self.heartbeat
             self._transport = transport
@@ -364,78 +301,25 @@ class MavlinkLink:
         """See :meth:`TelemetryStreams.flush_samples`."""
         return self.telemetry.flush_samples(axis)
 
-    # ---------------------------------------------------------------- roles not moved out yet
-    def _on_rc_channels(self, msg: Any, now: float) -> bool:
-        t_s = msg.time_boot_ms / 1000.0
-        last = self._last_rc_time_s
-        if last is not None and last - REBOOT_BACKSTEP_S <= t_s <= last:
-            self._transport.duplicates_dropped += 1
-            return False  # a duplicate or reordered report: recorded once, in order
-        self._last_rc_time_s = t_s
-        self._rc_arrivals.append(now)
-        for ch, echoes in self._echoes.items():
-            pwm = getattr(msg, f"chan{ch}_raw", None)
-            if pwm is not None:  # chancount counts receiver channels only; overrides show anyway
-                echoes.append(ChannelEcho(t_s, int(pwm)))
-        return True
-
-    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
-        """RC_CHANNELS reports of ``channel`` since the last call (see VehicleLink)."""
-        if not 1 <= channel <= RC_CHANNEL_COUNT:
-            raise ConfigError(f"RC channel must be 1..18, got {channel!r}")
-        with self._transport.cond:
-            echoes = self._echoes.setdefault(channel, deque(maxlen=self._echo_max))
-            out = list(echoes)
-            echoes.clear()
-            return out
-
-    def send_raw(self, channels: Mapping[int, int]) -> None:
-        """One RC_CHANNELS_OVERRIDE for ``{channel: pwm or 0}`` (the keeper's raw sender; may raise)."""
-        fields = encode_override(channels)
-        sysid, compid = self._transport.target()
-        self._transport.send(lambda mav: mav.rc_channels_override_send(sysid, compid, *fields))
-
+    # ---------------------------------------------------------------- OverrideChannel
     def send_override(self, channels: Mapping[int, int]) -> None:
-        self._transport.identity  # noqa: B018 - raises LinkError if no vehicle
-        self.keeper.send(channels)
+        """See :meth:`RcOverrideChannel.send_override`."""
+        self.rc.send_override(channels)
 
     def release_override(self, channels: Iterable[int]) -> bool:
-        """Neutral until RC_CHANNELS confirms it, then 0 (see :mod:`selfosc_mav.link.override`); True if
-        confirmed. Never raises; bounded by ``release_timeout_s``."""
-        chans = list(channels)
-        if self._transport.vehicle is None or self._transport.closed:
-            log.error(
-                "release_override(%s): link %s not usable, nothing sent; the vehicle may still apply the last override",
-                chans,
-                self._transport.connection,
-            )
-            return False
-        return self.keeper.release(chans)
+        """See :meth:`RcOverrideChannel.release_override`."""
+        return self.rc.release_override(channels)
 
-    @contextmanager
-    def _release_monitor(self, channels: Iterable[int]) -> Iterator[_RcMonitor]:
-        with self._transport.subscribe({"RC_CHANNELS"}) as q:
-            with self._transport.cond:
-                start = self._transport.latest_vehicle_time_s
-            yield _RcMonitor(self, q, start)
-
-    def rc_streaming(self) -> bool:
-        """Whether RC_CHANNELS counts as streaming (at least three arrived in the last second)."""
-        with self._transport.cond:
-            arrivals = list(self._rc_arrivals)
-        return len(arrivals) >= _RC_STREAMING_MIN and time.monotonic() - arrivals[0] <= 1.0
-
-    def request_rc_channels(self) -> None:
-        """SET_MESSAGE_INTERVAL for RC_CHANNELS without waiting for the ACK (a release must not block)."""
-        self._transport.command_long(
-            CMD_SET_MESSAGE_INTERVAL, [mavlink2.MAVLINK_MSG_ID_RC_CHANNELS, 1e6 / _RELEASE_RC_RATE_HZ]
-        )
+    def channel_echoes(self, channel: int) -> list[ChannelEcho]:
+        """See :meth:`RcOverrideChannel.channel_echoes`."""
+        return self.rc.channel_echoes(channel)
 
     @property
     def held_overrides(self) -> dict[int, int]:
         """Channels this link currently overrides, with the last PWM [µs]."""
-        return self.keeper.held
+        return self.rc.held_overrides
 
+    # ---------------------------------------------------------------- roles not moved out yet
     def _on_param_value(self, msg: Any, now: float) -> bool:
         self._param_cache[str(msg.param_id)] = (float(msg.param_value), int(msg.param_type))
         return True
@@ -681,7 +565,7 @@ class MavlinkLink:
         if self.transport.closed:
             return
         try:
-            self.keeper.close()  # a signal deferred during the release is re-raised here, after it
+            self.rc.close()  # a signal deferred during the release is re-raised here, after it
         finally:
             self.transport.close()
 
