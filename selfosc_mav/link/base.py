@@ -121,7 +121,7 @@ class VehicleStatusSource(Protocol):
         """Latest heartbeat state.
 
         Raises LinkTimeoutError if no heartbeat was ever seen, or if the last one is older than the link's
-        heartbeat timeout (MavlinkLink: ``heartbeat_timeout_s``, default 3 s; FakeLink: after an injected link
+        heartbeat timeout (MavlinkLink: ``heartbeat_timeout_s``, default 6 s; FakeLink: after an injected link
         drop), so "the link is lost" has one signal whichever link is used.
         """
         ...
