@@ -66,9 +66,11 @@ class PilotInput:
 
     def describe(self) -> str:
         sent = ", ".join(f"{v} µs" for v in self.sent_us) or "nothing"
-        return (f"pilot input on RC{self.channel}: the vehicle applied {self.pwm_us} µs at t={self.time_s:.3f} s "
-                f"(first seen at t={self.first_time_s:.3f} s), while we sent {sent} in the {self.window_s:.2f} s "
-                "before; yielding to the pilot")
+        return (
+            f"pilot input on RC{self.channel}: the vehicle applied {self.pwm_us} µs at t={self.time_s:.3f} s "
+            f"(first seen at t={self.first_time_s:.3f} s), while we sent {sent} in the {self.window_s:.2f} s "
+            "before; yielding to the pilot"
+        )
 
 
 class PilotWatch:
@@ -88,8 +90,9 @@ class PilotWatch:
         Longest any value of ours may stay in force after we stopped sending it [s of vehicle time].
     """
 
-    def __init__(self, channel: int, window_s: float = 0.5, mismatches: int = 1, within_s: float = 0.5,
-                 max_stale_s: float = 3.0) -> None:
+    def __init__(
+        self, channel: int, window_s: float = 0.5, mismatches: int = 1, within_s: float = 0.5, max_stale_s: float = 3.0
+    ) -> None:
         if not (math.isfinite(window_s) and window_s > 0.0):
             raise ValueError(f"window_s must be a positive number of seconds, got {window_s!r}")
         if mismatches < 1:
@@ -183,6 +186,7 @@ class PilotWatch:
         recent = [t for t in self._bad if abs(tau - t) <= self.within_s]
         if len(recent) < self.mismatches:
             return None
-        sent = sorted({s.value for s in self._segments if s.value is not None and tau - s.t_end <= window
-                       and s.t_start < tau})
+        sent = sorted(
+            {s.value for s in self._segments if s.value is not None and tau - s.t_end <= window and s.t_start < tau}
+        )
         return PilotInput(self.channel, tau, value, tuple(sent), window, min(recent))
