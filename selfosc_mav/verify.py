@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from selfosc_mav.axes import wrap_pi as wrap_angle
 from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
-from selfosc_mav.experiment.relay_run import wrap_angle
 from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink, heartbeat_loss_s
 from selfosc_mav.report import VerificationSummary
 

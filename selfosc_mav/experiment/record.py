@@ -12,7 +12,8 @@ Two files per experiment:
   SIGKILL or a power cut). Once it is in place the journal is removed; a journal with no final record
   beside it is the trace of a killed run.
 
-:meth:`RunRecord.load` reads either; ``selfosc-mav analyze RECORD`` redoes identification and design from
+:class:`Recorder` fills a record and its journal together while the experiment runs. :meth:`RunRecord.load`
+reads either file; ``selfosc-mav analyze RECORD`` redoes identification and design from
 it offline.
 """
 
@@ -30,6 +31,7 @@ from typing import IO, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from selfosc_mav.axes import Axis
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.files import read_text, write_atomic
 
@@ -56,7 +58,7 @@ class RunRecord(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     format: Literal["selfosc-mav-record/1"] = "selfosc-mav-record/1"
-    axis: Literal["yaw", "heave"]
+    axis: Axis
     vehicle_system_id: int
     hysteresis: float = Field(gt=0)
     relay_amplitude: float = Field(gt=0)
@@ -168,20 +170,27 @@ class RunRecord(BaseModel):
                     f"= {self.time_s[i - 1]!r} s (vehicle time must increase)"
                 )
         if len(self.echo_time_s) != len(self.echo_pwm_us):
-            raise ConfigError(f"run record {where}: echo arrays differ in length "
-                              f"{sorted({len(self.echo_time_s), len(self.echo_pwm_us)})}")
+            raise ConfigError(
+                f"run record {where}: echo arrays differ in length "
+                f"{sorted({len(self.echo_time_s), len(self.echo_pwm_us)})}"
+            )
         for i, t in enumerate(self.echo_time_s):
             if not math.isfinite(t):
                 raise ConfigError(f"run record {where}: echo_time_s[{i}] is {t!r}, not a finite number")
         if not 0 <= self.relay_start_index <= len(self.time_s):
-            raise ConfigError(f"run record {where}: relay_start_index {self.relay_start_index} is outside the "
-                              f"{len(self.time_s)} samples")
+            raise ConfigError(
+                f"run record {where}: relay_start_index {self.relay_start_index} is outside the "
+                f"{len(self.time_s)} samples"
+            )
 
 
 def journal_path(record_path: Path) -> Path:
     """The journal beside a final record: ``x.record.json`` → ``x.record.jsonl``."""
-    return record_path.with_name(record_path.name + "l") if record_path.suffix == ".json" else \
-        record_path.with_suffix(record_path.suffix + ".jsonl")
+    return (
+        record_path.with_name(record_path.name + "l")
+        if record_path.suffix == ".json"
+        else record_path.with_suffix(record_path.suffix + ".jsonl")
+    )
 
 
 def _read_journal(path: Path, text: str) -> dict[str, Any]:
@@ -199,8 +208,9 @@ def _read_journal(path: Path, text: str) -> dict[str, Any]:
             obj = json.loads(line)
         except json.JSONDecodeError as exc:
             if number == len(lines) and not complete and number > 1:
-                log.warning("run record %s: line %d was cut short (the run was killed while writing it); "
-                            "ignored", path, number)
+                log.warning(
+                    "run record %s: line %d was cut short (the run was killed while writing it); ignored", path, number
+                )
                 break
             raise ConfigError(f"run record {path}: line {number} is not JSON: {exc}") from exc
         if not isinstance(obj, dict) or len(obj) != 1:
@@ -213,8 +223,10 @@ def _read_journal(path: Path, text: str) -> dict[str, Any]:
             continue
         if kind == "s":
             if not isinstance(body, list) or len(body) != len(_SAMPLE_FIELDS):
-                raise ConfigError(f"run record {path}: line {number}: a sample has {len(_SAMPLE_FIELDS)} numbers "
-                                  f"({', '.join(_SAMPLE_FIELDS)})")
+                raise ConfigError(
+                    f"run record {path}: line {number}: a sample has {len(_SAMPLE_FIELDS)} numbers "
+                    f"({', '.join(_SAMPLE_FIELDS)})"
+                )
             for name, x in zip(_SAMPLE_FIELDS, body, strict=True):
                 arrays[name].append(x)
         elif kind == "e":
@@ -319,3 +331,54 @@ class RecordJournal:
         if handle is not None:
             with contextlib.suppress(OSError):
                 handle.close()
+
+
+class Recorder:
+    """A :class:`RunRecord` being filled by a running experiment, mirrored into its journal.
+
+    Parameters
+    ----------
+    record : RunRecord
+        The record to fill.
+    path : Path or None
+        Where the final record goes (``*.record.json``; the journal beside it, see :func:`journal_path`).
+        None: keep the record in memory only (no journal, nothing saved).
+    """
+
+    def __init__(self, record: RunRecord, path: Path | None) -> None:
+        self.record = record
+        self.path = path
+        self._journal = RecordJournal(journal_path(path), record) if path is not None else None
+
+    def sample(self, time_s: float, value: float, rate: float, error: float, command: float) -> None:
+        self.record.append(time_s, value, rate, error, command)
+        if self._journal is not None:
+            self._journal.sample(time_s, value, rate, error, command)
+
+    def echo(self, time_s: float, pwm_us: int) -> None:
+        """One override echo (RC_CHANNELS report of the tuned channel) [s of vehicle time, µs]."""
+        self.record.echo_time_s.append(time_s)
+        self.record.echo_pwm_us.append(pwm_us)
+        if self._journal is not None:
+            self._journal.echo(time_s, pwm_us)
+
+    def journal(self, *fields: str) -> None:
+        """Journal the record's current values of these metadata ``fields`` (one ``set`` line)."""
+        if self._journal is not None:
+            self._journal.update(**{name: getattr(self.record, name) for name in fields})
+
+    def save(self) -> None:
+        """Write the final record; then remove the journal, or, if the record could not be written, end the
+        journal with the outcome (it is all there is). Never raises on write errors (they are logged)."""
+        if self.path is None:
+            return
+        saved = False
+        try:
+            self.record.save(self.path)
+            saved = True
+        except OSError as exc:
+            log.error("could not save the run record to %s: %s", self.path, exc)
+        if self._journal is not None:
+            if not saved:
+                self.journal("outcome", "abort_reason", "message", "pilot_watch", "release_confirmed", "notes")
+            self._journal.close(remove=saved)

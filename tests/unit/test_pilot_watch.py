@@ -16,8 +16,9 @@ import pytest
 
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort
 from selfosc_mav.experiment.pilot import PilotWatch
+from selfosc_mav.experiment.plan import ExperimentPlan
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
+from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis, ChannelEcho, Sample
 from selfosc_mav.link.fake import FakeLink, FakePlant, OverrideRecord

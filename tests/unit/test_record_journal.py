@@ -13,8 +13,9 @@ import pytest
 from selfosc_mav import cli
 from selfosc_mav.errors import ConfigError, ExperimentAbort
 from selfosc_mav.experiment import record as record_mod
+from selfosc_mav.experiment.plan import ExperimentPlan, Progress
 from selfosc_mav.experiment.record import JOURNAL_FORMAT, RecordJournal, RunRecord, journal_path
-from selfosc_mav.experiment.relay_run import ExperimentPlan, Progress, RelayExperiment
+from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.fake import FakeLink, FakePlant
 

@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 from selfosc_mav.errors import ExperimentAbort
+from selfosc_mav.experiment.plan import Envelope, ExperimentPlan, Progress
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.experiment.relay_run import Envelope, ExperimentPlan, Progress, RelayExperiment
+from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import MODE_MANUAL, MODE_STABILIZE
