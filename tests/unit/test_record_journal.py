@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from selfosc_mav import cli
+from selfosc_mav.axes import Axis
 from selfosc_mav.errors import ConfigError, ExperimentAbort
 from selfosc_mav.experiment import record as record_mod
 from selfosc_mav.experiment.plan import ExperimentPlan, Progress
@@ -204,3 +205,19 @@ def test_record_of_an_abort_before_the_setpoint_loads(tmp_path: Path) -> None:
         RelayExperiment(link, yaw_plan(), path).run()
     record = RunRecord.load(path)
     assert record.abort_reason == "disarmed" and math.isnan(record.setpoint) and not record.time_s
+
+
+@pytest.mark.parametrize("axis", ["yaw", "heave"])
+def test_record_axis_is_the_axis_enum_and_stays_a_string_in_json(tmp_path: Path, axis: str) -> None:
+    # a record written before the Axis enum (plain "yaw"/"heave") loads, and saves the same string back
+    old = {"axis": axis, "vehicle_system_id": 1, "hysteresis": 0.1, "relay_amplitude": 0.5, "setpoint": 0.0,
+           "started_utc": "x", "time_s": [0.0, 0.01], "value": [0.0, 0.1], "rate": [0.0] * 2,
+           "error": [0.0] * 2, "command": [0.0] * 2}
+    path = tmp_path / "old.record.json"
+    path.write_text(json.dumps(old))
+    record = RunRecord.load(path)
+    assert record.axis is Axis(axis)
+    record.save(path)
+    assert json.loads(path.read_text())["axis"] == axis
+    journal = write_journal(tmp_path / "j.record.jsonl", ['{"s":[0.0,0,0,0,0]}', f'{{"set":{{"axis":"{axis}"}}}}'])
+    assert RunRecord.load(journal).axis is Axis(axis)
