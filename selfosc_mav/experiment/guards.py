@@ -28,6 +28,8 @@ APPROACH_MARGIN_M = 0.5  # how much further out than its start a vehicle approac
 
 
 class EnvelopeGuard(Protocol):
+    """Where one axis may go; built from the plan, fed every sample's measured value (one experiment)."""
+
     def check(self, value: float, reference: float | None) -> None:
         """Abort (reason ``excursion``) if the measured ``value`` is out of bounds.
 
