@@ -20,7 +20,7 @@ from selfosc_mav.backup import (
 )
 from selfosc_mav.errors import ConfigError, ParameterError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleIdentity
-from selfosc_mav.link.fake import FakeLink
+from tests.support.fake_link import FakeLink
 
 SUB = VehicleIdentity(system_id=1, component_id=1, mav_type=12, autopilot=3)  # MAV_TYPE_SUBMARINE, ARDUPILOTMEGA
 IPD = {"IPD_YAW_KI": 0.05, "IPD_YAW_KP": 0.3, "IPD_YAW_KD": 0.2, "IPD_YAW_FF": 0.0}

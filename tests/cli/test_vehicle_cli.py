@@ -9,8 +9,8 @@ import pytest
 
 from selfosc_mav.cli import main
 from selfosc_mav.config import load_profile
-from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.tune import TuneOptions, tune
+from tests.support.fake_link import FakeLink, FakePlant
 
 
 @pytest.fixture(scope="module")

@@ -20,9 +20,9 @@ from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.tune import resolve_dialect
 from sim.testing import SimProcess
 from tests.integration.conftest import ROOT, Observer, run_cli
-from tests.link.peer import PeerParam, ScriptedVehicle, default_params
 from tests.support.lossy_proxy import LossyProxy
 from tests.support.param_droppers import ParamValueDropper
+from tests.support.peers import PeerParam, ScriptedVehicle, default_params
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 MODE_ALT_HOLD, MODE_MANUAL = 2, 19

@@ -8,9 +8,9 @@ import pytest
 
 from selfosc_mav.errors import CommandRejectedError, LinkError, LinkTimeoutError, ParameterError
 from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_GUIDED, MODE_MANUAL, MODE_STABILIZE, VehicleLink
-from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.link.params import PARAM_ALIASES, read_param_any
+from tests.support.fake_link import FakeLink, FakePlant
 
 pytestmark = pytest.mark.timeout(10)
 
@@ -243,6 +243,23 @@ def test_fake_parameter_semantics_match_the_real_link() -> None:
     link.inject_param_no_echo("ATC_RAT_YAW_P")
     with pytest.raises(ParameterTimeoutError, match="may or may not have been applied"):
         link.write_param("ATC_RAT_YAW_P", 0.2)
+
+
+def test_read_params_answers_values_errors_and_silence_like_the_real_link() -> None:
+    """read_params (the VehicleLink bulk read): answered → values, missing → PARAM_ERROR 1, unanswered → listed."""
+    link = FakeLink()
+    link.inject_param_missing("PSC_POSZ_P")
+    link.inject_param_unanswered("IPD_YAW_KP")
+    reads = link.read_params(["SYSID_MYGCS", "PSC_POSZ_P", "IPD_YAW_KP", "NOPE", "SYSID_MYGCS"])
+    assert reads.values == {"SYSID_MYGCS": 255.0}
+    assert reads.errors == {"PSC_POSZ_P": 1, "NOPE": 1}
+    assert reads.unanswered == ["IPD_YAW_KP"]
+    assert reads.requests == 4  # each name once
+    with pytest.raises(ValueError, match="1..16 characters"):
+        link.read_params(["X" * 17])
+    link.inject_link_drop()
+    with pytest.raises(LinkTimeoutError):
+        link.read_params(["SYSID_MYGCS"])
 
 
 def test_fake_release_outcome() -> None:

@@ -24,7 +24,7 @@ from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_GUIDED, MODE_MANUAL, Vehic
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.override import OverrideSession, Terminated
 from selfosc_mav.link.params import PARAM_ALIASES, read_param_any
-from tests.link.peer import ScriptedVehicle, default_params
+from tests.support.peers import ScriptedVehicle, default_params
 
 pytestmark = pytest.mark.timeout(20)
 

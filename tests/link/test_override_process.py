@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.link.peer import ScriptedVehicle
+from tests.support.peers import ScriptedVehicle
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -7,7 +7,6 @@ from collections.abc import Mapping
 import pytest
 
 from selfosc_mav.errors import ConfigError
-from selfosc_mav.link.fake import FakeLink
 from selfosc_mav.link.override import (
     OverrideKeeper,
     OverrideSession,
@@ -16,6 +15,7 @@ from selfosc_mav.link.override import (
     validate_override,
 )
 from selfosc_mav.link.params import float32, values_match
+from tests.support.fake_link import FakeLink
 
 pytestmark = pytest.mark.timeout(10)
 

@@ -19,8 +19,8 @@ from selfosc_mav.errors import LinkError, ParameterError, ParameterMissingError,
 from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, MODE_STABILIZE
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.params import param_presence, read_param_any
-from tests.link.peer import PeerParam, ScriptedVehicle, default_params
 from tests.support.lossy_proxy import LossyProxy
+from tests.support.peers import PeerParam, ScriptedVehicle, default_params
 
 pytestmark = pytest.mark.timeout(90)
 

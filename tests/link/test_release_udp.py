@@ -19,8 +19,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from selfosc_mav.link.base import MODE_MANUAL
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.override import OverrideKeeper
-from tests.link.peer import ScriptedVehicle
 from tests.support.lossy_proxy import LossyProxy
+from tests.support.peers import ScriptedVehicle
 
 pytestmark = pytest.mark.timeout(60)
 

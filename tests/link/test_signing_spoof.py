@@ -20,7 +20,7 @@ from selfosc_mav.errors import ConfigError, LinkError, LinkTimeoutError
 from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.signing import ENV_KEY, ENV_KEY_FILE, load_signing_key
-from tests.link.peer import ScriptedVehicle, default_params
+from tests.support.peers import ScriptedVehicle, default_params
 
 pytestmark = pytest.mark.timeout(30)
 

@@ -11,8 +11,8 @@ from selfosc_mav.design.controller import IPDController, wrap_pi
 from selfosc_mav.design.ipd import design_ipd
 from selfosc_mav.design.model_function import model_function
 from selfosc_mav.errors import ConfigError
-from tests.unit.closed_loop import simulate_step
-from tests.unit.relay_ode import Plant, deg
+from tests.support.closed_loop import simulate_step
+from tests.support.relay_ode import Plant, deg
 
 INF = math.inf
 

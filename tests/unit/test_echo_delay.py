@@ -13,8 +13,8 @@ import pytest
 
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.ident.echo_delay import MIN_SWITCHES, echo_delay, switch_times
-from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.tune import record_echo_delay
+from tests.support.fake_link import FakeLink, FakePlant
 
 
 def _reports(switches: list[tuple[float, int]], delay_s: float, rate_hz: float, phase_s: float,

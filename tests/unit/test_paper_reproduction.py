@@ -2,7 +2,7 @@
 
 Method: the true models of Tables 1, 3 and 5 (the affine plant α ẍ + k_x ẋ + k_xx|ẋ|ẋ + δ = τ) under a relay
 with hysteresis on e = x_ref − x with the x_a and C of Tables 2, 4 and 6, simulated with event-located
-switching (tests/unit/relay_ode.py), sampled at 500 Hz, analysed by analyze_limit_cycle and estimated by
+switching (tests/support/relay_ode.py), sampled at 500 Hz, analysed by analyze_limit_cycle and estimated by
 estimate_parameters (eqs. 3–6).
 
 What we found comparing with the paper (all within the 2 % acceptance band, but systematic):
@@ -37,7 +37,7 @@ from selfosc_mav.ident import (
     estimate_parameters,
     estimates_from_oscillation,
 )
-from tests.unit.relay_ode import Plant, deg, simulate_relay
+from tests.support.relay_ode import Plant, deg, simulate_relay
 
 # True models. Table 1 (FALCON yaw): I_r 80, k_r 300, k_rr 10. Table 3 (FALCON heave): m 130, k_w 200,
 # k_ww 20, δ 10 (weight − buoyancy, x up-positive: docs/contracts.md). Table 5 (VideoRay yaw): I_r 1.018,

@@ -20,8 +20,8 @@ from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis, ChannelEcho, Sample
-from selfosc_mav.link.fake import FakeLink, FakePlant, OverrideRecord
 from selfosc_mav.link.override import validate_override
+from tests.support.fake_link import FakeLink, FakePlant, OverrideRecord
 
 # FALCON yaw, paper Table 1 (I_r 80, k_r 300), through a 600 N·m full-scale yaw command.
 FALCON_YAW = {"alpha": 80.0, "k_lin": 300.0, "full_scale": 600.0}

@@ -16,7 +16,7 @@ from selfosc_mav.experiment import record as record_mod
 from selfosc_mav.experiment.record import JOURNAL_FORMAT, RecordJournal, RunRecord, journal_path
 from selfosc_mav.experiment.relay_run import ExperimentPlan, Progress, RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
-from selfosc_mav.link.fake import FakeLink, FakePlant
+from tests.support.fake_link import FakeLink, FakePlant
 
 # FALCON yaw, paper Table 1 (I_r 80, k_r 300), through a 600 N·m full-scale yaw command.
 FALCON_YAW = {"alpha": 80.0, "k_lin": 300.0, "full_scale": 600.0}

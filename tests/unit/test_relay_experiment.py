@@ -13,7 +13,7 @@ from selfosc_mav.experiment.relay_run import Envelope, ExperimentPlan, Progress,
 from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import MODE_MANUAL, MODE_STABILIZE
-from selfosc_mav.link.fake import FakeLink, FakePlant
+from tests.support.fake_link import FakeLink, FakePlant
 
 # FALCON yaw, paper Table 1 (I_r 80, k_r 300), through a 600 N·m full-scale yaw command.
 FALCON_YAW = {"alpha": 80.0, "k_lin": 300.0, "full_scale": 600.0}

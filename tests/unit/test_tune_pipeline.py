@@ -19,12 +19,12 @@ from selfosc_mav.errors import (
     UnstableDesignError,
 )
 from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, MODE_STABILIZE
-from selfosc_mav.link.fake import DEFAULT_PARAMS, FakeLink, FakePlant
 from selfosc_mav.paramfile import read_params
 from selfosc_mav.tune import TuneOptions, tune
 from selfosc_mav.verify import VerificationAbort
 from selfosc_mav.writeback import RestoreIncompleteError, restore_backup
-from tests.unit.flaky_link import FlakyLink
+from tests.support.fake_link import DEFAULT_PARAMS, FakeLink, FakePlant
+from tests.support.flaky_link import FlakyLink
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 IPD_Z = ["IPD_Z_KI", "IPD_Z_KP", "IPD_Z_KD", "IPD_Z_KNL", "IPD_Z_RLIM", "IPD_Z_FF"]

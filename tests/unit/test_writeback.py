@@ -16,7 +16,7 @@ from selfosc_mav.writeback import (
     restore_backup,
     write_verified,
 )
-from tests.unit.flaky_link import FlakyLink
+from tests.support.flaky_link import FlakyLink
 
 
 def test_a_lost_answer_is_asked_again() -> None:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
+from selfosc_mav.axes import Axis
 from selfosc_mav.errors import LinkTimeoutError, ParameterError, ParameterTimeoutError
-from selfosc_mav.link.base import Axis, ChannelEcho, Sample
-from selfosc_mav.link.fake import FakeLink
+from selfosc_mav.link.base import ChannelEcho, Sample
+from selfosc_mav.link.params import ParamReads
+from tests.support.fake_link import FakeLink
 
 
 class FlakyLink(FakeLink):
@@ -39,12 +42,25 @@ class FlakyLink(FakeLink):
 
     def read_param(self, name: str, timeout_s: float = 3.0) -> float:
         self.reads.append(name)
-        if self.lost_reads.get(name, 0) > 0:
-            self.lost_reads[name] -= 1
-            raise ParameterTimeoutError(f"read {name}: no PARAM_VALUE within {timeout_s:g} s")
-        if name in self.silent_after_write and any(w.name == name for w in self.param_writes):
+        if self._answer_lost(name):
             raise ParameterTimeoutError(f"read {name}: no PARAM_VALUE within {timeout_s:g} s")
         return super().read_param(name, timeout_s)
+
+    def read_params(self, names: Iterable[str], timeout_s: float = 5.0) -> ParamReads:
+        """The reads by name at once, each lost as :meth:`read_param` would lose it (then unanswered)."""
+        wanted = list(dict.fromkeys(names))
+        self.reads.extend(wanted)
+        lost = [n for n in wanted if self._answer_lost(n)]
+        reads = super().read_params([n for n in wanted if n not in lost], timeout_s)
+        reads.unanswered = [n for n in wanted if n in lost or n in reads.unanswered]
+        reads.requests = len(wanted)
+        return reads
+
+    def _answer_lost(self, name: str) -> bool:
+        if self.lost_reads.get(name, 0) > 0:
+            self.lost_reads[name] -= 1
+            return True
+        return name in self.silent_after_write and any(w.name == name for w in self.param_writes)
 
     def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:
         if self.list_fails:

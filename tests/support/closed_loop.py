@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from selfosc_mav.design.controller import IPDController
-from tests.unit.relay_ode import Plant
+from tests.support.relay_ode import Plant
 
 
 def simulate_step(
@@ -16,7 +16,7 @@ def simulate_step(
     n = round(t_end_s / dt)
     x, v = x0, 0.0
     controller.reset(x0, u0=plant.delta)  # at rest the plant needs u = δ; bumpless from there
-    ts = np.arange(1, n + 1) * dt
+    ts = np.arange(1, n + 1, dtype=np.float64) * np.float64(dt)
     xs = np.empty(n)
     us = np.empty(n)
     for i in range(n):

@@ -1,5 +1,7 @@
 """FakeLink: an in-process vehicle implementing :class:`~selfosc_mav.link.base.VehicleLink` for unit tests.
 
+Test support, not part of the product package (``from tests.support.fake_link import FakeLink, FakePlant``).
+
 Deterministic and as fast as Python: no threads, no sockets, no wall-clock waits. Vehicle time advances only
 when the code under test asks for telemetry: by ``1/rate`` per :meth:`FakeLink.next_sample` call (rate = the
 rate requested for the axis' message, default ``sample_rate_hz``, capped by an injected telemetry limit) and
@@ -68,7 +70,7 @@ then a 0 record), :meth:`was_released`, :attr:`held_overrides`, :attr:`events`, 
 
 Example
 -------
->>> from selfosc_mav.link.fake import FakeLink, FakePlant
+>>> from tests.support.fake_link import FakeLink, FakePlant
 >>> link = FakeLink(yaw=FakePlant(alpha=5.0, k_lin=10.0, full_scale=20.0), sample_rate_hz=50.0)
 >>> link.arm(); link.set_mode(19)
 >>> link.inject_link_drop(after_samples=100)
@@ -90,6 +92,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 
+from selfosc_mav.axes import AXES, Axis, spec
 from selfosc_mav.errors import (
     CommandRejectedError,
     ConfigError,
@@ -109,8 +112,6 @@ from selfosc_mav.link.base import (
     MODE_STABILIZE,
     MODE_SURFACE,
     PWM_NEUTRAL_US,
-    SAMPLE_MESSAGE,
-    Axis,
     ChannelEcho,
     Sample,
     VehicleIdentity,
@@ -118,7 +119,7 @@ from selfosc_mav.link.base import (
     pwm_to_command,
 )
 from selfosc_mav.link.override import RELEASE, validate_override
-from selfosc_mav.link.params import float32, values_match
+from selfosc_mav.link.params import ParamReads, float32, values_match
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +182,10 @@ DEFAULT_INT_PARAMS = frozenset(
 
 #: Heartbeat-like rate the fake reports for messages that are not a measurement message [Hz].
 _OTHER_MESSAGE_RATE_HZ = 10.0
+#: The messages the axes are measured from (they come at ``sample_rate_hz`` by default).
+_MEASUREMENT_MESSAGES = frozenset(s.measurement_message for s in AXES.values())
+#: MAV_PARAM_ERROR_DOES_NOT_EXIST, the PARAM_ERROR code a vehicle answers for a name it does not have.
+_PARAM_ERROR_DOES_NOT_EXIST = 1
 #: Vehicle-time comparisons tolerate float accumulation (0.1 added ten times is not 1.0).
 _TIME_EPS_S = 1e-9
 
@@ -237,11 +242,6 @@ class ParamWrite:
     echoed: float | None
 
 
-def _wrap_pi(angle: float) -> float:
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
-
-
 class FakeLink:
     """In-process VehicleLink with a plant per axis, a vehicle state machine and fault hooks.
 
@@ -293,12 +293,12 @@ class FakeLink:
         if substeps < 1:
             raise ConfigError(f"substeps must be >= 1, got {substeps}")
         self.plants: dict[Axis, FakePlant] = {
-            "yaw": yaw if yaw is not None else FakePlant(),
-            "heave": heave if heave is not None else FakePlant(x0=-2.0),
+            Axis.YAW: yaw if yaw is not None else FakePlant(),
+            Axis.HEAVE: heave if heave is not None else FakePlant(x0=-2.0),
         }
         self.sample_rate_hz = sample_rate_hz
         self.substeps = substeps
-        self.channel_map: dict[Axis, int] = dict(channel_map or {"yaw": 4, "heave": 3})
+        self.channel_map: dict[Axis, int] = dict(channel_map or {a: s.default_channel for a, s in AXES.items()})
         self.has_position = has_position
         self._identity = identity or VehicleIdentity(system_id=1, component_id=1, mav_type=12, autopilot=3)
         self._lock = threading.RLock()
@@ -473,7 +473,7 @@ class FakeLink:
             raise LinkTimeoutError(f"{what}: no answer from the vehicle (FakeLink link dropped at {self.time_s:.3f} s)")
 
     def _rate(self, message: str) -> float:
-        default = self.sample_rate_hz if message in SAMPLE_MESSAGE.values() else _OTHER_MESSAGE_RATE_HZ
+        default = self.sample_rate_hz if message in _MEASUREMENT_MESSAGES else _OTHER_MESSAGE_RATE_HZ
         rate = self._rates.get(message, default)
         if self._rate_limit_hz is not None:
             rate = min(rate, self._rate_limit_hz)
@@ -571,9 +571,10 @@ class FakeLink:
             if axis not in self.plants:
                 raise ConfigError(f"unknown axis {axis!r} (yaw or heave)")
             self._check_alive(f"next_sample {axis}")
-            rate = self._rate(SAMPLE_MESSAGE[axis])
+            message = spec(axis).measurement_message
+            rate = self._rate(message)
             if rate <= 0:
-                raise LinkTimeoutError(f"no {SAMPLE_MESSAGE[axis]} sample within {timeout_s:g} s (rate 0)")
+                raise LinkTimeoutError(f"no {message} sample within {timeout_s:g} s (rate 0)")
             dt = 1.0 / rate
             if self._drop_after_samples is not None and self.samples_emitted >= self._drop_after_samples:
                 self._drop(f"after {self.samples_emitted} samples")
@@ -587,8 +588,7 @@ class FakeLink:
                     echoes.append(ChannelEcho(self.time_s, self._rc.get(ch, 0)))
             plant = self.plants[axis]
             value = plant.x + (self._rng.gauss(0.0, plant.noise_std) if plant.noise_std > 0 else 0.0)
-            if axis == "yaw":
-                value = _wrap_pi(value)
+            value = spec(axis).wrap(value)
             return Sample(time_s=self.time_s, value=value, rate=plant.v)
 
     def flush_samples(self, axis: Axis) -> int:
@@ -664,6 +664,26 @@ class FakeLink:
                     "injected; the vehicle may still have it)"
                 )
             return self._params[name]
+
+    def read_params(self, names: Iterable[str], timeout_s: float = 5.0) -> ParamReads:
+        """Several reads by name at once, with :meth:`read_param`'s rules: a present name is answered, a
+        missing one (``inject_param_missing`` or not in the store) is answered PARAM_ERROR DOES_NOT_EXIST, an
+        ``inject_param_unanswered`` one stays unanswered. One request per name (nothing is lost here)."""
+        wanted = list(dict.fromkeys(names))
+        for n in wanted:
+            if not n or len(n) > 16:
+                raise ConfigError(f"parameter name {n!r} is not 1..16 characters")
+        with self._lock:
+            self._check_alive("read parameters")
+            out = ParamReads(requests=len(wanted))
+            for n in wanted:
+                if n in self._missing or n not in self._params:
+                    out.errors[n] = _PARAM_ERROR_DOES_NOT_EXIST
+                elif n in self._unanswered:
+                    out.unanswered.append(n)
+                else:
+                    out.values[n] = self._params[n]
+            return out
 
     def read_all_params(self, timeout_s: float = 30.0) -> dict[str, float]:
         with self._lock:
