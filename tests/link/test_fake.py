@@ -255,7 +255,7 @@ def test_read_params_answers_values_errors_and_silence_like_the_real_link() -> N
     assert reads.errors == {"PSC_POSZ_P": 1, "NOPE": 1}
     assert reads.unanswered == ["IPD_YAW_KP"]
     assert reads.requests == 4  # each name once
-    with pytest.raises(ValueError, match="1..16 characters"):
+    with pytest.raises(ValueError, match=r"1\.\.16 characters"):
         link.read_params(["X" * 17])
     link.inject_link_drop()
     with pytest.raises(LinkTimeoutError):

@@ -13,7 +13,8 @@ One plant per axis (:class:`FakePlant`), the paper's model with both drag terms 
 
     α ẍ + k_lin ẋ + k_quad |ẋ| ẋ + δ = full_scale · u
 
-integrated with semi-implicit Euler in ``substeps`` steps per sample. ``u`` is the normalized command of
+integrated by the companion's one plant integrator (:meth:`selfosc_mav.ident.plant.PlantModel.advance`,
+classical RK4) in ``substeps`` steps per sample. ``u`` is the normalized command of
 the latest RC override on the axis' channel (yaw: RC 4, heave: RC 3; ``u = (pwm − 1500)/400`` clamped to ±1,
 docs/contracts.md); a released channel (0) or no override means ``u = 0``; ``u = 0`` while disarmed. The
 command sent after sample k acts from the next step on (lock-step loop delay of one sample). Mode has no
@@ -102,6 +103,7 @@ from selfosc_mav.errors import (
     ParameterMissingError,
     ParameterTimeoutError,
 )
+from selfosc_mav.ident.plant import PlantModel
 from selfosc_mav.link.base import (
     MODE_ACRO,
     MODE_ALT_HOLD,
@@ -215,13 +217,14 @@ class FakePlant:
         self.x = self.x0
         self.v = self.v0
 
+    @property
+    def model(self) -> PlantModel:
+        """The plant as the companion's one integrator sees it (force in N or N·m)."""
+        return PlantModel(alpha=self.alpha, k_lin=self.k_lin, k_quad=self.k_quad, delta=self.delta)
+
     def step(self, u: float, dt: float, substeps: int) -> None:
-        """Advance by ``dt`` seconds with command ``u`` held (semi-implicit Euler)."""
-        h = dt / substeps
-        for _ in range(substeps):
-            force = self.full_scale * u - self.k_lin * self.v - self.k_quad * abs(self.v) * self.v - self.delta
-            self.v += force / self.alpha * h
-            self.x += self.v * h
+        """Advance by ``dt`` seconds with command ``u`` held: force ``full_scale·u`` (PlantModel.advance, RK4)."""
+        self.x, self.v = self.model.advance(self.x, self.v, self.full_scale * u, dt, substeps)
 
 
 @dataclass(frozen=True)
