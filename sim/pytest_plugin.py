@@ -1,28 +1,67 @@
-"""pytest plugin (entry point ``selfosc_sim``): the ``selfosc_sim`` fixture.
+"""pytest plugin (entry point ``selfosc_sim``): the ``selfosc_sim`` fixture, the one way tests start the simulator.
 
 ``selfosc_sim`` is a factory: call it with CLI arguments, get a started :class:`sim.testing.SimProcess`
-(``.host``, ``.port``, ``.address``, ``.pid``); every process it started is stopped by PID at teardown.
+(``.host``, ``.port``, ``.address`` from the READY line, ``.pid``); every process it started is stopped by PID at
+teardown (SIGTERM, then SIGKILL after a grace period).
 
     def test_heartbeat(selfosc_sim):
-        sim = selfosc_sim("--profile", "falcon", "--speedup", "5")
+        sim = selfosc_sim("--profile", "falcon", speedup=5)
         conn = mavutil.mavlink_connection(f"udpout:{sim.address}", source_system=255)
+
+Keywords for what tests usually want: ``lockstep=True`` (``--lockstep``), ``speedup=20`` (``--speedup 20``),
+``params_file=True`` (a fresh parameter file in the test's ``tmp_path``, so nothing a test writes leaves it; or
+give a path, e.g. to restart on the same file), ``ready_timeout_s``. An option also given in the arguments wins.
+
+Registered once: by the entry point where the package is installed (editable or not); a checkout's own
+``conftest.py`` registers this module only if the entry point did not (see ``tests/conftest.py``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Protocol
 
 import pytest
 
 from sim.testing import SimProcess
 
 
+class SimFactory(Protocol):
+    """The ``selfosc_sim`` fixture's type: start a simulator, get its handle."""
+
+    def __call__(
+        self,
+        *args: str,
+        lockstep: bool = False,
+        speedup: float | None = None,
+        params_file: bool | str | Path = False,
+        ready_timeout_s: float = 15.0,
+    ) -> SimProcess: ...
+
+
 @pytest.fixture
-def selfosc_sim() -> Iterator[Callable[..., SimProcess]]:
+def selfosc_sim(tmp_path: Path) -> Iterator[SimFactory]:
+    """Factory fixture: ``selfosc_sim(*cli_args, lockstep=, speedup=, params_file=)`` → started SimProcess."""
     started: list[SimProcess] = []
 
-    def start(*args: str) -> SimProcess:
-        proc = SimProcess(list(args))
+    def start(
+        *args: str,
+        lockstep: bool = False,
+        speedup: float | None = None,
+        params_file: bool | str | Path = False,
+        ready_timeout_s: float = 15.0,
+    ) -> SimProcess:
+        cli: list[str] = []  # the keywords first: an option also given in ``args`` wins (argparse: last wins)
+        if lockstep:
+            cli.append("--lockstep")
+        if speedup is not None:
+            cli += ["--speedup", f"{speedup:g}"]
+        if params_file is True:
+            params_file = tmp_path / f"sim-{len(started)}.parm"
+        if params_file:
+            cli += ["--params-file", str(params_file)]
+        proc = SimProcess([*cli, *args], ready_timeout_s=ready_timeout_s)
         started.append(proc)
         return proc.start()
 

@@ -71,7 +71,10 @@ class SimProcess:
         fd, err_name = tempfile.mkstemp(prefix="selfosc-sim-", suffix=".log")
         self.stderr_path = Path(err_name)
         with os.fdopen(fd, "wb") as err:
-            self.proc = subprocess.Popen([sys.executable, "-m", "sim", *self.args], stdout=subprocess.PIPE,
+            # -P: the working directory is not put on the path, so a folder named sim/ where the tests run
+            # cannot stand in for this package; PYTHONPATH above points at the one this module belongs to
+            # (the checkout, or site-packages for a non-editable install).
+            self.proc = subprocess.Popen([sys.executable, "-P", "-m", "sim", *self.args], stdout=subprocess.PIPE,
                                          stderr=err, stdin=subprocess.DEVNULL, env=env)
         assert self.proc.stdout is not None
         sel = selectors.DefaultSelector()

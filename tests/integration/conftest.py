@@ -17,26 +17,22 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
+from sim.pytest_plugin import SimFactory
 from sim.testing import SimProcess
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
-def start_sim(tmp_path: Path) -> Iterator[Callable[..., SimProcess]]:
-    """Factory: start the simulator (lock-step, fast) with a parameter file in tmp_path; stopped by PID."""
-    started: list[SimProcess] = []
+def start_sim(selfosc_sim: SimFactory, tmp_path: Path) -> Callable[..., SimProcess]:
+    """Factory: start_sim(profile, *extra) -> the simulator, lock-step at speedup 20, its parameter file
+    ``sim-<profile>.parm`` in tmp_path (a restart of the same profile keeps its writes); stopped by PID."""
 
     def start(profile: str, *extra: str) -> SimProcess:
-        args = ["--profile", profile, "--lockstep", "--speedup", "20",
-                "--params-file", str(tmp_path / f"sim-{profile}.parm"), *extra]
-        proc = SimProcess(args).start()
-        started.append(proc)
-        return proc
+        return selfosc_sim("--profile", profile, *extra, lockstep=True, speedup=20,
+                           params_file=tmp_path / f"sim-{profile}.parm")
 
-    yield start
-    for proc in started:
-        proc.stop()
+    return start
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""Fixtures for simulator tests: a started sim (subprocess, port 0, stopped by PID) and a raw pymavlink GCS."""
+"""Fixtures for simulator tests: a started sim (the shipped ``selfosc_sim`` fixture: subprocess, port 0, stopped by
+PID) and a raw pymavlink GCS."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
+from sim.pytest_plugin import SimFactory
 from sim.testing import SimProcess
 
 
@@ -80,18 +82,9 @@ class Gcs:
 
 
 @pytest.fixture
-def start_sim() -> Iterator[Callable[..., SimProcess]]:
-    """Factory: start_sim("--profile", "falcon", ...) -> started SimProcess; all stopped by PID after."""
-    procs: list[SimProcess] = []
-
-    def start(*args: str) -> SimProcess:
-        p = SimProcess(list(args))
-        procs.append(p)
-        return p.start()
-
-    yield start
-    for p in procs:
-        p.__exit__(None, None, None)
+def start_sim(selfosc_sim: SimFactory) -> SimFactory:
+    """start_sim("--profile", "falcon", ...) -> started SimProcess: the shipped ``selfosc_sim`` fixture."""
+    return selfosc_sim
 
 
 @pytest.fixture
@@ -109,7 +102,7 @@ def gcs_factory() -> Iterator[Callable[..., Gcs]]:
 
 
 @pytest.fixture
-def sim_gcs(start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> tuple[SimProcess, Gcs]:
+def sim_gcs(start_sim: SimFactory, gcs_factory: Callable[..., Gcs]) -> tuple[SimProcess, Gcs]:
     """A FALCON sim at speedup 1 and a connected GCS that has seen the first heartbeat."""
     sim = start_sim("--profile", "falcon")
     gcs = gcs_factory(sim.address)
