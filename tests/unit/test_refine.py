@@ -11,7 +11,6 @@ next sample (a 1 ms RK4 integration of the true plant stands for continuous time
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 import pytest
@@ -21,82 +20,10 @@ from selfosc_mav.errors import ConfigError, IdentificationError
 from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.limit_cycle import analyze_limit_cycle
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures, simulate_response
-from selfosc_mav.ident.relay import HysteresisRelay, RelaySettings
+from selfosc_mav.ident.relay import RelaySettings
+from tests.support.relay_loop import sampled_relay_loop
 
 FloatArray = NDArray[np.float64]
-
-
-def sampled_relay_loop(
-    alpha: float,
-    k_lin: float,
-    k_quad: float,
-    delta: float,
-    relay: RelaySettings,
-    *,
-    rate_hz: float,
-    latency_s: float = 0.0,
-    noise: float = 0.0,
-    t_end_s: float = 15.0,
-    settle_s: float = 0.5,
-    seed: int = 0,
-    dt_s: float = 1e-3,
-    lag_s: float = 0.0,
-) -> tuple[FloatArray, FloatArray, FloatArray, int, FloatArray]:
-    """Relay on e = −x_measured through a sampled loop; returns t, measured x, command, relay start, true
-    state (x, ẋ) at the samples (shape (n, 2)).
-
-    The measurement at a sample is the true state ``latency_s`` earlier plus Gaussian noise; the command
-    decided at a sample (rounded to whole PWM µs, as the link does) acts until the next sample, through a
-    first-order thruster lag T_a ḟ = u − f of time constant ``lag_s`` (solved exactly per step; 0 = no lag).
-    """
-    rng = np.random.default_rng(seed)
-    steps_per_sample = round(1.0 / (rate_hz * dt_s))
-    delay_steps = round(latency_s / dt_s)
-    history: deque[float] = deque([0.0] * (delay_steps + 1), maxlen=delay_steps + 1)
-    relay_state = HysteresisRelay(relay)
-    x = v = f = 0.0
-    u = 0.0
-    decay = math.exp(-dt_s / lag_s) if lag_s > 0.0 else 0.0
-    ts: list[float] = []
-    ys: list[float] = []
-    us: list[float] = []
-    xs: list[tuple[float, float]] = []
-    start = -1
-
-    def acc(vel: float, force: float) -> float:
-        return (force - delta - k_lin * vel - k_quad * abs(vel) * vel) / alpha
-
-    n_steps = round(t_end_s / dt_s)
-    for step in range(n_steps):
-        if step % steps_per_sample == 0 and step > 0:
-            t = step * dt_s
-            measured = history[0] + noise * float(rng.standard_normal())
-            if t >= settle_s:
-                if start < 0:
-                    start = len(ts)
-                u = round(400.0 * relay_state.update(-measured)) / 400.0
-            ts.append(t)
-            ys.append(measured)
-            us.append(u)
-            xs.append((x, v))
-        h = dt_s
-        # lag output over the step: u + (f − u)·e^{−s/T}; RK4 stages at s = 0, h/2, h (f = u without lag)
-        if lag_s <= 0.0:
-            f = u  # no lag: the held command acts at once
-        f_mid = u + (f - u) * math.sqrt(decay)
-        f_end = u + (f - u) * decay
-        k1 = acc(v, f)
-        v2 = v + 0.5 * h * k1
-        k2 = acc(v2, f_mid)
-        v3 = v + 0.5 * h * k2
-        k3 = acc(v3, f_mid)
-        v4 = v + h * k3
-        k4 = acc(v4, f_end)
-        x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        f = f_end
-        history.append(x)
-    return np.array(ts), np.array(ys), np.array(us), start, np.array(xs)
 
 
 # FALCON yaw (Table 1) in normalized units, full scale 600 N·m; relay x_a = 10°, C = 300 N·m = 0.5.

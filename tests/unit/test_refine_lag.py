@@ -19,7 +19,8 @@ from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.limit_cycle import analyze_limit_cycle
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine, refine_structures, simulate_response
 from selfosc_mav.ident.relay import RelaySettings
-from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
+from tests.support.relay_loop import sampled_relay_loop
+from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW
 
 FloatArray = NDArray[np.float64]
 

@@ -19,7 +19,8 @@ from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis
 from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design
 from tests.support.fake_link import FakeLink, FakePlant
-from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
+from tests.support.relay_loop import sampled_relay_loop
+from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW
 
 ALPHA, K_LIN = FALCON_YAW[0], FALCON_YAW[1]
 
