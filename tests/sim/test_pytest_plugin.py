@@ -5,11 +5,13 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import venv
 from pathlib import Path
 
 import pytest
 
 import sim.pytest_plugin
+from sim.pytest_plugin import SimFactory
 
 pytestmark = pytest.mark.integration  # the inner run starts the simulator
 
@@ -37,15 +39,39 @@ def test_the_plugin_is_registered_once_under_its_entry_point_name(pytestconfig: 
     assert manager.get_name(sim.pytest_plugin) == "selfosc_sim"
 
 
-def test_a_project_of_its_own_gets_the_fixture_from_the_entry_point(tmp_path: Path) -> None:
-    """No conftest, run elsewhere, with a folder named sim/ of its own that must not stand in for ours."""
+def run_user_project(tmp_path: Path, bin_dir: Path) -> None:
+    """A user's project (no conftest, a folder named sim/ of its own that must not stand in for ours) runs a
+    test with ``selfosc_sim`` using the pytest of ``bin_dir``."""
     project = tmp_path / "project"
     (project / "sim").mkdir(parents=True)
     (project / "sim" / "__init__.py").write_text("raise SystemExit('the project folder sim/ was imported')\n")
     (project / "test_user.py").write_text(USER_TEST)
-    pytest_script = Path(sys.executable).with_name("pytest")  # not python -m pytest: that puts cwd on the path
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    run = subprocess.run([str(pytest_script), "-q", "-p", "no:cacheprovider", "test_user.py"], cwd=project,
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SELFOSC_SIM_PROFILES")}
+    # the pytest script, not python -m pytest: that would put the project folder first on the path
+    run = subprocess.run([str(bin_dir / "pytest"), "-q", "-p", "no:cacheprovider", "test_user.py"], cwd=project,
                          env=env, capture_output=True, text=True, timeout=90)
     assert run.returncode == 0, run.stdout + run.stderr
     assert "1 passed" in run.stdout
+
+
+def test_a_project_of_its_own_gets_the_fixture_from_the_entry_point(tmp_path: Path) -> None:
+    run_user_project(tmp_path, Path(sys.executable).parent)
+
+
+@pytest.mark.slow
+def test_the_fixture_from_a_non_editable_install(tmp_path: Path) -> None:
+    from tests.integration.test_wheel import build_wheel
+
+    wheel = build_wheel(tmp_path)
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    subprocess.run([str(env_dir / "bin" / "python"), "-m", "pip", "install", "-q", str(wheel), "pytest"], check=True,
+                   timeout=300)
+    run_user_project(tmp_path, env_dir / "bin")
+
+
+def test_the_module_factory_starts_a_simulator_with_its_file_in_a_module_folder(
+        selfosc_sim_module: SimFactory, tmp_path: Path) -> None:
+    sim = selfosc_sim_module("--profile", "falcon", params_file=True)
+    params_file = Path(sim.args[sim.args.index("--params-file") + 1])
+    assert sim.port > 0 and params_file.name == "sim-0.parm" and tmp_path not in params_file.parents
