@@ -46,7 +46,8 @@ def run_user_project(tmp_path: Path, bin_dir: Path) -> None:
     (project / "sim").mkdir(parents=True)
     (project / "sim" / "__init__.py").write_text("raise SystemExit('the project folder sim/ was imported')\n")
     (project / "test_user.py").write_text(USER_TEST)
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "SELFOSC_SIM_PROFILES")}
+    unset = ("PYTHONPATH", "SELFOSC_SIM_PROFILES", "PYTEST_DISABLE_PLUGIN_AUTOLOAD")
+    env = {k: v for k, v in os.environ.items() if k not in unset}
     # the pytest script, not python -m pytest: that would put the project folder first on the path
     run = subprocess.run([str(bin_dir / "pytest"), "-q", "-p", "no:cacheprovider", "test_user.py"], cwd=project,
                          env=env, capture_output=True, text=True, timeout=90)
