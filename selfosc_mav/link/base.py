@@ -5,8 +5,8 @@ narrowest of its roles a piece of code needs: :class:`VehicleStatusSource` (who 
 :class:`VehicleCommands` (mode, arming, hold targets), :class:`TelemetrySource` (stream rates and per-axis
 samples), :class:`OverrideChannel` (RC override and its echo) and :class:`ParameterAccess` (the parameter
 protocol). There are two implementations: :class:`selfosc_mav.link.mavlink.MavlinkLink` (pymavlink, real
-UDP/TCP/serial) and :class:`selfosc_mav.link.fake.FakeLink` (in-process vehicle for unit tests). Wire-level rules are in
-``docs/contracts.md``.
+UDP/TCP/serial) and the test fake ``tests.support.fake_link.FakeLink`` (in-process vehicle for unit tests).
+Wire-level rules are in ``docs/contracts.md``.
 
 Conventions: vehicle time in seconds from the vehicle's own timestamps (``time_boot_ms``); timeouts in
 seconds of host monotonic time; SI units and radians; heave measured as height above the origin,

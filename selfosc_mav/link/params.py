@@ -2,7 +2,7 @@
 
 The wire protocol itself (PARAM_REQUEST_READ / _LIST / PARAM_SET and their PARAM_VALUE answers) is in
 :class:`selfosc_mav.link.param_protocol.ParameterProtocol` (the parameter role of
-:class:`selfosc_mav.link.mavlink.MavlinkLink`); :class:`selfosc_mav.link.fake.FakeLink` imitates it.
+:class:`selfosc_mav.link.mavlink.MavlinkLink`); the test fake ``tests.support.fake_link.FakeLink`` imitates it.
 
 "No answer" is never "no such parameter". ArduSub ≤ 4.6 does not answer a PARAM_REQUEST_READ of an unknown
 name at all; 4.7 answers PARAM_ERROR DOES_NOT_EXIST (libraries/GCS_MAVLink/GCS_Param.cpp, param_io_timer and

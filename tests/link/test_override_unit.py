@@ -7,10 +7,10 @@ from collections.abc import Mapping
 import pytest
 
 from selfosc_mav.errors import ConfigError
-from selfosc_mav.link.fake import FakeLink
 from selfosc_mav.link.override import OverrideSession, encode_override, validate_override
 from selfosc_mav.link.override_keeper import OverrideKeeper, RcReport
 from selfosc_mav.link.params import float32, values_match
+from tests.support.fake_link import FakeLink
 
 pytestmark = pytest.mark.timeout(10)
 

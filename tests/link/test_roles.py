@@ -18,7 +18,7 @@ from selfosc_mav.link.base import (
 )
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.params import ParamReads, param_presence, read_param_any
-from tests.link.peer import ScriptedVehicle
+from tests.support.peers import ScriptedVehicle
 
 pytestmark = pytest.mark.timeout(20)
 

@@ -17,9 +17,10 @@ from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis
-from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design
-from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW, sampled_relay_loop
+from tests.support.fake_link import FakeLink, FakePlant
+from tests.support.relay_loop import sampled_relay_loop
+from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW
 
 ALPHA, K_LIN = FALCON_YAW[0], FALCON_YAW[1]
 
