@@ -63,17 +63,24 @@ def test_rk4_is_fourth_order() -> None:
     assert 12.0 < errors[0] / errors[1] < 20.0  # ≈ 2⁴
 
 
-def test_step_with_moving_force_integrates_a_ramp_exactly() -> None:
-    # α ẍ = c·t from rest: ẋ = c t²/(2α), x = c t³/(6α); RK4 with the exact force at start/middle/end is exact
-    alpha, c, h = 1.7, 0.9, 0.5
-    x, v = PlantModel(alpha=alpha, k_lin=0.0).rk4_step(0.0, 0.0, 0.0, c * h / 2.0, c * h, h)
-    assert v == pytest.approx(c * h**2 / (2.0 * alpha), rel=1e-14)
-    assert x == pytest.approx(c * h**3 / (6.0 * alpha), rel=1e-14)
+def test_lagged_force_matches_the_closed_form() -> None:
+    # α ẍ = f, T_a ḟ = u − f, from rest with f(0) = 0: f = u(1 − e^{−t/T}),
+    # ẋ = (u/α)(t − T(1 − e^{−t/T})), x = (u/α)(t²/2 − T t + T²(1 − e^{−t/T}))
+    alpha, u, lag, t = 1.7, 0.9, 0.3, 2.0
+    xs, vs, f = PlantModel(alpha=alpha, k_lin=0.0).trajectory(0.0, 0.0, u, t, 400, lag_s=lag, lag_output=0.0)
+    decay = math.exp(-t / lag)
+    assert f == pytest.approx(u * (1.0 - decay), rel=1e-12)
+    assert vs[-1] == pytest.approx(u / alpha * (t - lag * (1.0 - decay)), rel=1e-10)
+    assert xs[-1] == pytest.approx(u / alpha * (t**2 / 2.0 - lag * t + lag**2 * (1.0 - decay)), rel=1e-10)
 
 
-def test_held_force_step_equals_advance() -> None:
+def test_trajectory_gives_every_step_and_ends_where_advance_does() -> None:
     plant = PlantModel(alpha=0.8, k_lin=0.2, k_quad=0.6, delta=-0.03)
-    assert plant.rk4_step(0.1, 0.3, 0.5, 0.5, 0.5, 0.02) == plant.advance(0.1, 0.3, 0.5, 0.02)
+    xs, vs, f = plant.trajectory(0.1, 0.3, 0.5, 0.2, 10)
+    assert len(xs) == len(vs) == 10
+    assert f == 0.5  # no lag: the command is the force
+    assert (xs[-1], vs[-1]) == plant.advance(0.1, 0.3, 0.5, 0.2, substeps=10)
+    assert (xs[0], vs[0]) == plant.advance(0.1, 0.3, 0.5, 0.02)
 
 
 def test_advance_rejects_no_substeps() -> None:
