@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
 from selfosc_mav.errors import ConfigError, IdentificationError
+from selfosc_mav.ident.plant import PlantModel
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -268,13 +269,11 @@ def _simulate_nodes(
     inside = np.flatnonzero((shifted > t_start) & (shifted < t_end))
     bounds = [t_start, *(float(v) for v in shifted[inside]), t_end]
     forces = [u, *(float(v) for v in p.change_u[inside])]
-    lagged = lag > 0.0
-    f = _lagged_start(p, shifted, k, t_start, lag) if lagged else u
-    inv_a = 1.0 / alpha
+    f = _lagged_start(p, shifted, k, t_start, lag) if lag > 0.0 else u
+    plant = PlantModel(alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta)
     ts = [t_start]
     xs = [x0]
     vs = [v0]
-    x, v = x0, v0
     for j in range(len(forces)):
         a, b = bounds[j], bounds[j + 1]
         span = b - a
@@ -283,37 +282,11 @@ def _simulate_nodes(
         n = max(1, math.ceil(span / h_max))
         h = span / n
         uj = forces[j]
-        hh = 0.5 * h
-        if lagged:
-            # f(t) − u_j decays by e_half over half a step
-            e_half = math.exp(-hh / lag)
-            e_full = e_half * e_half
-            r = f - uj
-        else:
-            g = uj - delta
-        for i in range(1, n + 1):
-            if lagged:
-                g = uj + r - delta
-                g_mid = uj + r * e_half - delta
-                r *= e_full
-                g_end = uj + r - delta
-            else:
-                g_mid = g_end = g
-            k1 = (g - k_lin * v - k_quad * abs(v) * v) * inv_a
-            v2 = v + hh * k1
-            k2 = (g_mid - k_lin * v2 - k_quad * abs(v2) * v2) * inv_a
-            v3 = v + hh * k2
-            k3 = (g_mid - k_lin * v3 - k_quad * abs(v3) * v3) * inv_a
-            v4 = v + h * k3
-            k4 = (g_end - k_lin * v4 - k_quad * abs(v4) * v4) * inv_a
-            x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-            ts.append(a + i * h)
-            xs.append(x)
-            vs.append(v)
-        ts[-1] = b  # exact breakpoint, no accumulated rounding
-        if lagged:
-            f = uj + r
+        seg_x, seg_v, f = plant.trajectory(xs[-1], vs[-1], uj, span, n, lag_s=lag, lag_output=f)
+        ts += [a + i * h for i in range(1, n)]
+        ts.append(b)  # exact breakpoint, no accumulated rounding
+        xs += seg_x
+        vs += seg_v
     return np.asarray(ts), np.asarray(xs), np.asarray(vs)
 
 
