@@ -72,12 +72,13 @@ What differs from a true I-PD
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 from scipy import optimize, signal
 
 from selfosc_mav.design.ipd import IPDDesign
@@ -162,17 +163,15 @@ def depth_param_names(era: Era, *, imax: bool = False) -> list[str]:
     return names if era == "4.6" else [_NAMES_46_TO_47[n] for n in names]
 
 
-@dataclass(frozen=True)
-class Equivalent:
+class Equivalent(BaseModel):
     """Small-error I-PD equivalent of a cascade: τ = K_I∫e − K_P x − K_D ẋ − K_A ẍ (times the gain G)."""
+
+    model_config = ConfigDict(frozen=True)
 
     KI: float
     KP: float
     KD: float
     KA: float
-
-    def to_json_dict(self) -> dict[str, float]:
-        return {"KI": self.KI, "KP": self.KP, "KD": self.KD, "KA": self.KA}
 
 
 @dataclass(frozen=True)
@@ -363,22 +362,31 @@ def depth_from_ipd(KI: float, KP: float, KD: float, acc_p: float, acc_imax: floa
 # -- the mapping of a design ---------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class ArduSubMapping:
-    """The cascade gains chosen for a design, and what the linear closed loop then does."""
+class ArduSubMapping(BaseModel):
+    """The cascade gains chosen for a design, and what the linear closed loop then does.
+
+    JSON: the fields but ``gains`` (``params`` holds them by name), the plant as ``plant`` {alpha, damping},
+    ``target``/``achieved`` as ``target_equivalent``/``achieved_equivalent``, and poles and zeros as
+    [re, im] pairs.
+    """
+
+    model_config = ConfigDict(frozen=True, serialize_by_alias=True, use_attribute_docstrings=True)
 
     axis: Axis
     era: Era
-    gains: YawGains | DepthGains
+    gains: YawGains | DepthGains = Field(exclude=True)
     params: dict[str, float]
     exact: bool
     """True: the closed loop's poles are exactly the model function's; False: least-squares nearest."""
     criterion: str
-    alpha: float
-    damping: float
-    target: Equivalent
+    alpha: float = Field(exclude=True)
+    """α̃ of the linear plant the cascade was mapped on."""
+    damping: float = Field(exclude=True)
+    """ε, the plant's linear(ized) damping."""
+    target: Equivalent = Field(serialization_alias="target_equivalent")
     """The I-PD equivalent the model function asks for, given the chosen acceleration feedback K_A."""
-    achieved: Equivalent
+    achieved: Equivalent = Field(serialization_alias="achieved_equivalent")
+    """The chosen cascade's I-PD equivalent."""
     poles: list[complex]
     zeros: list[complex]
     model_poles: list[complex]
@@ -387,29 +395,18 @@ class ArduSubMapping:
     nise_predicted: float
     nise_defaults: float
     """Predicted NISE of ArduSub's default gains on the same identified plant."""
-    notes: tuple[str, ...] = field(default_factory=tuple)
+    notes: tuple[str, ...] = ()
 
-    def to_json_dict(self) -> dict[str, Any]:
-        def cx(values: list[complex]) -> list[list[float]]:
-            return [[float(v.real), float(v.imag)] for v in values]
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def plant(self) -> dict[str, float]:
+        """The linear plant α ẍ + ε ẋ = u the mapping was made for."""
+        return {"alpha": self.alpha, "damping": self.damping}
 
-        return {
-            "axis": self.axis,
-            "era": self.era,
-            "params": dict(self.params),
-            "exact": self.exact,
-            "criterion": self.criterion,
-            "plant": {"alpha": self.alpha, "damping": self.damping},
-            "target_equivalent": self.target.to_json_dict(),
-            "achieved_equivalent": self.achieved.to_json_dict(),
-            "poles": cx(self.poles),
-            "zeros": cx(self.zeros),
-            "model_poles": cx(self.model_poles),
-            "poly_error": self.poly_error,
-            "nise_predicted": self.nise_predicted,
-            "nise_defaults": self.nise_defaults,
-            "notes": list(self.notes),
-        }
+    @field_serializer("poles", "zeros", "model_poles")
+    def _pairs(self, values: list[complex]) -> list[list[float]]:
+        """Complex numbers as [re, im] (JSON has none)."""
+        return [[float(v.real), float(v.imag)] for v in values]
 
 
 @dataclass(frozen=True)

@@ -34,16 +34,17 @@ note); ``"clamp"`` sets K_D = 0 (flag ``kd_clamped``: the loop is then more damp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, DesignError, UnstableDesignError
 
-__all__ = ["ErrorBounds", "IPDDesign", "StabilityCheck", "design_ipd"]
+__all__ = ["Condition20", "ErrorBounds", "IPDDesign", "StabilityCheck", "design_ipd"]
 
-Structure = Literal["linear", "nonlinear", "affine"]
-ControllerKind = Literal["linear", "nonlinear", "affine"]
 NegativeKdPolicy = Literal["allow", "clamp", "error"]
 
 
@@ -69,8 +70,17 @@ class ErrorBounds:
             raise ConfigError(f"error bound p_alpha must be in [0, 1), got {self.p_alpha!r}")
 
 
-@dataclass(frozen=True)
-class StabilityCheck:
+class Condition20(BaseModel):
+    """Condition (20): the worst-case α̃/α = 1 − p_α must exceed a3/(a1 a2)."""
+
+    model_config = ConfigDict(frozen=True)
+
+    lhs: float
+    rhs: float
+    ok: bool
+
+
+class StabilityCheck(BaseModel):
     """Verdict of the stability analysis of §3.3.
 
     Attributes
@@ -87,36 +97,41 @@ class StabilityCheck:
         Main condition holds (for rate conditions: a positive limit exists) **and** condition (20) holds.
     statement : str
         Human-readable inequality, e.g. ``"k_x/alpha = 3.7797 < 17.8411"``.
-    condition20_lhs, condition20_rhs : float
-        Worst-case α̃/α = 1 − p_α and the bound a3/(a1 a2) of (20).
-    condition20_ok : bool
-        (20) holds.
+    condition20 : Condition20
+        Condition (20); also as ``condition20_lhs`` (worst-case α̃/α = 1 − p_α), ``condition20_rhs`` (the
+        bound a3/(a1 a2)) and ``condition20_ok``.
     """
+
+    model_config = ConfigDict(frozen=True)
 
     condition: str
     lhs: float | None
     rhs: float
     stable: bool
     statement: str
-    condition20_lhs: float
-    condition20_rhs: float
-    condition20_ok: bool
+    condition20: Condition20
 
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output."""
-        return {
-            "condition": self.condition,
-            "lhs": self.lhs,
-            "rhs": self.rhs,
-            "stable": self.stable,
-            "statement": self.statement,
-            "condition20": {"lhs": self.condition20_lhs, "rhs": self.condition20_rhs, "ok": self.condition20_ok},
-        }
+    @property
+    def condition20_lhs(self) -> float:
+        """Worst-case α̃/α = 1 − p_α."""
+        return self.condition20.lhs
+
+    @property
+    def condition20_rhs(self) -> float:
+        """The bound a3/(a1 a2) of (20)."""
+        return self.condition20.rhs
+
+    @property
+    def condition20_ok(self) -> bool:
+        """(20) holds."""
+        return self.condition20.ok
 
 
-@dataclass(frozen=True)
-class IPDDesign:
+class IPDDesign(BaseModel):
     """I-PD gains for the Fig. 3 structure, with the stability verdict.
+
+    JSON: the fields, with the model function as {kind, omega0, norm} and the model parameters it was made
+    from as ``identified`` {alpha, k_lin, k_quad}.
 
     Units: gains are in command units per unit of x (per rad or per m), e.g. KI in command/(rad·s), KP in
     command/rad, KD and KD_star in command·s/rad, k_nl in command·s²/rad², rate_limit in rad/s (m/s for
@@ -124,9 +139,9 @@ class IPDDesign:
 
     Attributes
     ----------
-    structure : str
+    structure : Structure
         Assumed plant structure: ``"linear"`` (1), ``"nonlinear"`` (2) or ``"affine"`` (15).
-    controller : str
+    controller : Structure
         Controller type: ``"linear"`` (11)/(13), ``"nonlinear"`` (12)/(14), ``"affine"`` (both channels).
     KI, KP : float
         Integral and proportional gains, eq. (10).
@@ -141,7 +156,7 @@ class IPDDesign:
     delta_ff : float
         Bias feed-forward δ̃ (command units), added to the output (§3.2).
     a1, a2, a3 : float
-        Model-function coefficients.
+        Model-function coefficients (of ``model``).
     model : ModelFunction
         The model function.
     alpha, k_lin, k_quad : float
@@ -158,8 +173,10 @@ class IPDDesign:
         Warnings for a human reader.
     """
 
-    structure: str
-    controller: str
+    model_config = ConfigDict(frozen=True)
+
+    structure: Structure
+    controller: Structure
     KI: float
     KP: float
     KD: float
@@ -167,18 +184,44 @@ class IPDDesign:
     k_nl: float
     rate_limit: float | None
     delta_ff: float
-    a1: float
-    a2: float
-    a3: float
     model: ModelFunction
-    alpha: float
-    k_lin: float
-    k_quad: float
+    alpha: float = Field(exclude=True)
+    k_lin: float = Field(exclude=True)
+    k_quad: float = Field(exclude=True)
     bounds: ErrorBounds
     stability: StabilityCheck
     kd_negative: bool = False
     kd_clamped: bool = False
-    notes: tuple[str, ...] = field(default_factory=tuple)
+    notes: tuple[str, ...] = ()
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def a1(self) -> float:
+        """Model-function coefficient of s [s]."""
+        return self.model.a1
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def a2(self) -> float:
+        """Model-function coefficient of s² [s²]."""
+        return self.model.a2
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def a3(self) -> float:
+        """Model-function coefficient of s³ [s³]."""
+        return self.model.a3
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def identified(self) -> dict[str, float]:
+        """The model parameters the design was made from."""
+        return {"alpha": self.alpha, "k_lin": self.k_lin, "k_quad": self.k_quad}
+
+    @field_serializer("model")
+    def _model_summary(self, mf: ModelFunction) -> dict[str, object]:
+        """The model function in the JSON: its family, ω0 and normalization (a1..a3 are fields of their own)."""
+        return {"kind": mf.kind, "omega0": mf.omega0_rad_s, "norm": mf.norm}
 
     @property
     def stable(self) -> bool:
@@ -193,30 +236,6 @@ class IPDDesign:
                 f"design rejected by condition ({s.condition}): {s.statement}; condition (20): "
                 f"{s.condition20_lhs:.4g} > {s.condition20_rhs:.4g} is {s.condition20_ok}"
             )
-
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output (keys KI, KP, KD, KD_star, k_nl, rate_limit, a1, a2, a3, stability, …)."""
-        return {
-            "structure": self.structure,
-            "controller": self.controller,
-            "KI": self.KI,
-            "KP": self.KP,
-            "KD": self.KD,
-            "KD_star": self.KD_star,
-            "k_nl": self.k_nl,
-            "rate_limit": self.rate_limit,
-            "delta_ff": self.delta_ff,
-            "a1": self.a1,
-            "a2": self.a2,
-            "a3": self.a3,
-            "model": {"kind": self.model.kind, "omega0": self.model.omega0_rad_s, "norm": self.model.norm},
-            "identified": {"alpha": self.alpha, "k_lin": self.k_lin, "k_quad": self.k_quad},
-            "bounds": {"p_k": self.bounds.p_k, "p_alpha": self.bounds.p_alpha},
-            "stability": self.stability.to_json_dict(),
-            "kd_negative": self.kd_negative,
-            "kd_clamped": self.kd_clamped,
-            "notes": list(self.notes),
-        }
 
 
 def _check_number(name: str, value: float | None, *, positive: bool = False, required: bool = True) -> float:
@@ -379,9 +398,7 @@ def design_ipd(
         rhs=rhs,
         stable=bool(main_ok and c20_ok),
         statement=statement,
-        condition20_lhs=c20_lhs,
-        condition20_rhs=c20_rhs,
-        condition20_ok=c20_ok,
+        condition20=Condition20(lhs=c20_lhs, rhs=c20_rhs, ok=c20_ok),
     )
     return IPDDesign(
         structure=structure,
@@ -393,9 +410,6 @@ def design_ipd(
         k_nl=k_nl,
         rate_limit=rate_limit,
         delta_ff=ff,
-        a1=mf.a1,
-        a2=mf.a2,
-        a3=mf.a3,
         model=mf,
         alpha=a,
         k_lin=kx,

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict, computed_field
 
 #: Fewer matched switches than this and no delay is reported.
 MIN_SWITCHES = 3
@@ -27,9 +28,10 @@ MIN_SWITCHES = 3
 PWM_MATCH_US = 1
 
 
-@dataclass(frozen=True)
-class EchoDelay:
-    """Command-path delay from the override echo (vehicle seconds)."""
+class EchoDelay(BaseModel):
+    """Command-path delay from the override echo (vehicle seconds); JSON: the fields and ``resolution_s``."""
+
+    model_config = ConfigDict(frozen=True, use_attribute_docstrings=True)
 
     delay_s: float
     """Mean over switches of the midpoint of the interval in which each switch took effect."""
@@ -44,14 +46,11 @@ class EchoDelay:
     unmatched: int
     """Switches whose new value never showed in a report before the next switch."""
 
+    @computed_field  # type: ignore[prop-decorator]
     @property
     def resolution_s(self) -> float:
         """Mean width of the intervals (about the report interval)."""
         return self.upper_s - self.lower_s
-
-    def to_json_dict(self) -> dict[str, float | int]:
-        return {"delay_s": self.delay_s, "lower_s": self.lower_s, "upper_s": self.upper_s, "std_s": self.std_s,
-                "resolution_s": self.resolution_s, "switches": self.switches, "unmatched": self.unmatched}
 
 
 def switch_times(time_s: Sequence[float], pwm_us: Sequence[int], start_index: int = 0) -> list[tuple[float, int]]:

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+
+from pydantic import BaseModel, ConfigDict, computed_field
 
 __all__ = ["MIN_AMPLITUDE_RATIO", "NONLINEAR_EXPONENT", "InputGain", "input_gain"]
 
@@ -36,9 +37,13 @@ MIN_AMPLITUDE_RATIO = 1.2
 NONLINEAR_EXPONENT = 0.5
 
 
-@dataclass(frozen=True)
-class InputGain:
-    """Power-law fit K(C) ∝ C^(p−1) of the command-to-force gain over the experiments' relay amplitudes."""
+class InputGain(BaseModel):
+    """Power-law fit K(C) ∝ C^(p−1) of the command-to-force gain over the experiments' relay amplitudes.
+
+    JSON: the fields and ``command_dependent``.
+    """
+
+    model_config = ConfigDict(frozen=True, use_attribute_docstrings=True)
 
     exponent: float
     """p: thrust ∝ |u|^p between the two relay amplitudes (1: linear map)."""
@@ -47,13 +52,11 @@ class InputGain:
     alphas: tuple[float, float]
     """The identified α̃ (normalized) at those amplitudes."""
 
+    @computed_field  # type: ignore[prop-decorator]
     @property
     def command_dependent(self) -> bool:
+        """|p − 1| above :data:`NONLINEAR_EXPONENT`: the gain depends on the command."""
         return abs(self.exponent - 1.0) > NONLINEAR_EXPONENT
-
-    def to_json_dict(self) -> dict[str, object]:
-        return {"exponent": self.exponent, "amplitudes": list(self.amplitudes), "alphas": list(self.alphas),
-                "command_dependent": self.command_dependent}
 
 
 def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGain | None:

@@ -14,17 +14,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, field_serializer
 
+from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.ident.estimators import Estimates
 
 __all__ = ["AffineModel", "ModelChoice", "choose_model", "choose_primary", "solve_affine"]
-
-Structure = Literal["linear", "nonlinear"]
 
 #: Equivalent-damping factor of the quadratic drag term under the describing function: 8/(3π).
 QUAD_DF_FACTOR = 8.0 / (3.0 * math.pi)
@@ -60,8 +58,7 @@ def choose_primary(experiments: Sequence[Estimates | tuple[float, float]], targe
     return int(np.argmin(distances))
 
 
-@dataclass(frozen=True)
-class AffineModel:
+class AffineModel(BaseModel):
     """Affine model (15) α ẍ + k_x ẋ + k_xx|ẋ|ẋ = τ solved from two experiments.
 
     Attributes
@@ -77,31 +74,24 @@ class AffineModel:
         exactly zero drag solved with rounding error still counts as plausible).
     """
 
+    model_config = ConfigDict(frozen=True)
+
     alpha: float
     k_lin: float
     k_quad: float
     condition_number: float
     plausible: bool
 
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output."""
-        return {
-            "alpha": self.alpha,
-            "k_lin": self.k_lin,
-            "k_quad": self.k_quad,
-            "condition_number": self.condition_number,
-            "plausible": self.plausible,
-        }
 
-
-@dataclass(frozen=True)
-class ModelChoice:
+class ModelChoice(BaseModel):
     """Outcome of the paper's structure rule, with the numbers that decided it.
+
+    JSON: the fields, with each experiment summarized by α, k_x, k_xx, δ, X_m, ω and X_m/x_a.
 
     Attributes
     ----------
-    structure : {"linear", "nonlinear"}
-        Linear drag (model 1) if |Δk_x| < |Δk_xx|, else quadratic drag (model 2).
+    structure : Structure
+        ``linear`` (model 1) if |Δk_x| < |Δk_xx|, else ``nonlinear`` (quadratic drag, model 2); never affine.
     k_lin_change, k_quad_change, alpha_change : float
         Signed relative changes (secondary − primary)/primary.
     alpha_consistent : bool
@@ -112,6 +102,8 @@ class ModelChoice:
         Affine model (15); None when both experiments have the same X_m·ω (singular system).
     """
 
+    model_config = ConfigDict(frozen=True)
+
     structure: Structure
     k_lin_change: float
     k_quad_change: float
@@ -121,23 +113,11 @@ class ModelChoice:
     secondary: Estimates
     affine: AffineModel | None
 
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output (the estimates of both experiments are summarized by α, k_x, k_xx)."""
-
-        def est(e: Estimates) -> dict[str, float]:
-            return {"alpha": e.alpha, "k_lin": e.k_lin, "k_quad": e.k_quad, "delta": e.delta,
-                    "amplitude": e.amplitude, "omega_rad_s": e.omega_rad_s, "amplitude_ratio": e.amplitude_ratio}
-
-        return {
-            "structure": self.structure,
-            "k_lin_change": self.k_lin_change,
-            "k_quad_change": self.k_quad_change,
-            "alpha_change": self.alpha_change,
-            "alpha_consistent": self.alpha_consistent,
-            "primary": est(self.primary),
-            "secondary": est(self.secondary),
-            "affine": self.affine.to_json_dict() if self.affine is not None else None,
-        }
+    @field_serializer("primary", "secondary")
+    def _summary(self, e: Estimates) -> dict[str, float]:
+        """An experiment in the JSON: its estimates and the point of the limit cycle they were made at."""
+        return {"alpha": e.alpha, "k_lin": e.k_lin, "k_quad": e.k_quad, "delta": e.delta,
+                "amplitude": e.amplitude, "omega_rad_s": e.omega_rad_s, "amplitude_ratio": e.amplitude_ratio}
 
 
 def solve_affine(primary: Estimates, secondary: Estimates) -> AffineModel | None:
@@ -183,7 +163,7 @@ def choose_model(primary: Estimates, secondary: Estimates, alpha_tol: float = 0.
     dk = _rel(secondary.k_lin, primary.k_lin, "k_lin")
     dkk = _rel(secondary.k_quad, primary.k_quad, "k_quad")
     da = _rel(secondary.alpha, primary.alpha, "alpha")
-    structure: Structure = "linear" if abs(dk) < abs(dkk) else "nonlinear"
+    structure = Structure.LINEAR if abs(dk) < abs(dkk) else Structure.NONLINEAR
     return ModelChoice(
         structure=structure,
         k_lin_change=dk,

@@ -31,13 +31,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, computed_field
 from scipy.optimize import least_squares
 
+from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
 from selfosc_mav.ident.plant import PlantModel
 
@@ -52,8 +54,7 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-Structure = Literal["linear", "nonlinear", "affine"]
-STRUCTURES: tuple[Structure, ...] = ("linear", "nonlinear", "affine")
+STRUCTURES: tuple[Structure, ...] = tuple(Structure)
 PARAMETER_NAMES = ("alpha", "k_lin", "k_quad", "delta", "delay_s", "lag_s")
 LagMode = Literal["auto", "on", "off"]
 
@@ -110,13 +111,15 @@ class _Prepared:
     v0: float
 
 
-@dataclass(frozen=True)
-class RefinedFit:
+class RefinedFit(BaseModel):
     """Result of the output-error fit.
+
+    JSON: structure, the values of :data:`PARAMETER_NAMES`, ``std``, ``ci95`` (each parameter's 95 %
+    interval), the residuals, ``samples``, ``success``, ``fitted_delay``, ``fitted_lag`` and ``lag_choice``.
 
     Attributes
     ----------
-    structure : {"linear", "nonlinear", "affine"}
+    structure : Structure
     alpha, k_lin, k_quad, delta : float
         Fitted model parameters (the fixed drag term of a single-drag structure is exactly 0).
     delay_s : float
@@ -145,7 +148,13 @@ class RefinedFit:
         The optimizer's message.
     evaluations : int
         Number of model simulations used.
+    fitted_delay : bool
+        Whether τ was fitted (else held at the given value).
+    covariance : tuple of tuple of float, optional
+        Covariance of the fitted (internal) parameters, physical units (not in the JSON).
     """
+
+    model_config = ConfigDict(frozen=True, serialize_by_alias=True)
 
     structure: Structure
     alpha: float
@@ -157,15 +166,15 @@ class RefinedFit:
     rms_residual: float
     relative_residual: float
     samples: int
-    initial_states: tuple[tuple[float, float], ...]
+    initial_states: tuple[tuple[float, float], ...] = Field(exclude=True)
     success: bool
-    message: str
-    evaluations: int
+    message: str = Field(exclude=True)
+    evaluations: int = Field(exclude=True)
     fitted_delay: bool = True
     lag_s: float = 0.0
     fitted_lag: bool = False
     lag_choice: str = "off"
-    covariance: FloatArray | None = field(default=None, repr=False, compare=False)
+    covariance: tuple[tuple[float, ...], ...] | None = Field(default=None, exclude=True, repr=False)
 
     def value(self, name: str) -> float:
         """The fitted value of parameter ``name`` (one of :data:`PARAMETER_NAMES`)."""
@@ -192,21 +201,11 @@ class RefinedFit:
             return self.relative_std("k_quad")
         return max(self.relative_std("k_lin"), self.relative_std("k_quad"))
 
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output: values, std, 95 % intervals and the residual."""
-        return {
-            "structure": self.structure,
-            **{name: self.value(name) for name in PARAMETER_NAMES},
-            "std": dict(self.std),
-            "ci95": {name: list(self.ci95(name)) for name in PARAMETER_NAMES},
-            "rms_residual": self.rms_residual,
-            "relative_residual": self.relative_residual,
-            "samples": self.samples,
-            "success": self.success,
-            "fitted_delay": self.fitted_delay,
-            "fitted_lag": self.fitted_lag,
-            "lag_choice": self.lag_choice,
-        }
+    @computed_field(alias="ci95")  # type: ignore[prop-decorator]
+    @property
+    def ci95_by_name(self) -> dict[str, tuple[float, float]]:
+        """:meth:`ci95` of every parameter of :data:`PARAMETER_NAMES` (``ci95`` in the JSON)."""
+        return {name: self.ci95(name) for name in PARAMETER_NAMES}
 
 
 def _prepare(segment: RecordSegment) -> _Prepared:
@@ -354,7 +353,7 @@ def simulate_response(
 def refine(
     segments: RecordSegment | Sequence[RecordSegment],
     *,
-    structure: Structure,
+    structure: Structure | str,
     alpha: float,
     k_lin: float,
     k_quad: float,
@@ -422,6 +421,7 @@ def refine(
         raise ConfigError("refine needs at least one record")
     if structure not in STRUCTURES:
         raise ConfigError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+    structure = Structure(structure)
     if not (math.isfinite(alpha) and alpha > 0.0):
         raise IdentificationError(f"start value alpha must be > 0, got {alpha!r}")
     if not math.isfinite(delay_s):
@@ -453,7 +453,7 @@ def refine(
         # Start the affine fit where the better single-drag fit ended: the describing-function values each
         # explain the whole drag, and a start between them can end in a local minimum.
         singles = []
-        for single in ("linear", "nonlinear"):
+        for single in (Structure.LINEAR, Structure.NONLINEAR):
             if (k_lin0 if single == "linear" else k_quad0) <= 0.0:
                 continue
             try:
@@ -489,7 +489,7 @@ def _fit_lag_mode(
     # one beyond the given delay there is no lag to find, and the second fit is skipped.
     excess = plain.delay_s - given_delay_s if fit_delay else math.inf
     if lag0 <= 0.0 and excess <= max(LAG_MIN_SIGMA * plain.std["delay_s"], LAG_MIN_DELAY_FRACTION * period):
-        return replace(plain, lag_choice="auto: delay")
+        return plain.model_copy(update={"lag_choice": "auto: delay"})
     plain_values = {n: plain.value(n) for n in PARAMETER_NAMES}
     if lag0 > 0.0:
         lag_starts = [dict(start)]
@@ -506,18 +506,18 @@ def _fit_lag_mode(
         except IdentificationError:
             continue
     if not fits:
-        return replace(plain, lag_choice="auto: delay")
+        return plain.model_copy(update={"lag_choice": "auto: delay"})
     lagged = min(fits, key=lambda f: f.rms_residual)
-    lagged = replace(lagged, evaluations=sum(f.evaluations for f in fits))
-    n_params = lagged.covariance.shape[0] if lagged.covariance is not None else 0
+    lagged = lagged.model_copy(update={"evaluations": sum(f.evaluations for f in fits)})
+    n_params = len(lagged.covariance) if lagged.covariance is not None else 0
     dof = max(lagged.samples - n_params, 1)
     ssr_plain = plain.rms_residual**2 * plain.samples
     ssr_lag = lagged.rms_residual**2 * lagged.samples
     f_stat = (ssr_plain - ssr_lag) / max(ssr_lag / dof, 1e-300)
     total = plain.evaluations + lagged.evaluations
     if f_stat >= LAG_MIN_F and lagged.lag_s >= LAG_MIN_SIGMA * lagged.std["lag_s"]:
-        return replace(lagged, lag_choice="auto: lag", evaluations=total)
-    return replace(plain, lag_choice="auto: delay", evaluations=total)
+        return lagged.model_copy(update={"lag_choice": "auto: lag", "evaluations": total})
+    return plain.model_copy(update={"lag_choice": "auto: delay", "evaluations": total})
 
 
 def _fit(
@@ -681,7 +681,7 @@ def _fit(
         rms_residual=rms, relative_residual=rms / spread if spread > 0 else math.inf, samples=n_samples,
         initial_states=states, success=bool(result.status > 0), message=str(result.message),
         evaluations=evaluations, fitted_delay=fit_delay, lag_s=max(lag, 0.0), fitted_lag=fit_lag,
-        lag_choice="on" if fit_lag else "off", covariance=cov,
+        lag_choice="on" if fit_lag else "off", covariance=tuple(tuple(row) for row in cov.tolist()),
     )  # fmt: skip
 
 
@@ -694,7 +694,7 @@ def refine_structures(
     delta: float = 0.0,
     delay_s: float = 0.0,
     fit_delay: bool = True,
-    structures: Sequence[Structure] = STRUCTURES,
+    structures: Sequence[Structure | str] = STRUCTURES,
     **kwargs: Any,
 ) -> dict[Structure, RefinedFit]:
     """:func:`refine` for each structure in ``structures`` from the same start values.
@@ -705,26 +705,28 @@ def refine_structures(
     fits: dict[Structure, RefinedFit] = {}
     common = dict(fit_delay=fit_delay, **kwargs)
     for s in structures:
-        if s == "affine":
+        if s == Structure.AFFINE:
             continue
-        try:
-            fits[s] = refine(segments, structure=s, alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta,
+        try:  # refine names a bad structure (ConfigError) before it becomes a key
+            fits[Structure(s)] = refine(segments, structure=s, alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta,
                              delay_s=delay_s, **common)
         except IdentificationError:
             continue
-    if "affine" in structures:
-        singles = [f for name, f in fits.items() if name != "affine"]
+    if Structure.AFFINE in structures:
+        singles = list(fits.values())
         try:
             if singles:
                 best = min(singles, key=lambda f: f.rms_residual)
-                fits["affine"] = refine(
-                    segments, structure="affine", alpha=best.alpha, k_lin=best.k_lin, k_quad=best.k_quad,
+                fits[Structure.AFFINE] = refine(
+                    segments, structure=Structure.AFFINE, alpha=best.alpha, k_lin=best.k_lin, k_quad=best.k_quad,
                     delta=best.delta, delay_s=best.delay_s if fit_delay else delay_s, staged=False,
                     lag_s=best.lag_s, known_delay_s=delay_s, **common,
                 )  # fmt: skip
             else:
-                fits["affine"] = refine(segments, structure="affine", alpha=alpha, k_lin=k_lin, k_quad=k_quad,
-                                        delta=delta, delay_s=delay_s, **common)
+                fits[Structure.AFFINE] = refine(
+                    segments, structure=Structure.AFFINE, alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta,
+                    delay_s=delay_s, **common,
+                )  # fmt: skip
         except IdentificationError:
             pass
     return fits

@@ -92,7 +92,7 @@ def test_model_rule_of_section_4() -> None:
     assert quad.structure == "nonlinear"
     assert quad.k_quad_change == pytest.approx(0.0, abs=1e-12)
     assert quad.k_lin_change == pytest.approx(0.8 / 0.6 - 1.0)
-    assert quad.to_json_dict()["structure"] == "nonlinear"
+    assert quad.model_dump(mode="json")["structure"] == "nonlinear"
     # α disagreeing by more than 10 % is flagged.
     assert not choose_model(_est(0.2, 3.0, 2.0), _est(0.4, 2.0, 2.0, alpha=1.2)).alpha_consistent
 

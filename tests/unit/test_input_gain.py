@@ -42,7 +42,7 @@ def test_quadratic_map_has_exponent_two() -> None:
     assert gain is not None and gain.exponent == pytest.approx(2.0, abs=1e-9)
     assert gain.command_dependent
     assert gain.amplitudes == (0.25, 0.4)  # low, high
-    assert gain.to_json_dict()["command_dependent"] is True
+    assert gain.model_dump(mode="json")["command_dependent"] is True
 
 
 def test_a_dead_band_alone_is_not_called_command_dependent() -> None:

@@ -151,7 +151,7 @@ def test_implausible_inputs_name_the_value(kwargs: dict[str, object], match: str
 
 
 def test_json_dict_has_the_agreed_keys() -> None:
-    d = design_ipd(0.98, None, 1.305, None, "nonlinear", BESSEL_15).to_json_dict()
+    d = design_ipd(0.98, None, 1.305, None, "nonlinear", BESSEL_15).model_dump(mode="json")
     assert {"KI", "KP", "KD", "KD_star", "k_nl", "rate_limit", "a1", "a2", "a3", "stability"} <= d.keys()
     assert {"condition", "lhs", "rhs", "stable"} <= d["stability"].keys()
     assert d["stability"]["condition"] == "27"

@@ -227,7 +227,7 @@ def test_fixed_delay_is_kept() -> None:
     t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, FALCON_RELAY, rate_hz=50.0, latency_s=0.04)
     fit = _fit("linear", t, y, u, i0, FALCON_RELAY, 50.0, fit_delay=False)
     assert fit.delay_s == 0.01 and not fit.fitted_delay and fit.std["delay_s"] == 0.0
-    assert fit.to_json_dict()["ci95"]["alpha"][0] < fit.alpha
+    assert fit.model_dump(mode="json")["ci95"]["alpha"][0] < fit.alpha
 
 
 def test_bad_inputs_are_errors() -> None:

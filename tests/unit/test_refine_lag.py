@@ -115,7 +115,7 @@ def test_lag_in_json_and_structures() -> None:
     t, y, u, i0 = lagged_relay_loop(*FALCON_YAW, FALCON_RELAY, lag_s=0.08, t_end_s=10.0)
     fits = refine_structures(RecordSegment(t, y, u, i0), alpha=0.15, k_lin=0.5, k_quad=0.02, delta=0.0)
     assert set(fits) == {"linear", "nonlinear", "affine"}
-    d = fits["affine"].to_json_dict()
+    d = fits["affine"].model_dump(mode="json")
     assert d["lag_choice"] == "auto: lag" and abs(d["lag_s"] - 0.08) < 5e-3 and "lag_s" in d["ci95"]
 
 
