@@ -14,64 +14,25 @@ delay visible in the record.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from selfosc_mav.errors import ConfigError, IdentificationError
+from selfosc_mav.ident.cycle_tracker import LimitCycleTracker
 from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.ident.samples import validated_series
+from selfosc_mav.ident.steady import is_steady, relative_spread
 
+# LimitCycleTracker (the live experiment's cheap bookkeeping) and the steady test live in their own modules;
+# they are importable from here, where the experiment and the tests have always found them.
 __all__ = ["LimitCycle", "LimitCycleTracker", "analyze_limit_cycle", "is_steady", "relative_spread"]
 
 FloatArray = NDArray[np.float64]
 
 #: Half-width of the window (fraction of the half-period) in which a peak is refined by a parabola fit.
 PEAK_WINDOW_FRACTION = 0.15
-
-
-def relative_spread(values: Sequence[float] | FloatArray) -> float:
-    """(max − min) / |mean| of ``values``; ``inf`` for an empty sequence or a zero mean."""
-    arr = np.asarray(values, dtype=float)
-    if arr.size == 0:
-        return math.inf
-    mean = float(np.mean(arr))
-    if mean == 0.0:
-        return math.inf
-    return float((np.max(arr) - np.min(arr)) / abs(mean))
-
-
-def is_steady(
-    periods_s: Sequence[float] | FloatArray,
-    amplitudes: Sequence[float] | FloatArray,
-    min_cycles: int = 3,
-    steady_tol: float = 0.05,
-) -> bool:
-    """Steady-state test: over the last ``min_cycles`` cycles, peak and period spreads are below the tolerance.
-
-    Parameters
-    ----------
-    periods_s, amplitudes : sequences of float
-        Per-cycle periods (s) and amplitudes (units of the error), oldest first.
-    min_cycles : int
-        Number of most recent cycles looked at (≥ 2).
-    steady_tol : float
-        Largest allowed relative spread (max − min)/mean of both amplitudes and periods.
-
-    Returns
-    -------
-    bool
-        False when fewer than ``min_cycles`` cycles are available.
-    """
-    if min_cycles < 2:
-        raise ConfigError(f"min_cycles must be >= 2, got {min_cycles!r}")
-    if len(periods_s) < min_cycles or len(amplitudes) < min_cycles:
-        return False
-    return (
-        relative_spread(np.asarray(periods_s, dtype=float)[-min_cycles:]) < steady_tol
-        and relative_spread(np.asarray(amplitudes, dtype=float)[-min_cycles:]) < steady_tol
-    )
 
 
 @dataclass(frozen=True)
@@ -166,23 +127,12 @@ def _refine_extreme(t: FloatArray, e: FloatArray, lo: int, hi: int, sign: int) -
     return float(c0 - c1 * c1 / (4.0 * c2))
 
 
-def _validate_record(time_s: ArrayLike, relay_input: ArrayLike, relay_output: ArrayLike) -> tuple[
-    FloatArray, FloatArray, FloatArray
-]:
-    t = np.asarray(time_s, dtype=float)
-    e = np.asarray(relay_input, dtype=float)
-    u = np.asarray(relay_output, dtype=float)
-    if t.ndim != 1 or e.shape != t.shape or u.shape != t.shape:
-        raise IdentificationError(
-            f"time_s, relay_input and relay_output must be 1-D of equal length, got shapes "
-            f"{t.shape}, {e.shape}, {u.shape}"
-        )
+def _validate_record(
+    time_s: ArrayLike, relay_input: ArrayLike, relay_output: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    t, e, u = validated_series(time_s, relay_input=relay_input, relay_output=relay_output)
     if t.size < 3:
         raise IdentificationError(f"record has {t.size} samples; a limit cycle needs many more")
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e)) and np.all(np.isfinite(u))):
-        raise IdentificationError("record contains non-finite values (NaN or inf)")
-    if np.any(np.diff(t) <= 0.0):
-        raise IdentificationError("time_s must be strictly increasing (vehicle timestamps)")
     return t, e, u
 
 
@@ -333,110 +283,3 @@ def analyze_limit_cycle(
         switch_signs=tuple(sw_s),
         switch_lag_s=float(np.mean(lags)) if lags else 0.0,
     )
-
-
-class LimitCycleTracker:
-    """Cheap incremental limit-cycle bookkeeping for a live experiment.
-
-    Feed every sample with :meth:`add`; after each switch, :attr:`steady` says whether the last
-    ``min_cycles`` cycles pass :func:`is_steady`. Peaks are raw sample extremes (no refinement); use
-    :func:`analyze_limit_cycle` on the full record for the final numbers.
-
-    Parameters
-    ----------
-    settings : RelaySettings
-        The relay's x_a, C and offset.
-    min_cycles : int
-        Cycles looked at by the steady-state test.
-    steady_tol : float
-        Relative spread allowed.
-    discard_cycles : int
-        Leading full cycles never counted as steady.
-    """
-
-    def __init__(
-        self, settings: RelaySettings, min_cycles: int = 3, steady_tol: float = 0.05, discard_cycles: int = 1
-    ) -> None:
-        if min_cycles < 2:
-            raise ConfigError(f"min_cycles must be >= 2, got {min_cycles!r}")
-        self.settings = settings
-        self.min_cycles = min_cycles
-        self.steady_tol = steady_tol
-        self.discard_cycles = discard_cycles
-        self._state = 0
-        self._prev: tuple[float, float] | None = None
-        self._cross: float | None = None  # interpolated crossing of the threshold of the next switch
-        self._extreme = -math.inf  # running extreme of state·e in the current phase
-        self._switch_times: list[float] = []
-        self._switch_signs: list[int] = []
-        self._phase_extremes: list[float] = []  # signed extreme of each finished phase
-        self._periods: list[float] = []
-        self._amplitudes: list[float] = []
-
-    @property
-    def switch_count(self) -> int:
-        """Relay switches seen so far."""
-        return len(self._switch_times)
-
-    @property
-    def cycles(self) -> int:
-        """Full cycles (high phase followed by low phase) completed so far."""
-        return len(self._periods)
-
-    @property
-    def periods(self) -> tuple[float, ...]:
-        """Per-cycle periods [s] so far."""
-        return tuple(self._periods)
-
-    @property
-    def amplitudes(self) -> tuple[float, ...]:
-        """Per-cycle amplitudes (raw peaks) so far."""
-        return tuple(self._amplitudes)
-
-    @property
-    def steady(self) -> bool:
-        """Whether the last ``min_cycles`` cycles (after the discarded ones) are steady."""
-        if len(self._periods) < self.discard_cycles + self.min_cycles:
-            return False
-        return is_steady(self._periods, self._amplitudes, self.min_cycles, self.steady_tol)
-
-    def add(self, t: float, e: float, u: float) -> bool:
-        """Add one sample (time [s], error, relay output); returns True if the relay switched at it."""
-        dev = u - self.settings.offset
-        half = 0.5 * self.settings.amplitude
-        state = 1 if dev >= half else (-1 if dev <= -half else 0)
-        switched = False
-        x_a = self.settings.hysteresis
-        if self._state != 0 and self._cross is None and self._prev is not None:
-            s_next = -self._state
-            e0 = s_next * self._prev[1]
-            e1 = s_next * e
-            if e1 > x_a:
-                if e0 <= x_a < e1:
-                    self._cross = self._prev[0] + (x_a - e0) / (e1 - e0) * (t - self._prev[0])
-                else:
-                    self._cross = t
-        if state != 0 and self._state != 0 and state != self._state:
-            self._on_switch(self._cross if self._cross is not None else t, state)
-            switched = True
-        if state != 0:
-            if state != self._state:
-                self._extreme = -math.inf
-            self._state = state
-            self._extreme = max(self._extreme, state * e)
-        self._prev = (t, e)
-        return switched
-
-    def _on_switch(self, t_sw: float, new_sign: int) -> None:
-        if self._switch_times:
-            self._phase_extremes.append(-new_sign * self._extreme)
-        self._switch_times.append(t_sw)
-        self._switch_signs.append(new_sign)
-        self._cross = None
-        n = len(self._switch_times)
-        # A cycle closes at a switch to high that follows a full high phase and a full low phase.
-        if new_sign == 1 and n >= 3 and self._switch_signs[-3] == 1 and len(self._phase_extremes) >= 2:
-            peak_high = self._phase_extremes[-2]
-            peak_low = self._phase_extremes[-1]
-            self._periods.append(self._switch_times[-1] - self._switch_times[-3])
-            self._amplitudes.append(0.5 * (peak_high - peak_low))

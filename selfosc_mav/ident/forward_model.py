@@ -1,0 +1,130 @@
+"""The refinement's forward model: the plant driven by the recorded, delayed, zero-order-held command.
+
+The input is piecewise constant with breakpoints only where the recorded command changed (the relay
+switches), moved by the transport delay τ. Between breakpoints the state is integrated by
+:meth:`PlantModel.trajectory <selfosc_mav.ident.plant.PlantModel.trajectory>` (classic RK4 in fixed steps of
+at most ``step_fraction`` of the oscillation period), and the position at the sample times is obtained by
+cubic Hermite interpolation of (x, ẋ) at the integration nodes (vectorized), so a fit costs a few hundred
+thousand floating-point operations per simulation whatever the sample rate. An optional first-order actuator
+lag T_a ḟ = u(t − τ) − f sits between the delayed command and the plant.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from selfosc_mav.ident.plant import PlantModel
+from selfosc_mav.ident.segment import PreparedSegment, RecordSegment, oscillation_period, prepare_segment
+
+__all__ = ["hermite", "simulate_nodes", "simulate_response"]
+
+FloatArray = NDArray[np.float64]
+
+
+def lagged_start(p: PreparedSegment, shifted: FloatArray, k: int, t_start: float, lag: float) -> float:
+    """Lag output f at t_start: the lag run exactly over the (delayed) command history, from rest at u_before.
+
+    ``k`` is the number of delayed command changes at or before t_start.
+    """
+    f = p.u_before
+    ends = [*(float(v) for v in shifted[1:k]), t_start]
+    for j in range(k):  # change_u[j] acts from shifted[j] to ends[j]
+        u_j = float(p.change_u[j])
+        f = u_j + (f - u_j) * math.exp(-(ends[j] - float(shifted[j])) / lag)
+    return f
+
+
+def simulate_nodes(
+    p: PreparedSegment, alpha: float, k_lin: float, k_quad: float, delta: float, delay: float, x0: float, v0: float,
+    h_max: float, lag: float = 0.0,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Integration nodes (times, x, ẋ) covering p.t[0]..p.t[-1], with nodes at every delayed breakpoint.
+
+    With ``lag`` T_a > 0 the delayed command passes through T_a ḟ = u(t − τ) − f before the plant; between
+    breakpoints u is constant, so f is the exact exponential and enters the RK4 stages as a known forcing.
+    """
+    t_start, t_end = float(p.t[0]), float(p.t[-1])
+    shifted = p.change_t + delay
+    # command in effect at t_start: the last change at or before t_start − delay
+    k = int(np.searchsorted(shifted, t_start, side="right"))
+    u = p.u_before if k == 0 else float(p.change_u[k - 1])
+    inside = np.flatnonzero((shifted > t_start) & (shifted < t_end))
+    bounds = [t_start, *(float(v) for v in shifted[inside]), t_end]
+    forces = [u, *(float(v) for v in p.change_u[inside])]
+    f = lagged_start(p, shifted, k, t_start, lag) if lag > 0.0 else u
+    plant = PlantModel(alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta)
+    ts = [t_start]
+    xs = [x0]
+    vs = [v0]
+    for j in range(len(forces)):
+        a, b = bounds[j], bounds[j + 1]
+        span = b - a
+        if span <= 0.0:
+            continue
+        n = max(1, math.ceil(span / h_max))
+        h = span / n
+        uj = forces[j]
+        seg_x, seg_v, f = plant.trajectory(xs[-1], vs[-1], uj, span, n, lag_s=lag, lag_output=f)
+        ts += [a + i * h for i in range(1, n)]
+        ts.append(b)  # exact breakpoint, no accumulated rounding
+        xs += seg_x
+        vs += seg_v
+    return np.asarray(ts), np.asarray(xs), np.asarray(vs)
+
+
+def hermite(nodes_t: FloatArray, nodes_x: FloatArray, nodes_v: FloatArray, t: FloatArray) -> FloatArray:
+    """Cubic Hermite interpolation of x (with ẋ) at times t inside the node range."""
+    i = np.clip(np.searchsorted(nodes_t, t, side="right") - 1, 0, nodes_t.size - 2)
+    t0 = nodes_t[i]
+    h = nodes_t[i + 1] - t0
+    s = (t - t0) / h
+    if nodes_x.ndim == 2:  # columns of a batch
+        s = s[:, None]
+        h = h[:, None]
+    s2 = s * s
+    s3 = s2 * s
+    return (
+        (2.0 * s3 - 3.0 * s2 + 1.0) * nodes_x[i]
+        + (s3 - 2.0 * s2 + s) * h * nodes_v[i]
+        + (-2.0 * s3 + 3.0 * s2) * nodes_x[i + 1]
+        + (s3 - s2) * h * nodes_v[i + 1]
+    )
+
+
+def simulate_response(
+    segment: RecordSegment,
+    *,
+    alpha: float,
+    k_lin: float,
+    k_quad: float,
+    delta: float,
+    delay_s: float,
+    x0: float,
+    v0: float,
+    lag_s: float = 0.0,
+    step_fraction: float = 1.0 / 50.0,
+) -> FloatArray:
+    """Simulated x at the fitted sample times of ``segment`` for given parameters (the fit's forward model).
+
+    Parameters
+    ----------
+    segment : RecordSegment
+        The record (its command drives the model through a zero-order hold, delayed by ``delay_s``).
+    alpha, k_lin, k_quad, delta : float
+        Model parameters of α ẍ + k_x ẋ + k_xx|ẋ|ẋ + δ = u(t − τ).
+    delay_s : float
+        τ [s].
+    x0, v0 : float
+        State at the first fitted sample.
+    lag_s : float
+        Actuator lag time constant T_a [s] (≤ 0: none); the lag starts at rest on the command before the record.
+    step_fraction : float
+        RK4 step bound as a fraction of the oscillation period.
+    """
+    p = prepare_segment(segment)
+    h = max(oscillation_period([p]) * step_fraction, 1e-4)
+    nt, nx, nv = simulate_nodes(p, alpha, k_lin, k_quad, delta, delay_s, x0, v0, h, max(lag_s, 0.0))
+    return hermite(nt, nx, nv, p.t)
