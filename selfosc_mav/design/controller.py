@@ -13,16 +13,11 @@ from __future__ import annotations
 
 import math
 
+from selfosc_mav.axes import wrap_pi
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.errors import ConfigError
 
-__all__ = ["IPDController", "wrap_pi"]
-
-
-def wrap_pi(angle_rad: float) -> float:
-    """Wrap an angle to (−π, π] [rad]."""
-    wrapped = math.remainder(angle_rad, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
+__all__ = ["IPDController"]
 
 
 def _finite(name: str, value: float) -> float:

@@ -8,12 +8,11 @@ depth in the era's names and units), mapped by :mod:`selfosc_mav.design.ardusub`
 from __future__ import annotations
 
 import math
-from typing import Literal, Protocol
+from typing import Protocol
 
+from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.ardusub import ArduSubMapping, Era, map_design
 from selfosc_mav.design.ipd import IPDDesign
-
-AxisName = Literal["yaw", "heave"]
 
 #: Dialect names → ArduSub firmware era.
 ARDUSUB_DIALECTS: dict[str, Era] = {"ardusub-4.6": "4.6", "ardusub-4.7": "4.7"}
@@ -37,9 +36,6 @@ DIALECT_PROBES: tuple[tuple[str, str], ...] = (
     ("PSC_POSZ_P", "ardusub-4.6"),
 )
 
-IPD_PREFIX: dict[AxisName, str] = {"yaw": "IPD_YAW_", "heave": "IPD_Z_"}
-
-
 class IPDGains(Protocol):
     """What a dialect needs of a design (selfosc_mav.design.ipd.IPDDesign has these)."""
 
@@ -57,13 +53,13 @@ class IPDGains(Protocol):
     def delta_ff(self) -> float: ...
 
 
-def ipd_parameter_names(axis: AxisName) -> list[str]:
+def ipd_parameter_names(axis: Axis | str) -> list[str]:
     """The parameters the ``ipd`` dialect writes for ``axis``, in write order."""
-    prefix = IPD_PREFIX[axis]
+    prefix = spec(axis).ipd_prefix
     return [prefix + suffix for suffix in ("KI", "KP", "KD", "KNL", "RLIM", "FF")]
 
 
-def ipd_parameters(axis: AxisName, design: IPDGains) -> dict[str, float]:
+def ipd_parameters(axis: Axis | str, design: IPDGains) -> dict[str, float]:
     """Parameter values of the ``ipd`` dialect: gains as designed, RLIM 0 meaning "no limit"."""
     limit = design.rate_limit
     rlim = 0.0 if limit is None or not math.isfinite(limit) else float(limit)
@@ -71,12 +67,12 @@ def ipd_parameters(axis: AxisName, design: IPDGains) -> dict[str, float]:
     return dict(zip(ipd_parameter_names(axis), (float(v) for v in values), strict=True))
 
 
-def ardusub_mapping(axis: AxisName, dialect: str, design: IPDDesign) -> ArduSubMapping:
+def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign) -> ArduSubMapping:
     """The ArduSub cascade for ``design`` in the era of ``dialect`` (``ardusub-4.6`` or ``ardusub-4.7``)."""
     return map_design(axis, design, ARDUSUB_DIALECTS[dialect])
 
 
-def dialect_parameters(axis: AxisName, dialect: str, design: IPDDesign) -> tuple[dict[str, float],
+def dialect_parameters(axis: Axis | str, dialect: str, design: IPDDesign) -> tuple[dict[str, float],
                                                                                  ArduSubMapping | None]:
     """Parameter values of any dialect, with the ArduSub mapping (None for ``ipd``).
 

@@ -9,19 +9,8 @@ with ε̃ = k̃_x for a linear controller (11)/(13) and ε̃ = k̃_xx|ẋ| for a
 structure of Fig. 3 the constant part of the derivative channel is ``KD`` (K_D* − k̃_x linear, K_D* nonlinear)
 and the |ẋ|-dependent part is ``k_nl`` = k̃_xx behind a limiter [0, ``rate_limit``].
 
-Stability (§3.3), with identification errors p_k = (k̃ − k)/k ∈ [−p_k, p_k] and p_α = (α̃ − α)/α ∈
-[−p_α, p_α] (defaults 0.2 and 0.1 as in the paper), in the worst case p_k = +p_k, p_α = −p_α:
-
-* (20): α̃/α > a3/(a1 a2); worst case α̃/α = 1 − p_α.
-* (22)/(23), linear model & controller: k̃_x/α̃ < (1 + p_k)/p_k · (a2/a3 − 1/(a1 (1 − p_α))), which for the
-  default bounds is (2/3)(9 a1 a2 − 10 a3)/(a1 a3), the paper's (23).
-* (24), affine model & linear controller: the extra k_xx|ẋ| ≥ 0 only helps; worst case |ẋ| = 0 is (23).
-* (26)/(27), nonlinear model & controller: |ẋ| < α̃/k̃_xx · (1 + p_k)/p_k · (a2/a3 − 1/(a1 (1 − p_α))), used as
-  the upper limit of the derivative-channel limiter.
-* (28), affine model & nonlinear controller: the model's own k_x adds to the right-hand side; with
-  k_x ≥ k̃_x/(1 + p_k) the limit becomes that of (26) plus k̃_x/(p_k k̃_xx).
-* ``controller="affine"`` (beyond the paper: both k̃_x and k̃_xx compensated) from (19):
-  |ẋ| < (α̃ (1 + p_k)/p_k (a2/a3 − 1/(a1 (1 − p_α))) − k̃_x)/k̃_xx.
+The stability conditions (§3.3) are checked by :mod:`selfosc_mav.design.stability`; its
+:class:`ErrorBounds` and :class:`StabilityCheck` are importable from here too.
 
 Negative K_D: a linear design whose model function is slower than the plant's own damping has
 K_D = K_D* − k̃_x < 0 (the paper's FALCON yaw design, Table 2 row 1 with Bessel ω0 = 1.5, is such a case:
@@ -34,97 +23,18 @@ note); ``"clamp"`` sets K_D = 0 (flag ``kd_clamped``: the loop is then more damp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.design.stability import Condition20, ErrorBounds, StabilityCheck, check_stability
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, DesignError, UnstableDesignError
 
 __all__ = ["Condition20", "ErrorBounds", "IPDDesign", "StabilityCheck", "design_ipd"]
 
 NegativeKdPolicy = Literal["allow", "clamp", "error"]
-
-
-@dataclass(frozen=True)
-class ErrorBounds:
-    """Assumed bounds on the relative identification errors (paper §3.3: |p_k| ≤ 0.2, |p_α| ≤ 0.1).
-
-    Parameters
-    ----------
-    p_k : float
-        Bound on |(k̃ − k)/k| for the drag parameter, in (0, 1).
-    p_alpha : float
-        Bound on |(α̃ − α)/α|, in [0, 1).
-    """
-
-    p_k: float = 0.2
-    p_alpha: float = 0.1
-
-    def __post_init__(self) -> None:
-        if not math.isfinite(self.p_k) or not 0.0 < self.p_k < 1.0:
-            raise ConfigError(f"error bound p_k must be in (0, 1), got {self.p_k!r}")
-        if not math.isfinite(self.p_alpha) or not 0.0 <= self.p_alpha < 1.0:
-            raise ConfigError(f"error bound p_alpha must be in [0, 1), got {self.p_alpha!r}")
-
-
-class Condition20(BaseModel):
-    """Condition (20): the worst-case α̃/α = 1 − p_α must exceed a3/(a1 a2)."""
-
-    model_config = ConfigDict(frozen=True)
-
-    lhs: float
-    rhs: float
-    ok: bool
-
-
-class StabilityCheck(BaseModel):
-    """Verdict of the stability analysis of §3.3.
-
-    Attributes
-    ----------
-    condition : str
-        Equation of the deciding condition: ``"23"`` (linear), ``"24"`` (affine model, linear controller),
-        ``"27"`` (nonlinear), ``"28"`` (affine model, nonlinear controller), ``"19"`` (affine controller).
-    lhs : float or None
-        Left-hand side: k̃_x/α̃ [1/s] for "23"/"24"; None for the rate conditions, whose left-hand side
-        |ẋ| is kept below ``rhs`` by the limiter.
-    rhs : float
-        Right-hand side: the bound on k̃_x/α̃ [1/s], or the rate limit on |ẋ| [units of x per s].
-    stable : bool
-        Main condition holds (for rate conditions: a positive limit exists) **and** condition (20) holds.
-    statement : str
-        Human-readable inequality, e.g. ``"k_x/alpha = 3.7797 < 17.8411"``.
-    condition20 : Condition20
-        Condition (20); also as ``condition20_lhs`` (worst-case α̃/α = 1 − p_α), ``condition20_rhs`` (the
-        bound a3/(a1 a2)) and ``condition20_ok``.
-    """
-
-    model_config = ConfigDict(frozen=True)
-
-    condition: str
-    lhs: float | None
-    rhs: float
-    stable: bool
-    statement: str
-    condition20: Condition20
-
-    @property
-    def condition20_lhs(self) -> float:
-        """Worst-case α̃/α = 1 − p_α."""
-        return self.condition20.lhs
-
-    @property
-    def condition20_rhs(self) -> float:
-        """The bound a3/(a1 a2) of (20)."""
-        return self.condition20.rhs
-
-    @property
-    def condition20_ok(self) -> bool:
-        """(20) holds."""
-        return self.condition20.ok
 
 
 class IPDDesign(BaseModel):
@@ -252,21 +162,16 @@ def _check_number(name: str, value: float | None, *, positive: bool = False, req
     return float(value)
 
 
-def _robust_margin(mf: ModelFunction, bounds: ErrorBounds) -> float:
-    """(1 + p_k)/p_k · (a2/a3 − 1/(a1 (1 − p_α))): the worst-case bound of (22)/(26) divided by α̃."""
-    return (1.0 + bounds.p_k) / bounds.p_k * (mf.a2 / mf.a3 - 1.0 / (mf.a1 * (1.0 - bounds.p_alpha)))
-
-
 def design_ipd(
     alpha: float,
     k_lin: float | None,
     k_quad: float | None,
     delta: float | None,
-    structure: str,
+    structure: Structure | str,
     model_fn: ModelFunction,
     bounds: ErrorBounds | None = None,
     *,
-    controller: str | None = None,
+    controller: Structure | str | None = None,
     negative_kd: str = "allow",
 ) -> IPDDesign:
     """Design the I-PD controller of Fig. 3 for an identified model and check its stability (§3.3).
@@ -338,42 +243,17 @@ def design_ipd(
     ki = a / mf.a3  # eq. (10)
     kp = mf.a1 * a / mf.a3  # eq. (10)
     kd_star = mf.a2 * a / mf.a3  # K_D* of Fig. 3
-    margin = _robust_margin(mf, bounds)
-    c20_lhs = 1.0 - bounds.p_alpha
-    c20_rhs = mf.condition20_bound
-    c20_ok = c20_lhs > c20_rhs
-
+    stability = check_stability(Structure(structure), Structure(controller), a, kx, kxx, mf, bounds)
     notes: list[str] = []
     rate_limit: float | None
-    lhs: float | None
     if controller == "linear":
         kd = kd_star - kx
         k_nl = 0.0
         rate_limit = None
-        lhs = kx / a
-        rhs = margin
-        condition = "24" if structure == "affine" else "23"
-        main_ok = lhs < rhs
-        statement = f"k_x/alpha = {lhs:.4f} {'<' if main_ok else '>='} {rhs:.4f}"
     else:
         kd = kd_star - kx if controller == "affine" else kd_star
         k_nl = kxx
-        lhs = None
-        if controller == "affine":
-            rhs = (a * margin - kx) / kxx  # from (19), both channels compensated
-            condition = "19"
-        elif structure == "affine":
-            rhs = a / kxx * margin + kx / (bounds.p_k * kxx)  # eq. (28) in the worst case
-            condition = "28"
-        else:
-            rhs = a / kxx * margin  # eq. (26); (27) for the default bounds
-            condition = "27"
-        main_ok = rhs > 0.0
-        rate_limit = rhs if main_ok else 0.0
-        statement = (
-            f"|xdot| < {rhs:.4f} (derivative-channel limit)" if main_ok
-            else f"no positive rate limit: bound {rhs:.4f} <= 0"
-        )  # fmt: skip
+        rate_limit = stability.rhs if stability.rhs > 0.0 else 0.0  # the limiter of (26)/(27)/(28)/(19)
 
     kd_negative = kd < 0.0
     kd_clamped = False
@@ -390,16 +270,11 @@ def design_ipd(
             notes.append(msg + "; clamped to 0, the closed loop is more damped than the model function")
         else:
             notes.append(msg + "; kept (the closed loop still has damping K_D*)")
-    if not c20_ok:
-        notes.append(f"condition (20) fails: worst-case alpha~/alpha = {c20_lhs:.4g} <= {c20_rhs:.4g}")
-    stability = StabilityCheck(
-        condition=condition,
-        lhs=lhs,
-        rhs=rhs,
-        stable=bool(main_ok and c20_ok),
-        statement=statement,
-        condition20=Condition20(lhs=c20_lhs, rhs=c20_rhs, ok=c20_ok),
-    )
+    if not stability.condition20_ok:
+        notes.append(
+            f"condition (20) fails: worst-case alpha~/alpha = {stability.condition20_lhs:.4g} <= "
+            f"{stability.condition20_rhs:.4g}"
+        )
     return IPDDesign(
         structure=structure,
         controller=controller,

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from selfosc_mav.design.controller import IPDController, wrap_pi
+from selfosc_mav.axes import wrap_pi
+from selfosc_mav.design.controller import IPDController
 from selfosc_mav.design.ipd import design_ipd
 from selfosc_mav.design.model_function import model_function
 from selfosc_mav.errors import ConfigError
