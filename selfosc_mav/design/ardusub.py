@@ -106,6 +106,7 @@ __all__ = [
     "yaw_param_names",
 ]
 
+
 class ArduSubMapping(BaseModel):
     """The cascade gains chosen for a design, and what the linear closed loop then does.
 
@@ -228,11 +229,11 @@ _CASCADES: dict[Axis, _Cascade] = {
 def _in_range(gains: Gains) -> bool:
     if isinstance(gains, YawGains):
         vals = {"ATC_ANG_YAW_P": gains.ang_p, "ATC_RAT_YAW_P": gains.rat_p, "ATC_RAT_YAW_I": gains.rat_i,
-                "ATC_RAT_YAW_D": gains.rat_d}
+                "ATC_RAT_YAW_D": gains.rat_d}  # fmt: skip
         ranges = YAW_RANGES
     else:
         vals = {"PSC_D_POS_P": gains.pos_p, "PSC_D_VEL_P": gains.vel_p, "PSC_D_ACC_P": gains.acc_p,
-                "PSC_D_ACC_I": gains.acc_i}
+                "PSC_D_ACC_I": gains.acc_i}  # fmt: skip
         ranges = DEPTH_RANGES_47
     return all(ranges[k][0] - 1e-12 <= v <= ranges[k][1] + 1e-12 for k, v in vals.items())
 
@@ -260,8 +261,9 @@ def _finish(gains: Gains, alpha: float, damping: float, mf: ModelFunction, shape
     return gains, predicted_nise(gains, alpha, damping, mf, n=600)[0]
 
 
-def _exact_family(cascade: _Cascade, alpha: float, damping: float, mf: ModelFunction, shape: bool,
-                  imax: float) -> list[tuple[Gains, float]]:
+def _exact_family(
+    cascade: _Cascade, alpha: float, damping: float, mf: ModelFunction, shape: bool, imax: float
+) -> list[tuple[Gains, float]]:
     """In-range exact solutions over a grid of the free (ẍ-feedback) gain, each with its predicted NISE."""
     found: list[tuple[Gains, float]] = []
     for free in cascade.free_values:
@@ -285,8 +287,9 @@ def _bias_imax(cascade: _Cascade, delta: float, era: Era) -> tuple[float, bool, 
     return value, True, note
 
 
-def map_design(axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_ref: float = 0.0,
-               shape: bool = True) -> ArduSubMapping:
+def map_design(
+    axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_ref: float = 0.0, shape: bool = True
+) -> ArduSubMapping:
     """Map an I-PD design (paper eqs. 10–14) to ArduSub's cascade gains for ``axis`` (see module docstring).
 
     Parameters
@@ -333,15 +336,20 @@ def map_design(axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_r
     if family:
         chosen, nise = min(family, key=lambda item: item[1])
         exact = True
-        criterion = (f"exact match of the model function's denominator; free choice ({cascade.free_gain}) by the "
-                     "smallest predicted NISE")
+        criterion = (
+            f"exact match of the model function's denominator; free choice ({cascade.free_gain}) by the "
+            "smallest predicted NISE"
+        )
     else:
-        nearest = nearest_cascade(cascade.search, cascade.search_start, lambda x: cascade.build(x, imax), alpha, eps,
-                                  mf)
+        nearest = nearest_cascade(
+            cascade.search, cascade.search_start, lambda x: cascade.build(x, imax), alpha, eps, mf
+        )
         chosen, nise = _finish(nearest, alpha, eps, mf, shape)
         exact = False
-        criterion = ("no exact solution within the documented ranges: least squares on ln of the normalized "
-                     "characteristic-polynomial coefficients over the range box, ties by predicted NISE")
+        criterion = (
+            "no exact solution within the documented ranges: least squares on ln of the normalized "
+            "characteristic-polynomial coefficients over the range box, ties by predicted NISE"
+        )
         notes.append("poles differ from the model function's (no in-range exact cascade)")
     nise = predicted_nise(chosen, alpha, eps, mf)[0]
     params = chosen.to_params(era, imax=write_imax)
@@ -361,7 +369,7 @@ def map_design(axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_r
         model_poles=[complex(p) for p in np.roots(list(mf.denominator))],
         poly_error=poly_error(chosen, alpha, eps, mf), nise_predicted=nise, nise_defaults=nise_def,
         notes=tuple(notes),
-    )
+    )  # fmt: skip
 
 
 def _check_ranges(params: dict[str, float]) -> None:

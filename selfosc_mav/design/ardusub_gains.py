@@ -66,7 +66,7 @@ YAW_RANGES: dict[str, tuple[float, float]] = {
 YAW_DEFAULTS: dict[str, float] = {
     "ATC_ANG_YAW_P": 6.0, "ATC_RAT_YAW_P": 0.18, "ATC_RAT_YAW_I": 0.018, "ATC_RAT_YAW_D": 0.0,
     "ATC_RAT_YAW_IMAX": 0.222, "ATC_INPUT_TC": 0.15,
-}
+}  # fmt: skip
 #: ≤ 4.6 names, centimetre units (AC_PosControl.cpp @Range).
 DEPTH_RANGES_46: dict[str, tuple[float, float]] = {
     "PSC_POSZ_P": (1.0, 3.0),
@@ -79,11 +79,11 @@ DEPTH_RANGES_46: dict[str, tuple[float, float]] = {
 DEPTH_DEFAULTS_46: dict[str, float] = {
     "PSC_POSZ_P": 3.0, "PSC_VELZ_P": 8.0, "PSC_ACCZ_P": 0.5, "PSC_ACCZ_I": 0.1, "PSC_ACCZ_D": 0.0,
     "PSC_ACCZ_IMAX": 100.0,
-}
+}  # fmt: skip
 _NAMES_46_TO_47 = {
     "PSC_POSZ_P": "PSC_D_POS_P", "PSC_VELZ_P": "PSC_D_VEL_P", "PSC_ACCZ_P": "PSC_D_ACC_P",
     "PSC_ACCZ_I": "PSC_D_ACC_I", "PSC_ACCZ_D": "PSC_D_ACC_D", "PSC_ACCZ_IMAX": "PSC_D_ACC_IMAX",
-}
+}  # fmt: skip
 #: 4.6 value × this = 4.7 value ("If upgrading from 4.6 this is _ACCZ_P * 0.1"; IMAX permille → throttle).
 _SCALE_46_TO_47 = {"PSC_ACCZ_P": 0.1, "PSC_ACCZ_I": 0.1, "PSC_ACCZ_D": 0.1, "PSC_ACCZ_IMAX": 0.001}
 #: Master names, metre units: the 4.6 ranges converted by the documented rescaling.
@@ -150,7 +150,7 @@ class YawGains:
     def from_params(cls, params: dict[str, float]) -> YawGains:
         d = {**YAW_DEFAULTS, **params}
         return cls(d["ATC_ANG_YAW_P"], d["ATC_RAT_YAW_P"], d["ATC_RAT_YAW_I"], d["ATC_RAT_YAW_D"],
-                   d["ATC_INPUT_TC"], d["ATC_RAT_YAW_IMAX"])
+                   d["ATC_INPUT_TC"], d["ATC_RAT_YAW_IMAX"])  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -179,7 +179,7 @@ class DepthGains:
 
     def to_params(self, era: Era, *, imax: bool = False) -> dict[str, float]:
         m = {"PSC_D_POS_P": self.pos_p, "PSC_D_VEL_P": self.vel_p, "PSC_D_ACC_P": self.acc_p,
-             "PSC_D_ACC_I": self.acc_i, "PSC_D_ACC_D": self.acc_d, "PSC_D_ACC_IMAX": self.acc_imax}
+             "PSC_D_ACC_I": self.acc_i, "PSC_D_ACC_D": self.acc_d, "PSC_D_ACC_IMAX": self.acc_imax}  # fmt: skip
         out: dict[str, float] = {}
         for old in depth_param_names("4.6", imax=imax):
             value = m[_NAMES_46_TO_47[old]]
@@ -198,7 +198,7 @@ class DepthGains:
             defaults = {_NAMES_46_TO_47[k]: v * _SCALE_46_TO_47.get(k, 1.0) for k, v in DEPTH_DEFAULTS_46.items()}
             m = {**defaults, **params}
         return cls(m["PSC_D_POS_P"], m["PSC_D_VEL_P"], m["PSC_D_ACC_P"], m["PSC_D_ACC_I"], m["PSC_D_ACC_D"],
-                   m["PSC_D_ACC_IMAX"])
+                   m["PSC_D_ACC_IMAX"])  # fmt: skip
 
 
 Gains = YawGains | DepthGains
@@ -209,8 +209,9 @@ def _equivalent(ctrl: Poly, gain: float) -> Equivalent:
     return Equivalent(KI=gain * float(c[3]), KP=gain * float(c[2]), KD=gain * float(c[1]), KA=gain * float(c[0]))
 
 
-def yaw_from_ipd(KI: float, KP: float, KD: float, rat_d: float = 0.0, input_tc: float = 0.15,
-                 imax: float = 0.222) -> list[YawGains]:
+def yaw_from_ipd(
+    KI: float, KP: float, KD: float, rat_d: float = 0.0, input_tc: float = 0.15, imax: float = 0.222
+) -> list[YawGains]:
     """All exact cascades with I-PD equivalent (K_I, K_P, K_D) for a given ATC_RAT_YAW_D, largest K_a first.
 
     Roots of −Kd·K_a³ + K_D·K_a² − K_P·K_a + K_I = 0 with K_a > 0 and Kp = K_D − Kd·K_a > 0, Ki = K_I/K_a > 0;

@@ -60,8 +60,9 @@ def _step(num: Poly, den: Poly, t: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray((modes * (cv * vb)).sum(axis=1).real + float(d.ravel()[0]), dtype=float)
 
 
-def predicted_nise(gains: Gains, alpha: float, damping: float, mf: ModelFunction,
-                   n: int = 1200) -> tuple[float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def predicted_nise(
+    gains: Gains, alpha: float, damping: float, mf: ModelFunction, n: int = 1200
+) -> tuple[float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """NISE of the linear closed loop's unit step against G_m over 12/ω0; also (t, y, y_m)."""
     t, ym = _model_step(mf, n)
     num, den = closed_loop(gains, alpha, damping)

@@ -56,13 +56,13 @@ def poly_error(gains: Gains, alpha: float, damping: float, mf: ModelFunction) ->
     if min(c3, c2, c1, c0) <= 0.0:
         return 1e6 + sum(max(0.0, -v) for v in (c3, c2, c1, c0))
     return ((math.log(c3 / c0) - math.log(mf.a3)) ** 2 + (math.log(c2 / c0) - math.log(mf.a2)) ** 2
-            + (math.log(c1 / c0) - math.log(mf.a1)) ** 2)
+            + (math.log(c1 / c0) - math.log(mf.a1)) ** 2)  # fmt: skip
 
 
 def nearest_cascade(
     vars_: tuple[SearchVar, ...], start: Sequence[float], gains_of: Callable[[list[float]], Gains], alpha: float,
     damping: float, mf: ModelFunction,
-) -> Gains:
+) -> Gains:  # fmt: skip
     """The in-range gains whose loop is nearest the model function's (module docstring).
 
     Parameters
@@ -90,7 +90,7 @@ def nearest_cascade(
     results = []
     for z0 in starts:
         res = optimize.minimize(cost, z0, method="L-BFGS-B", bounds=[(0.0, 1.0)] * 4,
-                                options={"ftol": 1e-14, "gtol": 1e-10, "maxiter": 500})
+                                options={"ftol": 1e-14, "gtol": 1e-10, "maxiter": 500})  # fmt: skip
         results.append((float(res.fun), np.clip(res.x, 0.0, 1.0)))
     best = min(r[0] for r in results)
     near = [z for f, z in results if f <= best + 1e-6 * max(1.0, best)]

@@ -36,6 +36,7 @@ DIALECT_PROBES: tuple[tuple[str, str], ...] = (
     ("PSC_POSZ_P", "ardusub-4.6"),
 )
 
+
 class IPDGains(Protocol):
     """What a dialect needs of a design (selfosc_mav.design.ipd.IPDDesign has these)."""
 
@@ -72,8 +73,9 @@ def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign) -> ArduSu
     return map_design(axis, design, ARDUSUB_DIALECTS[dialect])
 
 
-def dialect_parameters(axis: Axis | str, dialect: str, design: IPDDesign) -> tuple[dict[str, float],
-                                                                                 ArduSubMapping | None]:
+def dialect_parameters(
+    axis: Axis | str, dialect: str, design: IPDDesign
+) -> tuple[dict[str, float], ArduSubMapping | None]:
     """Parameter values of any dialect, with the ArduSub mapping (None for ``ipd``).
 
     Raises KeyError for an unknown dialect (the caller names it).

@@ -232,9 +232,7 @@ def design_ipd(
     needs_lin = controller in ("linear", "affine") or structure == "affine"
     needs_quad = controller in ("nonlinear", "affine") or structure == "affine"
     kx = _check_number("k_lin (linear drag)", k_lin, required=needs_lin)
-    kxx = _check_number(
-        "k_quad (quadratic drag)", k_quad, positive=controller != "linear", required=needs_quad
-    )
+    kxx = _check_number("k_quad (quadratic drag)", k_quad, positive=controller != "linear", required=needs_quad)
     if delta is not None and (isinstance(delta, bool) or not math.isfinite(delta)):
         raise ConfigError(f"delta (bias) must be a finite number, got {delta!r}")
     ff = float(delta) if delta is not None else 0.0

@@ -116,7 +116,7 @@ def robust_margin(mf: ModelFunction, bounds: ErrorBounds) -> float:
 def check_stability(
     structure: Structure, controller: Structure, alpha: float, k_lin: float, k_quad: float, mf: ModelFunction,
     bounds: ErrorBounds,
-) -> StabilityCheck:
+) -> StabilityCheck:  # fmt: skip
     """The deciding condition of §3.3 for a design of ``controller`` on the ``structure`` model, and (20).
 
     Parameters

@@ -111,5 +111,11 @@ def echo_delay(
     mids = [0.5 * (lo + hi) for lo, hi in zip(lows, highs, strict=True)]
     mean = sum(mids) / n
     var = sum((x - mean) ** 2 for x in mids) / (n - 1)
-    return EchoDelay(delay_s=mean, lower_s=sum(lows) / n, upper_s=sum(highs) / n, std_s=math.sqrt(var / n),
-                     switches=n, unmatched=unmatched)
+    return EchoDelay(
+        delay_s=mean,
+        lower_s=sum(lows) / n,
+        upper_s=sum(highs) / n,
+        std_s=math.sqrt(var / n),
+        switches=n,
+        unmatched=unmatched,
+    )

@@ -69,9 +69,7 @@ class Estimates:
         return self.amplitude / self.hysteresis
 
 
-def _point(
-    settings: RelaySettings, amplitude: float, omega: float, delay_s: float
-) -> tuple[float, float, float]:
+def _point(settings: RelaySettings, amplitude: float, omega: float, delay_s: float) -> tuple[float, float, float]:
     if not math.isfinite(omega) or omega <= 0.0:
         raise IdentificationError(f"oscillation frequency must be > 0 rad/s, got {omega!r}")
     if amplitude <= settings.hysteresis:

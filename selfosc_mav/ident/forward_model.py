@@ -40,7 +40,7 @@ def lagged_start(p: PreparedSegment, shifted: FloatArray, k: int, t_start: float
 def simulate_nodes(
     p: PreparedSegment, alpha: float, k_lin: float, k_quad: float, delta: float, delay: float, x0: float, v0: float,
     h_max: float, lag: float = 0.0,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
     """Integration nodes (times, x, ẋ) covering p.t[0]..p.t[-1], with nodes at every delayed breakpoint.
 
     With ``lag`` T_a > 0 the delayed command passes through T_a ḟ = u(t − τ) − f before the plant; between

@@ -77,8 +77,11 @@ def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGai
     """
     if len(amplitudes) != len(alphas):
         raise ValueError(f"{len(amplitudes)} amplitudes but {len(alphas)} alphas")
-    usable = [(float(c), float(a)) for c, a in zip(amplitudes, alphas, strict=True)
-              if c > 0.0 and a > 0.0 and math.isfinite(c) and math.isfinite(a)]
+    usable = [
+        (float(c), float(a))
+        for c, a in zip(amplitudes, alphas, strict=True)
+        if c > 0.0 and a > 0.0 and math.isfinite(c) and math.isfinite(a)
+    ]
     if len(usable) < 2:
         return None
     low = min(usable, key=lambda e: e[0])

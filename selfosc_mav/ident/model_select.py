@@ -116,8 +116,8 @@ class ModelChoice(BaseModel):
     @field_serializer("primary", "secondary")
     def _summary(self, e: Estimates) -> dict[str, float]:
         """An experiment in the JSON: its estimates and the point of the limit cycle they were made at."""
-        return {"alpha": e.alpha, "k_lin": e.k_lin, "k_quad": e.k_quad, "delta": e.delta,
-                "amplitude": e.amplitude, "omega_rad_s": e.omega_rad_s, "amplitude_ratio": e.amplitude_ratio}
+        return {"alpha": e.alpha, "k_lin": e.k_lin, "k_quad": e.k_quad, "delta": e.delta, "amplitude": e.amplitude,
+                "omega_rad_s": e.omega_rad_s, "amplitude_ratio": e.amplitude_ratio}  # fmt: skip
 
 
 def solve_affine(primary: Estimates, secondary: Estimates) -> AffineModel | None:

@@ -27,7 +27,7 @@ FloatArray = NDArray[np.float64]
 def fit_output_error(
     prepared: list[PreparedSegment], structure: Structure, start: dict[str, float], fit_delay: bool, tau_max: float,
     period: float, h_max: float, max_evaluations: int, max_restarts: int = 3, fit_lag: bool = False,
-) -> RefinedFit:
+) -> RefinedFit:  # fmt: skip
     """The least-squares problem itself (Levenberg–Marquardt, unbounded internal coordinates).
 
     α (and the single drag of a linear/nonlinear structure) are fitted as logarithms, so they stay > 0
@@ -89,8 +89,8 @@ def fit_output_error(
         return math.exp(min(v, 700.0)) if name in log_params else v
 
     def unpack(theta: FloatArray) -> tuple[float, float, float, float, float, float]:
-        return (physical(theta, "alpha"), physical(theta, "k_lin"), physical(theta, "k_quad"),
-                physical(theta, "delta"), physical(theta, "delay_s", start["delay_s"]), physical(theta, "lag_s"))
+        return (physical(theta, "alpha"), physical(theta, "k_lin"), physical(theta, "k_quad"), physical(theta, "delta"),
+                physical(theta, "delay_s", start["delay_s"]), physical(theta, "lag_s"))  # fmt: skip
 
     def simulate(i: int, theta: FloatArray) -> FloatArray:
         p = prepared[i]

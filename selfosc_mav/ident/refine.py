@@ -68,7 +68,6 @@ LAG_MIN_SIGMA = 3.0
 LAG_MIN_DELAY_FRACTION = 0.005
 
 
-
 def refine(
     segments: RecordSegment | Sequence[RecordSegment],
     *,
@@ -165,9 +164,9 @@ def refine(
     if structure == "affine" and k_lin0 <= 0.0 and k_quad0 <= 0.0:
         raise IdentificationError("start values k_lin and k_quad are both <= 0 for the affine structure")
     start = {"alpha": alpha, "k_lin": k_lin0, "k_quad": k_quad0, "delta": delta, "delay_s": delay_s,
-             "lag_s": lag_s}
+             "lag_s": lag_s}  # fmt: skip
     common = (fit_delay, tau_max, period, h_max, max_evaluations, lag,
-              delay_s if known_delay_s is None else known_delay_s)
+              delay_s if known_delay_s is None else known_delay_s)  # fmt: skip
     if structure == "affine" and staged:
         # Start the affine fit where the better single-drag fit ended: the describing-function values each
         # explain the whole drag, and a start between them can end in a local minimum.
@@ -190,7 +189,7 @@ def refine(
 def _fit_lag_mode(
     prepared: list[PreparedSegment], structure: Structure, start: dict[str, float], fit_delay: bool, tau_max: float,
     period: float, h_max: float, max_evaluations: int, lag: LagMode, given_delay_s: float,
-) -> RefinedFit:
+) -> RefinedFit:  # fmt: skip
     """:func:`fit_output_error` without, with, or (``"auto"``) without and with the actuator lag (by residual)."""
     args = (tau_max, period, h_max, max_evaluations)
     lag0 = start.get("lag_s", 0.0)
@@ -216,8 +215,9 @@ def _fit_lag_mode(
         lag_starts = [{**plain_values, "delay_s": start["delay_s"], "lag_s": 0.02 * period}]
     else:  # start from the pure-delay fit, its delay beyond the given one read as lag and delay in shares
         lags = [max(share * (plain.delay_s - given_delay_s), 0.02 * period) for share in LAG_START_SHARES]
-        lag_starts = [{**plain_values, "lag_s": lag, "delay_s": max(plain.delay_s - lag, given_delay_s)}
-                      for lag in lags]
+        lag_starts = [
+            {**plain_values, "lag_s": lag, "delay_s": max(plain.delay_s - lag, given_delay_s)} for lag in lags
+        ]
     fits: list[RefinedFit] = []
     for lag_start in lag_starts:
         try:
@@ -264,8 +264,9 @@ def refine_structures(
         if s == Structure.AFFINE:
             continue
         try:  # refine names a bad structure (ConfigError) before it becomes a key
-            fits[Structure(s)] = refine(segments, structure=s, alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta,
-                             delay_s=delay_s, **common)
+            fits[Structure(s)] = refine(
+                segments, structure=s, alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta, delay_s=delay_s, **common
+            )
         except IdentificationError:
             continue
     if Structure.AFFINE in structures:

@@ -112,9 +112,7 @@ def describing_function(
     x_a = settings.hysteresis
     c = settings.amplitude
     if not math.isfinite(amplitude) or amplitude <= x_a:
-        raise ConfigError(
-            f"oscillation amplitude X = {amplitude!r} must exceed the relay hysteresis x_a = {x_a!r}"
-        )
+        raise ConfigError(f"oscillation amplitude X = {amplitude!r} must exceed the relay hysteresis x_a = {x_a!r}")
     if not math.isfinite(delay_s) or delay_s < 0.0:
         raise ConfigError(f"loop delay must be finite and >= 0 s, got {delay_s!r}")
     ratio = x_a / amplitude
