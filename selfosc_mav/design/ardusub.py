@@ -2,7 +2,7 @@
 
 The cascades themselves (names, ranges, gain sets, their I-PD equivalents K_I, K_P, K_D and the ẍ feedback
 K_A) are in :mod:`selfosc_mav.design.ardusub_gains`, their closed loop and predicted NISE in
-:mod:`selfosc_mav.design.ardusub_loop`; this module maps a design. The names of both stay importable here.
+:mod:`selfosc_mav.design.ardusub_loop`; this module maps a design.
 
 Mapping (design → cascade)
 --------------------------
@@ -76,9 +76,7 @@ from selfosc_mav.design.ardusub_gains import (
     Gains,
     YawGains,
     depth_from_ipd,
-    depth_param_names,
     yaw_from_ipd,
-    yaw_param_names,
 )
 from selfosc_mav.design.ardusub_loop import characteristic_polynomial, closed_loop, predicted_nise
 from selfosc_mav.design.ardusub_search import SearchVar, nearest_cascade, poly_error
@@ -86,25 +84,7 @@ from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.errors import DesignError
 
-__all__ = [
-    "DEPTH_DEFAULTS_46",
-    "DEPTH_RANGES_46",
-    "DEPTH_RANGES_47",
-    "YAW_DEFAULTS",
-    "YAW_RANGES",
-    "ArduSubMapping",
-    "DepthGains",
-    "Equivalent",
-    "Era",
-    "YawGains",
-    "closed_loop",
-    "depth_from_ipd",
-    "depth_param_names",
-    "map_design",
-    "predicted_nise",
-    "yaw_from_ipd",
-    "yaw_param_names",
-]
+__all__ = ["ArduSubMapping", "map_design"]
 
 
 class ArduSubMapping(BaseModel):

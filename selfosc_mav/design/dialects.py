@@ -11,7 +11,8 @@ import math
 from typing import Protocol
 
 from selfosc_mav.axes import Axis, spec
-from selfosc_mav.design.ardusub import ArduSubMapping, Era, map_design
+from selfosc_mav.design.ardusub import ArduSubMapping, map_design
+from selfosc_mav.design.ardusub_gains import Era
 from selfosc_mav.design.ipd import IPDDesign
 
 #: Dialect names → ArduSub firmware era.

@@ -68,17 +68,8 @@ class PlantModel:
         xs, vs, _ = self.trajectory(x, v, force, dt_s, substeps)
         return xs[-1], vs[-1]
 
-    def trajectory(
-        self,
-        x: float,
-        v: float,
-        force: float,
-        dt_s: float,
-        substeps: int,
-        *,
-        lag_s: float = 0.0,
-        lag_output: float = 0.0,
-    ) -> tuple[list[float], list[float], float]:
+    def trajectory(self, x: float, v: float, force: float, dt_s: float, substeps: int, *, lag_s: float = 0.0,
+                   lag_output: float = 0.0) -> tuple[list[float], list[float], float]:  # fmt: skip
         """x and ẋ at the end of each of ``substeps`` equal RK4 steps over dt_s, the command ``force`` held.
 
         With ``lag_s`` T_a > 0 the command reaches the plant through a first-order lag T_a ḟ = u − f that

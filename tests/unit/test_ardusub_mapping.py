@@ -11,19 +11,18 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from selfosc_mav.design.ardusub import (
+from selfosc_mav.design.ardusub import map_design
+from selfosc_mav.design.ardusub_gains import (
     DEPTH_RANGES_46,
     DEPTH_RANGES_47,
     YAW_RANGES,
     DepthGains,
     YawGains,
-    closed_loop,
     depth_from_ipd,
     depth_param_names,
-    map_design,
-    predicted_nise,
     yaw_from_ipd,
 )
+from selfosc_mav.design.ardusub_loop import closed_loop, predicted_nise
 from selfosc_mav.design.dialects import ARDUSUB_ALIASES, dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import model_function
