@@ -66,7 +66,7 @@ class IPDDesign(BaseModel):
     delta_ff : float
         Bias feed-forward δ̃ (command units), added to the output (§3.2).
     a1, a2, a3 : float
-        Model-function coefficients (of ``model``).
+        Model-function coefficients.
     model : ModelFunction
         The model function.
     alpha, k_lin, k_quad : float
@@ -94,6 +94,9 @@ class IPDDesign(BaseModel):
     k_nl: float
     rate_limit: float | None
     delta_ff: float
+    a1: float
+    a2: float
+    a3: float
     model: ModelFunction
     alpha: float = Field(exclude=True)
     k_lin: float = Field(exclude=True)
@@ -103,24 +106,6 @@ class IPDDesign(BaseModel):
     kd_negative: bool = False
     kd_clamped: bool = False
     notes: tuple[str, ...] = ()
-
-    @computed_field  # type: ignore[prop-decorator]
-    @property
-    def a1(self) -> float:
-        """Model-function coefficient of s [s]."""
-        return self.model.a1
-
-    @computed_field  # type: ignore[prop-decorator]
-    @property
-    def a2(self) -> float:
-        """Model-function coefficient of s² [s²]."""
-        return self.model.a2
-
-    @computed_field  # type: ignore[prop-decorator]
-    @property
-    def a3(self) -> float:
-        """Model-function coefficient of s³ [s³]."""
-        return self.model.a3
 
     @computed_field  # type: ignore[prop-decorator]
     @property
@@ -283,6 +268,9 @@ def design_ipd(
         k_nl=k_nl,
         rate_limit=rate_limit,
         delta_ff=ff,
+        a1=mf.a1,
+        a2=mf.a2,
+        a3=mf.a3,
         model=mf,
         alpha=a,
         k_lin=kx,
