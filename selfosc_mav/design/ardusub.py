@@ -82,6 +82,7 @@ from selfosc_mav.design.ardusub_loop import characteristic_polynomial, closed_lo
 from selfosc_mav.design.ardusub_search import SearchVar, nearest_cascade, poly_error
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.enums import Structure
 from selfosc_mav.errors import DesignError
 
 __all__ = ["ArduSubMapping", "map_design"]
@@ -296,9 +297,9 @@ def map_design(
     mf = design.model
     alpha = float(design.alpha)
     eps = 0.0
-    if design.structure in ("linear", "affine"):
+    if design.structure in (Structure.LINEAR, Structure.AFFINE):
         eps += float(design.k_lin)
-    if design.structure in ("nonlinear", "affine"):
+    if design.structure in (Structure.NONLINEAR, Structure.AFFINE):
         eps += float(design.k_quad) * speed_ref
     notes: list[str] = []
     if design.k_nl > 0.0:

@@ -213,11 +213,12 @@ def design_ipd(
         )
     if negative_kd not in ("allow", "clamp", "error"):
         raise ConfigError(f"unknown negative_kd policy {negative_kd!r}; use 'allow', 'clamp' or 'error'")
+    structure, controller = Structure(structure), Structure(controller)
     a = _check_number("alpha (inertia)", alpha, positive=True)
-    needs_lin = controller in ("linear", "affine") or structure == "affine"
-    needs_quad = controller in ("nonlinear", "affine") or structure == "affine"
+    needs_lin = controller in (Structure.LINEAR, Structure.AFFINE) or structure == Structure.AFFINE
+    needs_quad = controller in (Structure.NONLINEAR, Structure.AFFINE) or structure == Structure.AFFINE
     kx = _check_number("k_lin (linear drag)", k_lin, required=needs_lin)
-    kxx = _check_number("k_quad (quadratic drag)", k_quad, positive=controller != "linear", required=needs_quad)
+    kxx = _check_number("k_quad (quadratic drag)", k_quad, positive=controller != Structure.LINEAR, required=needs_quad)
     if delta is not None and (isinstance(delta, bool) or not math.isfinite(delta)):
         raise ConfigError(f"delta (bias) must be a finite number, got {delta!r}")
     ff = float(delta) if delta is not None else 0.0
@@ -226,15 +227,15 @@ def design_ipd(
     ki = a / mf.a3  # eq. (10)
     kp = mf.a1 * a / mf.a3  # eq. (10)
     kd_star = mf.a2 * a / mf.a3  # K_D* of Fig. 3
-    stability = check_stability(Structure(structure), Structure(controller), a, kx, kxx, mf, bounds)
+    stability = check_stability(structure, controller, a, kx, kxx, mf, bounds)
     notes: list[str] = []
     rate_limit: float | None
-    if controller == "linear":
+    if controller == Structure.LINEAR:
         kd = kd_star - kx
         k_nl = 0.0
         rate_limit = None
     else:
-        kd = kd_star - kx if controller == "affine" else kd_star
+        kd = kd_star - kx if controller == Structure.AFFINE else kd_star
         k_nl = kxx
         rate_limit = stability.rhs if stability.rhs > 0.0 else 0.0  # the limiter of (26)/(27)/(28)/(19)
 

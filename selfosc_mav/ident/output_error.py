@@ -43,12 +43,12 @@ def fit_output_error(
     amp = max(float(np.max([np.ptp(p.y) for p in prepared])), 1e-9)
     vel = amp / max(period, 1e-6)
     u_amp = max(float(np.max(np.abs(p.change_u))) if p.change_u.size else 1.0 for p in prepared)
-    if structure == "linear":
+    if structure == Structure.LINEAR:
         names.append("k_lin")
         log_params.add("k_lin")
         theta0.append(math.log(start["k_lin"]))
         scale.append(1.0)
-    elif structure == "nonlinear":
+    elif structure == Structure.NONLINEAR:
         names.append("k_quad")
         log_params.add("k_quad")
         theta0.append(math.log(start["k_quad"]))

@@ -92,7 +92,7 @@ def refine(
     ----------
     segments : RecordSegment or sequence of RecordSegment
         One or more records of the same axis; plant parameters and τ are shared, initial states are not.
-    structure : {"linear", "nonlinear", "affine"}
+    structure : Structure or {"linear", "nonlinear", "affine"}
         Which drag terms are free (model (1): k_x; model (2): k_xx; model (15): both).
     alpha, k_lin, k_quad, delta : float
         Start values, normally the describing-function estimates (eqs. 3–6). For a single-drag structure
@@ -157,22 +157,22 @@ def refine(
 
     k_lin0 = max(k_lin, 0.0) if math.isfinite(k_lin) else 0.0
     k_quad0 = max(k_quad, 0.0) if math.isfinite(k_quad) else 0.0
-    if structure == "linear" and k_lin0 <= 0.0:
+    if structure == Structure.LINEAR and k_lin0 <= 0.0:
         raise IdentificationError(f"start value k_lin must be > 0 for the linear structure, got {k_lin!r}")
-    if structure == "nonlinear" and k_quad0 <= 0.0:
+    if structure == Structure.NONLINEAR and k_quad0 <= 0.0:
         raise IdentificationError(f"start value k_quad must be > 0 for the nonlinear structure, got {k_quad!r}")
-    if structure == "affine" and k_lin0 <= 0.0 and k_quad0 <= 0.0:
+    if structure == Structure.AFFINE and k_lin0 <= 0.0 and k_quad0 <= 0.0:
         raise IdentificationError("start values k_lin and k_quad are both <= 0 for the affine structure")
     start = {"alpha": alpha, "k_lin": k_lin0, "k_quad": k_quad0, "delta": delta, "delay_s": delay_s,
              "lag_s": lag_s}  # fmt: skip
     common = (fit_delay, tau_max, period, h_max, max_evaluations, lag,
               delay_s if known_delay_s is None else known_delay_s)  # fmt: skip
-    if structure == "affine" and staged:
+    if structure == Structure.AFFINE and staged:
         # Start the affine fit where the better single-drag fit ended: the describing-function values each
         # explain the whole drag, and a start between them can end in a local minimum.
         singles = []
         for single in (Structure.LINEAR, Structure.NONLINEAR):
-            if (k_lin0 if single == "linear" else k_quad0) <= 0.0:
+            if (k_lin0 if single == Structure.LINEAR else k_quad0) <= 0.0:
                 continue
             try:
                 singles.append(_fit_lag_mode(prepared, single, start, *common))

@@ -101,9 +101,9 @@ class RefinedFit(BaseModel):
     @property
     def drag_relative_std(self) -> float:
         """Relative std of the drag term(s) the structure fits (the larger one for the affine model)."""
-        if self.structure == "linear":
+        if self.structure == Structure.LINEAR:
             return self.relative_std("k_lin")
-        if self.structure == "nonlinear":
+        if self.structure == Structure.NONLINEAR:
             return self.relative_std("k_quad")
         return max(self.relative_std("k_lin"), self.relative_std("k_quad"))
 
