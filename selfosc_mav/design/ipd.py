@@ -9,19 +9,8 @@ with ε̃ = k̃_x for a linear controller (11)/(13) and ε̃ = k̃_xx|ẋ| for a
 structure of Fig. 3 the constant part of the derivative channel is ``KD`` (K_D* − k̃_x linear, K_D* nonlinear)
 and the |ẋ|-dependent part is ``k_nl`` = k̃_xx behind a limiter [0, ``rate_limit``].
 
-Stability (§3.3), with identification errors p_k = (k̃ − k)/k ∈ [−p_k, p_k] and p_α = (α̃ − α)/α ∈
-[−p_α, p_α] (defaults 0.2 and 0.1 as in the paper), in the worst case p_k = +p_k, p_α = −p_α:
-
-* (20): α̃/α > a3/(a1 a2); worst case α̃/α = 1 − p_α.
-* (22)/(23), linear model & controller: k̃_x/α̃ < (1 + p_k)/p_k · (a2/a3 − 1/(a1 (1 − p_α))), which for the
-  default bounds is (2/3)(9 a1 a2 − 10 a3)/(a1 a3), the paper's (23).
-* (24), affine model & linear controller: the extra k_xx|ẋ| ≥ 0 only helps; worst case |ẋ| = 0 is (23).
-* (26)/(27), nonlinear model & controller: |ẋ| < α̃/k̃_xx · (1 + p_k)/p_k · (a2/a3 − 1/(a1 (1 − p_α))), used as
-  the upper limit of the derivative-channel limiter.
-* (28), affine model & nonlinear controller: the model's own k_x adds to the right-hand side; with
-  k_x ≥ k̃_x/(1 + p_k) the limit becomes that of (26) plus k̃_x/(p_k k̃_xx).
-* ``controller="affine"`` (beyond the paper: both k̃_x and k̃_xx compensated) from (19):
-  |ẋ| < (α̃ (1 + p_k)/p_k (a2/a3 − 1/(a1 (1 − p_α))) − k̃_x)/k̃_xx.
+The stability conditions (§3.3) are checked by :mod:`selfosc_mav.design.stability`; its
+:class:`ErrorBounds` and :class:`StabilityCheck` are importable from here too.
 
 Negative K_D: a linear design whose model function is slower than the plant's own damping has
 K_D = K_D* − k̃_x < 0 (the paper's FALCON yaw design, Table 2 row 1 with Bessel ω0 = 1.5, is such a case:
@@ -34,89 +23,25 @@ note); ``"clamp"`` sets K_D = 0 (flag ``kd_clamped``: the loop is then more damp
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.design.stability import Condition20, ErrorBounds, StabilityCheck, check_stability
+from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, DesignError, UnstableDesignError
 
-__all__ = ["ErrorBounds", "IPDDesign", "StabilityCheck", "design_ipd"]
+__all__ = ["Condition20", "ErrorBounds", "IPDDesign", "StabilityCheck", "design_ipd"]
 
-Structure = Literal["linear", "nonlinear", "affine"]
-ControllerKind = Literal["linear", "nonlinear", "affine"]
 NegativeKdPolicy = Literal["allow", "clamp", "error"]
 
 
-@dataclass(frozen=True)
-class ErrorBounds:
-    """Assumed bounds on the relative identification errors (paper §3.3: |p_k| ≤ 0.2, |p_α| ≤ 0.1).
-
-    Parameters
-    ----------
-    p_k : float
-        Bound on |(k̃ − k)/k| for the drag parameter, in (0, 1).
-    p_alpha : float
-        Bound on |(α̃ − α)/α|, in [0, 1).
-    """
-
-    p_k: float = 0.2
-    p_alpha: float = 0.1
-
-    def __post_init__(self) -> None:
-        if not math.isfinite(self.p_k) or not 0.0 < self.p_k < 1.0:
-            raise ConfigError(f"error bound p_k must be in (0, 1), got {self.p_k!r}")
-        if not math.isfinite(self.p_alpha) or not 0.0 <= self.p_alpha < 1.0:
-            raise ConfigError(f"error bound p_alpha must be in [0, 1), got {self.p_alpha!r}")
-
-
-@dataclass(frozen=True)
-class StabilityCheck:
-    """Verdict of the stability analysis of §3.3.
-
-    Attributes
-    ----------
-    condition : str
-        Equation of the deciding condition: ``"23"`` (linear), ``"24"`` (affine model, linear controller),
-        ``"27"`` (nonlinear), ``"28"`` (affine model, nonlinear controller), ``"19"`` (affine controller).
-    lhs : float or None
-        Left-hand side: k̃_x/α̃ [1/s] for "23"/"24"; None for the rate conditions, whose left-hand side
-        |ẋ| is kept below ``rhs`` by the limiter.
-    rhs : float
-        Right-hand side: the bound on k̃_x/α̃ [1/s], or the rate limit on |ẋ| [units of x per s].
-    stable : bool
-        Main condition holds (for rate conditions: a positive limit exists) **and** condition (20) holds.
-    statement : str
-        Human-readable inequality, e.g. ``"k_x/alpha = 3.7797 < 17.8411"``.
-    condition20_lhs, condition20_rhs : float
-        Worst-case α̃/α = 1 − p_α and the bound a3/(a1 a2) of (20).
-    condition20_ok : bool
-        (20) holds.
-    """
-
-    condition: str
-    lhs: float | None
-    rhs: float
-    stable: bool
-    statement: str
-    condition20_lhs: float
-    condition20_rhs: float
-    condition20_ok: bool
-
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output."""
-        return {
-            "condition": self.condition,
-            "lhs": self.lhs,
-            "rhs": self.rhs,
-            "stable": self.stable,
-            "statement": self.statement,
-            "condition20": {"lhs": self.condition20_lhs, "rhs": self.condition20_rhs, "ok": self.condition20_ok},
-        }
-
-
-@dataclass(frozen=True)
-class IPDDesign:
+class IPDDesign(BaseModel):
     """I-PD gains for the Fig. 3 structure, with the stability verdict.
+
+    JSON: the fields, with the model function as {kind, omega0, norm} and the model parameters it was made
+    from as ``identified`` {alpha, k_lin, k_quad}.
 
     Units: gains are in command units per unit of x (per rad or per m), e.g. KI in command/(rad·s), KP in
     command/rad, KD and KD_star in command·s/rad, k_nl in command·s²/rad², rate_limit in rad/s (m/s for
@@ -124,9 +49,9 @@ class IPDDesign:
 
     Attributes
     ----------
-    structure : str
+    structure : Structure
         Assumed plant structure: ``"linear"`` (1), ``"nonlinear"`` (2) or ``"affine"`` (15).
-    controller : str
+    controller : Structure
         Controller type: ``"linear"`` (11)/(13), ``"nonlinear"`` (12)/(14), ``"affine"`` (both channels).
     KI, KP : float
         Integral and proportional gains, eq. (10).
@@ -158,8 +83,10 @@ class IPDDesign:
         Warnings for a human reader.
     """
 
-    structure: str
-    controller: str
+    model_config = ConfigDict(frozen=True)
+
+    structure: Structure
+    controller: Structure
     KI: float
     KP: float
     KD: float
@@ -171,14 +98,25 @@ class IPDDesign:
     a2: float
     a3: float
     model: ModelFunction
-    alpha: float
-    k_lin: float
-    k_quad: float
+    alpha: float = Field(exclude=True)
+    k_lin: float = Field(exclude=True)
+    k_quad: float = Field(exclude=True)
     bounds: ErrorBounds
     stability: StabilityCheck
     kd_negative: bool = False
     kd_clamped: bool = False
-    notes: tuple[str, ...] = field(default_factory=tuple)
+    notes: tuple[str, ...] = ()
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def identified(self) -> dict[str, float]:
+        """The model parameters the design was made from."""
+        return {"alpha": self.alpha, "k_lin": self.k_lin, "k_quad": self.k_quad}
+
+    @field_serializer("model")
+    def _model_summary(self, mf: ModelFunction) -> dict[str, object]:
+        """The model function in the JSON: its family, ω0 and normalization (a1..a3 are fields of their own)."""
+        return {"kind": mf.kind, "omega0": mf.omega0_rad_s, "norm": mf.norm}
 
     @property
     def stable(self) -> bool:
@@ -193,30 +131,6 @@ class IPDDesign:
                 f"design rejected by condition ({s.condition}): {s.statement}; condition (20): "
                 f"{s.condition20_lhs:.4g} > {s.condition20_rhs:.4g} is {s.condition20_ok}"
             )
-
-    def to_json_dict(self) -> dict[str, Any]:
-        """Plain dict for JSON output (keys KI, KP, KD, KD_star, k_nl, rate_limit, a1, a2, a3, stability, …)."""
-        return {
-            "structure": self.structure,
-            "controller": self.controller,
-            "KI": self.KI,
-            "KP": self.KP,
-            "KD": self.KD,
-            "KD_star": self.KD_star,
-            "k_nl": self.k_nl,
-            "rate_limit": self.rate_limit,
-            "delta_ff": self.delta_ff,
-            "a1": self.a1,
-            "a2": self.a2,
-            "a3": self.a3,
-            "model": {"kind": self.model.kind, "omega0": self.model.omega0_rad_s, "norm": self.model.norm},
-            "identified": {"alpha": self.alpha, "k_lin": self.k_lin, "k_quad": self.k_quad},
-            "bounds": {"p_k": self.bounds.p_k, "p_alpha": self.bounds.p_alpha},
-            "stability": self.stability.to_json_dict(),
-            "kd_negative": self.kd_negative,
-            "kd_clamped": self.kd_clamped,
-            "notes": list(self.notes),
-        }
 
 
 def _check_number(name: str, value: float | None, *, positive: bool = False, required: bool = True) -> float:
@@ -233,21 +147,16 @@ def _check_number(name: str, value: float | None, *, positive: bool = False, req
     return float(value)
 
 
-def _robust_margin(mf: ModelFunction, bounds: ErrorBounds) -> float:
-    """(1 + p_k)/p_k · (a2/a3 − 1/(a1 (1 − p_α))): the worst-case bound of (22)/(26) divided by α̃."""
-    return (1.0 + bounds.p_k) / bounds.p_k * (mf.a2 / mf.a3 - 1.0 / (mf.a1 * (1.0 - bounds.p_alpha)))
-
-
 def design_ipd(
     alpha: float,
     k_lin: float | None,
     k_quad: float | None,
     delta: float | None,
-    structure: str,
+    structure: Structure | str,
     model_fn: ModelFunction,
     bounds: ErrorBounds | None = None,
     *,
-    controller: str | None = None,
+    controller: Structure | str | None = None,
     negative_kd: str = "allow",
 ) -> IPDDesign:
     """Design the I-PD controller of Fig. 3 for an identified model and check its stability (§3.3).
@@ -304,13 +213,12 @@ def design_ipd(
         )
     if negative_kd not in ("allow", "clamp", "error"):
         raise ConfigError(f"unknown negative_kd policy {negative_kd!r}; use 'allow', 'clamp' or 'error'")
+    structure, controller = Structure(structure), Structure(controller)
     a = _check_number("alpha (inertia)", alpha, positive=True)
-    needs_lin = controller in ("linear", "affine") or structure == "affine"
-    needs_quad = controller in ("nonlinear", "affine") or structure == "affine"
+    needs_lin = controller in (Structure.LINEAR, Structure.AFFINE) or structure == Structure.AFFINE
+    needs_quad = controller in (Structure.NONLINEAR, Structure.AFFINE) or structure == Structure.AFFINE
     kx = _check_number("k_lin (linear drag)", k_lin, required=needs_lin)
-    kxx = _check_number(
-        "k_quad (quadratic drag)", k_quad, positive=controller != "linear", required=needs_quad
-    )
+    kxx = _check_number("k_quad (quadratic drag)", k_quad, positive=controller != Structure.LINEAR, required=needs_quad)
     if delta is not None and (isinstance(delta, bool) or not math.isfinite(delta)):
         raise ConfigError(f"delta (bias) must be a finite number, got {delta!r}")
     ff = float(delta) if delta is not None else 0.0
@@ -319,42 +227,17 @@ def design_ipd(
     ki = a / mf.a3  # eq. (10)
     kp = mf.a1 * a / mf.a3  # eq. (10)
     kd_star = mf.a2 * a / mf.a3  # K_D* of Fig. 3
-    margin = _robust_margin(mf, bounds)
-    c20_lhs = 1.0 - bounds.p_alpha
-    c20_rhs = mf.condition20_bound
-    c20_ok = c20_lhs > c20_rhs
-
+    stability = check_stability(structure, controller, a, kx, kxx, mf, bounds)
     notes: list[str] = []
     rate_limit: float | None
-    lhs: float | None
-    if controller == "linear":
+    if controller == Structure.LINEAR:
         kd = kd_star - kx
         k_nl = 0.0
         rate_limit = None
-        lhs = kx / a
-        rhs = margin
-        condition = "24" if structure == "affine" else "23"
-        main_ok = lhs < rhs
-        statement = f"k_x/alpha = {lhs:.4f} {'<' if main_ok else '>='} {rhs:.4f}"
     else:
-        kd = kd_star - kx if controller == "affine" else kd_star
+        kd = kd_star - kx if controller == Structure.AFFINE else kd_star
         k_nl = kxx
-        lhs = None
-        if controller == "affine":
-            rhs = (a * margin - kx) / kxx  # from (19), both channels compensated
-            condition = "19"
-        elif structure == "affine":
-            rhs = a / kxx * margin + kx / (bounds.p_k * kxx)  # eq. (28) in the worst case
-            condition = "28"
-        else:
-            rhs = a / kxx * margin  # eq. (26); (27) for the default bounds
-            condition = "27"
-        main_ok = rhs > 0.0
-        rate_limit = rhs if main_ok else 0.0
-        statement = (
-            f"|xdot| < {rhs:.4f} (derivative-channel limit)" if main_ok
-            else f"no positive rate limit: bound {rhs:.4f} <= 0"
-        )  # fmt: skip
+        rate_limit = stability.rhs if stability.rhs > 0.0 else 0.0  # the limiter of (26)/(27)/(28)/(19)
 
     kd_negative = kd < 0.0
     kd_clamped = False
@@ -371,18 +254,11 @@ def design_ipd(
             notes.append(msg + "; clamped to 0, the closed loop is more damped than the model function")
         else:
             notes.append(msg + "; kept (the closed loop still has damping K_D*)")
-    if not c20_ok:
-        notes.append(f"condition (20) fails: worst-case alpha~/alpha = {c20_lhs:.4g} <= {c20_rhs:.4g}")
-    stability = StabilityCheck(
-        condition=condition,
-        lhs=lhs,
-        rhs=rhs,
-        stable=bool(main_ok and c20_ok),
-        statement=statement,
-        condition20_lhs=c20_lhs,
-        condition20_rhs=c20_rhs,
-        condition20_ok=c20_ok,
-    )
+    if not stability.condition20_ok:
+        notes.append(
+            f"condition (20) fails: worst-case alpha~/alpha = {stability.condition20_lhs:.4g} <= "
+            f"{stability.condition20_rhs:.4g}"
+        )
     return IPDDesign(
         structure=structure,
         controller=controller,
