@@ -16,10 +16,9 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
-import numpy as np
-
 from selfosc_mav.errors import LinkError, ParameterError, ParameterMissingError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleLink
+from selfosc_mav.link.params import float32
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +128,11 @@ def _describe_failure(exc: BaseException) -> str:
     return str(exc)
 
 
+def same_as_written(stored: float, written: float) -> bool:
+    """Whether a parameter the vehicle reports equals what was written: MAVLink carries float32 values."""
+    return float32(stored) == float32(written)
+
+
 def read_back(link: VehicleLink, params: Mapping[str, float],
               deadline_s: float = READ_DEADLINE_S) -> tuple[dict[str, float], bool]:
     """Read every parameter again (retried, see :func:`read_values`) and compare within float32 precision.
@@ -136,7 +140,7 @@ def read_back(link: VehicleLink, params: Mapping[str, float],
     Raises ParameterTimeoutError when a parameter gives no answer within ``deadline_s``.
     """
     values = read_values(link, list(params), deadline_s=deadline_s, what="read-back")
-    same = all(np.float32(values[n]) == np.float32(v) for n, v in params.items())
+    same = all(same_as_written(values[n], v) for n, v in params.items())
     return values, same
 
 

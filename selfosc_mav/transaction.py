@@ -1,0 +1,306 @@
+"""The gain-writing transaction: backup → write → read back → verify → keep the better or revert.
+
+Nothing is written unless a backup of every parameter to be touched is on disk; each write is verified by its
+echo and all are read back (equal within float32, :func:`selfosc_mav.writeback.same_as_written`); any failure
+puts the backup back before it is raised. With ``--verify`` the guarded closed-loop step decides: a pass
+keeps the new gains; a miss with ``--revert-on-fail`` restores the backup; a miss without it gives the
+previous gains the same step and keeps whichever set followed the model function better. The vehicle is
+never left worse than it was found.
+
+Also here: which parameter dialect to write (:func:`resolve_dialect`) and the atomic tuned-parameter file.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from selfosc_mav.axes import Axis
+from selfosc_mav.backup import backup_parameters, read_backup
+from selfosc_mav.config import Dialect
+from selfosc_mav.design.dialects import DIALECT_PROBES
+from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.enums import AbortReason
+from selfosc_mav.errors import (
+    ConfigError,
+    LinkError,
+    ParameterError,
+    ParameterMissingError,
+    ParameterTimeoutError,
+)
+from selfosc_mav.files import write_atomic
+from selfosc_mav.link.base import VehicleLink
+from selfosc_mav.link.params import param_presence
+from selfosc_mav.paramfile import format_params
+from selfosc_mav.results import Verification, WriteOutcome
+from selfosc_mav.verify import StepGuard, VerificationAbort, verify_step_response
+from selfosc_mav.writeback import (
+    READ_DEADLINE_S,
+    RESTORE_DEADLINE_S,
+    RestoreIncompleteError,
+    read_back,
+    restore_backup,
+    same_as_written,
+    write_verified,
+)
+
+log = logging.getLogger(__name__)
+
+DIALECTS = ("ipd", "ardusub-4.6", "ardusub-4.7")
+#: How long ``--dialect auto`` may take to decide whether the vehicle has one probe parameter [s]; proving a
+#: name absent on ArduSub <= 4.6 (which ignores unknown names) takes the complete parameter list.
+DIALECT_TIMEOUT_S = 30.0
+#: After a link loss in the verification step, how long to wait for the heartbeat to come back before the
+#: backup is restored anyway [s]; if it does not, writes cannot succeed and the new gains stay.
+LINK_BACK_GRACE_S = 3.0
+
+
+def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = DIALECT_TIMEOUT_S) -> str:
+    """The parameter dialect to write: ``requested`` unless ``auto``.
+
+    ``auto`` asks the vehicle whether it has one parameter per dialect (:data:`DIALECT_PROBES`), in order:
+    IPD_* present → ``ipd`` (the simulator's native I-PD); PSC_D_POS_P → ``ardusub-4.7`` (master names,
+    metre units); PSC_POSZ_P → ``ardusub-4.6`` (cm units). A stock ArduSub has no IPD_* parameters. Each
+    answer is retried within ``probe_timeout_s`` [s] (``param_presence``), so a lost datagram cannot change
+    the dialect.
+
+    Raises
+    ------
+    ParameterTimeoutError
+        A probe could not be decided (no answer): exit 1, never taken for an absent parameter.
+    ConfigError
+        The vehicle definitely has none of the probes: pass ``--dialect``.
+    """
+    if requested != "auto":
+        if requested not in DIALECTS:
+            raise ConfigError(f"unknown dialect {requested!r}; use auto or one of {', '.join(DIALECTS)}")
+        return requested
+    names = [name for name, _ in DIALECT_PROBES]
+    present: dict[str, bool] = {}
+    # the first probe alone (the simulator answers it at once), then the others together: one read window and at
+    # most one more parameter list between them, on a firmware that is silent about unknown names
+    for group in (names[:1], names[1:]):
+        try:
+            present.update(param_presence(link, group, probe_timeout_s))
+        except ParameterTimeoutError as exc:
+            raise ParameterTimeoutError(
+                f"cannot tell the parameter dialect: no answer from the vehicle about {', '.join(group)} ({exc}); "
+                "nothing was done. Check the link, or pass --dialect"
+            ) from exc
+        for name, dialect in DIALECT_PROBES:
+            if present.get(name):
+                log.info("dialect %s (the vehicle has %s)", dialect, name)
+                return dialect
+            if name not in present:
+                break  # an earlier probe is undecided yet: a later one cannot win
+    raise ConfigError(
+        "the vehicle has none of " + ", ".join(n for n, _ in DIALECT_PROBES) + ": cannot tell which gains to "
+        "write; pass --dialect, or run with --dry-run to get the design"
+    )
+
+
+@dataclass(frozen=True)
+class StepPlan:
+    """The verification step of ``--verify`` (SI units: heading [rad] or depth [m])."""
+
+    axis: Axis
+    model_function: ModelFunction
+    step: float
+    duration_s: float
+    nise_threshold: float
+    guard: StepGuard
+    revert_on_fail: bool = False
+
+
+class GainTransaction:
+    """The parameters of one tune on their way to the vehicle; :attr:`outcome` and :attr:`notes` say how far.
+
+    ``read_deadline_s``: how long the backup read and the read-back keep asking for one parameter [s];
+    ``restore_deadline_s``: how long a rollback keeps re-sending the parameters not yet confirmed [s].
+    """
+
+    def __init__(self, link: VehicleLink, planned: dict[str, float], *, read_deadline_s: float = READ_DEADLINE_S,
+                 restore_deadline_s: float = RESTORE_DEADLINE_S) -> None:
+        self.link = link
+        self.outcome = WriteOutcome(planned=planned)
+        self.verification: Verification | None = None
+        self.notes: list[str] = []
+        self.read_deadline_s = read_deadline_s
+        self.restore_deadline_s = restore_deadline_s
+        self._backup: dict[str, float] = {}
+        self._backup_path: Path | None = None
+
+    @property
+    def planned(self) -> dict[str, float]:
+        return self.outcome.planned
+
+    def write_tuned_file(self, path: Path, header: str) -> Path:
+        """The design's parameters as a NAME VALUE file, written atomically (a dry run gets one too)."""
+        written = write_atomic(path, format_params(self.planned, header=header))
+        self.outcome.tuned_params_file = str(written)
+        return written
+
+    def back_up(self, out_dir: Path, vehicle: str, axis: Axis, dialect: str) -> Path:
+        """Read every parameter to be written and save them to a new backup file (nothing written before)."""
+        try:
+            path = backup_parameters(self.link, list(self.planned), out_dir, vehicle, axis, dialect,
+                                     deadline_s=self.read_deadline_s)
+        except ParameterError as exc:
+            kind = (ParameterTimeoutError if isinstance(exc, ParameterTimeoutError) else
+                    ParameterMissingError if isinstance(exc, ParameterMissingError) else ParameterError)
+            raise kind(f"backup before writing failed, nothing was written: {exc}") from exc
+        self.outcome.backup = str(path)
+        self._backup, self._backup_path = read_backup(path).values, path
+        return path
+
+    def _where(self) -> str:
+        return str(self._backup_path or "the backup")
+
+    def _roll_back(self, why: str) -> str:
+        """Put the backup back (retried until the restore deadline); returns what the parameters are now.
+
+        Raises RestoreIncompleteError (after noting it) when the restore cannot be confirmed.
+        """
+        try:
+            restore_backup(self.link, self._backup, deadline_s=self.restore_deadline_s, backup_path=self._backup_path)
+        except RestoreIncompleteError as exc:
+            self.notes.append(f"{why}: {exc}")
+            raise
+        self.outcome.written = False
+        state = f"the previous gains were restored from {self._where()}"
+        self.notes.append(f"{why}: {state}")
+        return state
+
+    def write_and_read_back(self) -> None:
+        """Verified writes, then a read-back of all; any failure puts the backup back.
+
+        Raises ParameterError after the rollback (a RestoreIncompleteError when the rollback itself could not
+        be confirmed: its message names the parameters in an unknown state and the restore command).
+        """
+        out = self.outcome
+        out.written = False
+        out.params_written = write_verified(self.link, self.planned, self._backup,
+                                            restore_deadline_s=self.restore_deadline_s, backup_path=self._backup_path)
+        out.written = True
+        try:
+            out.readback, out.verified = read_back(self.link, self.planned, deadline_s=self.read_deadline_s)
+        except BaseException as exc:
+            out.verified = False
+            lost = isinstance(exc, ParameterError | LinkError)
+            why = f"read-back got no answer ({exc})" if lost else f"read-back interrupted ({exc!r})"
+            try:
+                state = self._roll_back(why)
+            except RestoreIncompleteError:
+                if lost:
+                    raise
+                raise exc from None
+            if lost:
+                raise ParameterError(f"{why}; {state}") from exc
+            raise
+        if not out.verified:
+            differ = {n: v for n, v in out.readback.items() if not same_as_written(v, self.planned[n])}
+            why = f"read-back differs from what was written ({differ})"
+            raise ParameterError(f"{why}; {self._roll_back(why)}")
+
+    def verify(self, plan: StepPlan) -> None:
+        """The guarded verification step on the new gains, and what follows from its outcome.
+
+        Parameter rule after an abort: the new gains are not verified, so the backup is put back — unless the
+        abort is a lost link that does not come back within :data:`LINK_BACK_GRACE_S` (writes cannot succeed
+        then): the new gains, read back equal, stay, and the message says how to put the previous ones back.
+        After a pilot takeover nothing more moves the vehicle (no baseline step, no mode change over the
+        pilot's mode). Any other error during the step also restores.
+        """
+
+        def run_step(expect_mode: int | None) -> Verification:
+            return verify_step_response(self.link, plan.axis, plan.model_function, plan.step, plan.duration_s,
+                                        plan.nise_threshold, guard=plan.guard, expect_mode=expect_mode,
+                                        notes=self.notes)
+
+        try:
+            self.verification = verification = run_step(None)
+        except KeyboardInterrupt:
+            self.notes.append("verification step interrupted")
+            if plan.revert_on_fail:
+                self._roll_back("interrupted (--revert-on-fail)")
+            raise
+        except VerificationAbort as abort:
+            self.notes.append(str(abort))
+            raise self._after_abort(abort) from abort
+        except Exception as exc:
+            self.notes.append(f"verification step did not complete: {exc!r}")
+            self._roll_back("the new gains are not verified")
+            raise
+        if verification.passed:
+            return
+        if plan.revert_on_fail:
+            self._roll_back(f"verification failed (NISE {verification.nise:.1%})")
+            verification.reverted = True
+            return
+        try:
+            mode_left = self.link.status().custom_mode
+        except LinkError as exc:
+            raise VerificationAbort(AbortReason.LINK_LOST, f"link lost after the verification step ({exc})",
+                                    moved=True, parameters="the new gains stay") from exc
+        self._keep_the_better_gains(verification, lambda: run_step(mode_left))
+
+    def _after_abort(self, abort: VerificationAbort) -> VerificationAbort:
+        """What the parameters are after an aborted step (module rule), as the abort to raise."""
+        grace = min(LINK_BACK_GRACE_S, self.restore_deadline_s)
+        if abort.reason == AbortReason.LINK_LOST and not _link_is_back(self.link, grace):
+            abort.parameters = (f"the new gains (read back equal, not verified by the step) stay on the vehicle; put "
+                                f"back the previous ones with: selfosc-mav restore {self._backup_path or '<backup>'}")
+            self.notes.append(abort.parameters)
+        else:
+            try:
+                abort.parameters = self._roll_back("the new gains are not verified")
+            except RestoreIncompleteError as exc:
+                abort.parameters = str(exc)
+            self.outcome.written = False
+        return VerificationAbort(abort.reason, f"{abort}; {abort.parameters}", moved=abort.moved,
+                                 parameters=abort.parameters)
+
+    def _keep_the_better_gains(self, new: Verification, step_on_current_gains: Callable[[], Verification]) -> None:
+        """The new gains missed the model function: never leave the vehicle worse than it was found.
+
+        The previous gains (the backup) are put back and given the same step; whichever set followed the model
+        function better stays. An interrupt, an abort (the pilot took over, the link was lost) or a failed step
+        here leaves the previous gains in place; a pilot takeover is never followed by anything more.
+        """
+        self._roll_back(f"verification failed (NISE {new.nise:.1%})")
+        new.reverted = True
+        self.notes.append("the same step on the previous gains decides which set stays")
+        try:
+            baseline = step_on_current_gains()
+        except VerificationAbort as abort:
+            state = f"the previous gains (restored from {self._where()}) stay"
+            self.notes.append(f"the step on the previous gains: {abort}; they stay")
+            raise VerificationAbort(abort.reason, f"{abort}; {state}", moved=abort.moved, parameters=state) from abort
+        except BaseException as exc:
+            self.notes.append(f"the step on the previous gains did not complete ({exc!r}); they stay")
+            raise
+        new.baseline_nise = baseline.nise
+        if baseline.nise <= new.nise:
+            self.notes.append(f"the previous gains did better (NISE {baseline.nise:.1%}): they stay")
+            return
+        self.write_and_read_back()
+        new.reverted = False
+        self.notes.append(f"the previous gains did worse (NISE {baseline.nise:.1%}): the new gains were written "
+                          "again and stay")
+
+
+def _link_is_back(link: VehicleLink, grace_s: float) -> bool:
+    """Whether a fresh vehicle heartbeat is seen within ``grace_s`` [s] (writes can succeed again)."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        try:
+            if link.status().heartbeat_age_s < 1.5:
+                return True
+        except LinkError:
+            pass
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.1)
