@@ -17,6 +17,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from selfosc_mav.axes import Axis
 from selfosc_mav.cli_options import (
     AnalyzeOptions,
     RestoreOptions,
@@ -233,7 +234,7 @@ def signing_key(args: argparse.Namespace) -> bytes | None:
 
 def _run_tune(args: argparse.Namespace, axis: str) -> int:
     from selfosc_mav.config import load_profile
-    from selfosc_mav.report import human_summary
+    from selfosc_mav.report import human_summary, save_report
     from selfosc_mav.tune import AnalyzedExperiment, TuneOptions, tune
 
     require_connection(args)
@@ -291,7 +292,7 @@ def _run_tune(args: argparse.Namespace, axis: str) -> int:
         print(f"plot:   {outcome.plot_path}")
     print(f"tuned parameter file: {report.tuned_params_file}")
     if args.json is not None:
-        report.save(args.json)
+        save_report(report, args.json)
         print(f"JSON report also at {args.json}")
     if report.verification is not None and not report.verification.passed:
         return EXIT_VERDICT
@@ -325,16 +326,16 @@ def _add_analyze(sub: Any) -> None:
 def _run_analyze(args: argparse.Namespace) -> int:
     from selfosc_mav.config import load_profile
     from selfosc_mav.errors import IdentificationError
-    from selfosc_mav.report import human_summary
-    from selfosc_mav.tune import TuneOptions, analyze_record, axis_profile, identify_and_design, planned_parameters
+    from selfosc_mav.report import human_summary, save_report
+    from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design, planned_parameters
 
     profile = load_profile(args.profile)
     records = [RunRecord.load(path) for path in args.records]
     axes = {r.axis for r in records}
     if len(axes) != 1:
         raise ConfigError(f"records are of different axes {sorted(axes)}; analyze one axis at a time")
-    axis = records[0].axis
-    ax = axis_profile(profile, axis)
+    axis = Axis(records[0].axis)
+    ax = profile.for_axis(axis)
     analyzed = []
     for record, path in zip(records, args.records, strict=True):
         if record.outcome == "running":  # a journal (*.record.jsonl) of a run that was killed
@@ -351,7 +352,7 @@ def _run_analyze(args: argparse.Namespace) -> int:
     report.notes.append("offline analysis: nothing written")
     print(human_summary(report))
     if args.json is not None:
-        report.save(args.json)
+        save_report(report, args.json)
         print(f"JSON report: {args.json}")
     return EXIT_OK if design.stability.stable else EXIT_VERDICT
 

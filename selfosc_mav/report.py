@@ -1,4 +1,5 @@
-"""What a tuning run leaves behind: a JSON report, a human summary, a plot.
+"""Views of a tune's result (:class:`selfosc_mav.results.TuneResult`): the JSON report file, a human summary,
+a plot.
 
 The report is SI units and radians, gains in normalized command units (full stick = 1), plus physical
 values where the vehicle profile gives a full-scale force or moment.
@@ -7,135 +8,28 @@ values where the vehicle profile gives a full-scale force or moment.
 from __future__ import annotations
 
 import logging
-import math
 from pathlib import Path
-from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict
-
+from selfosc_mav.axes import Axis, spec
+from selfosc_mav.enums import Estimator
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.files import write_atomic
+from selfosc_mav.results import TuneResult
 
 log = logging.getLogger(__name__)
 
 
-class ModelParameters(BaseModel):
-    """α, k_lin (k_x), k_quad (k_xx), δ of eqs. (1), (2), (15)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    alpha: float
-    k_lin: float
-    k_quad: float
-    delta: float
+def save_report(report: TuneResult, path: Path) -> Path:
+    """The JSON report (``report.model_dump``), written atomically."""
+    return write_atomic(path, report.model_dump_json(indent=2) + "\n")
 
 
-class ExperimentSummary(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    record: str | None
-    hysteresis: float
-    relay_amplitude: float
-    amplitude: float
-    frequency_rad_s: float
-    t_high_s: float
-    t_low_s: float
-    periods_used: int
-    steady: bool
-    duration_s: float
-    telemetry_rate_hz: float | None
-    delay_s: float
-    """Loop delay folded into ``estimates`` (describing function rotated by ωτ): sampling + transport [s]."""
-    estimates: ModelParameters
-    """Describing-function estimates (eqs. 3–6) with the delay correction."""
-    estimates_std: ModelParameters | None = None
-    delay_sampling_s: float | None = None
-    """Mean lag of the relay switch behind the threshold crossing (half a sample interval on average) [s]."""
-    delay_transport_s: float | None = None
-    """Command-to-measurement transport delay: fitted by the refinement, or given by the user [s]."""
-    delay_transport_std_s: float | None = None
-    delay_source: Literal["fitted", "given", "none", "echo"] | None = None
-    """Where ``delay_transport_s`` came from: the refinement's fit, the user, the override echo (no fit), none."""
-    delay_echo: dict[str, float | int] | None = None
-    """Command-path delay from the override echo in RC_CHANNELS (sample stamp → command applied, vehicle time):
-    ``delay_s`` ± ``std_s``, bracketed on average by ``lower_s``..``upper_s``, from ``switches`` switches. A lower
-    bound of the whole loop's delay; it does not see measurement latency."""
-    estimates_paper: ModelParameters | None = None
-    """Describing-function estimates exactly as the paper's eqs. (3)–(6), no delay correction."""
-    refined: dict[str, dict[str, Any]] | None = None
-    """Output-error fits per structure (linear, nonlinear, affine): values, std, 95 % CI, residual."""
-    periods_elapsed: float | None = None
-    """Oscillation periods from the first relay switch to the end of the experiment."""
-    stop_reason: str | None = None
+def _unit(axis: Axis) -> tuple[str, float]:
+    s = spec(axis)
+    return s.display_unit, s.display_per_si
 
 
-class VerificationSummary(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-    step: float
-    nise: float
-    """Normalized integral-square error: ∫(y − y_m)² dt / ∫(1 − y_m)² dt on the normalized step."""
-    passed: bool
-    threshold: float
-    duration_s: float
-    reverted: bool = False
-    baseline_nise: float | None = None
-    """NISE of the same step on the gains the vehicle had before (measured only when the new gains missed the
-    threshold without --revert-on-fail: the better of the two sets is kept)."""
-    time_s: list[float] = []
-    response: list[float] = []
-    model_response: list[float] = []
-
-
-class TuneReport(BaseModel):
-    """The JSON report of ``tune-yaw`` / ``tune-depth`` / ``analyze``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    format: Literal["selfosc-mav-report/1"] = "selfosc-mav-report/1"
-    axis: Literal["yaw", "heave"]
-    vehicle: str
-    started_utc: str
-    experiments: list[ExperimentSummary]
-    primary_experiment: int
-    model: Literal["linear", "nonlinear", "affine"]
-    model_choice: dict[str, Any]
-    identified: ModelParameters
-    """What the design used: the refined estimates (default) or the describing-function ones (estimator)."""
-    identified_physical: ModelParameters | None = None
-    estimator: Literal["refined", "df"] = "df"
-    identified_df: ModelParameters | None = None
-    """Describing-function estimates (delay-corrected) of the chosen structure."""
-    identified_refined: ModelParameters | None = None
-    """Output-error estimates of the chosen structure (joint fit of both experiments for the affine one)."""
-    identified_refined_std: ModelParameters | None = None
-    identified_df_physical: ModelParameters | None = None
-    identified_refined_physical: ModelParameters | None = None
-    full_scale: float | None = None
-    design: dict[str, Any]
-    design_physical: dict[str, float] | None = None
-    dialect: str
-    dialect_mapping: dict[str, Any] | None = None
-    """ArduSub dialects: the cascade mapping (selfosc_mav.design.ardusub.ArduSubMapping.to_json_dict)."""
-    params_written: dict[str, float] = {}
-    params_planned: dict[str, float] = {}
-    written: bool = False
-    verified: bool = False
-    readback: dict[str, float] = {}
-    backup: str | None = None
-    tuned_params_file: str | None = None
-    verification: VerificationSummary | None = None
-    notes: list[str] = []
-
-    def save(self, path: Path) -> Path:
-        return write_atomic(path, self.model_dump_json(indent=2) + "\n")
-
-
-def _unit(axis: str) -> tuple[str, float]:
-    return ("°", 180.0 / math.pi) if axis == "yaw" else ("m", 1.0)
-
-
-def human_summary(report: TuneReport) -> str:
+def human_summary(report: TuneResult) -> str:
     """A few lines a person reads at the end of a run."""
     unit, scale = _unit(report.axis)
     lines = [f"{report.axis} tuning of {report.vehicle}"]
@@ -154,9 +48,9 @@ def human_summary(report: TuneReport) -> str:
     if report.identified_physical is not None:
         p = report.identified_physical
         lines.append(f"  physical: α {p.alpha:.4g}, k_lin {p.k_lin:.4g}, k_quad {p.k_quad:.4g}, δ {p.delta:.4g}")
-    other = report.identified_df if report.estimator == "refined" else report.identified_refined
+    other = report.identified_df if report.estimator is Estimator.REFINED else report.identified_refined
     if other is not None:
-        label = "describing function" if report.estimator == "refined" else "refined (not used)"
+        label = "describing function" if report.estimator is Estimator.REFINED else "refined (not used)"
         lines.append(f"  design uses the {report.estimator} estimates; {label}: α {other.alpha:.4g}, "
                      f"k_lin {other.k_lin:.4g}, k_quad {other.k_quad:.4g}, δ {other.delta:.4g}")
     for number, exp in enumerate(report.experiments, start=1):
@@ -209,7 +103,7 @@ def human_summary(report: TuneReport) -> str:
     return "\n".join(lines)
 
 
-def plot_report(report: TuneReport, records: list[RunRecord], path: Path) -> Path | None:
+def plot_report(report: TuneResult, records: list[RunRecord], path: Path) -> Path | None:
     """PNG of the oscillations (and the verification step). None when matplotlib is not installed."""
     try:
         import matplotlib

@@ -22,12 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from selfosc_mav.axes import Axis, spec, wrap_pi
 from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
-from selfosc_mav.experiment.relay_run import wrap_angle
-from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink, heartbeat_loss_s
-from selfosc_mav.report import VerificationSummary
+from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Sample, VehicleLink, heartbeat_loss_s
+from selfosc_mav.results import Verification
 
 log = logging.getLogger(__name__)
 
@@ -83,17 +84,17 @@ class StepGuard:
 
 def step_guard(profile: VehicleProfile, axis: Axis) -> StepGuard:
     """The :class:`StepGuard` of ``axis`` from the vehicle profile's envelope and link settings."""
-    ax = profile.yaw if axis == "yaw" else profile.heave
+    ax = profile.for_axis(axis)
     if isinstance(ax, HeaveProfile):
         return StepGuard(channel=ax.channel, min_depth_m=ax.min_depth_m, max_depth_m=ax.max_depth_m,
                          link_timeout_s=profile.link.link_timeout_s)
-    return StepGuard(channel=ax.channel, max_excursion_rad=profile.yaw.max_excursion_rad,
+    return StepGuard(channel=ax.channel, max_excursion_rad=ax.max_excursion_rad,
                      link_timeout_s=profile.link.link_timeout_s)
 
 
 def default_step(axis: Axis) -> float:
-    """30° heading or 1 m down."""
-    return math.radians(30.0) if axis == "yaw" else 1.0
+    """30° heading or 1 m down (the axis's ``default_verify_step_si``)."""
+    return spec(axis).default_verify_step_si
 
 
 def check_step_fits(axis: Axis, step: float, guard: StepGuard, depth_m: float | None = None,
@@ -108,7 +109,7 @@ def check_step_fits(axis: Axis, step: float, guard: StepGuard, depth_m: float | 
     """
     if not math.isfinite(step) or step <= 0.0:
         raise ConfigError(f"{source} must be a finite number > 0, got {step!r}")
-    if axis == "yaw":
+    if spec(axis).wrapped:
         if step >= math.pi:
             raise ConfigError(f"{source} of {math.degrees(step):.1f}° is not below 180°: a heading step that "
                               "large is ambiguous")
@@ -134,6 +135,7 @@ class _GuardedStep:
 
     def __init__(self, link: VehicleLink, axis: Axis, guard: StepGuard, timeout_s: float) -> None:
         self.link, self.axis, self.guard, self.timeout_s = link, axis, guard, timeout_s
+        self.spec = spec(axis)
         self.moved = False
         self.step = 0.0
         self.echoes_seen = 0
@@ -146,7 +148,7 @@ class _GuardedStep:
 
     def next(self) -> Sample:
         try:
-            sample = self.link.next_sample(self.axis, self.timeout_s)
+            sample = self.link.next_sample(self.axis, self.timeout_s)  # type: ignore[arg-type]  # issue 11: link Axis
         except LinkError as exc:
             raise self.abort("link_lost", f"telemetry lost ({exc})") from exc
         self.check(sample)
@@ -172,9 +174,9 @@ class _GuardedStep:
             self.checked_at_s = sample.time_s  # heartbeat and echo change slower than a 200 Hz telemetry
             self.status_check()
             self.check_pilot()
-        if self.axis == "yaw":
+        if self.spec.wrapped:
             assert self.start_value is not None
-            moved = abs(wrap_angle(sample.value - self.start_value))
+            moved = abs(self.spec.difference(sample.value, self.start_value))
             limit = self.guard.max_excursion_rad + (abs(self.step) if self.moved else 0.0)
             if moved > limit:
                 what = "the step plus " if self.moved else ""
@@ -215,7 +217,7 @@ def verify_step_response(
     guard: StepGuard | None = None,
     expect_mode: int | None = None,
     notes: list[str] | None = None,
-) -> VerificationSummary:
+) -> Verification:
     """Step the hold mode's target and compare the normalized response with the model function's.
 
     Heading steps are positive (to starboard); depth steps go down by ``step`` metres (height −step).
@@ -235,7 +237,8 @@ def verify_step_response(
     VerificationAbort
         With ``reason`` one of :data:`ABORT_REASONS`; ``moved`` tells whether the step target was sent.
     """
-    g = guard or StepGuard(channel=4 if axis == "yaw" else 3)
+    s = spec(axis)
+    g = guard or StepGuard(channel=s.default_channel)
     run = _GuardedStep(link, axis, g, timeout_s)
     try:
         status = link.status()
@@ -259,17 +262,17 @@ def verify_step_response(
     except LinkError as exc:
         raise run.abort("link_lost", f"no answer to the ALT_HOLD request ({exc})") from exc
     restore_mode = True
-    signed_step = step if axis == "yaw" else -step
+    signed_step = step * s.measured_per_step
     times: list[float] = []
     response: list[float] = []
     try:
-        link.flush_samples(axis)
+        link.flush_samples(axis)  # type: ignore[arg-type]  # issue 11: link Axis
         first = run.next()
         sample = first
         while sample.time_s - first.time_s < settle_s:
             sample = run.next()
         x0 = sample.value
-        if axis == "heave":
+        if not s.wrapped:  # a depth target must fit the envelope from where the vehicle is
             try:
                 check_step_fits(axis, step, g, depth_m=-x0)
             except ConfigError as exc:
@@ -280,34 +283,32 @@ def verify_step_response(
             log.warning(message)
             if notes is not None:
                 notes.append(message)
-        target = wrap_angle(x0 + signed_step) if axis == "yaw" else -(x0 + signed_step)
+        target = s.wrap(x0 + signed_step)
 
         def send_target() -> None:
-            if axis == "yaw":
-                link.set_heading_target(target)
-            else:
-                link.set_depth_target(target)
+            _send_target(link, axis, target)
 
         for _ in range(TARGET_COPIES):  # no ACK exists: a lost target would start the step a second late
             send_target()
         run.moved, run.step = True, step
         # The step starts now, in vehicle time: not at the last sample we handled, which lags behind when the
         # telemetry outruns us (a simulator faster than real time); the first fresh sample is "now".
-        link.flush_samples(axis)
+        link.flush_samples(axis)  # type: ignore[arg-type]  # issue 11: link Axis
         sample = run.next()
         t0 = last_sent = sample.time_s
         while sample.time_s - t0 < duration_s:
             sample = run.next()
-            moved = wrap_angle(sample.value - x0) if axis == "yaw" else sample.value - x0
+            moved = s.difference(sample.value, x0)
             times.append(sample.time_s - t0)
             response.append(moved / signed_step)
             if sample.time_s - last_sent >= TARGET_RESEND_S:  # ArduSub drops an attitude target after 5 s
                 send_target()
                 last_sent = sample.time_s
     except VerificationAbort as abort:
-        if abort.reason in ("pilot", "mode_changed", "disarmed", "link_lost"):
+        if abort.reason in (AbortReason.PILOT, AbortReason.MODE_CHANGED, AbortReason.DISARMED,
+                            AbortReason.LINK_LOST):
             restore_mode = False  # the pilot's mode is theirs; over a lost link a mode change cannot work
-        if abort.reason == "excursion" and abort.moved:
+        if abort.reason == AbortReason.EXCURSION and abort.moved:
             _hold_here(link, axis)
         raise
     finally:
@@ -317,7 +318,7 @@ def verify_step_response(
     y = np.asarray(response)
     ym = np.asarray(mf.step_response(t))
     nise = float(np.trapezoid((y - ym) ** 2, t) / np.trapezoid((1.0 - ym) ** 2, t))
-    return VerificationSummary(
+    return Verification(
         step=step, nise=nise, passed=nise <= threshold, threshold=threshold, duration_s=duration_s,
         time_s=t.tolist(), response=y.tolist(), model_response=ym.tolist(),
     )
@@ -326,11 +327,7 @@ def verify_step_response(
 def _hold_here(link: VehicleLink, axis: Axis) -> None:
     """After an excursion: make the hold's target where the vehicle is, so it stops going further."""
     try:
-        sample = link.next_sample(axis, 1.0)
-        if axis == "yaw":
-            link.set_heading_target(sample.value)
-        else:
-            link.set_depth_target(-sample.value)
+        _send_target(link, axis, link.next_sample(axis, 1.0).value)  # type: ignore[arg-type]  # issue 11: link Axis
     except LinkError as exc:
         log.warning("could not set the hold target to the current %s after the excursion: %s", axis, exc)
 
@@ -344,3 +341,11 @@ def _restore_mode(link: VehicleLink, before: int) -> None:
             link.set_mode(before)
     except LinkError as exc:
         log.warning("could not restore mode %d after verification: %s", before, exc)
+
+
+def _send_target(link: VehicleLink, axis: Axis, measured: float) -> None:
+    """Make ``measured`` (heading [rad], or height [m] up positive as measured) the hold mode's target."""
+    if Axis(axis) is Axis.YAW:
+        link.set_heading_target(wrap_pi(measured))
+    else:
+        link.set_depth_target(measured * spec(axis).measured_per_step)  # depth is down: −height

@@ -78,9 +78,10 @@ def test_estimator_choice_and_refined_evidence() -> None:
     assert df.identified == df.identified_df
     assert refined.identified.alpha == pytest.approx(ALPHA, rel=0.02)
     assert refined.model == "linear"  # the paper's rule on a linear plant
-    evidence = refined.model_choice["refined_evidence"]
-    assert evidence["suggested"] == "linear"  # quadratic drag does not explain a linear plant
-    assert set(evidence["rms_total"]) == {"linear", "nonlinear", "affine"}
+    evidence = refined.model_choice.refined_evidence
+    assert evidence is not None
+    assert evidence.suggested == "linear"  # quadratic drag does not explain a linear plant
+    assert set(evidence.rms_total) == {"linear", "nonlinear", "affine"}
     summary = refined.experiments[0]
     assert summary.refined is not None and summary.refined["linear"]["ci95"]["alpha"][0] < ALPHA
     assert summary.delay_source == "fitted" and summary.periods_elapsed is not None
@@ -141,10 +142,10 @@ def test_affine_drag_is_judged_on_the_joint_fit_of_both_experiments() -> None:
         record = _loop_record("heave", (alpha, k_lin, k_quad), relay, noise=0.01, seed=seed, t_end_s=40.0)
         exps.append(analyze_record(record, profile.heave))
     report, _, _ = identify_and_design("heave", profile, exps, TuneOptions(axis="heave", out_dir=Path(".")), "ipd")
-    evidence = report.model_choice["refined_evidence"]
-    assert evidence["affine_judged_on"] == "joint"
+    evidence = report.model_choice.refined_evidence
+    assert evidence is not None and evidence.affine_judged_on == "joint"
     assert report.model == "affine"
-    assert 0.15 < evidence["affine_drag_shares"]["k_lin"] < 0.45
+    assert 0.15 < evidence.affine_drag_shares["k_lin"] < 0.45
     ident = report.identified
     assert ident.alpha == pytest.approx(alpha, rel=0.03)
     assert ident.k_lin == pytest.approx(k_lin, rel=0.15)
@@ -170,11 +171,13 @@ def test_a_thrust_gain_growing_with_the_command_keeps_the_drag_compensation_out(
         exps.append(analyze_record(record, profile.heave))
     report, design, _ = identify_and_design("heave", profile, exps, TuneOptions(axis="heave", out_dir=Path(".")),
                                             "ipd")
-    gain_info = report.model_choice["input_gain"]
+    gain_info = report.model_choice.input_gain
+    assert gain_info is not None
     assert gain_info["exponent"] == pytest.approx(2.0, abs=0.1)  # analytic: K(C) = C
     assert gain_info["command_dependent"] is True
     assert report.model == "linear" and design.k_nl == 0.0
-    assert report.model_choice["refined_evidence"]["suggested"] == "nonlinear"  # what it would have been
+    assert report.model_choice.refined_evidence is not None
+    assert report.model_choice.refined_evidence.suggested == "nonlinear"  # what it would have been
     assert any("grows with the command" in note for note in report.notes)
     # the user can still ask for the compensation, and gets it
     forced, forced_design, _ = identify_and_design(

@@ -23,20 +23,11 @@ from selfosc_mav.config import load_profile
 from selfosc_mav.link.fake import FakeLink, FakePlant
 from selfosc_mav.report import human_summary
 from selfosc_mav.tune import TuneOptions, tune
+from tests.unit.test_tune_pipeline import falcon_link
 
 GOLDEN = Path(__file__).parent / "golden"
 REGENERATE = os.environ.get("SELFOSC_REGEN_GOLDEN") == "1"
 _STAMP = re.compile(r"\d{8}T\d{6}Z")
-
-
-def falcon_link() -> FakeLink:
-    # True models of paper Tables 1 and 3 behind 600 N·m / 400 N full-scale commands (as test_tune_pipeline).
-    return FakeLink(
-        yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0),
-        heave=FakePlant(alpha=130.0, k_lin=200.0, k_quad=20.0, delta=10.0, full_scale=400.0, x0=-5.0),
-        sample_rate_hz=200.0,
-        armed=True,
-    )
 
 
 def _normalise_text(text: str, out: Path) -> str:

@@ -87,7 +87,7 @@ def test_tune_depth_identifies_bias(tmp_path: Path) -> None:
     assert df.k_lin * 400.0 == pytest.approx(205.75, rel=0.05)
     # The paper's rule picks the linear model (§4.1 heave); the refined fits' residuals show both drag terms
     # of the true affine plant (Table 3: m_w 130, k_w 200, k_ww 20), and the design uses them.
-    assert report.model_choice["structure"] == "linear"
+    assert report.model_choice.paper is not None and report.model_choice.paper["structure"] == "linear"
     assert report.model == "affine"
     assert report.identified_physical.alpha == pytest.approx(130.0, rel=0.01)
     assert report.identified_physical.k_lin == pytest.approx(200.0, rel=0.03)
@@ -203,21 +203,21 @@ def _link_with_scripted_steps(
 
     Returns the link, its IPD_YAW_* values before tuning, and (filled as steps run) the values it held at
     each step."""
-    from selfosc_mav.report import VerificationSummary
+    from selfosc_mav.results import Verification
 
     link = falcon_link()
     before = {n: link.read_param(n) for n in IPD_YAW}
     seen: list[dict[str, float]] = []
     script = list(results)
 
-    def step(*_args: object, **_kwargs: object) -> VerificationSummary:
+    def step(*_args: object, **_kwargs: object) -> Verification:
         seen.append({n: link.read_param(n) for n in IPD_YAW})
         result = script.pop(0)
         if isinstance(result, BaseException):
             raise result
-        return VerificationSummary(step=0.5, nise=result, passed=result <= 0.05, threshold=0.05, duration_s=8.0)
+        return Verification(step=0.5, nise=result, passed=result <= 0.05, threshold=0.05, duration_s=8.0)
 
-    monkeypatch.setattr("selfosc_mav.tune.verify_step_response", step)
+    monkeypatch.setattr("selfosc_mav.transaction.verify_step_response", step)
     return link, before, seen
 
 
