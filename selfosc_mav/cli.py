@@ -15,12 +15,9 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from selfosc_mav import __version__
+from selfosc_mav.cli_common import EXIT_OK, EXIT_USAGE, EXIT_VERDICT, add_connection_arguments
 from selfosc_mav.cli_options import DesignOptions
-from selfosc_mav.cli_vehicle import add_connection_arguments, add_vehicle_commands, run_handler
-
-EXIT_OK = 0
-EXIT_VERDICT = 1
-EXIT_USAGE = 2
+from selfosc_mav.cli_vehicle import add_vehicle_commands, run_handler
 
 Handler = Callable[[argparse.Namespace], int]
 

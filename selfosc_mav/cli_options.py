@@ -34,6 +34,7 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from selfosc_mav.axes import AXES, Axis
 from selfosc_mav.config import (
     OMEGA0_MAX_RAD_S,
     TELEMETRY_RATE_MAX_HZ,
@@ -51,7 +52,9 @@ EXTRA_DELAY_MAX_MS = 2000.0
 #: Upper bound of ``--nise-threshold``.
 NISE_THRESHOLD_MAX = 10.0
 #: Default verification steps, in the units the user types (deg for yaw, m of depth for heave).
-DEFAULT_VERIFY_STEP = {"yaw": 30.0, "heave": 1.0}
+DEFAULT_VERIFY_STEP: dict[Axis, float] = {
+    axis: round(s.to_display(s.default_verify_step_si), 9) for axis, s in AXES.items()
+}
 
 
 class _Options(BaseModel):
@@ -205,12 +208,12 @@ def _show(value: Any) -> str:
     return str(value)
 
 
-def check_verify_step(axis: str, step: float | None, verify: bool, profile: VehicleProfile) -> None:
+def check_verify_step(axis: Axis, step: float | None, verify: bool, profile: VehicleProfile) -> None:
     """Refuse a verification step the profile's envelope cannot hold, before connecting.
 
     Parameters
     ----------
-    axis : {"yaw", "heave"}
+    axis : Axis
     step : float or None
         ``--verify-step`` as typed: heading step [deg] or depth step [m, down]; None = the default (30 deg, 1 m),
         checked only when ``verify`` is set.
@@ -230,8 +233,8 @@ def check_verify_step(axis: str, step: float | None, verify: bool, profile: Vehi
     what = f"--verify-step {value:g}" if given else f"the default --verify-step {value:g}"
     if not math.isfinite(value) or value <= 0:  # validated already; kept so this check stands alone
         raise ConfigError(f"{what}: must be a finite number > 0")
-    if axis == "yaw":
-        yaw: YawProfile = profile.yaw
+    yaw = profile.for_axis(axis)
+    if isinstance(yaw, YawProfile):
         if value >= yaw.max_excursion_deg:
             raise ConfigError(
                 f"{what} deg: a heading step must stay below the profile {profile.name!r} yaw.max_excursion_deg "
