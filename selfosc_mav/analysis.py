@@ -95,9 +95,9 @@ class AnalyzedExperiment:
             delay_transport_s=self.delay_transport_s,
             delay_transport_std_s=self.delay_transport_std_s,
             delay_source=self.delay_source,
-            delay_echo=self.echo.to_json_dict() if self.echo is not None else None,
+            delay_echo=self.echo,
             estimates_paper=ModelParameters.of(self.estimates_paper) if self.estimates_paper is not None else None,
-            refined={Structure(name): fit.to_json_dict() for name, fit in self.refined.items()} or None,
+            refined={Structure(name): fit for name, fit in self.refined.items()} or None,
             periods_elapsed=self.periods_elapsed(),
             stop_reason=self.stop_reason,
         )

@@ -138,7 +138,7 @@ def _run_design(args: argparse.Namespace) -> int:
         negative_kd=args.negative_kd,
     )
     if args.json:
-        print(json.dumps(design.to_json_dict(), indent=2))
+        print(json.dumps(design.model_dump(mode="json"), indent=2))
     else:
         print(_format_design(design))
     return EXIT_OK if design.stable else EXIT_VERDICT

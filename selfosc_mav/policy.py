@@ -165,7 +165,7 @@ def _paper_rule(s: _State) -> Decision:
         return Decision(rule=Rule.PAPER_RULE, outcome=s.structure, reason=note, note=note)
     secondary = s.experiments[1 if s.primary_index == 0 else 0]
     s.choice = choose_model(s.primary.estimates, secondary.estimates)
-    s.model_choice.paper = s.choice.to_json_dict()
+    s.model_choice.paper = s.choice
     s.structure = s.paper_structure = Structure(s.choice.structure)
     return Decision(rule=Rule.PAPER_RULE, outcome=s.structure,
                     reason=f"relative drag changes between the experiments: k_lin {s.choice.k_lin_change:+.1%}, "
@@ -211,7 +211,7 @@ def _input_gain_rule(s: _State) -> Decision:
     if gain is None:
         return Decision(rule=Rule.INPUT_GAIN, outcome=s.structure,
                         reason="not measured (one experiment, or relay amplitudes too close)")
-    s.model_choice.input_gain = gain.to_json_dict()
+    s.model_choice.input_gain = gain
     if not (gain.command_dependent and gain.exponent > 1.0 and s.structure is not Structure.LINEAR and s.auto):
         return Decision(rule=Rule.INPUT_GAIN, outcome=s.structure,
                         reason=f"thrust ∝ |u|^{gain.exponent:.2f}: no change")

@@ -63,25 +63,22 @@ def human_summary(report: TuneResult) -> str:
         if exp.delay_echo is not None:
             e = exp.delay_echo
             lines.append(
-                f"  experiment {number} command path (override echo, {e['switches']} switches): "
-                f"{1e3 * e['delay_s']:.1f} ms (between {1e3 * e['lower_s']:.1f} and {1e3 * e['upper_s']:.1f} ms)"
+                f"  experiment {number} command path (override echo, {e.switches} switches): "
+                f"{1e3 * e.delay_s:.1f} ms (between {1e3 * e.lower_s:.1f} and {1e3 * e.upper_s:.1f} ms)"
             )
     d = report.design
-    stab = d.get("stability", {})
-    verdict = "stable" if stab.get("stable") else "NOT stable"
-    limit = d.get("rate_limit")
-    limit_text = f", |ẋ| limit {limit:.4g}" if limit is not None else ""
+    stab = d.stability
+    limit_text = f", |ẋ| limit {d.rate_limit:.4g}" if d.rate_limit is not None else ""
     lines.append(
-        f"  I-PD: KI {d['KI']:.4g}, KP {d['KP']:.4g}, KD {d['KD']:.4g}, k_nl {d['k_nl']:.4g}{limit_text}; "
-        f"condition ({stab.get('condition')}): {stab.get('statement', '')} → {verdict}"
+        f"  I-PD: KI {d.KI:.4g}, KP {d.KP:.4g}, KD {d.KD:.4g}, k_nl {d.k_nl:.4g}{limit_text}; "
+        f"condition ({stab.condition}): {stab.statement} → {'stable' if stab.stable else 'NOT stable'}"
     )
     if report.dialect_mapping is not None:
         m = report.dialect_mapping
-        poles = ", ".join(f"{re:.3g}{im:+.3g}j" if im else f"{re:.3g}" for re, im in m.get("poles", []))
+        poles = ", ".join(f"{p.real:.3g}{p.imag:+.3g}j" if p.imag else f"{p.real:.3g}" for p in m.poles)
         lines.append(
-            f"  ArduSub {m.get('era')} cascade ({'exact' if m.get('exact') else 'nearest feasible'}): poles {poles}; "
-            f"predicted NISE {m.get('nise_predicted', float('nan')):.3%} (ArduSub defaults "
-            f"{m.get('nise_defaults', float('nan')):.3%})"
+            f"  ArduSub {m.era} cascade ({'exact' if m.exact else 'nearest feasible'}): poles {poles}; "
+            f"predicted NISE {m.nise_predicted:.3%} (ArduSub defaults {m.nise_defaults:.3%})"
         )
     if report.written:
         lines.append(f"  wrote {len(report.params_written)} parameters ({report.dialect}), read back equal")

@@ -19,7 +19,14 @@ from pydantic import BaseModel, ConfigDict, Field, model_serializer
 from pydantic_core.core_schema import SerializerFunctionWrapHandler
 
 from selfosc_mav.axes import Axis
+from selfosc_mav.design.ardusub import ArduSubMapping
+from selfosc_mav.design.ipd import IPDDesign
+from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import DelaySource, Estimator, Structure
+from selfosc_mav.ident.echo_delay import EchoDelay
+from selfosc_mav.ident.input_gain import InputGain
+from selfosc_mav.ident.model_select import ModelChoice
+from selfosc_mav.ident.refine import RefinedFit
 
 __all__ = [
     "Decision", "Design", "ExperimentSummary", "Identification", "ModelChoiceReport", "ModelParameters",
@@ -90,13 +97,13 @@ class ExperimentSummary(_Result):
     delay_transport_std_s: float | None = None
     delay_source: DelaySource | None = None
     """Where ``delay_transport_s`` came from: the refinement's fit, the user, the override echo (no fit), none."""
-    delay_echo: dict[str, float | int] | None = None
+    delay_echo: EchoDelay | None = None
     """Command-path delay from the override echo in RC_CHANNELS (sample stamp → command applied, vehicle time):
     ``delay_s`` ± ``std_s``, bracketed on average by ``lower_s``..``upper_s``, from ``switches`` switches. A lower
     bound of the whole loop's delay; it does not see measurement latency."""
     estimates_paper: ModelParameters | None = None
     """Describing-function estimates exactly as the paper's eqs. (3)–(6), no delay correction."""
-    refined: dict[Structure, dict[str, Any]] | None = None
+    refined: dict[Structure, RefinedFit] | None = None
     """Output-error fits per structure (linear, nonlinear, affine): values, std, 95 % CI, residual."""
     periods_elapsed: float | None = None
     """Oscillation periods from the first relay switch to the end of the experiment."""
@@ -169,11 +176,11 @@ class ModelChoiceReport(_Result):
     ``paper_choice`` (when the refined fits gave evidence) and ``input_gain`` (when it could be measured).
     """
 
-    paper: dict[str, Any] | None = None
+    paper: ModelChoice | None = None
     """The paper's rule (§4) on the two experiments (None with one experiment)."""
     refined_evidence: RefinedEvidence | None = None
     paper_choice: Structure | None = None
-    input_gain: dict[str, Any] | None = None
+    input_gain: InputGain | None = None
 
     @model_serializer(mode="wrap")
     def _flat(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
@@ -216,15 +223,18 @@ class PhysicalGains(_Result):
 
 
 class Design(BaseModel):
-    """The I-PD design (eqs. 10–14) and the model function it follows (not serialized: the report has the
-    design's own dump)."""
+    """The I-PD design (eqs. 10–14, with its stability check) and the model function it follows."""
 
     model_config = ConfigDict(arbitrary_types_allowed=True, frozen=True)
 
-    ipd: Any
-    """:class:`selfosc_mav.design.ipd.IPDDesign`."""
-    model_function: Any
-    """:class:`selfosc_mav.design.model_function.ModelFunction`."""
+    ipd: IPDDesign
+    model_function: ModelFunction
+
+    def physical(self, full_scale: float) -> PhysicalGains:
+        """The gains in physical units: gain × full-scale force or moment."""
+        d = self.ipd
+        return PhysicalGains(KI=d.KI * full_scale, KP=d.KP * full_scale, KD=d.KD * full_scale,
+                             KD_star=d.KD_star * full_scale, k_nl=d.k_nl * full_scale)
 
 
 class WriteOutcome(_Result):
@@ -263,10 +273,10 @@ class TuneResult(_Result):
     identified_df_physical: ModelParameters | None = None
     identified_refined_physical: ModelParameters | None = None
     full_scale: float | None = None
-    design: dict[str, Any]
+    design: IPDDesign
     design_physical: PhysicalGains | None = None
     dialect: str
-    dialect_mapping: dict[str, Any] | None = None
+    dialect_mapping: ArduSubMapping | None = None
     """ArduSub dialects: the cascade mapping (selfosc_mav.design.ardusub.ArduSubMapping)."""
     params_written: dict[str, float] = {}
     params_planned: dict[str, float] = {}
@@ -283,8 +293,8 @@ class TuneResult(_Result):
     @classmethod
     def assemble(cls, *, axis: Axis, vehicle: str, started_utc: str, experiments: list[ExperimentSummary],
                  identification: Identification, design: Design, dialect: str, full_scale: float | None,
-                 mapping: Any = None, write: WriteOutcome | None = None, verification: Verification | None = None,
-                 notes: list[str] | None = None) -> TuneResult:
+                 mapping: ArduSubMapping | None = None, write: WriteOutcome | None = None,
+                 verification: Verification | None = None, notes: list[str] | None = None) -> TuneResult:
         """The report of a run from its steps' results; ``notes`` follow the identification's own."""
         ident = identification
         write = write or WriteOutcome()
@@ -293,8 +303,7 @@ class TuneResult(_Result):
             primary_experiment=ident.primary_experiment, model=ident.structure, model_choice=ident.model_choice,
             identified=ident.identified, estimator=ident.estimator, identified_df=ident.identified_df,
             identified_refined=ident.identified_refined, identified_refined_std=ident.identified_refined_std,
-            design=design.ipd.to_json_dict(), dialect=dialect,
-            dialect_mapping=mapping.to_json_dict() if mapping is not None else None,
+            design=design.ipd, dialect=dialect, dialect_mapping=mapping,
             params_written=write.params_written, params_planned=write.planned, written=write.written,
             verified=write.verified, readback=write.readback, backup=write.backup,
             tuned_params_file=write.tuned_params_file, verification=verification,
@@ -306,7 +315,5 @@ class TuneResult(_Result):
             result.identified_df_physical = ident.identified_df.scaled(full_scale)
             if ident.identified_refined is not None:
                 result.identified_refined_physical = ident.identified_refined.scaled(full_scale)
-            d = design.ipd
-            result.design_physical = PhysicalGains(KI=d.KI * full_scale, KP=d.KP * full_scale, KD=d.KD * full_scale,
-                                                   KD_star=d.KD_star * full_scale, k_nl=d.k_nl * full_scale)
+            result.design_physical = design.physical(full_scale)
         return result

@@ -22,7 +22,6 @@ from selfosc_mav.config import load_profile
 from selfosc_mav.design.model_function import model_function
 from selfosc_mav.link.base import MODE_ALT_HOLD
 from selfosc_mav.link.mavlink import MavlinkLink
-from selfosc_mav.tune import axis_profile
 from selfosc_mav.verify import default_step, verify_step_response
 from sim.testing import SimProcess
 from tests.integration.conftest import Observer, run_cli
@@ -52,7 +51,7 @@ def _dive_and_hold(obs: Observer, depth_m: float = 5.0) -> None:
 def _default_nise(address: str, axis: str) -> float:
     """The tune's own verification step, on the gains the vehicle has now (ArduSub's defaults)."""
     profile = load_profile(PROFILE)
-    ax = axis_profile(profile, axis)  # type: ignore[arg-type]
+    ax = profile.for_axis(axis)
     mf = model_function(ax.model_function, ax.omega0_rad_s)
     link = MavlinkLink.connect(f"udpout:{address}", timeout_s=10.0)
     try:

@@ -83,7 +83,7 @@ def test_estimator_choice_and_refined_evidence() -> None:
     assert evidence.suggested == "linear"  # quadratic drag does not explain a linear plant
     assert set(evidence.rms_total) == {"linear", "nonlinear", "affine"}
     summary = refined.experiments[0]
-    assert summary.refined is not None and summary.refined["linear"]["ci95"]["alpha"][0] < ALPHA
+    assert summary.refined is not None and summary.refined["linear"].ci95("alpha")[0] < ALPHA
     assert summary.delay_source == "fitted" and summary.periods_elapsed is not None
 
 
@@ -173,8 +173,8 @@ def test_a_thrust_gain_growing_with_the_command_keeps_the_drag_compensation_out(
                                             "ipd")
     gain_info = report.model_choice.input_gain
     assert gain_info is not None
-    assert gain_info["exponent"] == pytest.approx(2.0, abs=0.1)  # analytic: K(C) = C
-    assert gain_info["command_dependent"] is True
+    assert gain_info.exponent == pytest.approx(2.0, abs=0.1)  # analytic: K(C) = C
+    assert gain_info.command_dependent is True
     assert report.model == "linear" and design.k_nl == 0.0
     assert report.model_choice.refined_evidence is not None
     assert report.model_choice.refined_evidence.suggested == "nonlinear"  # what it would have been

@@ -2,7 +2,8 @@
 
 The FakeLink runs in lock-step and is deterministic, so the same run gives the same report: a change of the
 report's keys or values (beyond ~1e-9 relative) is a change of behaviour, not of layout. Volatile values (the
-start time, the output folder, the time stamp in file names) are normalised before the comparison.
+start time, the output folder, the time stamp in file names) are normalised before the comparison; the order
+of an object's keys is not compared (JSON objects are unordered).
 Regenerate with ``SELFOSC_REGEN_GOLDEN=1 pytest tests/unit/test_report_golden.py`` only for an intended change
 (and say in README.md what changed).
 """
@@ -43,7 +44,8 @@ def _normalise(report: dict[str, Any], out: Path) -> dict[str, Any]:
 def _assert_same(actual: Any, expected: Any, where: str = "report") -> None:
     if isinstance(expected, dict):
         assert isinstance(actual, dict), where
-        assert list(actual) == list(expected), f"{where}: keys differ"
+        # the same keys; their order is not part of the report (pydantic puts computed fields last)
+        assert sorted(actual) == sorted(expected), f"{where}: keys differ"
         for key in expected:
             _assert_same(actual[key], expected[key], f"{where}.{key}")
     elif isinstance(expected, list):

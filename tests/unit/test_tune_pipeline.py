@@ -58,11 +58,11 @@ def test_tune_yaw_writes_verified_gains_with_backup(tmp_path: Path) -> None:
     assert report.identified_physical is not None
     assert report.identified_physical.alpha == pytest.approx(80.0, rel=0.01)
     assert report.identified_physical.k_lin == pytest.approx(308.0, rel=0.01)
-    assert report.design["stability"]["stable"] is True
+    assert report.design.stability.stable is True
     assert report.written and report.verified
     for name, value in report.params_written.items():
         assert np.float32(link.read_param(name)) == np.float32(value)
-    assert report.params_written["IPD_YAW_KI"] == pytest.approx(report.design["KI"], rel=1e-6)
+    assert report.params_written["IPD_YAW_KI"] == pytest.approx(report.design.KI, rel=1e-6)
     assert report.backup is not None
     assert read_params(Path(report.backup)) == before
     saved = json.loads(outcome.report_path.read_text())
@@ -87,7 +87,7 @@ def test_tune_depth_identifies_bias(tmp_path: Path) -> None:
     assert df.k_lin * 400.0 == pytest.approx(205.75, rel=0.05)
     # The paper's rule picks the linear model (§4.1 heave); the refined fits' residuals show both drag terms
     # of the true affine plant (Table 3: m_w 130, k_w 200, k_ww 20), and the design uses them.
-    assert report.model_choice.paper is not None and report.model_choice.paper["structure"] == "linear"
+    assert report.model_choice.paper is not None and report.model_choice.paper.structure == "linear"
     assert report.model == "affine"
     assert report.identified_physical.alpha == pytest.approx(130.0, rel=0.01)
     assert report.identified_physical.k_lin == pytest.approx(200.0, rel=0.03)
@@ -169,12 +169,10 @@ def test_nonlinear_choice_on_quadratic_plant(tmp_path: Path) -> None:
     # refined, used by the design: Table 5 truth I_r 1.018, k_rr 1.257.
     assert report.identified_physical.alpha == pytest.approx(1.018, rel=0.01)
     assert report.identified_physical.k_quad == pytest.approx(1.257, rel=0.01)
-    assert report.design["rate_limit"] is not None and math.isfinite(report.design["rate_limit"])
+    assert report.design.rate_limit is not None and math.isfinite(report.design.rate_limit)
 
 
 def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_path: Path) -> None:
-    import dataclasses
-
     from selfosc_mav.experiment.record import RunRecord
     from selfosc_mav.tune import REFINED_ALPHA_SANITY, analyze_record, identify_and_design
 
@@ -186,7 +184,7 @@ def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_pat
     report, _, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
     assert report.estimator == "refined"  # a sound fit is used
     fit = analyzed[0].refined["linear"]
-    analyzed[0].refined["linear"] = dataclasses.replace(fit, alpha=fit.alpha * (1.0 + 1.5 * REFINED_ALPHA_SANITY))
+    analyzed[0].refined["linear"] = fit.model_copy(update={"alpha": fit.alpha * (1.0 + 1.5 * REFINED_ALPHA_SANITY)})
     report, design, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
     assert report.estimator == "df"
     assert any("not trusted" in note for note in report.notes)
