@@ -43,6 +43,7 @@ from selfosc_mav.config import (
     VehicleProfile,
     YawProfile,
 )
+from selfosc_mav.enums import Estimator, Structure
 from selfosc_mav.errors import ConfigError
 
 #: Upper bound of ``--connect-timeout`` [s].
@@ -105,8 +106,8 @@ class DesignOptions(GlobalOptions):
     k_lin: float | None = Field(default=None, ge=0, description="a drag cannot be negative")
     k_quad: float | None = Field(default=None, gt=0, description="quadratic drag, eq. (5)")
     delta: float | None = None
-    structure: Literal["linear", "nonlinear", "affine"]
-    controller: Literal["linear", "nonlinear", "affine"] | None = None
+    structure: Structure
+    controller: Structure | None = None
     model: Literal["bessel", "butterworth"] = "bessel"
     omega0: float = Field(gt=0, le=OMEGA0_MAX_RAD_S, description="rad/s, at most 100")
     p_k: float = Field(default=0.2, gt=0, lt=1, description="a relative error bound in (0, 1)")
@@ -117,7 +118,8 @@ class DesignOptions(GlobalOptions):
     @model_validator(mode="after")
     def _drags_for_the_structure(self) -> DesignOptions:
         # which drags each structure needs (paper eqs. 11-14): named as options, before design_ipd is reached
-        needs = {"linear": ("k_lin",), "nonlinear": ("k_quad",), "affine": ("k_lin", "k_quad")}[self.structure]
+        needs = {Structure.LINEAR: ("k_lin",), Structure.NONLINEAR: ("k_quad",),
+                 Structure.AFFINE: ("k_lin", "k_quad")}[self.structure]
         for name in needs:
             if getattr(self, name) is None:
                 raise ConfigError(f"{self.option_name(name)} is required for --structure {self.structure} "
@@ -130,9 +132,9 @@ class _DesignChoices(GlobalOptions):
 
     model_function: Literal["bessel", "butterworth"] | None = None
     omega0: float | None = Field(default=None, gt=0, le=OMEGA0_MAX_RAD_S, description="rad/s, at most 100")
-    structure: Literal["auto", "linear", "nonlinear", "affine"] = "auto"
+    structure: Structure | Literal["auto"] = "auto"
     extra_delay_ms: float = Field(default=0.0, ge=0, le=EXTRA_DELAY_MAX_MS, description="ms, 0 to 2000")
-    estimator: Literal["refined", "df"] = "refined"
+    estimator: Estimator = Estimator.REFINED
     json_path: Path | None = Field(default=None, alias="json")
 
 

@@ -47,7 +47,10 @@ CHECK_PERIOD_S = 0.02
 #: RC_CHANNELS rate asked for during the step, to watch the pilot's stick [Hz].
 ECHO_RATE_HZ = 10.0
 
-ABORT_REASONS = ("mode_changed", "disarmed", "link_lost", "excursion", "pilot", "step_refused")
+#: The step was refused before it was sent: its target would leave the envelope (no AbortReason member yet).
+STEP_REFUSED = "step_refused"
+ABORT_REASONS = (AbortReason.MODE_CHANGED, AbortReason.DISARMED, AbortReason.LINK_LOST, AbortReason.EXCURSION,
+                 AbortReason.PILOT, STEP_REFUSED)
 
 
 class VerificationAbort(SelfOscError, RuntimeError):
@@ -59,7 +62,7 @@ class VerificationAbort(SelfOscError, RuntimeError):
     were restored from backup-....parm"); empty when raised by :func:`verify_step_response` itself.
     """
 
-    def __init__(self, reason: str, message: str, moved: bool = False, parameters: str = "") -> None:
+    def __init__(self, reason: AbortReason | str, message: str, moved: bool = False, parameters: str = "") -> None:
         super().__init__(message)
         self.reason = reason
         self.moved = moved
@@ -143,14 +146,14 @@ class _GuardedStep:
         self.start_value: float | None = None
         self.checked_at_s: float | None = None
 
-    def abort(self, reason: str, message: str) -> VerificationAbort:
+    def abort(self, reason: AbortReason | str, message: str) -> VerificationAbort:
         return VerificationAbort(reason, f"verification step aborted ({reason}): {message}", moved=self.moved)
 
     def next(self) -> Sample:
         try:
             sample = self.link.next_sample(self.axis, self.timeout_s)  # type: ignore[arg-type]  # issue 11: link Axis
         except LinkError as exc:
-            raise self.abort("link_lost", f"telemetry lost ({exc})") from exc
+            raise self.abort(AbortReason.LINK_LOST, f"telemetry lost ({exc})") from exc
         self.check(sample)
         return sample
 
@@ -158,14 +161,14 @@ class _GuardedStep:
         try:
             status = self.link.status()
         except LinkError as exc:
-            raise self.abort("link_lost", f"vehicle heartbeat lost ({exc})") from exc
+            raise self.abort(AbortReason.LINK_LOST, f"vehicle heartbeat lost ({exc})") from exc
         if status.heartbeat_age_s > heartbeat_loss_s(self.guard.link_timeout_s):
-            raise self.abort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
+            raise self.abort(AbortReason.LINK_LOST, f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
         if not status.armed:
-            raise self.abort("disarmed", "the vehicle was disarmed (the pilot has control)")
+            raise self.abort(AbortReason.DISARMED, "the vehicle was disarmed (the pilot has control)")
         if status.custom_mode != MODE_ALT_HOLD:
-            raise self.abort("mode_changed", f"the vehicle left ALT_HOLD (now mode {status.custom_mode}); the "
-                                             "pilot has control")
+            raise self.abort(AbortReason.MODE_CHANGED,
+                             f"the vehicle left ALT_HOLD (now mode {status.custom_mode}); the pilot has control")
 
     def check(self, sample: Sample) -> None:
         if self.watch_from_s is None:
@@ -180,14 +183,15 @@ class _GuardedStep:
             limit = self.guard.max_excursion_rad + (abs(self.step) if self.moved else 0.0)
             if moved > limit:
                 what = "the step plus " if self.moved else ""
-                raise self.abort("excursion", f"heading left its start by {math.degrees(moved):.1f}°, more than "
-                                              f"{what}the allowed {math.degrees(self.guard.max_excursion_rad):.1f}°")
+                raise self.abort(AbortReason.EXCURSION,
+                                 f"heading left its start by {math.degrees(moved):.1f}°, more than {what}the allowed "
+                                 f"{math.degrees(self.guard.max_excursion_rad):.1f}°")
         else:
             depth = -sample.value
             g = self.guard
             if not g.min_depth_m <= depth <= g.max_depth_m:
-                raise self.abort("excursion", f"depth {depth:.2f} m is outside the allowed "
-                                              f"[{g.min_depth_m:g}, {g.max_depth_m:g}] m")
+                raise self.abort(AbortReason.EXCURSION,
+                                 f"depth {depth:.2f} m is outside the allowed [{g.min_depth_m:g}, {g.max_depth_m:g}] m")
 
     def check_pilot(self) -> None:
         g = self.guard
@@ -200,8 +204,9 @@ class _GuardedStep:
                 continue  # reported before the step began (e.g. the tail of the relay experiment)
             self.echoes_seen += 1
             if echo.pwm_us != 0 and abs(echo.pwm_us - PWM_NEUTRAL_US) > g.pilot_threshold_us:
-                raise self.abort("pilot", f"RC {g.channel} reads {echo.pwm_us} µs while we send no override: the "
-                                          "pilot moves the stick (or the channel holds a latched override)")
+                raise self.abort(AbortReason.PILOT,
+                                 f"RC {g.channel} reads {echo.pwm_us} µs while we send no override: the pilot moves "
+                                 "the stick (or the channel holds a latched override)")
 
 
 def verify_step_response(
@@ -243,13 +248,13 @@ def verify_step_response(
     try:
         status = link.status()
     except LinkError as exc:
-        raise run.abort("link_lost", f"vehicle heartbeat lost before the step ({exc})") from exc
+        raise run.abort(AbortReason.LINK_LOST, f"vehicle heartbeat lost before the step ({exc})") from exc
     before = status.custom_mode
     if expect_mode is not None and before != expect_mode:
-        raise run.abort("mode_changed", f"the vehicle is in mode {before}, not {expect_mode} as we left it: the "
-                                        "pilot has control, nothing more is done")
+        raise run.abort(AbortReason.MODE_CHANGED, f"the vehicle is in mode {before}, not {expect_mode} as we left it: "
+                                                  "the pilot has control, nothing more is done")
     if not status.armed:
-        raise run.abort("disarmed", "the vehicle is disarmed")
+        raise run.abort(AbortReason.DISARMED, "the vehicle is disarmed")
     try:
         link.request_rate("RC_CHANNELS", g.echo_rate_hz)
     except (CommandRejectedError, LinkError) as exc:
@@ -258,9 +263,9 @@ def verify_step_response(
     try:
         link.set_mode(MODE_ALT_HOLD)
     except CommandRejectedError as exc:
-        raise run.abort("mode_changed", f"the vehicle refused ALT_HOLD ({exc})") from exc
+        raise run.abort(AbortReason.MODE_CHANGED, f"the vehicle refused ALT_HOLD ({exc})") from exc
     except LinkError as exc:
-        raise run.abort("link_lost", f"no answer to the ALT_HOLD request ({exc})") from exc
+        raise run.abort(AbortReason.LINK_LOST, f"no answer to the ALT_HOLD request ({exc})") from exc
     restore_mode = True
     signed_step = step * s.measured_per_step
     times: list[float] = []
@@ -276,7 +281,7 @@ def verify_step_response(
             try:
                 check_step_fits(axis, step, g, depth_m=-x0)
             except ConfigError as exc:
-                raise run.abort("step_refused", f"{exc}; the step was not sent") from exc
+                raise run.abort(STEP_REFUSED, f"{exc}; the step was not sent") from exc
         if run.echoes_seen == 0:
             message = (f"no RC_CHANNELS report of RC {g.channel} arrived while settling: pilot stick input on it "
                        "is not watched during the step (mode changes and disarming still are)")
