@@ -15,7 +15,7 @@ from pathlib import Path
 
 from selfosc_mav.axes import Axis
 from selfosc_mav.config import AxisProfile, HeaveProfile, VehicleProfile
-from selfosc_mav.enums import DelaySource, Structure
+from selfosc_mav.enums import DelaySource, StopReason, Structure
 from selfosc_mav.errors import IdentificationError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import Envelope, ExperimentPlan
@@ -48,7 +48,7 @@ class AnalyzedExperiment:
     delay_transport_s: float = 0.0
     delay_transport_std_s: float | None = None
     delay_source: DelaySource = DelaySource.NONE
-    stop_reason: str | None = None
+    stop_reason: StopReason | None = None
     echo: EchoDelay | None = None
     """Command-path delay from the override echo in RC_CHANNELS (when the vehicle reported it)."""
 

@@ -22,7 +22,7 @@ from selfosc_mav.axes import Axis
 from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
-from selfosc_mav.enums import DelaySource, Estimator, Structure
+from selfosc_mav.enums import DelaySource, Estimator, StopReason, Structure
 from selfosc_mav.ident.echo_delay import EchoDelay
 from selfosc_mav.ident.input_gain import InputGain
 from selfosc_mav.ident.model_select import ModelChoice
@@ -107,7 +107,7 @@ class ExperimentSummary(_Result):
     """Output-error fits per structure (linear, nonlinear, affine): values, std, 95 % CI, residual."""
     periods_elapsed: float | None = None
     """Oscillation periods from the first relay switch to the end of the experiment."""
-    stop_reason: str | None = None
+    stop_reason: StopReason | None = None
 
 
 class Verification(_Result):

@@ -27,12 +27,12 @@ from selfosc_mav.analysis import (
     record_segment,
 )
 from selfosc_mav.axes import Axis, spec
-from selfosc_mav.config import Dialect, ModelFunctionKind, VehicleProfile
+from selfosc_mav.config import AxisProfile, Dialect, ModelFunctionKind, VehicleProfile
 from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.enums import AbortReason, Estimator, Structure
+from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
 from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutError, UnstableDesignError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import ProgressCallback, RelayExperiment
@@ -96,9 +96,9 @@ class TuneOutcome:
     records: list[Path] = field(default_factory=list)
 
 
-def design_for(identification: Identification, profile: VehicleProfile, options: TuneOptions) -> Design:
-    """The I-PD design (eqs. 10–14) of the identified model, and its stability check (eqs. 18–28)."""
-    ax = profile.for_axis(options.axis)
+def design_for(identification: Identification, ax: AxisProfile, options: TuneOptions) -> Design:
+    """The I-PD design (eqs. 10–14) of the identified model, and its stability check (eqs. 18–28); the model
+    function is the user's or the axis profile's."""
     mf = model_function(options.model_function or ax.model_function, options.omega0_rad_s or ax.omega0_rad_s)
     p = identification.identified
     ipd = design_ipd(alpha=p.alpha, k_lin=p.k_lin, k_quad=p.k_quad, delta=p.delta,
@@ -112,7 +112,7 @@ def identify_and_design(
     """Model choice (paper §4), I-PD design (eqs. 10–14) and its stability check, as a report with nothing
     written (the offline analysis, and the first half of :func:`tune`)."""
     identification = identify(experiments, options.structure, options.estimator)
-    design = design_for(identification, profile, options)
+    design = design_for(identification, profile.for_axis(axis), options)
     report = TuneResult.assemble(
         axis=axis, vehicle=profile.name, started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
         experiments=[e.summary() for e in experiments], identification=identification, design=design,
@@ -150,7 +150,7 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
             raise ExperimentAbort(AbortReason.RELEASE_UNCONFIRMED, f"experiment {number}: {result.record.message}",
                                   False)
         exp = analyze_record(result.record, ax, record_path, options.extra_delay_s, cycle=result.limit_cycle)
-        exp.stop_reason = result.stop_reason
+        exp.stop_reason = StopReason(result.stop_reason)
         analyzed.append(exp)
         if on_experiment is not None:
             on_experiment(number, exp)
@@ -189,7 +189,7 @@ def tune(
     experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment)
     started = datetime.now(UTC).isoformat(timespec="seconds")
     identification = identify(experiments, options.structure, options.estimator)
-    design = design_for(identification, profile, options)
+    design = design_for(identification, profile.for_axis(axis), options)
     planned, mapping = planned_with_mapping(axis, dialect, design.ipd)
     if mapping is not None:
         notes.extend(mapping.notes)

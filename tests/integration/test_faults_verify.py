@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from selfosc_mav.link.mavlink import MavlinkLink
-from selfosc_mav.tune import resolve_dialect
+from selfosc_mav.transaction import resolve_dialect
 from sim.testing import SimProcess
 from tests.integration.conftest import ROOT, Observer, run_cli
 from tests.link.peer import PeerParam, ScriptedVehicle, default_params

@@ -173,8 +173,10 @@ def test_nonlinear_choice_on_quadratic_plant(tmp_path: Path) -> None:
 
 
 def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_path: Path) -> None:
+    from selfosc_mav.analysis import analyze_record
     from selfosc_mav.experiment.record import RunRecord
-    from selfosc_mav.tune import REFINED_ALPHA_SANITY, analyze_record, identify_and_design
+    from selfosc_mav.policy import REFINED_ALPHA_SANITY
+    from selfosc_mav.tune import identify_and_design
 
     link = falcon_link()
     profile = load_profile("falcon")
@@ -439,7 +441,7 @@ ARDUSUB_46 = {n: v for n, v in DEFAULT_PARAMS.items() if not n.startswith("IPD_"
 
 @pytest.mark.parametrize("lost", [0, 1, 2])
 def test_dialect_detection_survives_lost_answers(lost: int) -> None:
-    from selfosc_mav.tune import resolve_dialect
+    from selfosc_mav.transaction import resolve_dialect
 
     link = FlakyLink(params=ARDUSUB_46)
     for name in ("IPD_YAW_KI", "PSC_D_POS_P", "PSC_POSZ_P"):
