@@ -53,7 +53,8 @@ def add_restore_command(sub: Any) -> None:
 
 
 def _run_restore(args: argparse.Namespace) -> int:
-    from selfosc_mav.backup import apply_restore, plan_restore, read_backup, write_backup
+    from selfosc_mav.backup import read_backup, write_backup
+    from selfosc_mav.restore import apply_restore, plan_restore
 
     require_connection(args)
     backup = read_backup(args.backup)

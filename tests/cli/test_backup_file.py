@@ -9,18 +9,11 @@ from pathlib import Path
 import pytest
 from pymavlink import mavparm
 
-from selfosc_mav.backup import (
-    Backup,
-    BackupIdentity,
-    apply_restore,
-    backup_parameters,
-    format_backup,
-    plan_restore,
-    read_backup,
-)
+from selfosc_mav.backup import Backup, BackupIdentity, backup_parameters, format_backup, read_backup
 from selfosc_mav.errors import ConfigError, ParameterError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleIdentity
 from selfosc_mav.link.fake import FakeLink
+from selfosc_mav.restore import apply_restore, plan_restore
 
 SUB = VehicleIdentity(system_id=1, component_id=1, mav_type=12, autopilot=3)  # MAV_TYPE_SUBMARINE, ARDUPILOTMEGA
 IPD = {"IPD_YAW_KI": 0.05, "IPD_YAW_KP": 0.3, "IPD_YAW_KD": 0.2, "IPD_YAW_FF": 0.0}
