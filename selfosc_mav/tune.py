@@ -138,7 +138,7 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
                      record_paths: list[Path], progress: ProgressCallback | None,
                      on_experiment: Callable[[int, AnalyzedExperiment], None] | None) -> list[AnalyzedExperiment]:
     """Each relay experiment of the profile, recorded to ``record_paths`` and analysed as it ends."""
-    axis, ax = options.axis, profile.for_axis(options.axis)
+    axis, ax = Axis(options.axis), profile.for_axis(options.axis)
     analyzed: list[AnalyzedExperiment] = []
     for number, plan in enumerate(experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz), start=1):
         record_path = options.out_dir / f"{axis}-{stamp}-exp{number}.record.json"
@@ -171,7 +171,7 @@ def tune(
     write every failure puts the backup back before it is raised (:mod:`selfosc_mav.transaction`); the
     report is saved on every path.
     """
-    axis, out = options.axis, options.out_dir
+    axis, out = Axis(options.axis), options.out_dir
     guard = step_guard(profile, axis)
     if options.verify_step is not None:
         check_step_fits(axis, options.verify_step, guard, source="--verify-step")
