@@ -19,7 +19,7 @@ EXIT_VERDICT = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
-_CONNECT_HELP = """\
+CONNECT_HELP = """\
 pymavlink connection string of the vehicle, e.g.
   udpin:0.0.0.0:14550        listen for a vehicle (BlueOS / MAVProxy --out) sending to port 14550
   udpout:127.0.0.1:PORT      the bundled simulator started with --listen 127.0.0.1:PORT
@@ -36,7 +36,7 @@ SIGNING_ENV_VARS = ("SELFOSC_SIGNING_KEY", "SELFOSC_SIGNING_KEY_FILE")
 def add_connection_arguments(parser: argparse.ArgumentParser) -> None:
     """Top-level options shared by every vehicle command."""
     group = parser.add_argument_group("vehicle connection (tune-yaw, tune-depth, restore)")
-    group.add_argument("--connect", metavar="URL", help=_CONNECT_HELP.splitlines()[0])
+    group.add_argument("--connect", metavar="URL", help=CONNECT_HELP.splitlines()[0])
     group.add_argument("--baud", type=int, default=115200, help="serial baud rate, 1..10000000 (115200)")
     group.add_argument("--sysid", type=int, default=None,
                        help="vehicle system id to talk to, 1..255 (default: the only one)")

@@ -12,7 +12,7 @@ from typing import Any
 
 from selfosc_mav.axes import AXES, Axis, AxisSpec, spec
 from selfosc_mav.cli_common import (
-    _CONNECT_HELP,
+    CONNECT_HELP,
     EXIT_OK,
     EXIT_VERDICT,
     add_profile_after_command,
@@ -61,7 +61,7 @@ def _add_tune(sub: Any, s: AxisSpec) -> None:
         help=f"identify and tune the {what} hold over MAVLink",
         description=f"Run relay experiments on the {axis} channel, identify the model, design and write the "
         f"{what}-hold I-PD gains.",
-        epilog=_CONNECT_HELP + "\n\n" + _TUNE_EPILOG,
+        epilog=CONNECT_HELP + "\n\n" + _TUNE_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("runs"), help="folder for records, report, plot, backup (runs/)")
