@@ -33,6 +33,7 @@ __all__ = [
     "PhysicalGains", "RefinedEvidence", "Rule", "TuneResult", "Verification", "WriteOutcome",
 ]  # fmt: skip
 
+
 class _Result(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
