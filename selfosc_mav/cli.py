@@ -15,12 +15,9 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from selfosc_mav import __version__
+from selfosc_mav.cli_common import EXIT_OK, EXIT_USAGE, EXIT_VERDICT, add_connection_arguments
 from selfosc_mav.cli_options import DesignOptions
-from selfosc_mav.cli_vehicle import add_connection_arguments, add_vehicle_commands, run_handler
-
-EXIT_OK = 0
-EXIT_VERDICT = 1
-EXIT_USAGE = 2
+from selfosc_mav.cli_vehicle import add_vehicle_commands, run_handler
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -141,7 +138,7 @@ def _run_design(args: argparse.Namespace) -> int:
         negative_kd=args.negative_kd,
     )
     if args.json:
-        print(json.dumps(design.to_json_dict(), indent=2))
+        print(json.dumps(design.model_dump(mode="json"), indent=2))
     else:
         print(_format_design(design))
     return EXIT_OK if design.stable else EXIT_VERDICT

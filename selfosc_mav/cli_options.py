@@ -34,6 +34,7 @@ from typing import Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from selfosc_mav.axes import AXES, Axis
 from selfosc_mav.config import (
     OMEGA0_MAX_RAD_S,
     TELEMETRY_RATE_MAX_HZ,
@@ -42,6 +43,7 @@ from selfosc_mav.config import (
     VehicleProfile,
     YawProfile,
 )
+from selfosc_mav.enums import Estimator, Structure
 from selfosc_mav.errors import ConfigError
 
 #: Upper bound of ``--connect-timeout`` [s].
@@ -51,7 +53,9 @@ EXTRA_DELAY_MAX_MS = 2000.0
 #: Upper bound of ``--nise-threshold``.
 NISE_THRESHOLD_MAX = 10.0
 #: Default verification steps, in the units the user types (deg for yaw, m of depth for heave).
-DEFAULT_VERIFY_STEP = {"yaw": 30.0, "heave": 1.0}
+DEFAULT_VERIFY_STEP: dict[Axis, float] = {
+    axis: round(s.to_display(s.default_verify_step_si), 9) for axis, s in AXES.items()
+}
 
 
 class _Options(BaseModel):
@@ -102,8 +106,8 @@ class DesignOptions(GlobalOptions):
     k_lin: float | None = Field(default=None, ge=0, description="a drag cannot be negative")
     k_quad: float | None = Field(default=None, gt=0, description="quadratic drag, eq. (5)")
     delta: float | None = None
-    structure: Literal["linear", "nonlinear", "affine"]
-    controller: Literal["linear", "nonlinear", "affine"] | None = None
+    structure: Structure
+    controller: Structure | None = None
     model: Literal["bessel", "butterworth"] = "bessel"
     omega0: float = Field(gt=0, le=OMEGA0_MAX_RAD_S, description="rad/s, at most 100")
     p_k: float = Field(default=0.2, gt=0, lt=1, description="a relative error bound in (0, 1)")
@@ -114,7 +118,8 @@ class DesignOptions(GlobalOptions):
     @model_validator(mode="after")
     def _drags_for_the_structure(self) -> DesignOptions:
         # which drags each structure needs (paper eqs. 11-14): named as options, before design_ipd is reached
-        needs = {"linear": ("k_lin",), "nonlinear": ("k_quad",), "affine": ("k_lin", "k_quad")}[self.structure]
+        needs = {Structure.LINEAR: ("k_lin",), Structure.NONLINEAR: ("k_quad",),
+                 Structure.AFFINE: ("k_lin", "k_quad")}[self.structure]
         for name in needs:
             if getattr(self, name) is None:
                 raise ConfigError(f"{self.option_name(name)} is required for --structure {self.structure} "
@@ -127,9 +132,9 @@ class _DesignChoices(GlobalOptions):
 
     model_function: Literal["bessel", "butterworth"] | None = None
     omega0: float | None = Field(default=None, gt=0, le=OMEGA0_MAX_RAD_S, description="rad/s, at most 100")
-    structure: Literal["auto", "linear", "nonlinear", "affine"] = "auto"
+    structure: Structure | Literal["auto"] = "auto"
     extra_delay_ms: float = Field(default=0.0, ge=0, le=EXTRA_DELAY_MAX_MS, description="ms, 0 to 2000")
-    estimator: Literal["refined", "df"] = "refined"
+    estimator: Estimator = Estimator.REFINED
     json_path: Path | None = Field(default=None, alias="json")
 
 
@@ -205,12 +210,12 @@ def _show(value: Any) -> str:
     return str(value)
 
 
-def check_verify_step(axis: str, step: float | None, verify: bool, profile: VehicleProfile) -> None:
+def check_verify_step(axis: Axis, step: float | None, verify: bool, profile: VehicleProfile) -> None:
     """Refuse a verification step the profile's envelope cannot hold, before connecting.
 
     Parameters
     ----------
-    axis : {"yaw", "heave"}
+    axis : Axis
     step : float or None
         ``--verify-step`` as typed: heading step [deg] or depth step [m, down]; None = the default (30 deg, 1 m),
         checked only when ``verify`` is set.
@@ -230,8 +235,8 @@ def check_verify_step(axis: str, step: float | None, verify: bool, profile: Vehi
     what = f"--verify-step {value:g}" if given else f"the default --verify-step {value:g}"
     if not math.isfinite(value) or value <= 0:  # validated already; kept so this check stands alone
         raise ConfigError(f"{what}: must be a finite number > 0")
-    if axis == "yaw":
-        yaw: YawProfile = profile.yaw
+    yaw = profile.for_axis(axis)
+    if isinstance(yaw, YawProfile):
         if value >= yaw.max_excursion_deg:
             raise ConfigError(
                 f"{what} deg: a heading step must stay below the profile {profile.name!r} yaw.max_excursion_deg "

@@ -22,12 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from selfosc_mav.axes import wrap_pi as wrap_angle
+from selfosc_mav.axes import Axis, spec, wrap_pi
 from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
-from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Axis, Sample, VehicleLink, heartbeat_loss_s
-from selfosc_mav.report import VerificationSummary
+from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Sample, VehicleLink, heartbeat_loss_s
+from selfosc_mav.results import Verification
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +47,10 @@ CHECK_PERIOD_S = 0.02
 #: RC_CHANNELS rate asked for during the step, to watch the pilot's stick [Hz].
 ECHO_RATE_HZ = 10.0
 
-ABORT_REASONS = ("mode_changed", "disarmed", "link_lost", "excursion", "pilot", "step_refused")
+#: The step was refused before it was sent: its target would leave the envelope (no AbortReason member yet).
+STEP_REFUSED = "step_refused"
+ABORT_REASONS = (AbortReason.MODE_CHANGED, AbortReason.DISARMED, AbortReason.LINK_LOST, AbortReason.EXCURSION,
+                 AbortReason.PILOT, STEP_REFUSED)
 
 
 class VerificationAbort(SelfOscError, RuntimeError):
@@ -58,7 +62,7 @@ class VerificationAbort(SelfOscError, RuntimeError):
     were restored from backup-....parm"); empty when raised by :func:`verify_step_response` itself.
     """
 
-    def __init__(self, reason: str, message: str, moved: bool = False, parameters: str = "") -> None:
+    def __init__(self, reason: AbortReason | str, message: str, moved: bool = False, parameters: str = "") -> None:
         super().__init__(message)
         self.reason = reason
         self.moved = moved
@@ -83,17 +87,17 @@ class StepGuard:
 
 def step_guard(profile: VehicleProfile, axis: Axis) -> StepGuard:
     """The :class:`StepGuard` of ``axis`` from the vehicle profile's envelope and link settings."""
-    ax = profile.yaw if axis == "yaw" else profile.heave
+    ax = profile.for_axis(axis)
     if isinstance(ax, HeaveProfile):
         return StepGuard(channel=ax.channel, min_depth_m=ax.min_depth_m, max_depth_m=ax.max_depth_m,
                          link_timeout_s=profile.link.link_timeout_s)
-    return StepGuard(channel=ax.channel, max_excursion_rad=profile.yaw.max_excursion_rad,
+    return StepGuard(channel=ax.channel, max_excursion_rad=ax.max_excursion_rad,
                      link_timeout_s=profile.link.link_timeout_s)
 
 
 def default_step(axis: Axis) -> float:
-    """30° heading or 1 m down."""
-    return math.radians(30.0) if axis == "yaw" else 1.0
+    """30° heading or 1 m down (the axis's ``default_verify_step_si``)."""
+    return spec(axis).default_verify_step_si
 
 
 def check_step_fits(axis: Axis, step: float, guard: StepGuard, depth_m: float | None = None,
@@ -108,7 +112,7 @@ def check_step_fits(axis: Axis, step: float, guard: StepGuard, depth_m: float | 
     """
     if not math.isfinite(step) or step <= 0.0:
         raise ConfigError(f"{source} must be a finite number > 0, got {step!r}")
-    if axis == "yaw":
+    if spec(axis).wrapped:
         if step >= math.pi:
             raise ConfigError(f"{source} of {math.degrees(step):.1f}° is not below 180°: a heading step that "
                               "large is ambiguous")
@@ -134,6 +138,7 @@ class _GuardedStep:
 
     def __init__(self, link: VehicleLink, axis: Axis, guard: StepGuard, timeout_s: float) -> None:
         self.link, self.axis, self.guard, self.timeout_s = link, axis, guard, timeout_s
+        self.spec = spec(axis)
         self.moved = False
         self.step = 0.0
         self.echoes_seen = 0
@@ -141,14 +146,14 @@ class _GuardedStep:
         self.start_value: float | None = None
         self.checked_at_s: float | None = None
 
-    def abort(self, reason: str, message: str) -> VerificationAbort:
+    def abort(self, reason: AbortReason | str, message: str) -> VerificationAbort:
         return VerificationAbort(reason, f"verification step aborted ({reason}): {message}", moved=self.moved)
 
     def next(self) -> Sample:
         try:
             sample = self.link.next_sample(self.axis, self.timeout_s)
         except LinkError as exc:
-            raise self.abort("link_lost", f"telemetry lost ({exc})") from exc
+            raise self.abort(AbortReason.LINK_LOST, f"telemetry lost ({exc})") from exc
         self.check(sample)
         return sample
 
@@ -156,14 +161,14 @@ class _GuardedStep:
         try:
             status = self.link.status()
         except LinkError as exc:
-            raise self.abort("link_lost", f"vehicle heartbeat lost ({exc})") from exc
+            raise self.abort(AbortReason.LINK_LOST, f"vehicle heartbeat lost ({exc})") from exc
         if status.heartbeat_age_s > heartbeat_loss_s(self.guard.link_timeout_s):
-            raise self.abort("link_lost", f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
+            raise self.abort(AbortReason.LINK_LOST, f"no vehicle heartbeat for {status.heartbeat_age_s:.1f} s")
         if not status.armed:
-            raise self.abort("disarmed", "the vehicle was disarmed (the pilot has control)")
+            raise self.abort(AbortReason.DISARMED, "the vehicle was disarmed (the pilot has control)")
         if status.custom_mode != MODE_ALT_HOLD:
-            raise self.abort("mode_changed", f"the vehicle left ALT_HOLD (now mode {status.custom_mode}); the "
-                                             "pilot has control")
+            raise self.abort(AbortReason.MODE_CHANGED,
+                             f"the vehicle left ALT_HOLD (now mode {status.custom_mode}); the pilot has control")
 
     def check(self, sample: Sample) -> None:
         if self.watch_from_s is None:
@@ -172,20 +177,21 @@ class _GuardedStep:
             self.checked_at_s = sample.time_s  # heartbeat and echo change slower than a 200 Hz telemetry
             self.status_check()
             self.check_pilot()
-        if self.axis == "yaw":
+        if self.spec.wrapped:
             assert self.start_value is not None
-            moved = abs(wrap_angle(sample.value - self.start_value))
+            moved = abs(self.spec.difference(sample.value, self.start_value))
             limit = self.guard.max_excursion_rad + (abs(self.step) if self.moved else 0.0)
             if moved > limit:
                 what = "the step plus " if self.moved else ""
-                raise self.abort("excursion", f"heading left its start by {math.degrees(moved):.1f}°, more than "
-                                              f"{what}the allowed {math.degrees(self.guard.max_excursion_rad):.1f}°")
+                raise self.abort(AbortReason.EXCURSION,
+                                 f"heading left its start by {math.degrees(moved):.1f}°, more than {what}the allowed "
+                                 f"{math.degrees(self.guard.max_excursion_rad):.1f}°")
         else:
             depth = -sample.value
             g = self.guard
             if not g.min_depth_m <= depth <= g.max_depth_m:
-                raise self.abort("excursion", f"depth {depth:.2f} m is outside the allowed "
-                                              f"[{g.min_depth_m:g}, {g.max_depth_m:g}] m")
+                raise self.abort(AbortReason.EXCURSION,
+                                 f"depth {depth:.2f} m is outside the allowed [{g.min_depth_m:g}, {g.max_depth_m:g}] m")
 
     def check_pilot(self) -> None:
         g = self.guard
@@ -198,8 +204,9 @@ class _GuardedStep:
                 continue  # reported before the step began (e.g. the tail of the relay experiment)
             self.echoes_seen += 1
             if echo.pwm_us != 0 and abs(echo.pwm_us - PWM_NEUTRAL_US) > g.pilot_threshold_us:
-                raise self.abort("pilot", f"RC {g.channel} reads {echo.pwm_us} µs while we send no override: the "
-                                          "pilot moves the stick (or the channel holds a latched override)")
+                raise self.abort(AbortReason.PILOT,
+                                 f"RC {g.channel} reads {echo.pwm_us} µs while we send no override: the pilot moves "
+                                 "the stick (or the channel holds a latched override)")
 
 
 def verify_step_response(
@@ -215,7 +222,7 @@ def verify_step_response(
     guard: StepGuard | None = None,
     expect_mode: int | None = None,
     notes: list[str] | None = None,
-) -> VerificationSummary:
+) -> Verification:
     """Step the hold mode's target and compare the normalized response with the model function's.
 
     Heading steps are positive (to starboard); depth steps go down by ``step`` metres (height −step).
@@ -235,18 +242,19 @@ def verify_step_response(
     VerificationAbort
         With ``reason`` one of :data:`ABORT_REASONS`; ``moved`` tells whether the step target was sent.
     """
-    g = guard or StepGuard(channel=4 if axis == "yaw" else 3)
+    s = spec(axis)
+    g = guard or StepGuard(channel=s.default_channel)
     run = _GuardedStep(link, axis, g, timeout_s)
     try:
         status = link.status()
     except LinkError as exc:
-        raise run.abort("link_lost", f"vehicle heartbeat lost before the step ({exc})") from exc
+        raise run.abort(AbortReason.LINK_LOST, f"vehicle heartbeat lost before the step ({exc})") from exc
     before = status.custom_mode
     if expect_mode is not None and before != expect_mode:
-        raise run.abort("mode_changed", f"the vehicle is in mode {before}, not {expect_mode} as we left it: the "
-                                        "pilot has control, nothing more is done")
+        raise run.abort(AbortReason.MODE_CHANGED, f"the vehicle is in mode {before}, not {expect_mode} as we left it: "
+                                                  "the pilot has control, nothing more is done")
     if not status.armed:
-        raise run.abort("disarmed", "the vehicle is disarmed")
+        raise run.abort(AbortReason.DISARMED, "the vehicle is disarmed")
     try:
         link.request_rate("RC_CHANNELS", g.echo_rate_hz)
     except (CommandRejectedError, LinkError) as exc:
@@ -255,11 +263,11 @@ def verify_step_response(
     try:
         link.set_mode(MODE_ALT_HOLD)
     except CommandRejectedError as exc:
-        raise run.abort("mode_changed", f"the vehicle refused ALT_HOLD ({exc})") from exc
+        raise run.abort(AbortReason.MODE_CHANGED, f"the vehicle refused ALT_HOLD ({exc})") from exc
     except LinkError as exc:
-        raise run.abort("link_lost", f"no answer to the ALT_HOLD request ({exc})") from exc
+        raise run.abort(AbortReason.LINK_LOST, f"no answer to the ALT_HOLD request ({exc})") from exc
     restore_mode = True
-    signed_step = step if axis == "yaw" else -step
+    signed_step = step * s.measured_per_step
     times: list[float] = []
     response: list[float] = []
     try:
@@ -269,24 +277,21 @@ def verify_step_response(
         while sample.time_s - first.time_s < settle_s:
             sample = run.next()
         x0 = sample.value
-        if axis == "heave":
+        if not s.wrapped:  # a depth target must fit the envelope from where the vehicle is
             try:
                 check_step_fits(axis, step, g, depth_m=-x0)
             except ConfigError as exc:
-                raise run.abort("step_refused", f"{exc}; the step was not sent") from exc
+                raise run.abort(STEP_REFUSED, f"{exc}; the step was not sent") from exc
         if run.echoes_seen == 0:
             message = (f"no RC_CHANNELS report of RC {g.channel} arrived while settling: pilot stick input on it "
                        "is not watched during the step (mode changes and disarming still are)")
             log.warning(message)
             if notes is not None:
                 notes.append(message)
-        target = wrap_angle(x0 + signed_step) if axis == "yaw" else -(x0 + signed_step)
+        target = s.wrap(x0 + signed_step)
 
         def send_target() -> None:
-            if axis == "yaw":
-                link.set_heading_target(target)
-            else:
-                link.set_depth_target(target)
+            _send_target(link, axis, target)
 
         for _ in range(TARGET_COPIES):  # no ACK exists: a lost target would start the step a second late
             send_target()
@@ -298,16 +303,17 @@ def verify_step_response(
         t0 = last_sent = sample.time_s
         while sample.time_s - t0 < duration_s:
             sample = run.next()
-            moved = wrap_angle(sample.value - x0) if axis == "yaw" else sample.value - x0
+            moved = s.difference(sample.value, x0)
             times.append(sample.time_s - t0)
             response.append(moved / signed_step)
             if sample.time_s - last_sent >= TARGET_RESEND_S:  # ArduSub drops an attitude target after 5 s
                 send_target()
                 last_sent = sample.time_s
     except VerificationAbort as abort:
-        if abort.reason in ("pilot", "mode_changed", "disarmed", "link_lost"):
+        if abort.reason in (AbortReason.PILOT, AbortReason.MODE_CHANGED, AbortReason.DISARMED,
+                            AbortReason.LINK_LOST):
             restore_mode = False  # the pilot's mode is theirs; over a lost link a mode change cannot work
-        if abort.reason == "excursion" and abort.moved:
+        if abort.reason == AbortReason.EXCURSION and abort.moved:
             _hold_here(link, axis)
         raise
     finally:
@@ -317,7 +323,7 @@ def verify_step_response(
     y = np.asarray(response)
     ym = np.asarray(mf.step_response(t))
     nise = float(np.trapezoid((y - ym) ** 2, t) / np.trapezoid((1.0 - ym) ** 2, t))
-    return VerificationSummary(
+    return Verification(
         step=step, nise=nise, passed=nise <= threshold, threshold=threshold, duration_s=duration_s,
         time_s=t.tolist(), response=y.tolist(), model_response=ym.tolist(),
     )
@@ -326,11 +332,7 @@ def verify_step_response(
 def _hold_here(link: VehicleLink, axis: Axis) -> None:
     """After an excursion: make the hold's target where the vehicle is, so it stops going further."""
     try:
-        sample = link.next_sample(axis, 1.0)
-        if axis == "yaw":
-            link.set_heading_target(sample.value)
-        else:
-            link.set_depth_target(-sample.value)
+        _send_target(link, axis, link.next_sample(axis, 1.0).value)
     except LinkError as exc:
         log.warning("could not set the hold target to the current %s after the excursion: %s", axis, exc)
 
@@ -344,3 +346,11 @@ def _restore_mode(link: VehicleLink, before: int) -> None:
             link.set_mode(before)
     except LinkError as exc:
         log.warning("could not restore mode %d after verification: %s", before, exc)
+
+
+def _send_target(link: VehicleLink, axis: Axis, measured: float) -> None:
+    """Make ``measured`` (heading [rad], or height [m] up positive as measured) the hold mode's target."""
+    if Axis(axis) is Axis.YAW:
+        link.set_heading_target(wrap_pi(measured))
+    else:
+        link.set_depth_target(measured * spec(axis).measured_per_step)  # depth is down: −height

@@ -9,17 +9,10 @@ from pathlib import Path
 import pytest
 from pymavlink import mavparm
 
-from selfosc_mav.backup import (
-    Backup,
-    BackupIdentity,
-    apply_restore,
-    backup_parameters,
-    format_backup,
-    plan_restore,
-    read_backup,
-)
+from selfosc_mav.backup import Backup, BackupIdentity, backup_parameters, format_backup, read_backup
 from selfosc_mav.errors import ConfigError, ParameterError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleIdentity
+from selfosc_mav.restore import apply_restore, plan_restore
 from tests.support.fake_link import FakeLink
 
 SUB = VehicleIdentity(system_id=1, component_id=1, mav_type=12, autopilot=3)  # MAV_TYPE_SUBMARINE, ARDUPILOTMEGA

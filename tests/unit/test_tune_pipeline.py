@@ -58,11 +58,11 @@ def test_tune_yaw_writes_verified_gains_with_backup(tmp_path: Path) -> None:
     assert report.identified_physical is not None
     assert report.identified_physical.alpha == pytest.approx(80.0, rel=0.01)
     assert report.identified_physical.k_lin == pytest.approx(308.0, rel=0.01)
-    assert report.design["stability"]["stable"] is True
+    assert report.design.stability.stable is True
     assert report.written and report.verified
     for name, value in report.params_written.items():
         assert np.float32(link.read_param(name)) == np.float32(value)
-    assert report.params_written["IPD_YAW_KI"] == pytest.approx(report.design["KI"], rel=1e-6)
+    assert report.params_written["IPD_YAW_KI"] == pytest.approx(report.design.KI, rel=1e-6)
     assert report.backup is not None
     assert read_params(Path(report.backup)) == before
     saved = json.loads(outcome.report_path.read_text())
@@ -87,7 +87,7 @@ def test_tune_depth_identifies_bias(tmp_path: Path) -> None:
     assert df.k_lin * 400.0 == pytest.approx(205.75, rel=0.05)
     # The paper's rule picks the linear model (§4.1 heave); the refined fits' residuals show both drag terms
     # of the true affine plant (Table 3: m_w 130, k_w 200, k_ww 20), and the design uses them.
-    assert report.model_choice["structure"] == "linear"
+    assert report.model_choice.paper is not None and report.model_choice.paper.structure == "linear"
     assert report.model == "affine"
     assert report.identified_physical.alpha == pytest.approx(130.0, rel=0.01)
     assert report.identified_physical.k_lin == pytest.approx(200.0, rel=0.03)
@@ -169,14 +169,14 @@ def test_nonlinear_choice_on_quadratic_plant(tmp_path: Path) -> None:
     # refined, used by the design: Table 5 truth I_r 1.018, k_rr 1.257.
     assert report.identified_physical.alpha == pytest.approx(1.018, rel=0.01)
     assert report.identified_physical.k_quad == pytest.approx(1.257, rel=0.01)
-    assert report.design["rate_limit"] is not None and math.isfinite(report.design["rate_limit"])
+    assert report.design.rate_limit is not None and math.isfinite(report.design.rate_limit)
 
 
 def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_path: Path) -> None:
-    import dataclasses
-
+    from selfosc_mav.analysis import analyze_record
     from selfosc_mav.experiment.record import RunRecord
-    from selfosc_mav.tune import REFINED_ALPHA_SANITY, analyze_record, identify_and_design
+    from selfosc_mav.policy import REFINED_ALPHA_SANITY
+    from selfosc_mav.tune import identify_and_design
 
     link = falcon_link()
     profile = load_profile("falcon")
@@ -186,7 +186,7 @@ def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_pat
     report, _, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
     assert report.estimator == "refined"  # a sound fit is used
     fit = analyzed[0].refined["linear"]
-    analyzed[0].refined["linear"] = dataclasses.replace(fit, alpha=fit.alpha * (1.0 + 1.5 * REFINED_ALPHA_SANITY))
+    analyzed[0].refined["linear"] = fit.model_copy(update={"alpha": fit.alpha * (1.0 + 1.5 * REFINED_ALPHA_SANITY)})
     report, design, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
     assert report.estimator == "df"
     assert any("not trusted" in note for note in report.notes)
@@ -203,21 +203,21 @@ def _link_with_scripted_steps(
 
     Returns the link, its IPD_YAW_* values before tuning, and (filled as steps run) the values it held at
     each step."""
-    from selfosc_mav.report import VerificationSummary
+    from selfosc_mav.results import Verification
 
     link = falcon_link()
     before = {n: link.read_param(n) for n in IPD_YAW}
     seen: list[dict[str, float]] = []
     script = list(results)
 
-    def step(*_args: object, **_kwargs: object) -> VerificationSummary:
+    def step(*_args: object, **_kwargs: object) -> Verification:
         seen.append({n: link.read_param(n) for n in IPD_YAW})
         result = script.pop(0)
         if isinstance(result, BaseException):
             raise result
-        return VerificationSummary(step=0.5, nise=result, passed=result <= 0.05, threshold=0.05, duration_s=8.0)
+        return Verification(step=0.5, nise=result, passed=result <= 0.05, threshold=0.05, duration_s=8.0)
 
-    monkeypatch.setattr("selfosc_mav.tune.verify_step_response", step)
+    monkeypatch.setattr("selfosc_mav.transaction.verify_step_response", step)
     return link, before, seen
 
 
@@ -441,7 +441,7 @@ ARDUSUB_46 = {n: v for n, v in DEFAULT_PARAMS.items() if not n.startswith("IPD_"
 
 @pytest.mark.parametrize("lost", [0, 1, 2])
 def test_dialect_detection_survives_lost_answers(lost: int) -> None:
-    from selfosc_mav.tune import resolve_dialect
+    from selfosc_mav.transaction import resolve_dialect
 
     link = FlakyLink(params=ARDUSUB_46)
     for name in ("IPD_YAW_KI", "PSC_D_POS_P", "PSC_POSZ_P"):
