@@ -12,7 +12,7 @@ from pathlib import Path
 from types import FrameType
 
 from sim.control import AUTOPILOTS
-from sim.endpoint import SimOptions, Vehicle
+from sim.endpoint import SimOptions, VehicleEndpoint
 from sim.params import ParamStore, defaults_parm_text, param_table
 from sim.profile import ProfileError, load_profile
 from sim.signing import ENV_KEY, ENV_KEY_FILE, SigningKeyError, load_signing_key
@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
                          signing_key=loaded[0] if loaded is not None else None)
     if loaded is not None:
         log.warning("MAVLink 2 signing required (key from %s); unsigned input is dropped", loaded[1])
-    vehicle = Vehicle(profile, params, options, sock, out_addr=args.out)
+    vehicle = VehicleEndpoint(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:
         vehicle.running = False

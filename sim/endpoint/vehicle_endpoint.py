@@ -8,7 +8,7 @@ by the wall clock × ``speedup``, or in lock-step with the GCS's RC overrides (c
 Deliberate, documented deviations (sim/README.md): by default an expired or released RC override reads neutral
 1500 µs (ArduSub latches the last value when no RC receiver was ever seen, on expiry and on a release with 0
 alike — ``--override-expiry latch`` selects that); one UDP port serves several ranked peers (see
-:meth:`Vehicle._admit`); override expiry and the GCS failsafe fire only when *both* vehicle time and wall
+:meth:`VehicleEndpoint._admit`); override expiry and the GCS failsafe fire only when *both* vehicle time and wall
 time since the last input exceed the timeout, so ``--speedup`` does not make a live GCS look lost; override PWM outside
 800..2200 µs is rejected (counted) instead of being clamped to full stick.
 """
@@ -20,14 +20,15 @@ import math
 import select
 import socket
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.control import AUTOPILOTS, AxisHold
+from sim.endpoint.options import Peer, SimOptions, Stats
 from sim.params import ParamStore
 from sim.physics import Measurement, Plant, wrap_pi
 from sim.profile import VehicleProfile
@@ -95,55 +96,11 @@ FLIGHT_SW_VERSION_47 = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "4.7.0-dev"
 
 
 @dataclass
-class SimOptions:
-    """Run-time options (the CLI fills these)."""
-
-    rate_hz: float = 400.0
-    speedup: float = 1.0
-    lockstep: bool = False
-    lockstep_fallback_s: float = 0.25
-    seed: int = 0
-    autopilot: str = "ipd"
-    override_expiry: str = "neutral"
-    firmware: str = "4.6"
-    """ArduSub era the vehicle imitates: parameter names (sim.params.param_table) and AUTOPILOT_VERSION."""
-    start_paused: bool = False
-    """Vehicle time stays at 0 until the first RC override (reproducible lock-step runs from boot)."""
-    peer_timeout_s: float = 30.0
-    max_peers: int = 16
-    """Peers the vehicle answers at once (bounded memory and send load); see :meth:`Vehicle._admit`."""
-    peer_grace_s: float = 3.0
-    """A newcomer may take the place of a peer of its own rank only once that peer was silent this long."""
-    lockstep_window: int = 1
-    """Frames that may be unanswered at once in lock-step: 1 = strict (wait for each reply); N > 1 = paced
-    by ``speedup``, waiting only when N frames are unanswered (sim/README.md, "Lock-step")."""
-    signing_key: bytes | None = None
-    """32-byte MAVLink 2 signing secret: when set, sign everything and accept only signed input (sim.signing)."""
-    command_latency_s: float = 0.0
-    """Uplink delay [s of vehicle time]: a received RC override takes effect (and shows in RC_CHANNELS) this
-    much later, as over a slow network. The measurement latency is the profile's ``sensors.latency_s``."""
-
-
-@dataclass
 class _Channel:
     value: int = 0  # active override PWM, 0 = none
     t_us: int = 0
     wall: float = 0.0
     latched: int = 0  # value kept after expiry in "latch" mode
-
-
-@dataclass
-class Peer:
-    """A UDP address the vehicle answers: its parser, when it was last heard from, and its rank.
-
-    Rank 0: sent well-formed MAVLink; 1: a HEARTBEAT from the GCS system id; 2: talked to the vehicle (RC
-    override, MANUAL_CONTROL, parameters, commands, setpoints). Only accepted (signed, when signing is required)
-    messages raise the rank.
-    """
-
-    parser: Any
-    last_seen: float
-    rank: int = 0
 
 
 #: Message types that make a peer one that "talks to the vehicle" (rank 2).
@@ -156,27 +113,17 @@ CLOCK_SILENT_S = 1.0
 RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
 
 
-@dataclass
-class Stats:
-    """Counters of everything unusual; shown in SYS_STATUS errors_* and logged on exit."""
-
-    counts: Counter[str] = field(default_factory=Counter)
-
-    def add(self, what: str, n: int = 1) -> None:
-        self.counts[what] += n
-
-
 class _Writer:
     """File-like sink for pymavlink: sends each packed message to every live peer."""
 
-    def __init__(self, vehicle: Vehicle) -> None:
+    def __init__(self, vehicle: VehicleEndpoint) -> None:
         self.vehicle = vehicle
 
     def write(self, buf: bytes) -> None:
         self.vehicle._sendto_peers(buf)
 
 
-class Vehicle:
+class VehicleEndpoint:
     """An ArduSub-style vehicle on one UDP socket.
 
     Parameters
