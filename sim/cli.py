@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicle = VehicleEndpoint(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:
-        vehicle.running = False
+        vehicle.state.running = False
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         vehicle.run()
     finally:
         sock.close()
-        counts = dict(sorted(vehicle.stats.counts.items()))
+        counts = dict(sorted(vehicle.state.stats.counts.items()))
         log.warning("stopped at vehicle time %.3f s after %d frames; counters %s",
-                    vehicle.t_us / 1e6, vehicle.frames, counts)
+                    vehicle.state.t_us / 1e6, vehicle.frames, counts)
     return 0

@@ -28,28 +28,30 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.control import AUTOPILOTS, AxisHold
-from sim.endpoint.options import Peer, SimOptions, Stats
+from sim.endpoint.options import Peer, SimOptions
+from sim.endpoint.state import (
+    GUIDED_FLAG_MODES,
+    HEADING_HOLD_MODES,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_UNSUPPORTED,
+    MODE_ALT_HOLD,
+    MODE_STABILIZE,
+    MODE_SURFACE,
+    MODES,
+    NEEDS_POSITION,
+    SEV_CRITICAL,
+    SEV_INFO,
+    SEV_WARNING,
+    VehicleState,
+)
 from sim.params import ParamStore
-from sim.physics import Measurement, Plant, wrap_pi
+from sim.physics import wrap_pi
 from sim.profile import VehicleProfile
-from sim.signing import Verifier, configure_outgoing, now_timestamp
+from sim.signing import now_timestamp
 
-log = logging.getLogger(__name__)
-
-# ArduSub mode numbers (mode.h) and which need a position estimate (§1.2).
-MODES: dict[int, str] = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",
-                         9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
-MODE_STABILIZE, MODE_ACRO, MODE_ALT_HOLD, MODE_SURFACE, MODE_MANUAL = 0, 1, 2, 9, 19
-NEEDS_POSITION = {3, 4, 7, 16}
-GUIDED_FLAG_MODES = {3, 4, 7, 16}
-HEADING_HOLD_MODES = {MODE_STABILIZE, MODE_ALT_HOLD, MODE_SURFACE}
-
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
-
-SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
+log = logging.getLogger("sim.endpoint")  # one logger name for the whole endpoint, as before the split
 
 HOME_LAT_E7 = 338103130  # ArduPilot autotest start location
 HOME_LON_E7 = -1183938670
@@ -141,9 +143,6 @@ class VehicleEndpoint:
 
     def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions,
                  sock: socket.socket, out_addr: tuple[str, int] | None = None) -> None:
-        self.profile = profile
-        self.params = params
-        self.opt = options
         self.sock = sock
         sock.setblocking(False)
         self.out_addr = out_addr
@@ -151,21 +150,7 @@ class VehicleEndpoint:
         self._scratch = mavlink.MAVLink(None)  # parses datagrams of addresses that are not peers (yet)
         self._scratch.robust_parsing = True
         self._peers_checked = 0.0
-        self._cur_addr: tuple[str, int] | None = None  # sender of the datagram being handled
-        self.stats = Stats()
-        self.dt_us = round(1e6 / options.rate_hz)
-        self.plant = Plant(profile, self.dt_us / 1e6, seed=options.seed)
-        self.t_us = 0
-        self.step_count = 0
-        self.boot_unix_us = int(time.time() * 1e6)
-        self.mav = mavlink.MAVLink(_Writer(self), srcSystem=params.get_int("SYSID_THISMAV"), srcComponent=1)
-        self.mav.robust_parsing = True
-        self.verifier: Verifier | None = None
-        if options.signing_key is not None:
-            self.verifier = Verifier(options.signing_key)
-            configure_outgoing(self.mav, options.signing_key)
-        self.armed = False
-        self.mode = MODE_MANUAL
+        self.state = VehicleState(profile, params, options, _Writer(self))
         self.channels = [_Channel() for _ in range(19)]  # 1-based
         self._any_override = False
         self._pending_overrides: deque[tuple[int, Any]] = deque()
@@ -174,8 +159,6 @@ class VehicleEndpoint:
         self._outstanding: deque[float] = deque()  # wall times of unanswered frames (lock-step window)
         self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
         self._release_pending = False
-        self.u_yaw = 0.0
-        self.u_heave = 0.0
         factory = AUTOPILOTS[options.autopilot]
         self.yaw_hold: AxisHold = factory("YAW", True, params.values)
         self.z_hold: AxisHold = factory("Z", False, params.values)
@@ -185,9 +168,7 @@ class VehicleEndpoint:
         self.gcs_seen = False
         self.gcs_last_us = 0
         self.gcs_last_wall = 0.0
-        self.failsafe = False
         self.failsafe_text_us = -(10**12)
-        self.running = True
         self.param_queue: list[int] = []
         # telemetry schedule
         self.explicit_interval_us: dict[int, int] = {}
@@ -210,15 +191,12 @@ class VehicleEndpoint:
         self.veh_anchor_us = 0
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
-        self._meas_cache: Measurement | None = None
         self._refresh_config()
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
-        p = self.params
-        self.gcs_sysid = p.get_int("SYSID_MYGCS")
-        self.gcs_only = bool(p.get_int("MAV_OPTIONS") & 1)  # GCS_SYSID_ENFORCE
-        self.mav.srcSystem = p.get_int("SYSID_THISMAV")
+        p = self.state.params
+        self.state.refresh_config()
         self.rcmap = {axis: p.get_int(f"RCMAP_{axis}") for axis in
                       ("PITCH", "ROLL", "THROTTLE", "YAW", "FORWARD", "LATERAL")}
         self.rc_cal = [(1100.0, 1500.0, 1900.0, 0.0)] + [
@@ -228,14 +206,14 @@ class VehicleEndpoint:
         self._sticks: tuple[float, float, bool, bool] | None = None
         self.yaw_hold.configure(p.values)
         self.z_hold.configure(p.values)
-        kind = "ardusub" if "IPD_ENABLE" in p and p.get_int("IPD_ENABLE") == 0 else self.opt.autopilot
+        kind = "ardusub" if "IPD_ENABLE" in p and p.get_int("IPD_ENABLE") == 0 else self.state.opt.autopilot
         if kind != self._hold_kind:  # IPD_ENABLE 0: the ArduSub cascade (docs/contracts.md)
             self._hold_kind = kind
             self.yaw_hold = AUTOPILOTS[kind]("YAW", True, p.values)
             self.z_hold = AUTOPILOTS[kind]("Z", False, p.values)
 
     def _recompute_intervals(self) -> None:
-        p = self.params
+        p = self.state.params
         old_frame = self.frame_interval_us
         for msg_id, (group, _) in STREAMED.items():
             if msg_id in self.explicit_interval_us:
@@ -244,15 +222,15 @@ class VehicleEndpoint:
                 rate = p[f"SR0_{group}"]
                 iv = round(1e6 / rate) if rate > 0 else 0
             if iv > 0:
-                iv = max(iv, self.dt_us)
+                iv = max(iv, self.state.dt_us)
             if iv != self.interval_us.get(msg_id):
                 self.interval_us[msg_id] = iv
-                self.next_due_us[msg_id] = self.t_us + iv if iv > 0 else 0
+                self.next_due_us[msg_id] = self.state.t_us + iv if iv > 0 else 0
         self._update_plain_due()
         stamped = [iv for m, iv in self.interval_us.items() if iv > 0 and STREAMED[m][1]]
         self.frame_interval_us = min(stamped) if stamped else 0
         if self.frame_interval_us != old_frame:
-            self.next_frame_us = self.t_us + self.frame_interval_us
+            self.next_frame_us = self.state.t_us + self.frame_interval_us
             for m, iv in self.interval_us.items():
                 if iv > 0 and STREAMED[m][1] and iv == self.frame_interval_us:
                     self.next_due_us[m] = self.next_frame_us
@@ -266,75 +244,59 @@ class VehicleEndpoint:
             try:
                 self.sock.sendto(buf, addr)
             except OSError:
-                self.stats.add("send_errors")
-
-    def statustext(self, severity: int, text: str) -> None:
-        log.info("STATUSTEXT %s", text)
-        self.mav.statustext_send(severity, text[:50].encode("ascii", "replace"))
-
-    @property
-    def _meas(self) -> Measurement:
-        """Sensor reading for the current vehicle time (computed once per step, when needed)."""
-        m = self._meas_cache
-        if m is None:
-            m = self._meas_cache = self.plant.measure()
-        return m
-
-    @property
-    def time_boot_ms(self) -> int:
-        return self.t_us // 1000
+                self.state.stats.add("send_errors")
 
     def _heartbeat_msg(self) -> Any:
         base = 1 | 16 | 64
-        if self.mode in GUIDED_FLAG_MODES:
+        if self.state.mode in GUIDED_FLAG_MODES:
             base |= 8
-        if self.armed:
+        if self.state.armed:
             base |= 128
-        status = 5 if self.failsafe else (4 if self.armed else 3)
-        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                         self.mode, status)
+        status = 5 if self.state.failsafe else (4 if self.state.armed else 3)
+        return self.state.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                                         self.state.mode, status)
 
     def send_heartbeat(self) -> None:
-        self.mav.send(self._heartbeat_msg())
+        self.state.mav.send(self._heartbeat_msg())
         self.last_heartbeat_wall = time.monotonic()
 
     def _send_message(self, msg_id: int) -> bool:
         """Send one message now (vehicle time stamps); False if this vehicle does not produce it."""
         if msg_id == MSG_ATTITUDE:
-            m = self._meas
-            self.mav.attitude_send(self.time_boot_ms, 0.0, 0.0, m.heading_rad, 0.0, 0.0, m.yaw_rate_rad_s)
+            m = self.state.meas
+            self.state.mav.attitude_send(self.state.time_boot_ms, 0.0, 0.0, m.heading_rad, 0.0, 0.0, m.yaw_rate_rad_s)
         elif msg_id == MSG_GLOBAL_POSITION_INT:
-            m = self._meas
+            m = self.state.meas
             alt_mm = round(-m.depth_m * 1000.0)
             hdg = round(math.degrees(m.heading_rad) * 100.0) % 36000
-            self.mav.global_position_int_send(self.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
+            self.state.mav.global_position_int_send(self.state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
                                               0, 0, round(-m.climb_m_s * 100.0), hdg)
         elif msg_id == MSG_VFR_HUD:
-            m = self._meas
+            m = self.state.meas
             heading = round(math.degrees(m.heading_rad)) % 360
-            throttle = round((self.u_heave + 1.0) * 50.0)
-            self.mav.vfr_hud_send(0.0, 0.0, heading, throttle, -m.depth_m, m.climb_m_s)
+            throttle = round((self.state.u_heave + 1.0) * 50.0)
+            self.state.mav.vfr_hud_send(0.0, 0.0, heading, throttle, -m.depth_m, m.climb_m_s)
         elif msg_id in (MSG_SCALED_PRESSURE, MSG_SCALED_PRESSURE2):
-            depth = max(self._meas.depth_m, 0.0)
+            depth = max(self.state.meas.depth_m, 0.0)
             press_hpa = (101325.0 + WATER_RHO_G * depth) / 100.0
-            send = (self.mav.scaled_pressure_send if msg_id == MSG_SCALED_PRESSURE
-                    else self.mav.scaled_pressure2_send)
-            send(self.time_boot_ms, press_hpa, 0.0, 1500)
+            send = (self.state.mav.scaled_pressure_send if msg_id == MSG_SCALED_PRESSURE
+                    else self.state.mav.scaled_pressure2_send)
+            send(self.state.time_boot_ms, press_hpa, 0.0, 1500)
         elif msg_id == MSG_RC_CHANNELS:
             raw = [self.rc_value(ch) for ch in range(1, 19)]
-            self.mav.rc_channels_send(self.time_boot_ms, 16, *raw, 255)
+            self.state.mav.rc_channels_send(self.state.time_boot_ms, 16, *raw, 255)
         elif msg_id == MSG_SERVO_OUTPUT_RAW:
-            self.mav.servo_output_raw_send(self.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
+            self.state.mav.servo_output_raw_send(self.state.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
         elif msg_id == MSG_SYS_STATUS:
             sensors = 0x01 | 0x02 | 0x04 | 0x08 | 0x8000  # gyro, accel, mag, abs pressure, motor outputs
-            errors = self.stats.counts
+            errors = self.state.stats.counts
             health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # ArduPilot: fence "healthy" (not breached)
             bad = errors["bad_data"] + errors["parse_errors"] + errors["signing_rejected"]
-            self.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
+            self.state.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
                                      min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
                                      min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
         elif msg_id == MSG_SYSTEM_TIME:
-            self.mav.system_time_send(self.boot_unix_us + self.t_us, self.time_boot_ms)
+            self.state.mav.system_time_send(self.state.boot_unix_us + self.state.t_us, self.state.time_boot_ms)
         elif msg_id == MSG_HEARTBEAT:
             self.send_heartbeat()
         elif msg_id == MSG_AUTOPILOT_VERSION:
@@ -342,24 +304,24 @@ class VehicleEndpoint:
                     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
-            version = FLIGHT_SW_VERSION_47 if self.opt.firmware == "4.7" else FLIGHT_SW_VERSION
-            self.mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+            version = FLIGHT_SW_VERSION_47 if self.state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
+            self.state.mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                             0, 0, 0x5E1F05C)
         elif msg_id == MSG_HOME_POSITION:
-            self.mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                        0.0, 0.0, 0.0, self.t_us)
+            self.state.mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                        0.0, 0.0, 0.0, self.state.t_us)
         else:
             return False
         return True
 
     def _servo_pwms(self) -> list[int]:
-        if not self.armed:
+        if not self.state.armed:
             return [1500] * 6 + [0, 0]
         fwd = self.rc_norm(self.rcmap["FORWARD"])
         lat = self.rc_norm(self.rcmap["LATERAL"])
         out = []
         for yf, tf, ff, lf in VECTORED:
-            thrust = max(-1.0, min(1.0, yf * self.u_yaw + tf * self.u_heave + ff * fwd + lf * lat))
+            thrust = max(-1.0, min(1.0, yf * self.state.u_yaw + tf * self.state.u_heave + ff * fwd + lf * lat))
             out.append(round(1500 + 400 * thrust))
         return [*out, 0, 0]
 
@@ -397,7 +359,7 @@ class VehicleEndpoint:
             return True
         control_in = 1000.0 * (pwm - (lo + dz)) / span
         mid = 1000.0 * (1500 - (lo + dz)) / span
-        return abs(control_in - mid) <= self.params["THR_DZ"]
+        return abs(control_in - mid) <= self.state.params["THR_DZ"]
 
     def override_active(self) -> bool:
         return any(c.value for c in self.channels)
@@ -406,7 +368,7 @@ class VehicleEndpoint:
         c = self.channels[ch]
         c.value = value
         c.latched = 0
-        c.t_us = self.t_us
+        c.t_us = self.state.t_us
         c.wall = wall
         self._sticks = None
         self._any_override = True
@@ -415,7 +377,7 @@ class VehicleEndpoint:
         """Release to the RC receiver. ArduSub without one keeps the last value (RC_Channel::update returns
         before touching radio_in), which ``--override-expiry latch`` reproduces; ``neutral`` reads 1500."""
         c = self.channels[ch]
-        if self.opt.override_expiry == "latch":
+        if self.state.opt.override_expiry == "latch":
             c.latched = c.value or c.latched
         else:
             c.latched = 0
@@ -424,7 +386,7 @@ class VehicleEndpoint:
 
     def _rc_tick(self) -> None:
         """50 Hz: expire overrides (both vehicle and wall time past RC_OVERRIDE_TIME)."""
-        timeout = self.params["RC_OVERRIDE_TIME"]
+        timeout = self.state.params["RC_OVERRIDE_TIME"]
         if timeout <= 0.0 or not self._any_override:
             return
         limit_us = int(timeout * 1e6)
@@ -434,90 +396,90 @@ class VehicleEndpoint:
             c = self.channels[ch]
             if c.value:
                 self._any_override = True
-            if c.value and self.t_us - c.t_us > limit_us and wall - c.wall > timeout:
-                self.stats.add("override_expired")
+            if c.value and self.state.t_us - c.t_us > limit_us and wall - c.wall > timeout:
+                self.state.stats.add("override_expired")
                 log.info("RC override on channel %d expired", ch)
-                c.latched = c.value if self.opt.override_expiry == "latch" else 0
+                c.latched = c.value if self.state.opt.override_expiry == "latch" else 0
                 c.value = 0
                 self._sticks = None
 
     # ------------------------------------------------------------------ failsafe
     def _failsafe_tick(self) -> None:
         """~3.3 Hz GCS failsafe (§1.3), both vehicle time and wall time must exceed FS_GCS_TIMEOUT."""
-        action = self.params.get_int("FS_GCS_ENABLE")
+        action = self.state.params.get_int("FS_GCS_ENABLE")
         if not self.gcs_seen or action == 0:
-            if self.failsafe and action == 0:
-                self.failsafe = False
+            if self.state.failsafe and action == 0:
+                self.state.failsafe = False
             return
-        timeout = self.params["FS_GCS_TIMEOUT"]
-        lost = (self.t_us - self.gcs_last_us > timeout * 1e6
+        timeout = self.state.params["FS_GCS_TIMEOUT"]
+        lost = (self.state.t_us - self.gcs_last_us > timeout * 1e6
                 and time.monotonic() - self.gcs_last_wall > timeout)
         if lost:
-            if self.t_us - self.failsafe_text_us >= 30_000_000:
-                self.failsafe_text_us = self.t_us
-                self.statustext(SEV_CRITICAL, f"MYGCS: {self.gcs_sysid}, heartbeat lost")
-            if not self.failsafe:
-                self.failsafe = True
-                self.stats.add("gcs_failsafe")
-                if self.armed and action >= 2:
+            if self.state.t_us - self.failsafe_text_us >= 30_000_000:
+                self.failsafe_text_us = self.state.t_us
+                self.state.statustext(SEV_CRITICAL, f"MYGCS: {self.state.gcs_sysid}, heartbeat lost")
+            if not self.state.failsafe:
+                self.state.failsafe = True
+                self.state.stats.add("gcs_failsafe")
+                if self.state.armed and action >= 2:
                     changed = (action == 3 and self.set_mode(MODE_ALT_HOLD)) or (
                         action == 4 and self.set_mode(MODE_SURFACE))
                     if not changed:
                         self.disarm()
-        elif self.failsafe:
-            self.failsafe = False
-            self.statustext(SEV_CRITICAL, "GCS Failsafe Cleared")
+        elif self.state.failsafe:
+            self.state.failsafe = False
+            self.state.statustext(SEV_CRITICAL, "GCS Failsafe Cleared")
 
     def _gcs_seen(self) -> None:
         self.gcs_seen = True
-        self.gcs_last_us = self.t_us
+        self.gcs_last_us = self.state.t_us
         self.gcs_last_wall = time.monotonic()
 
     # ------------------------------------------------------------------ modes and arming
     def set_mode(self, mode: int) -> bool:
         """Sub::set_mode (§2.2): same mode succeeds silently; refusals are texted."""
-        if mode == self.mode:
+        if mode == self.state.mode:
             return True
         name = MODES.get(mode)
         if name is None:
-            self.statustext(SEV_WARNING, f"Mode change failed: no such mode {mode}")
+            self.state.statustext(SEV_WARNING, f"Mode change failed: no such mode {mode}")
             return False
         if mode in NEEDS_POSITION:
-            self.statustext(SEV_WARNING, f"Mode change failed: {name} requires position")
+            self.state.statustext(SEV_WARNING, f"Mode change failed: {name} requires position")
             return False
         if mode == 21:
-            self.statustext(SEV_WARNING, "Mode change failed: SURFTRAK requires rangefinder")
+            self.state.statustext(SEV_WARNING, "Mode change failed: SURFTRAK requires rangefinder")
             return False
-        self.mode = mode
+        self.state.mode = mode
         self.yaw_hold.disengage()
         self.z_hold.disengage()
-        self.yaw_centered_us = self.z_centered_us = self.t_us - 10**9  # engage at once if centred
+        self.yaw_centered_us = self.z_centered_us = self.state.t_us - 10**9  # engage at once if centred
         log.info("mode %s", name)
         self.send_heartbeat()
         return True
 
     def arm(self) -> bool:
-        if self.armed:
+        if self.state.armed:
             return True
-        self.armed = True
-        self.statustext(SEV_INFO, "Arming motors")
+        self.state.armed = True
+        self.state.statustext(SEV_INFO, "Arming motors")
         self.send_heartbeat()
         return True
 
     def disarm(self) -> bool:
-        if not self.armed:
+        if not self.state.armed:
             return True
-        self.armed = False
+        self.state.armed = False
         self.yaw_hold.disengage()
         self.z_hold.disengage()
-        self.statustext(SEV_INFO, "Disarming motors")
+        self.state.statustext(SEV_INFO, "Disarming motors")
         self.send_heartbeat()
         return True
 
     # ------------------------------------------------------------------ control
     def _control(self, dt_s: float) -> None:
-        if not self.armed:
-            self.u_yaw = self.u_heave = 0.0
+        if not self.state.armed:
+            self.state.u_yaw = self.state.u_heave = 0.0
             return
         sticks = self._sticks
         if sticks is None:
@@ -526,38 +488,38 @@ class VehicleEndpoint:
                                      self.rc_norm(self.rcmap["THROTTLE"]), self._stick_centred(yaw_ch),
                                      self._throttle_centred())
         stick_yaw, stick_z, yaw_centred, thr_centred = sticks
-        mode = self.mode
+        mode = self.state.mode
         if mode not in HEADING_HOLD_MODES:
-            self.u_yaw, self.u_heave = (0.0, 0.0) if mode == 20 else (stick_yaw, stick_z)
+            self.state.u_yaw, self.state.u_heave = (0.0, 0.0) if mode == 20 else (stick_yaw, stick_z)
             return
-        m = self.plant.measure()
+        m = self.state.plant.measure()
         # heading: hold when the stick has been centred for 250 ms, else pass the stick through
         if yaw_centred:
-            if not self.yaw_hold.engaged and self.t_us - self.yaw_centered_us >= 250_000:
-                self.yaw_hold.engage(m.heading_rad, m.yaw_rate_rad_s, self.u_yaw)
+            if not self.yaw_hold.engaged and self.state.t_us - self.yaw_centered_us >= 250_000:
+                self.yaw_hold.engage(m.heading_rad, m.yaw_rate_rad_s, self.state.u_yaw)
         else:
             self.yaw_hold.disengage()
-            self.yaw_centered_us = self.t_us
-        self.u_yaw = (self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged
+            self.yaw_centered_us = self.state.t_us
+        self.state.u_yaw = (self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged
                       else stick_yaw)
         if mode == MODE_ALT_HOLD:
             if thr_centred:
-                if not self.z_hold.engaged and self.t_us - self.z_centered_us >= 250_000:
-                    self.z_hold.engage(-m.depth_m, m.climb_m_s, self.u_heave)
+                if not self.z_hold.engaged and self.state.t_us - self.z_centered_us >= 250_000:
+                    self.z_hold.engage(-m.depth_m, m.climb_m_s, self.state.u_heave)
             else:
                 self.z_hold.disengage()
-                self.z_centered_us = self.t_us
-            self.u_heave = (self.z_hold.update(-m.depth_m, m.climb_m_s, dt_s) if self.z_hold.engaged
+                self.z_centered_us = self.state.t_us
+            self.state.u_heave = (self.z_hold.update(-m.depth_m, m.climb_m_s, dt_s) if self.z_hold.engaged
                             else stick_z)
         elif mode == MODE_SURFACE:
-            self.u_heave = 0.5 if self.plant.depth_m > 0.05 else 0.0
+            self.state.u_heave = 0.5 if self.state.plant.depth_m > 0.05 else 0.0
         else:
-            self.u_heave = stick_z
+            self.state.u_heave = stick_z
 
     # ------------------------------------------------------------------ time stepping
     def step(self) -> bool:
         """One physics step (and the ticks due); returns True if a telemetry frame was emitted."""
-        self.step_count += 1
+        self.state.step_count += 1
         if self._deferred:
             for msg in self._deferred:
                 if msg.get_type() == "MANUAL_CONTROL":
@@ -567,36 +529,36 @@ class VehicleEndpoint:
             self._deferred.clear()
         if self._pending_overrides:
             self._apply_due_overrides()
-        if self.step_count % self._rc_div == 0:
+        if self.state.step_count % self._rc_div == 0:
             self._rc_tick()
-        if self.step_count % self._fs_div == 0:
+        if self.state.step_count % self._fs_div == 0:
             self._failsafe_tick()
-        dt_s = self.dt_us / 1e6
+        dt_s = self.state.dt_us / 1e6
         self._control(dt_s)
-        self.plant.step(self.u_yaw, self.u_heave)
-        self.t_us += self.dt_us
-        half = self.dt_us // 2
-        if self.t_us + half >= self.next_heartbeat_us:
+        self.state.plant.step(self.state.u_yaw, self.state.u_heave)
+        self.state.t_us += self.state.dt_us
+        half = self.state.dt_us // 2
+        if self.state.t_us + half >= self.next_heartbeat_us:
             self.next_heartbeat_us += 1_000_000
             self.send_heartbeat()
         frame = False
-        self._meas_cache = None
-        if self.t_us + half >= self._next_plain_due:
+        self.state.meas_cache = None
+        if self.state.t_us + half >= self._next_plain_due:
             for msg_id, iv in self.interval_us.items():
                 if iv <= 0 or STREAMED[msg_id][1]:
                     continue
-                if self.t_us + half >= self.next_due_us[msg_id]:
+                if self.state.t_us + half >= self.next_due_us[msg_id]:
                     self._advance_due(msg_id, iv)
                     self._send_message(msg_id)
             self._update_plain_due()
-        if self.frame_interval_us > 0 and self.t_us + half >= self.next_frame_us:
+        if self.frame_interval_us > 0 and self.state.t_us + half >= self.next_frame_us:
             frame = True
             self.frames += 1
             self.next_frame_us += self.frame_interval_us
-            if self.next_frame_us <= self.t_us:
-                self.next_frame_us = self.t_us + self.frame_interval_us
+            if self.next_frame_us <= self.state.t_us:
+                self.next_frame_us = self.state.t_us + self.frame_interval_us
             for msg_id, iv in self.interval_us.items():
-                if iv > 0 and STREAMED[msg_id][1] and self.t_us + half >= self.next_due_us[msg_id]:
+                if iv > 0 and STREAMED[msg_id][1] and self.state.t_us + half >= self.next_due_us[msg_id]:
                     self._advance_due(msg_id, iv)
                     self._send_message(msg_id)
         return frame
@@ -607,26 +569,26 @@ class VehicleEndpoint:
 
     def _advance_due(self, msg_id: int, iv: int) -> None:
         nxt = self.next_due_us[msg_id] + iv
-        if nxt <= self.t_us:
-            nxt = self.t_us + iv
+        if nxt <= self.state.t_us:
+            nxt = self.state.t_us + iv
         self.next_due_us[msg_id] = nxt
 
     def reanchor(self) -> None:
         self.wall_anchor = time.monotonic()
-        self.veh_anchor_us = self.t_us
+        self.veh_anchor_us = self.state.t_us
 
     def run(self, stop: Callable[[], bool] | None = None) -> None:
         """Serve until :attr:`running` is cleared (signal handler) or ``stop()`` returns True."""
-        self.statustext(SEV_INFO, "ArduSub V4.5.7 (selfosc-sim)")
-        self.statustext(SEV_INFO, f"Frame: VECTORED, profile {self.profile.name}")
+        self.state.statustext(SEV_INFO, "ArduSub V4.5.7 (selfosc-sim)")
+        self.state.statustext(SEV_INFO, f"Frame: VECTORED, profile {self.state.profile.name}")
         self.send_heartbeat()
         self.next_heartbeat_us = 1_000_000
         self.reanchor()
-        speed = self.opt.speedup * 1e6  # vehicle µs per wall second
-        while self.running and not (stop is not None and stop()):
+        speed = self.state.opt.speedup * 1e6  # vehicle µs per wall second
+        while self.state.running and not (stop is not None and stop()):
             self._poll(0.0)
-            if self.verifier is not None:  # our signing timestamp follows the clock (ArduPilot: GPS time)
-                self.mav.signing.timestamp = max(self.mav.signing.timestamp, now_timestamp())
+            if self.state.verifier is not None:  # our signing timestamp follows the clock (ArduPilot: GPS time)
+                self.state.mav.signing.timestamp = max(self.state.mav.signing.timestamp, now_timestamp())
             self._send_queued_params()
             now = time.monotonic()
             if now - self.last_heartbeat_wall > 1.0:
@@ -634,11 +596,11 @@ class VehicleEndpoint:
             if self.awaiting_reply:
                 if self.reply_received or self._release_pending:
                     self.awaiting_reply = False
-                elif now - self.frame_wall >= self.opt.lockstep_fallback_s:
+                elif now - self.frame_wall >= self.state.opt.lockstep_fallback_s:
                     self.awaiting_reply = False
                     self._fallback()
                 else:
-                    self._poll(min(0.05, self.opt.lockstep_fallback_s - (now - self.frame_wall)))
+                    self._poll(min(0.05, self.state.opt.lockstep_fallback_s - (now - self.frame_wall)))
                     continue
                 self._advance_lockstep()
                 continue
@@ -648,9 +610,9 @@ class VehicleEndpoint:
                     continue
                 self.paused = False
                 self.reanchor()
-            if self.opt.lockstep and self.override_active():
+            if self.state.opt.lockstep and self.override_active():
                 self._lockstep_active = True
-                if self.opt.lockstep_window > 1 and self.frame_interval_us > 0:
+                if self.state.opt.lockstep_window > 1 and self.frame_interval_us > 0:
                     self._windowed_lockstep(now, speed)
                 else:
                     self._advance_lockstep()
@@ -661,22 +623,23 @@ class VehicleEndpoint:
                 self._clock_peer = None
                 self.reanchor()
             target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
-            if target_us - self.t_us > 0.25 * speed:
+            if target_us - self.state.t_us > 0.25 * speed:
                 log.info("pacing fell %.3f s (wall) behind at t=%.3f s; re-anchored",
-                         (target_us - self.t_us) / speed, self.t_us / 1e6)
-                self.stats.add("overruns")
+                         (target_us - self.state.t_us) / speed, self.state.t_us / 1e6)
+                self.state.stats.add("overruns")
                 self.reanchor()
-                target_us = self.t_us + self.dt_us
+                target_us = self.state.t_us + self.state.dt_us
             n = 0
-            while self.t_us + self.dt_us <= target_us and n < 64:
+            while self.state.t_us + self.state.dt_us <= target_us and n < 64:
                 self.step()
                 n += 1
-                if self.opt.lockstep and self.override_active():
+                if self.state.opt.lockstep and self.override_active():
                     break
-            if n == 64 or (self.opt.lockstep and self.override_active()):
+            if n == 64 or (self.state.opt.lockstep and self.override_active()):
                 continue
             # sleep until the next step is due (or a packet arrives)
-            wait = (self.t_us + self.dt_us - self.veh_anchor_us) / speed - (time.monotonic() - self.wall_anchor)
+            wait = ((self.state.t_us + self.state.dt_us - self.veh_anchor_us) / speed
+                    - (time.monotonic() - self.wall_anchor))
             if wait > 0:
                 self._poll(min(wait, 0.05))
 
@@ -705,18 +668,18 @@ class VehicleEndpoint:
         ``lockstep_fallback_s`` wall seconds counts as lost (a fallback). So a lost override or telemetry frame
         costs nothing until N are missing at once, and the loop delay is the link's round trip.
         """
-        fallback = self.opt.lockstep_fallback_s
+        fallback = self.state.opt.lockstep_fallback_s
         while self._outstanding and now - self._outstanding[0] >= fallback:
             self._outstanding.popleft()
             self._fallback()
         if self._release_pending:
             self._outstanding.clear()
         target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
-        if target_us - self.t_us > 0.25 * speed:  # held back by a full window (or load): no catch-up burst
+        if target_us - self.state.t_us > 0.25 * speed:  # held back by a full window (or load): no catch-up burst
             self.reanchor()
-            target_us = float(self.t_us)
-        window_open = len(self._outstanding) < self.opt.lockstep_window
-        if window_open and self.next_frame_us <= target_us + self.dt_us // 2:
+            target_us = float(self.state.t_us)
+        window_open = len(self._outstanding) < self.state.opt.lockstep_window
+        if window_open and self.next_frame_us <= target_us + self.state.dt_us // 2:
             self._step_to_frame()
             if self.override_active():
                 self._outstanding.append(time.monotonic())
@@ -730,10 +693,10 @@ class VehicleEndpoint:
 
     def _fallback(self) -> None:
         """A lock-step frame went unanswered for the fallback time: count it, say so once."""
-        self.stats.add("lockstep_fallbacks")
+        self.state.stats.add("lockstep_fallbacks")
         if not self.fallback_reported:
             self.fallback_reported = True
-            self.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
+            self.state.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
 
     # ------------------------------------------------------------------ input
     def _poll(self, timeout: float) -> None:
@@ -750,7 +713,7 @@ class VehicleEndpoint:
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
-                self.stats.add("recv_errors")
+                self.state.stats.add("recv_errors")
                 break
             self._datagram(data, addr)
 
@@ -762,11 +725,11 @@ class VehicleEndpoint:
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises MAVError and others on malformed input
-            self.stats.add("parse_errors")
+            self.state.stats.add("parse_errors")
             msgs, reset = [], True
         else:
             if parser.buf_len() > 0:  # a datagram ended inside a packet: drop the rest, start clean
-                self.stats.add("truncated")
+                self.state.stats.add("truncated")
                 reset = True
         if reset:
             if peer is not None:
@@ -777,10 +740,10 @@ class VehicleEndpoint:
         well_formed = False
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
-                self.stats.add("bad_data")
+                self.state.stats.add("bad_data")
                 continue
             if isinstance(msg, mavlink.MAVLink_unknown):  # an id outside the dialect: no CRC check was possible
-                self.stats.add("unknown_messages")
+                self.state.stats.add("unknown_messages")
                 continue
             well_formed = True
             if self._accept(msg):
@@ -792,33 +755,33 @@ class VehicleEndpoint:
         if peer is not None:
             peer.last_seen = now
             peer.rank = max(peer.rank, self._rank(accepted))
-        self._cur_addr = addr
+        self.state.sender = addr
         for msg in accepted:
             try:
                 self._handle(msg)
             except Exception:
-                self.stats.add("handler_errors")
+                self.state.stats.add("handler_errors")
                 log.exception("error handling %s", msg.get_type())
-        self._cur_addr = None
+        self.state.sender = None
         if now - self._peers_checked > 1.0:
             self._peers_checked = now
-            for a in [a for a, p in self.peers.items() if now - p.last_seen > self.opt.peer_timeout_s]:
+            for a in [a for a, p in self.peers.items() if now - p.last_seen > self.state.opt.peer_timeout_s]:
                 del self.peers[a]
 
     def _accept(self, msg: Any) -> bool:
         """Signing (when a key is set) and MAV_OPTIONS bit 0 (only GCS system ids), as ArduPilot filters."""
-        if self.verifier is not None:
-            ok, reason, stamp = self.verifier.check(msg, self.mav.signing.timestamp)
+        if self.state.verifier is not None:
+            ok, reason, stamp = self.state.verifier.check(msg, self.state.mav.signing.timestamp)
             if not ok:
-                self.stats.add("signing_rejected")
-                self.stats.add(f"signing_{reason}")
+                self.state.stats.add("signing_rejected")
+                self.state.stats.add(f"signing_{reason}")
                 return False
-            if stamp > self.mav.signing.timestamp:  # "our next timestamp must be at least this timestamp"
-                self.mav.signing.timestamp = stamp
-        if self.gcs_only:
+            if stamp > self.state.mav.signing.timestamp:  # "our next timestamp must be at least this timestamp"
+                self.state.mav.signing.timestamp = stamp
+        if self.state.gcs_only:
             src = msg.get_srcSystem()
-            if src not in (self.gcs_sysid, self.mav.srcSystem) and msg.get_type() not in RADIO_MSGS:
-                self.stats.add("wrong_sysid")
+            if src not in (self.state.gcs_sysid, self.state.mav.srcSystem) and msg.get_type() not in RADIO_MSGS:
+                self.state.stats.add("wrong_sysid")
                 return False
         return True
 
@@ -831,9 +794,9 @@ class VehicleEndpoint:
             if mtype in TALKING:
                 target = getattr(msg, "target_system", getattr(msg, "target", 0))
                 gcs_only = mtype in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL")
-                if target in (0, self.mav.srcSystem) and (src == self.gcs_sysid or not gcs_only):
+                if target in (0, self.state.mav.srcSystem) and (src == self.state.gcs_sysid or not gcs_only):
                     return 2
-            elif mtype == "HEARTBEAT" and src == self.gcs_sysid:
+            elif mtype == "HEARTBEAT" and src == self.state.gcs_sysid:
                 rank = 1
         return rank
 
@@ -842,19 +805,19 @@ class VehicleEndpoint:
         the lowest-ranked, longest-silent peer that either ranks below it or was silent for ``peer_grace_s``;
         otherwise it is refused (its messages are still handled, it just gets no telemetry). So a flood from
         many source ports cannot push out a GCS that keeps talking."""
-        if len(self.peers) >= self.opt.max_peers:
+        if len(self.peers) >= self.state.opt.max_peers:
             victim: tuple[str, int] | None = None
             best: tuple[int, float] | None = None
             for a, p in self.peers.items():
-                if p.rank < rank or now - p.last_seen > self.opt.peer_grace_s:
+                if p.rank < rank or now - p.last_seen > self.state.opt.peer_grace_s:
                     key = (p.rank, p.last_seen)
                     if best is None or key < best:
                         victim, best = a, key
             if victim is None:
-                self.stats.add("peers_refused")
+                self.state.stats.add("peers_refused")
                 return None
             del self.peers[victim]
-            self.stats.add("peers_evicted")
+            self.state.stats.add("peers_evicted")
             log.info("peer %s:%d replaced by %s:%d", *victim, *addr)
         peer = self.peers[addr] = Peer(_new_parser(), now, rank)
         log.info("new peer %s:%d", *addr)
@@ -864,46 +827,39 @@ class VehicleEndpoint:
     def _greet(self, addr: tuple[str, int]) -> None:
         """A HEARTBEAT to one new peer only (a flood of newcomers must not multiply traffic to everyone)."""
         try:
-            self.sock.sendto(self._heartbeat_msg().pack(self.mav), addr)
+            self.sock.sendto(self._heartbeat_msg().pack(self.state.mav), addr)
         except OSError:
-            self.stats.add("send_errors")
-
-    def _for_us(self, msg: Any) -> bool:
-        target = getattr(msg, "target_system", 0)
-        if target not in (0, self.mav.srcSystem):
-            self.stats.add("wrong_target")
-            return False
-        return True
+            self.state.stats.add("send_errors")
 
     def _handle(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
-            self.stats.add("bad_data")
+            self.state.stats.add("bad_data")
             return
         src = msg.get_srcSystem()
         handler = getattr(self, "_on_" + mtype, None)
         if handler is None:
-            self.stats.add("unhandled")
+            self.state.stats.add("unhandled")
             return
         handler(msg, src)
 
     def _on_HEARTBEAT(self, msg: Any, src: int) -> None:
-        if src == self.gcs_sysid:
+        if src == self.state.gcs_sysid:
             self._gcs_seen()
 
     def _on_RC_CHANNELS_OVERRIDE(self, msg: Any, src: int) -> None:
-        if src != self.gcs_sysid:
-            self.stats.add("wrong_sysid")
+        if src != self.state.gcs_sysid:
+            self.state.stats.add("wrong_sysid")
             return
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         self._gcs_seen()
-        self.stats.add("rc_override")
+        self.state.stats.add("rc_override")
         if self._defer(msg):
             return
         self._reply()
-        if self.opt.command_latency_s > 0.0:
-            self._pending_overrides.append((self.t_us + round(self.opt.command_latency_s * 1e6), msg))
+        if self.state.opt.command_latency_s > 0.0:
+            self._pending_overrides.append((self.state.t_us + round(self.state.opt.command_latency_s * 1e6), msg))
             # a GCS that released its channels sends no more replies: lock-step must not wait for them
             self._release_pending = all(getattr(msg, f"chan{ch}_raw", 0) in (0, 65535) for ch in range(1, 9))
             return
@@ -911,14 +867,14 @@ class VehicleEndpoint:
 
     def _apply_due_overrides(self) -> None:
         """Overrides held back by ``command_latency_s`` whose time has come, oldest first."""
-        while self._pending_overrides and self._pending_overrides[0][0] <= self.t_us:
+        while self._pending_overrides and self._pending_overrides[0][0] <= self.state.t_us:
             self._apply_override(self._pending_overrides.popleft()[1])
         if not self._pending_overrides:
             self._release_pending = False
 
     def _apply_override(self, msg: Any) -> None:
         """ArduSub's RC_CHANNELS_OVERRIDE rules: 65535 keep, 0 release (ch 1–8), out-of-range values ignored."""
-        if self.params["RC_OVERRIDE_TIME"] == 0.0 or self.params.get_int("RC_OPTIONS") & 2:
+        if self.state.params["RC_OVERRIDE_TIME"] == 0.0 or self.state.params.get_int("RC_OPTIONS") & 2:
             return
         wall = time.monotonic()
         for ch in range(1, 19):
@@ -936,7 +892,7 @@ class VehicleEndpoint:
                     self._release(ch)
                     continue
             if not 800 <= v <= 2200:
-                self.stats.add("bad_values")
+                self.state.stats.add("bad_values")
                 continue
             self._set_override(ch, v, wall)
 
@@ -945,35 +901,35 @@ class VehicleEndpoint:
         physics step, so that it acts (and shows in RC_CHANNELS) in the next frame. Without this the lock-step
         GCS's reply, which arrives in the same instant of vehicle time, would always overwrite it: two GCSs with
         the same system id both drive the channels, the last writer per channel winning, as on a vehicle."""
-        addr = self._cur_addr
-        if not (self.opt.lockstep and self.override_active()) or self._clock_peer in (None, addr):
+        addr = self.state.sender
+        if not (self.state.opt.lockstep and self.override_active()) or self._clock_peer in (None, addr):
             return False
         if time.monotonic() - self._clock_wall > CLOCK_SILENT_S:  # the lock-step GCS went quiet: hand over
             self._clock_peer = addr
             return False
         self._deferred.append(msg)
-        self.stats.add("overrides_deferred")
+        self.state.stats.add("overrides_deferred")
         return True
 
     def _reply(self) -> None:
         """An override or MANUAL_CONTROL of the lock-step GCS: it answers the frame waited for (strict) or the
         oldest unanswered frame (window)."""
         if self._clock_peer is None or not self.override_active():
-            self._clock_peer = self._cur_addr
+            self._clock_peer = self.state.sender
         self._clock_wall = time.monotonic()
         self.reply_received = True
         if self._outstanding:
             self._outstanding.popleft()
 
     def _on_MANUAL_CONTROL(self, msg: Any, src: int) -> None:
-        if src != self.gcs_sysid:
-            self.stats.add("wrong_sysid")
+        if src != self.state.gcs_sysid:
+            self.state.stats.add("wrong_sysid")
             return
-        if msg.target != self.mav.srcSystem:
-            self.stats.add("wrong_target")
+        if msg.target != self.state.mav.srcSystem:
+            self.state.stats.add("wrong_target")
             return
         self._gcs_seen()
-        self.stats.add("manual_control")
+        self.state.stats.add("manual_control")
         if self._defer(msg):
             return
         self._reply()
@@ -982,9 +938,9 @@ class VehicleEndpoint:
     def _apply_manual(self, msg: Any) -> None:
         """ArduSub's transform_manual_control_to_rc_override (joystick.cpp): fixed channels 1–6 (not RCMAP),
         pilot gain g on x, y, r and the throttle, camera/lights/video channels 7–11 at their resting values."""
-        if self.params["RC_OVERRIDE_TIME"] == 0.0 or self.params.get_int("RC_OPTIONS") & 2:
+        if self.state.params["RC_OVERRIDE_TIME"] == 0.0 or self.state.params.get_int("RC_OPTIONS") & 2:
             return
-        g = min(1.0, max(0.1, self.params["JS_GAIN_DEFAULT"]))
+        g = min(1.0, max(0.1, self.state.params["JS_GAIN_DEFAULT"]))
 
         def clamp(v: float) -> int:
             return int(max(1100, min(1900, round(v))))
@@ -995,7 +951,7 @@ class VehicleEndpoint:
         vals = {
             1: clamp(1500 + getattr(msg, "s", 0)),  # pitch
             2: clamp(1500 + getattr(msg, "t", 0)),  # roll
-            3: clamp(1500 + 0.8 * g * self.params["JS_THR_GAIN"] * (z - 500)),  # throttle
+            3: clamp(1500 + 0.8 * g * self.state.params["JS_THR_GAIN"] * (z - 500)),  # throttle
             4: clamp(1500 + 0.4 * g * r),  # yaw
             5: clamp(1500 + 0.4 * g * x),  # forward
             6: clamp(1500 + 0.4 * g * y),  # lateral
@@ -1006,22 +962,22 @@ class VehicleEndpoint:
             self._set_override(ch, v, wall)
 
     def _on_SET_MODE(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         if not msg.base_mode & 1:
             result = MAV_RESULT_UNSUPPORTED
         else:
             result = MAV_RESULT_ACCEPTED if self.set_mode(int(msg.custom_mode)) else MAV_RESULT_FAILED
-        self.mav.command_ack_send(11, result, 0, 0, src, 0)
+        self.state.mav.command_ack_send(11, result, 0, 0, src, 0)
 
     def _on_COMMAND_LONG(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         self._command(msg.command, params, src, msg.get_srcComponent())
 
     def _on_COMMAND_INT(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
         self._command(msg.command, params, src, msg.get_srcComponent())
@@ -1029,7 +985,7 @@ class VehicleEndpoint:
     def _command(self, cmd: int, p: list[float], src: int, src_comp: int) -> None:
         after: int | None = None
         if any(isinstance(v, float) and math.isnan(v) for v in p[:2]) and cmd in (400, 176, 511, 512):
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             result = MAV_RESULT_DENIED
         elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
@@ -1051,7 +1007,7 @@ class VehicleEndpoint:
             msg_id = int(p[0])
             if msg_id in STREAMED:
                 iv = self.interval_us[msg_id]
-                self.mav.message_interval_send(msg_id, iv if iv > 0 else -1)
+                self.state.mav.message_interval_send(msg_id, iv if iv > 0 else -1)
                 result = MAV_RESULT_ACCEPTED
             else:
                 result = MAV_RESULT_FAILED
@@ -1065,9 +1021,9 @@ class VehicleEndpoint:
         elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
             result, after = MAV_RESULT_ACCEPTED, MSG_HOME_POSITION
         else:
-            self.stats.add("unsupported_commands")
+            self.state.stats.add("unsupported_commands")
             result = MAV_RESULT_UNSUPPORTED
-        self.mav.command_ack_send(cmd, result, 0, 0, src, src_comp)
+        self.state.mav.command_ack_send(cmd, result, 0, 0, src, src_comp)
         if after is not None:
             self._send_message(after)
 
@@ -1079,29 +1035,29 @@ class VehicleEndpoint:
         elif interval < 0.0:
             self.explicit_interval_us[msg_id] = 0
         elif not math.isfinite(interval):
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             return MAV_RESULT_DENIED
         else:
-            self.explicit_interval_us[msg_id] = max(int(interval), self.dt_us)
+            self.explicit_interval_us[msg_id] = max(int(interval), self.state.dt_us)
         self._recompute_intervals()
         return MAV_RESULT_ACCEPTED
 
     def _on_REQUEST_DATA_STREAM(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         groups = DATA_STREAMS.get(msg.req_stream_id)
         if groups is None:
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             return
         rate = float(msg.req_message_rate) if msg.start_stop else 0.0
         for g in groups:
-            self.params.set(f"SR0_{g}", rate, persist=False)
+            self.state.params.set(f"SR0_{g}", rate, persist=False)
         self._recompute_intervals()
 
     def _on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
-        self.param_queue = list(range(len(self.params)))
+        self.param_queue = list(range(len(self.state.params)))
 
     def _send_queued_params(self) -> None:
         if not self.param_queue:
@@ -1111,61 +1067,61 @@ class VehicleEndpoint:
             self._send_param(i, i)
 
     def _send_param(self, index: int, wire_index: int) -> None:
-        p = self.params.defs[index]
-        self.mav.param_value_send(p.name.encode("ascii"), self.params[p.name], p.ptype, len(self.params),
-                                  wire_index)
+        p = self.state.params.defs[index]
+        params = self.state.params
+        self.state.mav.param_value_send(p.name.encode("ascii"), params[p.name], p.ptype, len(params), wire_index)
 
     def _on_PARAM_REQUEST_READ(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         if msg.param_index >= 0:
-            if msg.param_index < len(self.params):
+            if msg.param_index < len(self.state.params):
                 self._send_param(msg.param_index, msg.param_index)
             else:
-                self.stats.add("unknown_params")
+                self.state.stats.add("unknown_params")
             return
         name = _param_name(msg.param_id)
-        if name in self.params.index:
-            idx = self.params.index[name]
+        if name in self.state.params.index:
+            idx = self.state.params.index[name]
             self._send_param(idx, idx)
         else:
-            self.stats.add("unknown_params")
+            self.state.stats.add("unknown_params")
             log.info("PARAM_REQUEST_READ for unknown %r ignored", name)
 
     def _on_PARAM_SET(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         name = _param_name(msg.param_id)
         value = float(msg.param_value)
-        if name not in self.params.index:
-            self.stats.add("unknown_params")
+        if name not in self.state.params.index:
+            self.state.stats.add("unknown_params")
             log.info("PARAM_SET for unknown %r ignored", name)
             return
         if not math.isfinite(value):
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             log.warning("PARAM_SET %s to non-finite %r ignored", name, value)
             return
         try:
-            stored = self.params.set(name, value)
+            stored = self.state.params.set(name, value)
         except OSError as exc:
-            self.stats.add("save_errors")
-            self.statustext(SEV_WARNING, f"param save failed: {exc.strerror}")
-            stored = self.params[name]
+            self.state.stats.add("save_errors")
+            self.state.statustext(SEV_WARNING, f"param save failed: {exc.strerror}")
+            stored = self.state.params[name]
         if stored is None:
             return
-        idx = self.params.index[name]
+        idx = self.state.params.index[name]
         self._send_param(idx, 65535)
         self._refresh_config()
-        if self.params.canonical(name).startswith("SR0_"):
+        if self.state.params.canonical(name).startswith("SR0_"):
             self._recompute_intervals()
 
     def _on_FILE_TRANSFER_PROTOCOL(self, msg: Any, src: int) -> None:
         """No MAVLink FTP here: NAK every request at once, so a GCS falls back to the parameter protocol."""
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         req = bytes(msg.payload)
         if len(req) < 12:
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             return
         seq = (req[0] | req[1] << 8) + 1
         opcode = req[3]
@@ -1174,39 +1130,39 @@ class VehicleEndpoint:
         reply[0], reply[1], reply[2] = seq & 0xFF, (seq >> 8) & 0xFF, req[2]
         reply[3], reply[4], reply[5] = 129, 1, opcode  # NAK, size 1, req_opcode
         reply[12] = error
-        self.mav.file_transfer_protocol_send(0, src, msg.get_srcComponent(), list(reply))
+        self.state.mav.file_transfer_protocol_send(0, src, msg.get_srcComponent(), list(reply))
 
     def _on_SET_ATTITUDE_TARGET(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         if not msg.type_mask & 64 or msg.type_mask & 128:
-            self.stats.add("ignored_setpoints")
+            self.state.stats.add("ignored_setpoints")
             return
         w, x, y, z = msg.q
         if not all(math.isfinite(v) for v in (w, x, y, z)) or w * w + x * x + y * y + z * z < 1e-6:
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             return
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        if self.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.yaw_hold.engaged:
+        if self.state.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.yaw_hold.engaged:
             self.yaw_hold.set_target(wrap_pi(yaw))
         else:
-            self.stats.add("ignored_setpoints")
+            self.state.stats.add("ignored_setpoints")
 
     def _on_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any, src: int) -> None:
-        if not self._for_us(msg):
+        if not self.state.for_us(msg):
             return
         if msg.type_mask & 4:
-            self.stats.add("ignored_setpoints")
+            self.state.stats.add("ignored_setpoints")
             return
         alt = float(msg.alt)
         if not math.isfinite(alt):
-            self.stats.add("bad_values")
+            self.state.stats.add("bad_values")
             return
-        if self.mode == MODE_ALT_HOLD and self.z_hold.engaged:
-            depth = min(max(-alt, 0.0), self.profile.heave.floor_depth_m)
+        if self.state.mode == MODE_ALT_HOLD and self.z_hold.engaged:
+            depth = min(max(-alt, 0.0), self.state.profile.heave.floor_depth_m)
             self.z_hold.set_target(-depth)
         else:
-            self.stats.add("ignored_setpoints")
+            self.state.stats.add("ignored_setpoints")
 
 
 def _new_parser() -> Any:
