@@ -22,13 +22,13 @@ import socket
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.control import AUTOPILOTS, AxisHold
 from sim.endpoint.options import Peer, SimOptions
+from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.state import (
     GUIDED_FLAG_MODES,
     HEADING_HOLD_MODES,
@@ -97,14 +97,6 @@ FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7 official"
 FLIGHT_SW_VERSION_47 = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "4.7.0-dev"
 
 
-@dataclass
-class _Channel:
-    value: int = 0  # active override PWM, 0 = none
-    t_us: int = 0
-    wall: float = 0.0
-    latched: int = 0  # value kept after expiry in "latch" mode
-
-
 #: Message types that make a peer one that "talks to the vehicle" (rank 2).
 TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
                      "PARAM_REQUEST_LIST", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
@@ -151,8 +143,7 @@ class VehicleEndpoint:
         self._scratch.robust_parsing = True
         self._peers_checked = 0.0
         self.state = VehicleState(profile, params, options, _Writer(self))
-        self.channels = [_Channel() for _ in range(19)]  # 1-based
-        self._any_override = False
+        self.rc = RcChannels(self.state)
         self._pending_overrides: deque[tuple[int, Any]] = deque()
         self._deferred: list[Any] = []  # overrides of a second GCS in lock-step, applied at the next step
         self._clock_peer: tuple[str, int] | None = None  # the GCS whose overrides answer lock-step frames
@@ -197,13 +188,7 @@ class VehicleEndpoint:
     def _refresh_config(self) -> None:
         p = self.state.params
         self.state.refresh_config()
-        self.rcmap = {axis: p.get_int(f"RCMAP_{axis}") for axis in
-                      ("PITCH", "ROLL", "THROTTLE", "YAW", "FORWARD", "LATERAL")}
-        self.rc_cal = [(1100.0, 1500.0, 1900.0, 0.0)] + [
-            (p[f"RC{ch}_MIN"], p[f"RC{ch}_TRIM"], p[f"RC{ch}_MAX"], p[f"RC{ch}_DZ"]) if ch <= 8
-            else (1100.0, 1500.0, 1900.0, 0.0) for ch in range(1, 19)]
-        self.yaw_scale = p["ACRO_YAW_P"] / 3.375
-        self._sticks: tuple[float, float, bool, bool] | None = None
+        self.rc.configure()
         self.yaw_hold.configure(p.values)
         self.z_hold.configure(p.values)
         kind = "ardusub" if "IPD_ENABLE" in p and p.get_int("IPD_ENABLE") == 0 else self.state.opt.autopilot
@@ -283,7 +268,7 @@ class VehicleEndpoint:
                     else self.state.mav.scaled_pressure2_send)
             send(self.state.time_boot_ms, press_hpa, 0.0, 1500)
         elif msg_id == MSG_RC_CHANNELS:
-            raw = [self.rc_value(ch) for ch in range(1, 19)]
+            raw = [self.rc.value(ch) for ch in range(1, 19)]
             self.state.mav.rc_channels_send(self.state.time_boot_ms, 16, *raw, 255)
         elif msg_id == MSG_SERVO_OUTPUT_RAW:
             self.state.mav.servo_output_raw_send(self.state.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
@@ -317,91 +302,13 @@ class VehicleEndpoint:
     def _servo_pwms(self) -> list[int]:
         if not self.state.armed:
             return [1500] * 6 + [0, 0]
-        fwd = self.rc_norm(self.rcmap["FORWARD"])
-        lat = self.rc_norm(self.rcmap["LATERAL"])
+        fwd = self.rc.norm(self.rc.rcmap["FORWARD"])
+        lat = self.rc.norm(self.rc.rcmap["LATERAL"])
         out = []
         for yf, tf, ff, lf in VECTORED:
             thrust = max(-1.0, min(1.0, yf * self.state.u_yaw + tf * self.state.u_heave + ff * fwd + lf * lat))
             out.append(round(1500 + 400 * thrust))
         return [*out, 0, 0]
-
-    # ------------------------------------------------------------------ RC input
-    def rc_value(self, ch: int) -> int:
-        c = self.channels[ch]
-        if c.value:
-            return c.value
-        if c.latched:
-            return c.latched
-        return 1500 if ch <= 8 else 0
-
-    def rc_norm(self, ch: int) -> float:
-        """ArduPilot norm_input (§4.1): ±1 around trim, no dead zone."""
-        pwm = self.rc_value(ch)
-        if pwm == 0:
-            return 0.0
-        lo, trim, hi, _ = self.rc_cal[ch]
-        if pwm > trim:
-            v = (pwm - trim) / (hi - trim) if hi > trim else 0.0
-        else:
-            v = (pwm - trim) / (trim - lo) if trim > lo else 0.0
-        return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
-
-    def _stick_centred(self, ch: int) -> bool:
-        _, trim, _, dz = self.rc_cal[ch]
-        return abs(self.rc_value(ch) - trim) <= dz
-
-    def _throttle_centred(self) -> bool:
-        ch = self.rcmap["THROTTLE"]
-        lo, _trim, hi, dz = self.rc_cal[ch]
-        pwm = self.rc_value(ch)
-        span = hi - (lo + dz)
-        if span <= 0:
-            return True
-        control_in = 1000.0 * (pwm - (lo + dz)) / span
-        mid = 1000.0 * (1500 - (lo + dz)) / span
-        return abs(control_in - mid) <= self.state.params["THR_DZ"]
-
-    def override_active(self) -> bool:
-        return any(c.value for c in self.channels)
-
-    def _set_override(self, ch: int, value: int, wall: float) -> None:
-        c = self.channels[ch]
-        c.value = value
-        c.latched = 0
-        c.t_us = self.state.t_us
-        c.wall = wall
-        self._sticks = None
-        self._any_override = True
-
-    def _release(self, ch: int) -> None:
-        """Release to the RC receiver. ArduSub without one keeps the last value (RC_Channel::update returns
-        before touching radio_in), which ``--override-expiry latch`` reproduces; ``neutral`` reads 1500."""
-        c = self.channels[ch]
-        if self.state.opt.override_expiry == "latch":
-            c.latched = c.value or c.latched
-        else:
-            c.latched = 0
-        c.value = 0
-        self._sticks = None
-
-    def _rc_tick(self) -> None:
-        """50 Hz: expire overrides (both vehicle and wall time past RC_OVERRIDE_TIME)."""
-        timeout = self.state.params["RC_OVERRIDE_TIME"]
-        if timeout <= 0.0 or not self._any_override:
-            return
-        limit_us = int(timeout * 1e6)
-        wall = time.monotonic()
-        self._any_override = False
-        for ch in range(1, 19):
-            c = self.channels[ch]
-            if c.value:
-                self._any_override = True
-            if c.value and self.state.t_us - c.t_us > limit_us and wall - c.wall > timeout:
-                self.state.stats.add("override_expired")
-                log.info("RC override on channel %d expired", ch)
-                c.latched = c.value if self.state.opt.override_expiry == "latch" else 0
-                c.value = 0
-                self._sticks = None
 
     # ------------------------------------------------------------------ failsafe
     def _failsafe_tick(self) -> None:
@@ -481,13 +388,7 @@ class VehicleEndpoint:
         if not self.state.armed:
             self.state.u_yaw = self.state.u_heave = 0.0
             return
-        sticks = self._sticks
-        if sticks is None:
-            yaw_ch = self.rcmap["YAW"]
-            sticks = self._sticks = (max(-1.0, min(1.0, self.rc_norm(yaw_ch) * self.yaw_scale)),
-                                     self.rc_norm(self.rcmap["THROTTLE"]), self._stick_centred(yaw_ch),
-                                     self._throttle_centred())
-        stick_yaw, stick_z, yaw_centred, thr_centred = sticks
+        stick_yaw, stick_z, yaw_centred, thr_centred = self.rc.sticks()
         mode = self.state.mode
         if mode not in HEADING_HOLD_MODES:
             self.state.u_yaw, self.state.u_heave = (0.0, 0.0) if mode == 20 else (stick_yaw, stick_z)
@@ -530,7 +431,7 @@ class VehicleEndpoint:
         if self._pending_overrides:
             self._apply_due_overrides()
         if self.state.step_count % self._rc_div == 0:
-            self._rc_tick()
+            self.rc.expire()
         if self.state.step_count % self._fs_div == 0:
             self._failsafe_tick()
         dt_s = self.state.dt_us / 1e6
@@ -605,12 +506,12 @@ class VehicleEndpoint:
                 self._advance_lockstep()
                 continue
             if self.paused:
-                if not self.override_active() and not self._pending_overrides:
+                if not self.rc.override_active() and not self._pending_overrides:
                     self._poll(0.05)
                     continue
                 self.paused = False
                 self.reanchor()
-            if self.state.opt.lockstep and self.override_active():
+            if self.state.opt.lockstep and self.rc.override_active():
                 self._lockstep_active = True
                 if self.state.opt.lockstep_window > 1 and self.frame_interval_us > 0:
                     self._windowed_lockstep(now, speed)
@@ -633,9 +534,9 @@ class VehicleEndpoint:
             while self.state.t_us + self.state.dt_us <= target_us and n < 64:
                 self.step()
                 n += 1
-                if self.state.opt.lockstep and self.override_active():
+                if self.state.opt.lockstep and self.rc.override_active():
                     break
-            if n == 64 or (self.state.opt.lockstep and self.override_active()):
+            if n == 64 or (self.state.opt.lockstep and self.rc.override_active()):
                 continue
             # sleep until the next step is due (or a packet arrives)
             wait = ((self.state.t_us + self.state.dt_us - self.veh_anchor_us) / speed
@@ -655,7 +556,7 @@ class VehicleEndpoint:
         """Strict lock-step: step to the next frame, emit it, then wait for the GCS's reply (if an override is
         active)."""
         self._step_to_frame()
-        if self.override_active():
+        if self.rc.override_active():
             self.awaiting_reply = True
             self.reply_received = False
             self.frame_wall = time.monotonic()
@@ -681,7 +582,7 @@ class VehicleEndpoint:
         window_open = len(self._outstanding) < self.state.opt.lockstep_window
         if window_open and self.next_frame_us <= target_us + self.state.dt_us // 2:
             self._step_to_frame()
-            if self.override_active():
+            if self.rc.override_active():
                 self._outstanding.append(time.monotonic())
             return
         waits = [0.05]
@@ -883,18 +784,18 @@ class VehicleEndpoint:
                 if v == 65535:
                     continue
                 if v == 0:
-                    self._release(ch)
+                    self.rc.release(ch)
                     continue
             else:
                 if v in (0, 65535):
                     continue
                 if v == 65534:
-                    self._release(ch)
+                    self.rc.release(ch)
                     continue
             if not 800 <= v <= 2200:
                 self.state.stats.add("bad_values")
                 continue
-            self._set_override(ch, v, wall)
+            self.rc.set_override(ch, v, wall)
 
     def _defer(self, msg: Any) -> bool:
         """In lock-step, hold back an override of a GCS other than the one answering frames until the next
@@ -902,7 +803,7 @@ class VehicleEndpoint:
         GCS's reply, which arrives in the same instant of vehicle time, would always overwrite it: two GCSs with
         the same system id both drive the channels, the last writer per channel winning, as on a vehicle."""
         addr = self.state.sender
-        if not (self.state.opt.lockstep and self.override_active()) or self._clock_peer in (None, addr):
+        if not (self.state.opt.lockstep and self.rc.override_active()) or self._clock_peer in (None, addr):
             return False
         if time.monotonic() - self._clock_wall > CLOCK_SILENT_S:  # the lock-step GCS went quiet: hand over
             self._clock_peer = addr
@@ -914,7 +815,7 @@ class VehicleEndpoint:
     def _reply(self) -> None:
         """An override or MANUAL_CONTROL of the lock-step GCS: it answers the frame waited for (strict) or the
         oldest unanswered frame (window)."""
-        if self._clock_peer is None or not self.override_active():
+        if self._clock_peer is None or not self.rc.override_active():
             self._clock_peer = self.state.sender
         self._clock_wall = time.monotonic()
         self.reply_received = True
@@ -959,7 +860,7 @@ class VehicleEndpoint:
             9: 1100, 10: 1100, 11: 1100,  # lights 1, 2 at RC9/10_MIN, video switch
         }
         for ch, v in vals.items():
-            self._set_override(ch, v, wall)
+            self.rc.set_override(ch, v, wall)
 
     def _on_SET_MODE(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
