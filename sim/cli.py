@@ -161,5 +161,5 @@ def main(argv: list[str] | None = None) -> int:
         sock.close()
         counts = dict(sorted(vehicle.state.stats.counts.items()))
         log.warning("stopped at vehicle time %.3f s after %d frames; counters %s",
-                    vehicle.state.t_us / 1e6, vehicle.frames, counts)
+                    vehicle.state.t_us / 1e6, vehicle.telemetry.frames, counts)
     return 0

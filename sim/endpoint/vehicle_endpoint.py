@@ -30,7 +30,6 @@ from sim.control import AUTOPILOTS, AxisHold
 from sim.endpoint.options import Peer, SimOptions
 from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.state import (
-    GUIDED_FLAG_MODES,
     HEADING_HOLD_MODES,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
@@ -46,56 +45,13 @@ from sim.endpoint.state import (
     SEV_WARNING,
     VehicleState,
 )
+from sim.endpoint.telemetry import MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, ON_REQUEST, Telemetry
 from sim.params import ParamStore
 from sim.physics import wrap_pi
 from sim.profile import VehicleProfile
 from sim.signing import now_timestamp
 
 log = logging.getLogger("sim.endpoint")  # one logger name for the whole endpoint, as before the split
-
-HOME_LAT_E7 = 338103130  # ArduPilot autotest start location
-HOME_LON_E7 = -1183938670
-WATER_RHO_G = 1024.0 * 9.80665  # Pa per metre (SITL SimpleUnderWaterAtmosphere)
-
-MSG_HEARTBEAT = 0
-MSG_SYS_STATUS = 1
-MSG_SYSTEM_TIME = 2
-MSG_ATTITUDE = 30
-MSG_GLOBAL_POSITION_INT = 33
-MSG_SERVO_OUTPUT_RAW = 36
-MSG_RC_CHANNELS = 65
-MSG_VFR_HUD = 74
-MSG_SCALED_PRESSURE = 29
-MSG_SCALED_PRESSURE2 = 137
-MSG_AUTOPILOT_VERSION = 148
-MSG_HOME_POSITION = 242
-
-#: Periodic messages, their stream group (SR0_<group>, §5.3) and whether they carry vehicle time.
-STREAMED: dict[int, tuple[str, bool]] = {
-    MSG_SYS_STATUS: ("EXT_STAT", False),
-    MSG_SYSTEM_TIME: ("EXTRA3", True),
-    MSG_ATTITUDE: ("EXTRA1", True),
-    MSG_VFR_HUD: ("EXTRA2", False),
-    MSG_GLOBAL_POSITION_INT: ("POSITION", True),
-    MSG_SCALED_PRESSURE: ("RAW_SENS", True),
-    MSG_SCALED_PRESSURE2: ("RAW_SENS", True),
-    MSG_RC_CHANNELS: ("RC_CHAN", True),
-    MSG_SERVO_OUTPUT_RAW: ("RC_CHAN", True),
-}
-ON_REQUEST = {MSG_HEARTBEAT, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION} | set(STREAMED)
-#: REQUEST_DATA_STREAM ids → stream groups (MAV_DATA_STREAM_*).
-DATA_STREAMS: dict[int, tuple[str, ...]] = {
-    1: ("RAW_SENS",), 2: ("EXT_STAT",), 3: ("RC_CHAN",), 4: ("RAW_CTRL",), 6: ("POSITION",),
-    10: ("EXTRA1",), 11: ("EXTRA2",), 12: ("EXTRA3",),
-}
-DATA_STREAMS[0] = tuple(g for gs in DATA_STREAMS.values() for g in gs)
-
-# Vectored frame factors (§4.2): motor → (yaw, throttle, forward, lateral); roll/pitch not simulated.
-VECTORED = ((1, 0, -1, 1), (-1, 0, -1, -1), (-1, 0, 1, 1), (1, 0, 1, -1), (0, -1, 0, 0), (0, -1, 0, 0))
-
-FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7 official"
-FLIGHT_SW_VERSION_47 = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "4.7.0-dev"
-
 
 #: Message types that make a peer one that "talks to the vehicle" (rank 2).
 TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
@@ -105,6 +61,12 @@ TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PAR
 CLOCK_SILENT_S = 1.0
 #: Always accepted, even with MAV_OPTIONS bit 0 or signing (GCS_MAVLINK::accept_packet, GCS_Signing.cpp).
 RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
+
+
+def message_handlers(*roles: object) -> dict[str, Callable[[Any, int], None]]:
+    """Message type → handler: every ``on_<MESSAGE_TYPE>(msg, src)`` method of the roles."""
+    return {name.removeprefix("on_"): getattr(role, name) for role in roles for name in dir(role)
+            if name.startswith("on_")}
 
 
 class _Writer:
@@ -161,28 +123,20 @@ class VehicleEndpoint:
         self.gcs_last_wall = 0.0
         self.failsafe_text_us = -(10**12)
         self.param_queue: list[int] = []
-        # telemetry schedule
-        self.explicit_interval_us: dict[int, int] = {}
-        self.interval_us: dict[int, int] = {}
-        self.next_due_us: dict[int, int] = {}
-        self.frame_interval_us = 0
-        self.next_frame_us = 0
-        self.next_heartbeat_us = 0
-        self.last_heartbeat_wall = 0.0
-        self._recompute_intervals()
+        self.telemetry = Telemetry(self.state, self.rc)
         # lock-step state
         self.awaiting_reply = False
         self.reply_received = False
         self.frame_wall = 0.0
         self.fallback_reported = False
         self.paused = options.start_paused
-        self.frames = 0
         self._lockstep_active = False
         self.wall_anchor = time.monotonic()
         self.veh_anchor_us = 0
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
         self._refresh_config()
+        self._handlers = message_handlers(self, self.telemetry)
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
@@ -197,29 +151,6 @@ class VehicleEndpoint:
             self.yaw_hold = AUTOPILOTS[kind]("YAW", True, p.values)
             self.z_hold = AUTOPILOTS[kind]("Z", False, p.values)
 
-    def _recompute_intervals(self) -> None:
-        p = self.state.params
-        old_frame = self.frame_interval_us
-        for msg_id, (group, _) in STREAMED.items():
-            if msg_id in self.explicit_interval_us:
-                iv = self.explicit_interval_us[msg_id]
-            else:
-                rate = p[f"SR0_{group}"]
-                iv = round(1e6 / rate) if rate > 0 else 0
-            if iv > 0:
-                iv = max(iv, self.state.dt_us)
-            if iv != self.interval_us.get(msg_id):
-                self.interval_us[msg_id] = iv
-                self.next_due_us[msg_id] = self.state.t_us + iv if iv > 0 else 0
-        self._update_plain_due()
-        stamped = [iv for m, iv in self.interval_us.items() if iv > 0 and STREAMED[m][1]]
-        self.frame_interval_us = min(stamped) if stamped else 0
-        if self.frame_interval_us != old_frame:
-            self.next_frame_us = self.state.t_us + self.frame_interval_us
-            for m, iv in self.interval_us.items():
-                if iv > 0 and STREAMED[m][1] and iv == self.frame_interval_us:
-                    self.next_due_us[m] = self.next_frame_us
-
     # ------------------------------------------------------------------ output
     def _sendto_peers(self, buf: bytes) -> None:
         targets: Iterable[tuple[str, int]] = self.peers.keys()
@@ -230,85 +161,6 @@ class VehicleEndpoint:
                 self.sock.sendto(buf, addr)
             except OSError:
                 self.state.stats.add("send_errors")
-
-    def _heartbeat_msg(self) -> Any:
-        base = 1 | 16 | 64
-        if self.state.mode in GUIDED_FLAG_MODES:
-            base |= 8
-        if self.state.armed:
-            base |= 128
-        status = 5 if self.state.failsafe else (4 if self.state.armed else 3)
-        return self.state.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                         self.state.mode, status)
-
-    def send_heartbeat(self) -> None:
-        self.state.mav.send(self._heartbeat_msg())
-        self.last_heartbeat_wall = time.monotonic()
-
-    def _send_message(self, msg_id: int) -> bool:
-        """Send one message now (vehicle time stamps); False if this vehicle does not produce it."""
-        if msg_id == MSG_ATTITUDE:
-            m = self.state.meas
-            self.state.mav.attitude_send(self.state.time_boot_ms, 0.0, 0.0, m.heading_rad, 0.0, 0.0, m.yaw_rate_rad_s)
-        elif msg_id == MSG_GLOBAL_POSITION_INT:
-            m = self.state.meas
-            alt_mm = round(-m.depth_m * 1000.0)
-            hdg = round(math.degrees(m.heading_rad) * 100.0) % 36000
-            self.state.mav.global_position_int_send(self.state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
-                                              0, 0, round(-m.climb_m_s * 100.0), hdg)
-        elif msg_id == MSG_VFR_HUD:
-            m = self.state.meas
-            heading = round(math.degrees(m.heading_rad)) % 360
-            throttle = round((self.state.u_heave + 1.0) * 50.0)
-            self.state.mav.vfr_hud_send(0.0, 0.0, heading, throttle, -m.depth_m, m.climb_m_s)
-        elif msg_id in (MSG_SCALED_PRESSURE, MSG_SCALED_PRESSURE2):
-            depth = max(self.state.meas.depth_m, 0.0)
-            press_hpa = (101325.0 + WATER_RHO_G * depth) / 100.0
-            send = (self.state.mav.scaled_pressure_send if msg_id == MSG_SCALED_PRESSURE
-                    else self.state.mav.scaled_pressure2_send)
-            send(self.state.time_boot_ms, press_hpa, 0.0, 1500)
-        elif msg_id == MSG_RC_CHANNELS:
-            raw = [self.rc.value(ch) for ch in range(1, 19)]
-            self.state.mav.rc_channels_send(self.state.time_boot_ms, 16, *raw, 255)
-        elif msg_id == MSG_SERVO_OUTPUT_RAW:
-            self.state.mav.servo_output_raw_send(self.state.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
-        elif msg_id == MSG_SYS_STATUS:
-            sensors = 0x01 | 0x02 | 0x04 | 0x08 | 0x8000  # gyro, accel, mag, abs pressure, motor outputs
-            errors = self.state.stats.counts
-            health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # ArduPilot: fence "healthy" (not breached)
-            bad = errors["bad_data"] + errors["parse_errors"] + errors["signing_rejected"]
-            self.state.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
-                                     min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
-                                     min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
-        elif msg_id == MSG_SYSTEM_TIME:
-            self.state.mav.system_time_send(self.state.boot_unix_us + self.state.t_us, self.state.time_boot_ms)
-        elif msg_id == MSG_HEARTBEAT:
-            self.send_heartbeat()
-        elif msg_id == MSG_AUTOPILOT_VERSION:
-            caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
-            version = FLIGHT_SW_VERSION_47 if self.state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
-            self.state.mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                            0, 0, 0x5E1F05C)
-        elif msg_id == MSG_HOME_POSITION:
-            self.state.mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                        0.0, 0.0, 0.0, self.state.t_us)
-        else:
-            return False
-        return True
-
-    def _servo_pwms(self) -> list[int]:
-        if not self.state.armed:
-            return [1500] * 6 + [0, 0]
-        fwd = self.rc.norm(self.rc.rcmap["FORWARD"])
-        lat = self.rc.norm(self.rc.rcmap["LATERAL"])
-        out = []
-        for yf, tf, ff, lf in VECTORED:
-            thrust = max(-1.0, min(1.0, yf * self.state.u_yaw + tf * self.state.u_heave + ff * fwd + lf * lat))
-            out.append(round(1500 + 400 * thrust))
-        return [*out, 0, 0]
 
     # ------------------------------------------------------------------ failsafe
     def _failsafe_tick(self) -> None:
@@ -362,7 +214,7 @@ class VehicleEndpoint:
         self.z_hold.disengage()
         self.yaw_centered_us = self.z_centered_us = self.state.t_us - 10**9  # engage at once if centred
         log.info("mode %s", name)
-        self.send_heartbeat()
+        self.telemetry.send_heartbeat()
         return True
 
     def arm(self) -> bool:
@@ -370,7 +222,7 @@ class VehicleEndpoint:
             return True
         self.state.armed = True
         self.state.statustext(SEV_INFO, "Arming motors")
-        self.send_heartbeat()
+        self.telemetry.send_heartbeat()
         return True
 
     def disarm(self) -> bool:
@@ -380,7 +232,7 @@ class VehicleEndpoint:
         self.yaw_hold.disengage()
         self.z_hold.disengage()
         self.state.statustext(SEV_INFO, "Disarming motors")
-        self.send_heartbeat()
+        self.telemetry.send_heartbeat()
         return True
 
     # ------------------------------------------------------------------ control
@@ -438,41 +290,7 @@ class VehicleEndpoint:
         self._control(dt_s)
         self.state.plant.step(self.state.u_yaw, self.state.u_heave)
         self.state.t_us += self.state.dt_us
-        half = self.state.dt_us // 2
-        if self.state.t_us + half >= self.next_heartbeat_us:
-            self.next_heartbeat_us += 1_000_000
-            self.send_heartbeat()
-        frame = False
-        self.state.meas_cache = None
-        if self.state.t_us + half >= self._next_plain_due:
-            for msg_id, iv in self.interval_us.items():
-                if iv <= 0 or STREAMED[msg_id][1]:
-                    continue
-                if self.state.t_us + half >= self.next_due_us[msg_id]:
-                    self._advance_due(msg_id, iv)
-                    self._send_message(msg_id)
-            self._update_plain_due()
-        if self.frame_interval_us > 0 and self.state.t_us + half >= self.next_frame_us:
-            frame = True
-            self.frames += 1
-            self.next_frame_us += self.frame_interval_us
-            if self.next_frame_us <= self.state.t_us:
-                self.next_frame_us = self.state.t_us + self.frame_interval_us
-            for msg_id, iv in self.interval_us.items():
-                if iv > 0 and STREAMED[msg_id][1] and self.state.t_us + half >= self.next_due_us[msg_id]:
-                    self._advance_due(msg_id, iv)
-                    self._send_message(msg_id)
-        return frame
-
-    def _update_plain_due(self) -> None:
-        dues = [self.next_due_us[m] for m, iv in self.interval_us.items() if iv > 0 and not STREAMED[m][1]]
-        self._next_plain_due = min(dues) if dues else 1 << 62
-
-    def _advance_due(self, msg_id: int, iv: int) -> None:
-        nxt = self.next_due_us[msg_id] + iv
-        if nxt <= self.state.t_us:
-            nxt = self.state.t_us + iv
-        self.next_due_us[msg_id] = nxt
+        return self.telemetry.emit_due()
 
     def reanchor(self) -> None:
         self.wall_anchor = time.monotonic()
@@ -482,8 +300,8 @@ class VehicleEndpoint:
         """Serve until :attr:`running` is cleared (signal handler) or ``stop()`` returns True."""
         self.state.statustext(SEV_INFO, "ArduSub V4.5.7 (selfosc-sim)")
         self.state.statustext(SEV_INFO, f"Frame: VECTORED, profile {self.state.profile.name}")
-        self.send_heartbeat()
-        self.next_heartbeat_us = 1_000_000
+        self.telemetry.send_heartbeat()
+        self.telemetry.next_heartbeat_us = 1_000_000
         self.reanchor()
         speed = self.state.opt.speedup * 1e6  # vehicle µs per wall second
         while self.state.running and not (stop is not None and stop()):
@@ -492,8 +310,8 @@ class VehicleEndpoint:
                 self.state.mav.signing.timestamp = max(self.state.mav.signing.timestamp, now_timestamp())
             self._send_queued_params()
             now = time.monotonic()
-            if now - self.last_heartbeat_wall > 1.0:
-                self.send_heartbeat()  # keep links alive while vehicle time waits
+            if now - self.telemetry.last_heartbeat_wall > 1.0:
+                self.telemetry.send_heartbeat()  # keep links alive while vehicle time waits
             if self.awaiting_reply:
                 if self.reply_received or self._release_pending:
                     self.awaiting_reply = False
@@ -513,7 +331,7 @@ class VehicleEndpoint:
                 self.reanchor()
             if self.state.opt.lockstep and self.rc.override_active():
                 self._lockstep_active = True
-                if self.state.opt.lockstep_window > 1 and self.frame_interval_us > 0:
+                if self.state.opt.lockstep_window > 1 and self.telemetry.frame_interval_us > 0:
                     self._windowed_lockstep(now, speed)
                 else:
                     self._advance_lockstep()
@@ -549,7 +367,7 @@ class VehicleEndpoint:
         for _ in range(100000):
             if self.step():
                 break
-            if self.frame_interval_us == 0:
+            if self.telemetry.frame_interval_us == 0:
                 break
 
     def _advance_lockstep(self) -> None:
@@ -580,14 +398,14 @@ class VehicleEndpoint:
             self.reanchor()
             target_us = float(self.state.t_us)
         window_open = len(self._outstanding) < self.state.opt.lockstep_window
-        if window_open and self.next_frame_us <= target_us + self.state.dt_us // 2:
+        if window_open and self.telemetry.next_frame_us <= target_us + self.state.dt_us // 2:
             self._step_to_frame()
             if self.rc.override_active():
                 self._outstanding.append(time.monotonic())
             return
         waits = [0.05]
         if window_open:
-            waits.append((self.next_frame_us - target_us) / speed)
+            waits.append((self.telemetry.next_frame_us - target_us) / speed)
         if self._outstanding:
             waits.append(fallback - (now - self._outstanding[0]))
         self._poll(max(0.0, min(waits)))
@@ -728,7 +546,7 @@ class VehicleEndpoint:
     def _greet(self, addr: tuple[str, int]) -> None:
         """A HEARTBEAT to one new peer only (a flood of newcomers must not multiply traffic to everyone)."""
         try:
-            self.sock.sendto(self._heartbeat_msg().pack(self.state.mav), addr)
+            self.sock.sendto(self.telemetry.heartbeat_msg().pack(self.state.mav), addr)
         except OSError:
             self.state.stats.add("send_errors")
 
@@ -738,17 +556,17 @@ class VehicleEndpoint:
             self.state.stats.add("bad_data")
             return
         src = msg.get_srcSystem()
-        handler = getattr(self, "_on_" + mtype, None)
+        handler = self._handlers.get(mtype)
         if handler is None:
             self.state.stats.add("unhandled")
             return
         handler(msg, src)
 
-    def _on_HEARTBEAT(self, msg: Any, src: int) -> None:
+    def on_HEARTBEAT(self, msg: Any, src: int) -> None:
         if src == self.state.gcs_sysid:
             self._gcs_seen()
 
-    def _on_RC_CHANNELS_OVERRIDE(self, msg: Any, src: int) -> None:
+    def on_RC_CHANNELS_OVERRIDE(self, msg: Any, src: int) -> None:
         if src != self.state.gcs_sysid:
             self.state.stats.add("wrong_sysid")
             return
@@ -822,7 +640,7 @@ class VehicleEndpoint:
         if self._outstanding:
             self._outstanding.popleft()
 
-    def _on_MANUAL_CONTROL(self, msg: Any, src: int) -> None:
+    def on_MANUAL_CONTROL(self, msg: Any, src: int) -> None:
         if src != self.state.gcs_sysid:
             self.state.stats.add("wrong_sysid")
             return
@@ -862,7 +680,7 @@ class VehicleEndpoint:
         for ch, v in vals.items():
             self.rc.set_override(ch, v, wall)
 
-    def _on_SET_MODE(self, msg: Any, src: int) -> None:
+    def on_SET_MODE(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         if not msg.base_mode & 1:
@@ -871,13 +689,13 @@ class VehicleEndpoint:
             result = MAV_RESULT_ACCEPTED if self.set_mode(int(msg.custom_mode)) else MAV_RESULT_FAILED
         self.state.mav.command_ack_send(11, result, 0, 0, src, 0)
 
-    def _on_COMMAND_LONG(self, msg: Any, src: int) -> None:
+    def on_COMMAND_LONG(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
         self._command(msg.command, params, src, msg.get_srcComponent())
 
-    def _on_COMMAND_INT(self, msg: Any, src: int) -> None:
+    def on_COMMAND_INT(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
@@ -903,15 +721,9 @@ class VehicleEndpoint:
         elif cmd == mavlink.MAV_CMD_NAV_LAND:
             result = MAV_RESULT_ACCEPTED if self.set_mode(MODE_SURFACE) else MAV_RESULT_FAILED
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_message_interval(int(p[0]), p[1])
+            result = self.telemetry.set_message_interval(int(p[0]), p[1])
         elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = int(p[0])
-            if msg_id in STREAMED:
-                iv = self.interval_us[msg_id]
-                self.state.mav.message_interval_send(msg_id, iv if iv > 0 else -1)
-                result = MAV_RESULT_ACCEPTED
-            else:
-                result = MAV_RESULT_FAILED
+            result = self.telemetry.send_message_interval(int(p[0]))
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msg_id = int(p[0])
             result = MAV_RESULT_ACCEPTED if msg_id in ON_REQUEST else MAV_RESULT_FAILED
@@ -926,36 +738,9 @@ class VehicleEndpoint:
             result = MAV_RESULT_UNSUPPORTED
         self.state.mav.command_ack_send(cmd, result, 0, 0, src, src_comp)
         if after is not None:
-            self._send_message(after)
+            self.telemetry.send_message(after)
 
-    def _set_message_interval(self, msg_id: int, interval: float) -> int:
-        if msg_id not in STREAMED:
-            return MAV_RESULT_FAILED
-        if interval == 0.0:
-            self.explicit_interval_us.pop(msg_id, None)
-        elif interval < 0.0:
-            self.explicit_interval_us[msg_id] = 0
-        elif not math.isfinite(interval):
-            self.state.stats.add("bad_values")
-            return MAV_RESULT_DENIED
-        else:
-            self.explicit_interval_us[msg_id] = max(int(interval), self.state.dt_us)
-        self._recompute_intervals()
-        return MAV_RESULT_ACCEPTED
-
-    def _on_REQUEST_DATA_STREAM(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        groups = DATA_STREAMS.get(msg.req_stream_id)
-        if groups is None:
-            self.state.stats.add("bad_values")
-            return
-        rate = float(msg.req_message_rate) if msg.start_stop else 0.0
-        for g in groups:
-            self.state.params.set(f"SR0_{g}", rate, persist=False)
-        self._recompute_intervals()
-
-    def _on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
+    def on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         self.param_queue = list(range(len(self.state.params)))
@@ -972,7 +757,7 @@ class VehicleEndpoint:
         params = self.state.params
         self.state.mav.param_value_send(p.name.encode("ascii"), params[p.name], p.ptype, len(params), wire_index)
 
-    def _on_PARAM_REQUEST_READ(self, msg: Any, src: int) -> None:
+    def on_PARAM_REQUEST_READ(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         if msg.param_index >= 0:
@@ -989,7 +774,7 @@ class VehicleEndpoint:
             self.state.stats.add("unknown_params")
             log.info("PARAM_REQUEST_READ for unknown %r ignored", name)
 
-    def _on_PARAM_SET(self, msg: Any, src: int) -> None:
+    def on_PARAM_SET(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         name = _param_name(msg.param_id)
@@ -1014,9 +799,9 @@ class VehicleEndpoint:
         self._send_param(idx, 65535)
         self._refresh_config()
         if self.state.params.canonical(name).startswith("SR0_"):
-            self._recompute_intervals()
+            self.telemetry.recompute_intervals()
 
-    def _on_FILE_TRANSFER_PROTOCOL(self, msg: Any, src: int) -> None:
+    def on_FILE_TRANSFER_PROTOCOL(self, msg: Any, src: int) -> None:
         """No MAVLink FTP here: NAK every request at once, so a GCS falls back to the parameter protocol."""
         if not self.state.for_us(msg):
             return
@@ -1033,7 +818,7 @@ class VehicleEndpoint:
         reply[12] = error
         self.state.mav.file_transfer_protocol_send(0, src, msg.get_srcComponent(), list(reply))
 
-    def _on_SET_ATTITUDE_TARGET(self, msg: Any, src: int) -> None:
+    def on_SET_ATTITUDE_TARGET(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         if not msg.type_mask & 64 or msg.type_mask & 128:
@@ -1049,7 +834,7 @@ class VehicleEndpoint:
         else:
             self.state.stats.add("ignored_setpoints")
 
-    def _on_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any, src: int) -> None:
+    def on_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
         if msg.type_mask & 4:
