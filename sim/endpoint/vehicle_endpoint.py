@@ -26,11 +26,10 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.control import AUTOPILOTS, AxisHold
+from sim.endpoint.flight_control import FlightControl
 from sim.endpoint.options import Peer, SimOptions
 from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.state import (
-    HEADING_HOLD_MODES,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_FAILED,
@@ -112,12 +111,7 @@ class VehicleEndpoint:
         self._outstanding: deque[float] = deque()  # wall times of unanswered frames (lock-step window)
         self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
         self._release_pending = False
-        factory = AUTOPILOTS[options.autopilot]
-        self.yaw_hold: AxisHold = factory("YAW", True, params.values)
-        self.z_hold: AxisHold = factory("Z", False, params.values)
-        self._hold_kind = options.autopilot
-        self.yaw_centered_us = 0  # vehicle time since when the yaw stick is centred
-        self.z_centered_us = 0
+        self.flight = FlightControl(self.state, self.rc)
         self.gcs_seen = False
         self.gcs_last_us = 0
         self.gcs_last_wall = 0.0
@@ -140,16 +134,9 @@ class VehicleEndpoint:
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
-        p = self.state.params
         self.state.refresh_config()
         self.rc.configure()
-        self.yaw_hold.configure(p.values)
-        self.z_hold.configure(p.values)
-        kind = "ardusub" if "IPD_ENABLE" in p and p.get_int("IPD_ENABLE") == 0 else self.state.opt.autopilot
-        if kind != self._hold_kind:  # IPD_ENABLE 0: the ArduSub cascade (docs/contracts.md)
-            self._hold_kind = kind
-            self.yaw_hold = AUTOPILOTS[kind]("YAW", True, p.values)
-            self.z_hold = AUTOPILOTS[kind]("Z", False, p.values)
+        self.flight.configure()
 
     # ------------------------------------------------------------------ output
     def _sendto_peers(self, buf: bytes) -> None:
@@ -210,9 +197,7 @@ class VehicleEndpoint:
             self.state.statustext(SEV_WARNING, "Mode change failed: SURFTRAK requires rangefinder")
             return False
         self.state.mode = mode
-        self.yaw_hold.disengage()
-        self.z_hold.disengage()
-        self.yaw_centered_us = self.z_centered_us = self.state.t_us - 10**9  # engage at once if centred
+        self.flight.restart_holds()
         log.info("mode %s", name)
         self.telemetry.send_heartbeat()
         return True
@@ -229,45 +214,10 @@ class VehicleEndpoint:
         if not self.state.armed:
             return True
         self.state.armed = False
-        self.yaw_hold.disengage()
-        self.z_hold.disengage()
+        self.flight.disengage()
         self.state.statustext(SEV_INFO, "Disarming motors")
         self.telemetry.send_heartbeat()
         return True
-
-    # ------------------------------------------------------------------ control
-    def _control(self, dt_s: float) -> None:
-        if not self.state.armed:
-            self.state.u_yaw = self.state.u_heave = 0.0
-            return
-        stick_yaw, stick_z, yaw_centred, thr_centred = self.rc.sticks()
-        mode = self.state.mode
-        if mode not in HEADING_HOLD_MODES:
-            self.state.u_yaw, self.state.u_heave = (0.0, 0.0) if mode == 20 else (stick_yaw, stick_z)
-            return
-        m = self.state.plant.measure()
-        # heading: hold when the stick has been centred for 250 ms, else pass the stick through
-        if yaw_centred:
-            if not self.yaw_hold.engaged and self.state.t_us - self.yaw_centered_us >= 250_000:
-                self.yaw_hold.engage(m.heading_rad, m.yaw_rate_rad_s, self.state.u_yaw)
-        else:
-            self.yaw_hold.disengage()
-            self.yaw_centered_us = self.state.t_us
-        self.state.u_yaw = (self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged
-                      else stick_yaw)
-        if mode == MODE_ALT_HOLD:
-            if thr_centred:
-                if not self.z_hold.engaged and self.state.t_us - self.z_centered_us >= 250_000:
-                    self.z_hold.engage(-m.depth_m, m.climb_m_s, self.state.u_heave)
-            else:
-                self.z_hold.disengage()
-                self.z_centered_us = self.state.t_us
-            self.state.u_heave = (self.z_hold.update(-m.depth_m, m.climb_m_s, dt_s) if self.z_hold.engaged
-                            else stick_z)
-        elif mode == MODE_SURFACE:
-            self.state.u_heave = 0.5 if self.state.plant.depth_m > 0.05 else 0.0
-        else:
-            self.state.u_heave = stick_z
 
     # ------------------------------------------------------------------ time stepping
     def step(self) -> bool:
@@ -287,7 +237,7 @@ class VehicleEndpoint:
         if self.state.step_count % self._fs_div == 0:
             self._failsafe_tick()
         dt_s = self.state.dt_us / 1e6
-        self._control(dt_s)
+        self.flight.update(dt_s)
         self.state.plant.step(self.state.u_yaw, self.state.u_heave)
         self.state.t_us += self.state.dt_us
         return self.telemetry.emit_due()
@@ -829,8 +779,8 @@ class VehicleEndpoint:
             self.state.stats.add("bad_values")
             return
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        if self.state.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.yaw_hold.engaged:
-            self.yaw_hold.set_target(wrap_pi(yaw))
+        if self.state.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.flight.yaw_hold.engaged:
+            self.flight.yaw_hold.set_target(wrap_pi(yaw))
         else:
             self.state.stats.add("ignored_setpoints")
 
@@ -844,9 +794,9 @@ class VehicleEndpoint:
         if not math.isfinite(alt):
             self.state.stats.add("bad_values")
             return
-        if self.state.mode == MODE_ALT_HOLD and self.z_hold.engaged:
+        if self.state.mode == MODE_ALT_HOLD and self.flight.z_hold.engaged:
             depth = min(max(-alt, 0.0), self.state.profile.heave.floor_depth_m)
-            self.z_hold.set_target(-depth)
+            self.flight.z_hold.set_target(-depth)
         else:
             self.state.stats.add("ignored_setpoints")
 
