@@ -26,27 +26,20 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim.endpoint.commands import Commands
 from sim.endpoint.flight_control import FlightControl
 from sim.endpoint.options import Peer, SimOptions
 from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.state import (
-    MAV_RESULT_ACCEPTED,
-    MAV_RESULT_DENIED,
-    MAV_RESULT_FAILED,
-    MAV_RESULT_UNSUPPORTED,
     MODE_ALT_HOLD,
-    MODE_STABILIZE,
     MODE_SURFACE,
-    MODES,
-    NEEDS_POSITION,
     SEV_CRITICAL,
     SEV_INFO,
     SEV_WARNING,
     VehicleState,
 )
-from sim.endpoint.telemetry import MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, ON_REQUEST, Telemetry
+from sim.endpoint.telemetry import Telemetry
 from sim.params import ParamStore
-from sim.physics import wrap_pi
 from sim.profile import VehicleProfile
 from sim.signing import now_timestamp
 
@@ -105,6 +98,7 @@ class VehicleEndpoint:
         self._peers_checked = 0.0
         self.state = VehicleState(profile, params, options, _Writer(self))
         self.rc = RcChannels(self.state)
+        self.telemetry = Telemetry(self.state, self.rc)
         self._pending_overrides: deque[tuple[int, Any]] = deque()
         self._deferred: list[Any] = []  # overrides of a second GCS in lock-step, applied at the next step
         self._clock_peer: tuple[str, int] | None = None  # the GCS whose overrides answer lock-step frames
@@ -112,12 +106,12 @@ class VehicleEndpoint:
         self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
         self._release_pending = False
         self.flight = FlightControl(self.state, self.rc)
+        self.commands = Commands(self.state, self.telemetry, self.flight)
         self.gcs_seen = False
         self.gcs_last_us = 0
         self.gcs_last_wall = 0.0
         self.failsafe_text_us = -(10**12)
         self.param_queue: list[int] = []
-        self.telemetry = Telemetry(self.state, self.rc)
         # lock-step state
         self.awaiting_reply = False
         self.reply_received = False
@@ -130,7 +124,7 @@ class VehicleEndpoint:
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
         self._refresh_config()
-        self._handlers = message_handlers(self, self.telemetry)
+        self._handlers = message_handlers(self, self.telemetry, self.commands)
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
@@ -168,10 +162,10 @@ class VehicleEndpoint:
                 self.state.failsafe = True
                 self.state.stats.add("gcs_failsafe")
                 if self.state.armed and action >= 2:
-                    changed = (action == 3 and self.set_mode(MODE_ALT_HOLD)) or (
-                        action == 4 and self.set_mode(MODE_SURFACE))
+                    changed = (action == 3 and self.commands.set_mode(MODE_ALT_HOLD)) or (
+                        action == 4 and self.commands.set_mode(MODE_SURFACE))
                     if not changed:
-                        self.disarm()
+                        self.commands.disarm()
         elif self.state.failsafe:
             self.state.failsafe = False
             self.state.statustext(SEV_CRITICAL, "GCS Failsafe Cleared")
@@ -180,44 +174,6 @@ class VehicleEndpoint:
         self.gcs_seen = True
         self.gcs_last_us = self.state.t_us
         self.gcs_last_wall = time.monotonic()
-
-    # ------------------------------------------------------------------ modes and arming
-    def set_mode(self, mode: int) -> bool:
-        """Sub::set_mode (§2.2): same mode succeeds silently; refusals are texted."""
-        if mode == self.state.mode:
-            return True
-        name = MODES.get(mode)
-        if name is None:
-            self.state.statustext(SEV_WARNING, f"Mode change failed: no such mode {mode}")
-            return False
-        if mode in NEEDS_POSITION:
-            self.state.statustext(SEV_WARNING, f"Mode change failed: {name} requires position")
-            return False
-        if mode == 21:
-            self.state.statustext(SEV_WARNING, "Mode change failed: SURFTRAK requires rangefinder")
-            return False
-        self.state.mode = mode
-        self.flight.restart_holds()
-        log.info("mode %s", name)
-        self.telemetry.send_heartbeat()
-        return True
-
-    def arm(self) -> bool:
-        if self.state.armed:
-            return True
-        self.state.armed = True
-        self.state.statustext(SEV_INFO, "Arming motors")
-        self.telemetry.send_heartbeat()
-        return True
-
-    def disarm(self) -> bool:
-        if not self.state.armed:
-            return True
-        self.state.armed = False
-        self.flight.disengage()
-        self.state.statustext(SEV_INFO, "Disarming motors")
-        self.telemetry.send_heartbeat()
-        return True
 
     # ------------------------------------------------------------------ time stepping
     def step(self) -> bool:
@@ -630,66 +586,6 @@ class VehicleEndpoint:
         for ch, v in vals.items():
             self.rc.set_override(ch, v, wall)
 
-    def on_SET_MODE(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        if not msg.base_mode & 1:
-            result = MAV_RESULT_UNSUPPORTED
-        else:
-            result = MAV_RESULT_ACCEPTED if self.set_mode(int(msg.custom_mode)) else MAV_RESULT_FAILED
-        self.state.mav.command_ack_send(11, result, 0, 0, src, 0)
-
-    def on_COMMAND_LONG(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        self._command(msg.command, params, src, msg.get_srcComponent())
-
-    def on_COMMAND_INT(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
-        self._command(msg.command, params, src, msg.get_srcComponent())
-
-    def _command(self, cmd: int, p: list[float], src: int, src_comp: int) -> None:
-        after: int | None = None
-        if any(isinstance(v, float) and math.isnan(v) for v in p[:2]) and cmd in (400, 176, 511, 512):
-            self.state.stats.add("bad_values")
-            result = MAV_RESULT_DENIED
-        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] == 1.0:
-                result = MAV_RESULT_ACCEPTED if self.arm() else MAV_RESULT_FAILED
-            elif p[0] == 0.0:
-                result = MAV_RESULT_ACCEPTED if self.disarm() else MAV_RESULT_FAILED
-            else:
-                result = MAV_RESULT_UNSUPPORTED
-        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & 1:
-                result = MAV_RESULT_UNSUPPORTED
-            else:
-                result = MAV_RESULT_ACCEPTED if self.set_mode(int(p[1])) else MAV_RESULT_FAILED
-        elif cmd == mavlink.MAV_CMD_NAV_LAND:
-            result = MAV_RESULT_ACCEPTED if self.set_mode(MODE_SURFACE) else MAV_RESULT_FAILED
-        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self.telemetry.set_message_interval(int(p[0]), p[1])
-        elif cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            result = self.telemetry.send_message_interval(int(p[0]))
-        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            msg_id = int(p[0])
-            result = MAV_RESULT_ACCEPTED if msg_id in ON_REQUEST else MAV_RESULT_FAILED
-            if result == MAV_RESULT_ACCEPTED:
-                after = msg_id
-        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            result, after = MAV_RESULT_ACCEPTED, MSG_AUTOPILOT_VERSION
-        elif cmd == mavlink.MAV_CMD_GET_HOME_POSITION:
-            result, after = MAV_RESULT_ACCEPTED, MSG_HOME_POSITION
-        else:
-            self.state.stats.add("unsupported_commands")
-            result = MAV_RESULT_UNSUPPORTED
-        self.state.mav.command_ack_send(cmd, result, 0, 0, src, src_comp)
-        if after is not None:
-            self.telemetry.send_message(after)
-
     def on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
             return
@@ -767,39 +663,6 @@ class VehicleEndpoint:
         reply[3], reply[4], reply[5] = 129, 1, opcode  # NAK, size 1, req_opcode
         reply[12] = error
         self.state.mav.file_transfer_protocol_send(0, src, msg.get_srcComponent(), list(reply))
-
-    def on_SET_ATTITUDE_TARGET(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        if not msg.type_mask & 64 or msg.type_mask & 128:
-            self.state.stats.add("ignored_setpoints")
-            return
-        w, x, y, z = msg.q
-        if not all(math.isfinite(v) for v in (w, x, y, z)) or w * w + x * x + y * y + z * z < 1e-6:
-            self.state.stats.add("bad_values")
-            return
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        if self.state.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.flight.yaw_hold.engaged:
-            self.flight.yaw_hold.set_target(wrap_pi(yaw))
-        else:
-            self.state.stats.add("ignored_setpoints")
-
-    def on_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        if msg.type_mask & 4:
-            self.state.stats.add("ignored_setpoints")
-            return
-        alt = float(msg.alt)
-        if not math.isfinite(alt):
-            self.state.stats.add("bad_values")
-            return
-        if self.state.mode == MODE_ALT_HOLD and self.flight.z_hold.engaged:
-            depth = min(max(-alt, 0.0), self.state.profile.heave.floor_depth_m)
-            self.flight.z_hold.set_target(-depth)
-        else:
-            self.state.stats.add("ignored_setpoints")
-
 
 def _new_parser() -> Any:
     parser = mavlink.MAVLink(None)
