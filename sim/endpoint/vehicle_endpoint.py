@@ -27,13 +27,11 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.endpoint.commands import Commands
+from sim.endpoint.failsafe import GcsFailsafe
 from sim.endpoint.flight_control import FlightControl
 from sim.endpoint.options import Peer, SimOptions
 from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.state import (
-    MODE_ALT_HOLD,
-    MODE_SURFACE,
-    SEV_CRITICAL,
     SEV_INFO,
     SEV_WARNING,
     VehicleState,
@@ -107,10 +105,7 @@ class VehicleEndpoint:
         self._release_pending = False
         self.flight = FlightControl(self.state, self.rc)
         self.commands = Commands(self.state, self.telemetry, self.flight)
-        self.gcs_seen = False
-        self.gcs_last_us = 0
-        self.gcs_last_wall = 0.0
-        self.failsafe_text_us = -(10**12)
+        self.failsafe = GcsFailsafe(self.state, self.commands)
         self.param_queue: list[int] = []
         # lock-step state
         self.awaiting_reply = False
@@ -124,7 +119,7 @@ class VehicleEndpoint:
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
         self._refresh_config()
-        self._handlers = message_handlers(self, self.telemetry, self.commands)
+        self._handlers = message_handlers(self, self.telemetry, self.commands, self.failsafe)
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
@@ -143,38 +138,6 @@ class VehicleEndpoint:
             except OSError:
                 self.state.stats.add("send_errors")
 
-    # ------------------------------------------------------------------ failsafe
-    def _failsafe_tick(self) -> None:
-        """~3.3 Hz GCS failsafe (§1.3), both vehicle time and wall time must exceed FS_GCS_TIMEOUT."""
-        action = self.state.params.get_int("FS_GCS_ENABLE")
-        if not self.gcs_seen or action == 0:
-            if self.state.failsafe and action == 0:
-                self.state.failsafe = False
-            return
-        timeout = self.state.params["FS_GCS_TIMEOUT"]
-        lost = (self.state.t_us - self.gcs_last_us > timeout * 1e6
-                and time.monotonic() - self.gcs_last_wall > timeout)
-        if lost:
-            if self.state.t_us - self.failsafe_text_us >= 30_000_000:
-                self.failsafe_text_us = self.state.t_us
-                self.state.statustext(SEV_CRITICAL, f"MYGCS: {self.state.gcs_sysid}, heartbeat lost")
-            if not self.state.failsafe:
-                self.state.failsafe = True
-                self.state.stats.add("gcs_failsafe")
-                if self.state.armed and action >= 2:
-                    changed = (action == 3 and self.commands.set_mode(MODE_ALT_HOLD)) or (
-                        action == 4 and self.commands.set_mode(MODE_SURFACE))
-                    if not changed:
-                        self.commands.disarm()
-        elif self.state.failsafe:
-            self.state.failsafe = False
-            self.state.statustext(SEV_CRITICAL, "GCS Failsafe Cleared")
-
-    def _gcs_seen(self) -> None:
-        self.gcs_seen = True
-        self.gcs_last_us = self.state.t_us
-        self.gcs_last_wall = time.monotonic()
-
     # ------------------------------------------------------------------ time stepping
     def step(self) -> bool:
         """One physics step (and the ticks due); returns True if a telemetry frame was emitted."""
@@ -191,7 +154,7 @@ class VehicleEndpoint:
         if self.state.step_count % self._rc_div == 0:
             self.rc.expire()
         if self.state.step_count % self._fs_div == 0:
-            self._failsafe_tick()
+            self.failsafe.tick()
         dt_s = self.state.dt_us / 1e6
         self.flight.update(dt_s)
         self.state.plant.step(self.state.u_yaw, self.state.u_heave)
@@ -468,17 +431,13 @@ class VehicleEndpoint:
             return
         handler(msg, src)
 
-    def on_HEARTBEAT(self, msg: Any, src: int) -> None:
-        if src == self.state.gcs_sysid:
-            self._gcs_seen()
-
     def on_RC_CHANNELS_OVERRIDE(self, msg: Any, src: int) -> None:
         if src != self.state.gcs_sysid:
             self.state.stats.add("wrong_sysid")
             return
         if not self.state.for_us(msg):
             return
-        self._gcs_seen()
+        self.failsafe.heard()
         self.state.stats.add("rc_override")
         if self._defer(msg):
             return
@@ -553,7 +512,7 @@ class VehicleEndpoint:
         if msg.target != self.state.mav.srcSystem:
             self.state.stats.add("wrong_target")
             return
-        self._gcs_seen()
+        self.failsafe.heard()
         self.state.stats.add("manual_control")
         if self._defer(msg):
             return
