@@ -20,17 +20,18 @@ import math
 import select
 import socket
 import time
-from collections import deque
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim.endpoint.clock import LockstepReplies
 from sim.endpoint.commands import Commands
 from sim.endpoint.failsafe import GcsFailsafe
 from sim.endpoint.flight_control import FlightControl
 from sim.endpoint.options import Peer, SimOptions
 from sim.endpoint.rc_channels import RcChannels
+from sim.endpoint.rc_input import RcInput
 from sim.endpoint.state import (
     SEV_INFO,
     SEV_WARNING,
@@ -47,8 +48,6 @@ log = logging.getLogger("sim.endpoint")  # one logger name for the whole endpoin
 TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
                      "PARAM_REQUEST_LIST", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
                      "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"})
-#: Wall seconds without an override from the lock-step GCS after which another GCS's overrides answer frames.
-CLOCK_SILENT_S = 1.0
 #: Always accepted, even with MAV_OPTIONS bit 0 or signing (GCS_MAVLINK::accept_packet, GCS_Signing.cpp).
 RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
 
@@ -97,19 +96,14 @@ class VehicleEndpoint:
         self.state = VehicleState(profile, params, options, _Writer(self))
         self.rc = RcChannels(self.state)
         self.telemetry = Telemetry(self.state, self.rc)
-        self._pending_overrides: deque[tuple[int, Any]] = deque()
-        self._deferred: list[Any] = []  # overrides of a second GCS in lock-step, applied at the next step
-        self._clock_peer: tuple[str, int] | None = None  # the GCS whose overrides answer lock-step frames
-        self._outstanding: deque[float] = deque()  # wall times of unanswered frames (lock-step window)
-        self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
-        self._release_pending = False
         self.flight = FlightControl(self.state, self.rc)
         self.commands = Commands(self.state, self.telemetry, self.flight)
         self.failsafe = GcsFailsafe(self.state, self.commands)
+        self.lockstep = LockstepReplies(self.state, self.rc)
+        self.rc_input = RcInput(self.state, self.rc, self.lockstep, self.failsafe)
         self.param_queue: list[int] = []
         # lock-step state
         self.awaiting_reply = False
-        self.reply_received = False
         self.frame_wall = 0.0
         self.fallback_reported = False
         self.paused = options.start_paused
@@ -119,7 +113,7 @@ class VehicleEndpoint:
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
         self._refresh_config()
-        self._handlers = message_handlers(self, self.telemetry, self.commands, self.failsafe)
+        self._handlers = message_handlers(self, self.telemetry, self.commands, self.failsafe, self.rc_input)
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
@@ -142,15 +136,8 @@ class VehicleEndpoint:
     def step(self) -> bool:
         """One physics step (and the ticks due); returns True if a telemetry frame was emitted."""
         self.state.step_count += 1
-        if self._deferred:
-            for msg in self._deferred:
-                if msg.get_type() == "MANUAL_CONTROL":
-                    self._apply_manual(msg)
-                else:
-                    self._apply_override(msg)
-            self._deferred.clear()
-        if self._pending_overrides:
-            self._apply_due_overrides()
+        self.rc_input.apply_deferred()
+        self.rc_input.apply_due_overrides()
         if self.state.step_count % self._rc_div == 0:
             self.rc.expire()
         if self.state.step_count % self._fs_div == 0:
@@ -182,7 +169,7 @@ class VehicleEndpoint:
             if now - self.telemetry.last_heartbeat_wall > 1.0:
                 self.telemetry.send_heartbeat()  # keep links alive while vehicle time waits
             if self.awaiting_reply:
-                if self.reply_received or self._release_pending:
+                if self.lockstep.reply_received or self.rc_input.release_pending:
                     self.awaiting_reply = False
                 elif now - self.frame_wall >= self.state.opt.lockstep_fallback_s:
                     self.awaiting_reply = False
@@ -193,7 +180,7 @@ class VehicleEndpoint:
                 self._advance_lockstep()
                 continue
             if self.paused:
-                if not self.rc.override_active() and not self._pending_overrides:
+                if not self.rc.override_active() and not self.rc_input.has_pending():
                     self._poll(0.05)
                     continue
                 self.paused = False
@@ -207,8 +194,8 @@ class VehicleEndpoint:
                 continue
             if self._lockstep_active:
                 self._lockstep_active = False
-                self._outstanding.clear()
-                self._clock_peer = None
+                self.lockstep.outstanding.clear()
+                self.lockstep.clock_peer = None
                 self.reanchor()
             target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
             if target_us - self.state.t_us > 0.25 * speed:
@@ -245,7 +232,7 @@ class VehicleEndpoint:
         self._step_to_frame()
         if self.rc.override_active():
             self.awaiting_reply = True
-            self.reply_received = False
+            self.lockstep.reply_received = False
             self.frame_wall = time.monotonic()
 
     def _windowed_lockstep(self, now: float, speed: float) -> None:
@@ -257,26 +244,26 @@ class VehicleEndpoint:
         costs nothing until N are missing at once, and the loop delay is the link's round trip.
         """
         fallback = self.state.opt.lockstep_fallback_s
-        while self._outstanding and now - self._outstanding[0] >= fallback:
-            self._outstanding.popleft()
+        while self.lockstep.outstanding and now - self.lockstep.outstanding[0] >= fallback:
+            self.lockstep.outstanding.popleft()
             self._fallback()
-        if self._release_pending:
-            self._outstanding.clear()
+        if self.rc_input.release_pending:
+            self.lockstep.outstanding.clear()
         target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
         if target_us - self.state.t_us > 0.25 * speed:  # held back by a full window (or load): no catch-up burst
             self.reanchor()
             target_us = float(self.state.t_us)
-        window_open = len(self._outstanding) < self.state.opt.lockstep_window
+        window_open = len(self.lockstep.outstanding) < self.state.opt.lockstep_window
         if window_open and self.telemetry.next_frame_us <= target_us + self.state.dt_us // 2:
             self._step_to_frame()
             if self.rc.override_active():
-                self._outstanding.append(time.monotonic())
+                self.lockstep.outstanding.append(time.monotonic())
             return
         waits = [0.05]
         if window_open:
             waits.append((self.telemetry.next_frame_us - target_us) / speed)
-        if self._outstanding:
-            waits.append(fallback - (now - self._outstanding[0]))
+        if self.lockstep.outstanding:
+            waits.append(fallback - (now - self.lockstep.outstanding[0]))
         self._poll(max(0.0, min(waits)))
 
     def _fallback(self) -> None:
@@ -430,120 +417,6 @@ class VehicleEndpoint:
             self.state.stats.add("unhandled")
             return
         handler(msg, src)
-
-    def on_RC_CHANNELS_OVERRIDE(self, msg: Any, src: int) -> None:
-        if src != self.state.gcs_sysid:
-            self.state.stats.add("wrong_sysid")
-            return
-        if not self.state.for_us(msg):
-            return
-        self.failsafe.heard()
-        self.state.stats.add("rc_override")
-        if self._defer(msg):
-            return
-        self._reply()
-        if self.state.opt.command_latency_s > 0.0:
-            self._pending_overrides.append((self.state.t_us + round(self.state.opt.command_latency_s * 1e6), msg))
-            # a GCS that released its channels sends no more replies: lock-step must not wait for them
-            self._release_pending = all(getattr(msg, f"chan{ch}_raw", 0) in (0, 65535) for ch in range(1, 9))
-            return
-        self._apply_override(msg)
-
-    def _apply_due_overrides(self) -> None:
-        """Overrides held back by ``command_latency_s`` whose time has come, oldest first."""
-        while self._pending_overrides and self._pending_overrides[0][0] <= self.state.t_us:
-            self._apply_override(self._pending_overrides.popleft()[1])
-        if not self._pending_overrides:
-            self._release_pending = False
-
-    def _apply_override(self, msg: Any) -> None:
-        """ArduSub's RC_CHANNELS_OVERRIDE rules: 65535 keep, 0 release (ch 1–8), out-of-range values ignored."""
-        if self.state.params["RC_OVERRIDE_TIME"] == 0.0 or self.state.params.get_int("RC_OPTIONS") & 2:
-            return
-        wall = time.monotonic()
-        for ch in range(1, 19):
-            v = getattr(msg, f"chan{ch}_raw", 0)
-            if ch <= 8:
-                if v == 65535:
-                    continue
-                if v == 0:
-                    self.rc.release(ch)
-                    continue
-            else:
-                if v in (0, 65535):
-                    continue
-                if v == 65534:
-                    self.rc.release(ch)
-                    continue
-            if not 800 <= v <= 2200:
-                self.state.stats.add("bad_values")
-                continue
-            self.rc.set_override(ch, v, wall)
-
-    def _defer(self, msg: Any) -> bool:
-        """In lock-step, hold back an override of a GCS other than the one answering frames until the next
-        physics step, so that it acts (and shows in RC_CHANNELS) in the next frame. Without this the lock-step
-        GCS's reply, which arrives in the same instant of vehicle time, would always overwrite it: two GCSs with
-        the same system id both drive the channels, the last writer per channel winning, as on a vehicle."""
-        addr = self.state.sender
-        if not (self.state.opt.lockstep and self.rc.override_active()) or self._clock_peer in (None, addr):
-            return False
-        if time.monotonic() - self._clock_wall > CLOCK_SILENT_S:  # the lock-step GCS went quiet: hand over
-            self._clock_peer = addr
-            return False
-        self._deferred.append(msg)
-        self.state.stats.add("overrides_deferred")
-        return True
-
-    def _reply(self) -> None:
-        """An override or MANUAL_CONTROL of the lock-step GCS: it answers the frame waited for (strict) or the
-        oldest unanswered frame (window)."""
-        if self._clock_peer is None or not self.rc.override_active():
-            self._clock_peer = self.state.sender
-        self._clock_wall = time.monotonic()
-        self.reply_received = True
-        if self._outstanding:
-            self._outstanding.popleft()
-
-    def on_MANUAL_CONTROL(self, msg: Any, src: int) -> None:
-        if src != self.state.gcs_sysid:
-            self.state.stats.add("wrong_sysid")
-            return
-        if msg.target != self.state.mav.srcSystem:
-            self.state.stats.add("wrong_target")
-            return
-        self.failsafe.heard()
-        self.state.stats.add("manual_control")
-        if self._defer(msg):
-            return
-        self._reply()
-        self._apply_manual(msg)
-
-    def _apply_manual(self, msg: Any) -> None:
-        """ArduSub's transform_manual_control_to_rc_override (joystick.cpp): fixed channels 1–6 (not RCMAP),
-        pilot gain g on x, y, r and the throttle, camera/lights/video channels 7–11 at their resting values."""
-        if self.state.params["RC_OVERRIDE_TIME"] == 0.0 or self.state.params.get_int("RC_OPTIONS") & 2:
-            return
-        g = min(1.0, max(0.1, self.state.params["JS_GAIN_DEFAULT"]))
-
-        def clamp(v: float) -> int:
-            return int(max(1100, min(1900, round(v))))
-
-        x, y, z, r = (max(-1000, min(1000, v)) for v in (msg.x, msg.y, msg.z, msg.r))
-        z = max(0, z)
-        wall = time.monotonic()
-        vals = {
-            1: clamp(1500 + getattr(msg, "s", 0)),  # pitch
-            2: clamp(1500 + getattr(msg, "t", 0)),  # roll
-            3: clamp(1500 + 0.8 * g * self.state.params["JS_THR_GAIN"] * (z - 500)),  # throttle
-            4: clamp(1500 + 0.4 * g * r),  # yaw
-            5: clamp(1500 + 0.4 * g * x),  # forward
-            6: clamp(1500 + 0.4 * g * y),  # lateral
-            7: 1500, 8: 1500,  # camera pan / tilt at rest
-            9: 1100, 10: 1100, 11: 1100,  # lights 1, 2 at RC9/10_MIN, video switch
-        }
-        for ch, v in vals.items():
-            self.rc.set_override(ch, v, wall)
 
     def on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
         if not self.state.for_us(msg):
