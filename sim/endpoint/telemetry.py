@@ -1,4 +1,5 @@
-"""Telemetry: the message schedule (SR0_* rates, SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM) and the messages.
+"""Telemetry (§5 of the reference): the schedule (SR0_* rates, SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM) and
+the messages themselves.
 
 Every periodic message carrying vehicle time is sent in a *frame* at the fastest of their rates, right after the
 physics step that makes it due (contracts.md, "Lock-step": a frame is what the lock-step GCS answers).

@@ -16,7 +16,6 @@ time since the last input exceed the timeout, so ``--speedup`` does not make a l
 from __future__ import annotations
 
 import logging
-import math
 import select
 import socket
 import time
@@ -30,6 +29,7 @@ from sim.endpoint.commands import Commands
 from sim.endpoint.failsafe import GcsFailsafe
 from sim.endpoint.flight_control import FlightControl
 from sim.endpoint.options import Peer, SimOptions
+from sim.endpoint.param_server import ParamServer
 from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.rc_input import RcInput
 from sim.endpoint.state import (
@@ -101,7 +101,7 @@ class VehicleEndpoint:
         self.failsafe = GcsFailsafe(self.state, self.commands)
         self.lockstep = LockstepReplies(self.state, self.rc)
         self.rc_input = RcInput(self.state, self.rc, self.lockstep, self.failsafe)
-        self.param_queue: list[int] = []
+        self.param_server = ParamServer(self.state, self.telemetry, self._refresh_config)
         # lock-step state
         self.awaiting_reply = False
         self.frame_wall = 0.0
@@ -113,7 +113,8 @@ class VehicleEndpoint:
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
         self._refresh_config()
-        self._handlers = message_handlers(self, self.telemetry, self.commands, self.failsafe, self.rc_input)
+        self._handlers = message_handlers(self, self.telemetry, self.commands, self.failsafe, self.rc_input,
+                                          self.param_server)
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
@@ -164,7 +165,7 @@ class VehicleEndpoint:
             self._poll(0.0)
             if self.state.verifier is not None:  # our signing timestamp follows the clock (ArduPilot: GPS time)
                 self.state.mav.signing.timestamp = max(self.state.mav.signing.timestamp, now_timestamp())
-            self._send_queued_params()
+            self.param_server.send_queued()
             now = time.monotonic()
             if now - self.telemetry.last_heartbeat_wall > 1.0:
                 self.telemetry.send_heartbeat()  # keep links alive while vehicle time waits
@@ -418,91 +419,7 @@ class VehicleEndpoint:
             return
         handler(msg, src)
 
-    def on_PARAM_REQUEST_LIST(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        self.param_queue = list(range(len(self.state.params)))
-
-    def _send_queued_params(self) -> None:
-        if not self.param_queue:
-            return
-        batch, self.param_queue = self.param_queue[:40], self.param_queue[40:]
-        for i in batch:
-            self._send_param(i, i)
-
-    def _send_param(self, index: int, wire_index: int) -> None:
-        p = self.state.params.defs[index]
-        params = self.state.params
-        self.state.mav.param_value_send(p.name.encode("ascii"), params[p.name], p.ptype, len(params), wire_index)
-
-    def on_PARAM_REQUEST_READ(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        if msg.param_index >= 0:
-            if msg.param_index < len(self.state.params):
-                self._send_param(msg.param_index, msg.param_index)
-            else:
-                self.state.stats.add("unknown_params")
-            return
-        name = _param_name(msg.param_id)
-        if name in self.state.params.index:
-            idx = self.state.params.index[name]
-            self._send_param(idx, idx)
-        else:
-            self.state.stats.add("unknown_params")
-            log.info("PARAM_REQUEST_READ for unknown %r ignored", name)
-
-    def on_PARAM_SET(self, msg: Any, src: int) -> None:
-        if not self.state.for_us(msg):
-            return
-        name = _param_name(msg.param_id)
-        value = float(msg.param_value)
-        if name not in self.state.params.index:
-            self.state.stats.add("unknown_params")
-            log.info("PARAM_SET for unknown %r ignored", name)
-            return
-        if not math.isfinite(value):
-            self.state.stats.add("bad_values")
-            log.warning("PARAM_SET %s to non-finite %r ignored", name, value)
-            return
-        try:
-            stored = self.state.params.set(name, value)
-        except OSError as exc:
-            self.state.stats.add("save_errors")
-            self.state.statustext(SEV_WARNING, f"param save failed: {exc.strerror}")
-            stored = self.state.params[name]
-        if stored is None:
-            return
-        idx = self.state.params.index[name]
-        self._send_param(idx, 65535)
-        self._refresh_config()
-        if self.state.params.canonical(name).startswith("SR0_"):
-            self.telemetry.recompute_intervals()
-
-    def on_FILE_TRANSFER_PROTOCOL(self, msg: Any, src: int) -> None:
-        """No MAVLink FTP here: NAK every request at once, so a GCS falls back to the parameter protocol."""
-        if not self.state.for_us(msg):
-            return
-        req = bytes(msg.payload)
-        if len(req) < 12:
-            self.state.stats.add("bad_values")
-            return
-        seq = (req[0] | req[1] << 8) + 1
-        opcode = req[3]
-        error = 10 if opcode in (3, 4, 5, 6, 13) else 7  # FileNotFound for list/open/create, else UnknownCommand
-        reply = bytearray(251)
-        reply[0], reply[1], reply[2] = seq & 0xFF, (seq >> 8) & 0xFF, req[2]
-        reply[3], reply[4], reply[5] = 129, 1, opcode  # NAK, size 1, req_opcode
-        reply[12] = error
-        self.state.mav.file_transfer_protocol_send(0, src, msg.get_srcComponent(), list(reply))
-
 def _new_parser() -> Any:
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True
     return parser
-
-
-def _param_name(raw: Any) -> str:
-    if isinstance(raw, bytes):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0].strip()
