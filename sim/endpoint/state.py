@@ -54,13 +54,16 @@ class VehicleState:
     options : SimOptions
     sink : Sink
         Receives every packed outgoing message (sends it to the peers).
+    stats : Stats
+        The counters of everything unusual.
     """
 
-    def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions, sink: Sink) -> None:
+    def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions, sink: Sink,
+                 stats: Stats) -> None:
         self.profile = profile
         self.params = params
         self.opt = options
-        self.stats = Stats()
+        self.stats = stats
         self.dt_us = round(1e6 / options.rate_hz)
         self.plant = Plant(profile, self.dt_us / 1e6, seed=options.seed)
         self.t_us = 0

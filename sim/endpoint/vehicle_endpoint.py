@@ -16,20 +16,18 @@ time since the last input exceed the timeout, so ``--speedup`` does not make a l
 from __future__ import annotations
 
 import logging
-import select
 import socket
 import time
-from collections.abc import Callable, Iterable
-from typing import Any
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from collections.abc import Callable
 
 from sim.endpoint.clock import LockstepReplies
 from sim.endpoint.commands import Commands
+from sim.endpoint.dispatch import Dispatcher, message_handlers
 from sim.endpoint.failsafe import GcsFailsafe
 from sim.endpoint.flight_control import FlightControl
-from sim.endpoint.options import Peer, SimOptions
+from sim.endpoint.options import SimOptions, Stats
 from sim.endpoint.param_server import ParamServer
+from sim.endpoint.peers import PeerTable
 from sim.endpoint.rc_channels import RcChannels
 from sim.endpoint.rc_input import RcInput
 from sim.endpoint.state import (
@@ -43,30 +41,6 @@ from sim.profile import VehicleProfile
 from sim.signing import now_timestamp
 
 log = logging.getLogger("sim.endpoint")  # one logger name for the whole endpoint, as before the split
-
-#: Message types that make a peer one that "talks to the vehicle" (rank 2).
-TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
-                     "PARAM_REQUEST_LIST", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
-                     "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"})
-#: Always accepted, even with MAV_OPTIONS bit 0 or signing (GCS_MAVLINK::accept_packet, GCS_Signing.cpp).
-RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
-
-
-def message_handlers(*roles: object) -> dict[str, Callable[[Any, int], None]]:
-    """Message type → handler: every ``on_<MESSAGE_TYPE>(msg, src)`` method of the roles."""
-    return {name.removeprefix("on_"): getattr(role, name) for role in roles for name in dir(role)
-            if name.startswith("on_")}
-
-
-class _Writer:
-    """File-like sink for pymavlink: sends each packed message to every live peer."""
-
-    def __init__(self, vehicle: VehicleEndpoint) -> None:
-        self.vehicle = vehicle
-
-    def write(self, buf: bytes) -> None:
-        self.vehicle._sendto_peers(buf)
-
 
 class VehicleEndpoint:
     """An ArduSub-style vehicle on one UDP socket.
@@ -86,14 +60,9 @@ class VehicleEndpoint:
 
     def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions,
                  sock: socket.socket, out_addr: tuple[str, int] | None = None) -> None:
-        self.sock = sock
-        sock.setblocking(False)
-        self.out_addr = out_addr
-        self.peers: dict[tuple[str, int], Peer] = {}
-        self._scratch = mavlink.MAVLink(None)  # parses datagrams of addresses that are not peers (yet)
-        self._scratch.robust_parsing = True
-        self._peers_checked = 0.0
-        self.state = VehicleState(profile, params, options, _Writer(self))
+        stats = Stats()
+        peers = PeerTable(sock, out_addr, options, stats)
+        self.state = VehicleState(profile, params, options, peers, stats)
         self.rc = RcChannels(self.state)
         self.telemetry = Telemetry(self.state, self.rc)
         self.flight = FlightControl(self.state, self.rc)
@@ -113,25 +82,14 @@ class VehicleEndpoint:
         self._rc_div = max(1, round(options.rate_hz / 50.0))
         self._fs_div = max(1, round(options.rate_hz * 0.3))
         self._refresh_config()
-        self._handlers = message_handlers(self, self.telemetry, self.commands, self.failsafe, self.rc_input,
-                                          self.param_server)
+        handlers = message_handlers(self.telemetry, self.commands, self.failsafe, self.rc_input, self.param_server)
+        self.dispatch = Dispatcher(self.state, peers, handlers, self.telemetry.heartbeat_msg)
 
     # ------------------------------------------------------------------ configuration
     def _refresh_config(self) -> None:
         self.state.refresh_config()
         self.rc.configure()
         self.flight.configure()
-
-    # ------------------------------------------------------------------ output
-    def _sendto_peers(self, buf: bytes) -> None:
-        targets: Iterable[tuple[str, int]] = self.peers.keys()
-        if self.out_addr is not None and self.out_addr not in self.peers:
-            targets = [*self.peers.keys(), self.out_addr]
-        for addr in targets:
-            try:
-                self.sock.sendto(buf, addr)
-            except OSError:
-                self.state.stats.add("send_errors")
 
     # ------------------------------------------------------------------ time stepping
     def step(self) -> bool:
@@ -162,7 +120,7 @@ class VehicleEndpoint:
         self.reanchor()
         speed = self.state.opt.speedup * 1e6  # vehicle µs per wall second
         while self.state.running and not (stop is not None and stop()):
-            self._poll(0.0)
+            self.dispatch.poll(0.0)
             if self.state.verifier is not None:  # our signing timestamp follows the clock (ArduPilot: GPS time)
                 self.state.mav.signing.timestamp = max(self.state.mav.signing.timestamp, now_timestamp())
             self.param_server.send_queued()
@@ -176,13 +134,13 @@ class VehicleEndpoint:
                     self.awaiting_reply = False
                     self._fallback()
                 else:
-                    self._poll(min(0.05, self.state.opt.lockstep_fallback_s - (now - self.frame_wall)))
+                    self.dispatch.poll(min(0.05, self.state.opt.lockstep_fallback_s - (now - self.frame_wall)))
                     continue
                 self._advance_lockstep()
                 continue
             if self.paused:
                 if not self.rc.override_active() and not self.rc_input.has_pending():
-                    self._poll(0.05)
+                    self.dispatch.poll(0.05)
                     continue
                 self.paused = False
                 self.reanchor()
@@ -217,7 +175,7 @@ class VehicleEndpoint:
             wait = ((self.state.t_us + self.state.dt_us - self.veh_anchor_us) / speed
                     - (time.monotonic() - self.wall_anchor))
             if wait > 0:
-                self._poll(min(wait, 0.05))
+                self.dispatch.poll(min(wait, 0.05))
 
     def _step_to_frame(self) -> None:
         """Physics steps up to and including the next frame (or one step if nothing is streamed)."""
@@ -265,7 +223,7 @@ class VehicleEndpoint:
             waits.append((self.telemetry.next_frame_us - target_us) / speed)
         if self.lockstep.outstanding:
             waits.append(fallback - (now - self.lockstep.outstanding[0]))
-        self._poll(max(0.0, min(waits)))
+        self.dispatch.poll(max(0.0, min(waits)))
 
     def _fallback(self) -> None:
         """A lock-step frame went unanswered for the fallback time: count it, say so once."""
@@ -274,152 +232,3 @@ class VehicleEndpoint:
             self.fallback_reported = True
             self.state.statustext(SEV_WARNING, "Lockstep: no override reply, wall-clock fallback")
 
-    # ------------------------------------------------------------------ input
-    def _poll(self, timeout: float) -> None:
-        if timeout > 0:
-            try:
-                ready, _, _ = select.select([self.sock], [], [], timeout)
-            except (OSError, ValueError):
-                return
-            if not ready:
-                return
-        for _ in range(256):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                self.state.stats.add("recv_errors")
-                break
-            self._datagram(data, addr)
-
-    def _datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        now = time.monotonic()
-        peer = self.peers.get(addr)
-        parser = peer.parser if peer is not None else self._scratch
-        reset = False
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises MAVError and others on malformed input
-            self.state.stats.add("parse_errors")
-            msgs, reset = [], True
-        else:
-            if parser.buf_len() > 0:  # a datagram ended inside a packet: drop the rest, start clean
-                self.state.stats.add("truncated")
-                reset = True
-        if reset:
-            if peer is not None:
-                peer.parser = _new_parser()
-            else:
-                self._scratch = _new_parser()
-        accepted: list[Any] = []
-        well_formed = False
-        for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
-                self.state.stats.add("bad_data")
-                continue
-            if isinstance(msg, mavlink.MAVLink_unknown):  # an id outside the dialect: no CRC check was possible
-                self.state.stats.add("unknown_messages")
-                continue
-            well_formed = True
-            if self._accept(msg):
-                accepted.append(msg)
-        if peer is None:
-            if not well_formed:
-                return  # garbage from a stranger: no peer, nothing sent back
-            peer = self._admit(addr, self._rank(accepted), now)
-        if peer is not None:
-            peer.last_seen = now
-            peer.rank = max(peer.rank, self._rank(accepted))
-        self.state.sender = addr
-        for msg in accepted:
-            try:
-                self._handle(msg)
-            except Exception:
-                self.state.stats.add("handler_errors")
-                log.exception("error handling %s", msg.get_type())
-        self.state.sender = None
-        if now - self._peers_checked > 1.0:
-            self._peers_checked = now
-            for a in [a for a, p in self.peers.items() if now - p.last_seen > self.state.opt.peer_timeout_s]:
-                del self.peers[a]
-
-    def _accept(self, msg: Any) -> bool:
-        """Signing (when a key is set) and MAV_OPTIONS bit 0 (only GCS system ids), as ArduPilot filters."""
-        if self.state.verifier is not None:
-            ok, reason, stamp = self.state.verifier.check(msg, self.state.mav.signing.timestamp)
-            if not ok:
-                self.state.stats.add("signing_rejected")
-                self.state.stats.add(f"signing_{reason}")
-                return False
-            if stamp > self.state.mav.signing.timestamp:  # "our next timestamp must be at least this timestamp"
-                self.state.mav.signing.timestamp = stamp
-        if self.state.gcs_only:
-            src = msg.get_srcSystem()
-            if src not in (self.state.gcs_sysid, self.state.mav.srcSystem) and msg.get_type() not in RADIO_MSGS:
-                self.state.stats.add("wrong_sysid")
-                return False
-        return True
-
-    def _rank(self, msgs: list[Any]) -> int:
-        """Rank a datagram's accepted messages earn its sender (see :class:`Peer`)."""
-        rank = 0
-        for msg in msgs:
-            mtype = msg.get_type()
-            src = msg.get_srcSystem()
-            if mtype in TALKING:
-                target = getattr(msg, "target_system", getattr(msg, "target", 0))
-                gcs_only = mtype in ("RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL")
-                if target in (0, self.state.mav.srcSystem) and (src == self.state.gcs_sysid or not gcs_only):
-                    return 2
-            elif mtype == "HEARTBEAT" and src == self.state.gcs_sysid:
-                rank = 1
-        return rank
-
-    def _admit(self, addr: tuple[str, int], rank: int, now: float) -> Peer | None:
-        """Make ``addr`` a peer, if there is room: when all ``max_peers`` places are taken, the newcomer replaces
-        the lowest-ranked, longest-silent peer that either ranks below it or was silent for ``peer_grace_s``;
-        otherwise it is refused (its messages are still handled, it just gets no telemetry). So a flood from
-        many source ports cannot push out a GCS that keeps talking."""
-        if len(self.peers) >= self.state.opt.max_peers:
-            victim: tuple[str, int] | None = None
-            best: tuple[int, float] | None = None
-            for a, p in self.peers.items():
-                if p.rank < rank or now - p.last_seen > self.state.opt.peer_grace_s:
-                    key = (p.rank, p.last_seen)
-                    if best is None or key < best:
-                        victim, best = a, key
-            if victim is None:
-                self.state.stats.add("peers_refused")
-                return None
-            del self.peers[victim]
-            self.state.stats.add("peers_evicted")
-            log.info("peer %s:%d replaced by %s:%d", *victim, *addr)
-        peer = self.peers[addr] = Peer(_new_parser(), now, rank)
-        log.info("new peer %s:%d", *addr)
-        self._greet(addr)  # at once instead of up to 1 s later
-        return peer
-
-    def _greet(self, addr: tuple[str, int]) -> None:
-        """A HEARTBEAT to one new peer only (a flood of newcomers must not multiply traffic to everyone)."""
-        try:
-            self.sock.sendto(self.telemetry.heartbeat_msg().pack(self.state.mav), addr)
-        except OSError:
-            self.state.stats.add("send_errors")
-
-    def _handle(self, msg: Any) -> None:
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            self.state.stats.add("bad_data")
-            return
-        src = msg.get_srcSystem()
-        handler = self._handlers.get(mtype)
-        if handler is None:
-            self.state.stats.add("unhandled")
-            return
-        handler(msg, src)
-
-def _new_parser() -> Any:
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    return parser
