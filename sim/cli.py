@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     vehicle = VehicleEndpoint(profile, params, options, sock, out_addr=args.out)
 
     def _stop(signum: int, frame: FrameType | None) -> None:
-        vehicle.state.running = False
+        vehicle.stop()
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)

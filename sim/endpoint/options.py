@@ -25,7 +25,7 @@ class SimOptions:
     peer_timeout_s: float = 30.0
     max_peers: int = 16
     """Peers the vehicle answers at once (bounded memory and send load); see
-    :meth:`sim.endpoint.vehicle_endpoint.VehicleEndpoint._admit`."""
+    :meth:`sim.endpoint.peers.PeerTable.admit`."""
     peer_grace_s: float = 3.0
     """A newcomer may take the place of a peer of its own rank only once that peer was silent this long."""
     lockstep_window: int = 1
