@@ -39,6 +39,11 @@ class LockstepReplies:
         self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
         self.reply_received = False
 
+    def reset(self) -> None:
+        """Lock-step ended (no override active): no frame is waited for, the next GCS to override leads."""
+        self.outstanding.clear()
+        self.clock_peer = None
+
     def defers_sender(self) -> bool:
         """In lock-step with an override active, the sender of this datagram is not the clock peer: its pilot
         input waits for the next physics step (unless the clock peer went quiet, then the sender takes over)."""
@@ -149,8 +154,7 @@ class Clock:
                 continue
             if self._lockstep_active:
                 self._lockstep_active = False
-                self.lockstep.outstanding.clear()
-                self.lockstep.clock_peer = None
+                self.lockstep.reset()
                 self.reanchor()
             target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
             if target_us - self.state.t_us > 0.25 * speed:
