@@ -47,11 +47,8 @@ class VehicleState:
 
     Parameters
     ----------
-    profile : VehicleProfile
-        Plant truth.
-    params : ParamStore
-        The parameter table (already loaded from the params file, if any).
-    options : SimOptions
+    profile, params, options
+        As given to :class:`sim.endpoint.vehicle_endpoint.VehicleEndpoint`.
     sink : Sink
         Receives every packed outgoing message (sends it to the peers).
     stats : Stats
