@@ -25,9 +25,16 @@ RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
 
 
 def message_handlers(*roles: object) -> dict[str, Callable[[Any, int], None]]:
-    """Message type → handler: every ``on_<MESSAGE_TYPE>(msg, src)`` method of the roles."""
-    return {name.removeprefix("on_"): getattr(role, name) for role in roles for name in dir(role)
-            if name.startswith("on_")}
+    """Message type → handler: every ``on_<MESSAGE_TYPE>(msg, src)`` method of the roles (one role per type)."""
+    handlers: dict[str, Callable[[Any, int], None]] = {}
+    for role in roles:
+        for name in dir(role):
+            if name.startswith("on_"):
+                mtype = name.removeprefix("on_")
+                if mtype in handlers:
+                    raise ValueError(f"two roles handle {mtype}")
+                handlers[mtype] = getattr(role, name)
+    return handlers
 
 
 class Dispatcher:
@@ -71,6 +78,8 @@ class Dispatcher:
             self.datagram(data, addr)
 
     def datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        """One datagram from ``addr``: parse it with that peer's parser, filter, admit a well-formed newcomer
+        (greeted with a HEARTBEAT), raise the sender's rank, and handle each accepted message."""
         now = time.monotonic()
         peer = self.peers.get(addr)
         parser = peer.parser if peer is not None else self._scratch
