@@ -150,8 +150,8 @@ class Telemetry:
         if self.state.armed:
             base |= 128
         status = 5 if self.state.failsafe else (4 if self.state.armed else 3)
-        return self.state.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                                         self.state.mode, status)
+        return self.state.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                               base, self.state.mode, status)
 
     def send_heartbeat(self) -> None:
         self.state.mav.send(self.heartbeat_msg())
@@ -159,41 +159,41 @@ class Telemetry:
 
     def send_message(self, msg_id: int) -> bool:
         """Send one message now (vehicle time stamps); False if this vehicle does not produce it."""
+        state, mav = self.state, self.state.mav
         if msg_id == MSG_ATTITUDE:
-            m = self.state.meas
-            self.state.mav.attitude_send(self.state.time_boot_ms, 0.0, 0.0, m.heading_rad, 0.0, 0.0, m.yaw_rate_rad_s)
+            m = state.meas
+            mav.attitude_send(state.time_boot_ms, 0.0, 0.0, m.heading_rad, 0.0, 0.0, m.yaw_rate_rad_s)
         elif msg_id == MSG_GLOBAL_POSITION_INT:
-            m = self.state.meas
+            m = state.meas
             alt_mm = round(-m.depth_m * 1000.0)
             hdg = round(math.degrees(m.heading_rad) * 100.0) % 36000
-            self.state.mav.global_position_int_send(self.state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
-                                              0, 0, round(-m.climb_m_s * 100.0), hdg)
+            mav.global_position_int_send(state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
+                                         0, 0, round(-m.climb_m_s * 100.0), hdg)
         elif msg_id == MSG_VFR_HUD:
-            m = self.state.meas
+            m = state.meas
             heading = round(math.degrees(m.heading_rad)) % 360
-            throttle = round((self.state.u_heave + 1.0) * 50.0)
-            self.state.mav.vfr_hud_send(0.0, 0.0, heading, throttle, -m.depth_m, m.climb_m_s)
+            throttle = round((state.u_heave + 1.0) * 50.0)
+            mav.vfr_hud_send(0.0, 0.0, heading, throttle, -m.depth_m, m.climb_m_s)
         elif msg_id in (MSG_SCALED_PRESSURE, MSG_SCALED_PRESSURE2):
-            depth = max(self.state.meas.depth_m, 0.0)
+            depth = max(state.meas.depth_m, 0.0)
             press_hpa = (101325.0 + WATER_RHO_G * depth) / 100.0
-            send = (self.state.mav.scaled_pressure_send if msg_id == MSG_SCALED_PRESSURE
-                    else self.state.mav.scaled_pressure2_send)
-            send(self.state.time_boot_ms, press_hpa, 0.0, 1500)
+            send = mav.scaled_pressure_send if msg_id == MSG_SCALED_PRESSURE else mav.scaled_pressure2_send
+            send(state.time_boot_ms, press_hpa, 0.0, 1500)
         elif msg_id == MSG_RC_CHANNELS:
             raw = [self.rc.value(ch) for ch in range(1, 19)]
-            self.state.mav.rc_channels_send(self.state.time_boot_ms, 16, *raw, 255)
+            mav.rc_channels_send(state.time_boot_ms, 16, *raw, 255)
         elif msg_id == MSG_SERVO_OUTPUT_RAW:
-            self.state.mav.servo_output_raw_send(self.state.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
+            mav.servo_output_raw_send(state.t_us & 0xFFFFFFFF, 0, *self._servo_pwms())
         elif msg_id == MSG_SYS_STATUS:
             sensors = 0x01 | 0x02 | 0x04 | 0x08 | 0x8000  # gyro, accel, mag, abs pressure, motor outputs
-            errors = self.state.stats.counts
+            errors = state.stats.counts
             health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # ArduPilot: fence "healthy" (not breached)
             bad = errors["bad_data"] + errors["parse_errors"] + errors["signing_rejected"]
-            self.state.mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
-                                     min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
-                                     min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
+            mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
+                                min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
+                                min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
         elif msg_id == MSG_SYSTEM_TIME:
-            self.state.mav.system_time_send(self.state.boot_unix_us + self.state.t_us, self.state.time_boot_ms)
+            mav.system_time_send(state.boot_unix_us + state.t_us, state.time_boot_ms)
         elif msg_id == MSG_HEARTBEAT:
             self.send_heartbeat()
         elif msg_id == MSG_AUTOPILOT_VERSION:
@@ -201,12 +201,11 @@ class Telemetry:
                     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
-            version = FLIGHT_SW_VERSION_47 if self.state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
-            self.state.mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                            0, 0, 0x5E1F05C)
+            version = FLIGHT_SW_VERSION_47 if state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
+            mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5E1F05C)
         elif msg_id == MSG_HOME_POSITION:
-            self.state.mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                        0.0, 0.0, 0.0, self.state.t_us)
+            mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                   0.0, 0.0, 0.0, state.t_us)
         else:
             return False
         return True
