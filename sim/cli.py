@@ -38,49 +38,111 @@ def _addr(text: str) -> tuple[str, int]:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="selfosc-sim",
-        description="ArduSub-style underwater vehicle simulator (MAVLink 2 over UDP) with the paper's plants.")
-    ap.add_argument("--profile", default="falcon",
-                    help="profile name in params/sim/ (falcon, videoray, bluerov2_heavy) or a TOML path")
-    ap.add_argument("--listen", type=_addr, default=None, metavar="HOST:PORT",
-                    help=f"bind here; answer whoever sends to it (default {DEFAULT_LISTEN}; port 0 = any)")
-    ap.add_argument("--out", type=_addr, default=None, metavar="HOST:PORT",
-                    help="also send to a listening GCS here (like a vehicle sending to 14550)")
+        description="ArduSub-style underwater vehicle simulator (MAVLink 2 over UDP) with the paper's plants.",
+    )
+    ap.add_argument(
+        "--profile",
+        default="falcon",
+        help="profile name in params/sim/ (falcon, videoray, bluerov2_heavy) or a TOML path",
+    )
+    ap.add_argument(
+        "--listen",
+        type=_addr,
+        default=None,
+        metavar="HOST:PORT",
+        help=f"bind here; answer whoever sends to it (default {DEFAULT_LISTEN}; port 0 = any)",
+    )
+    ap.add_argument(
+        "--out",
+        type=_addr,
+        default=None,
+        metavar="HOST:PORT",
+        help="also send to a listening GCS here (like a vehicle sending to 14550)",
+    )
     ap.add_argument("--speedup", type=float, default=1.0, help="vehicle time per wall time (default 1)")
-    ap.add_argument("--lockstep", action="store_true",
-                    help="while an RC override is active, wait for the GCS's override after every frame")
-    ap.add_argument("--lockstep-fallback", type=float, default=0.25, metavar="S",
-                    help="wall seconds to wait for a reply before advancing anyway (default 0.25)")
-    ap.add_argument("--lockstep-window", type=int, default=1, metavar="N",
-                    help="lock-step frames that may be unanswered at once: 1 = strict (default); N > 1 = paced by "
-                         "--speedup, waiting only when N are unanswered (for lossy or slow links)")
-    ap.add_argument("--start-paused", action="store_true",
-                    help="vehicle time stays at 0 until the first RC override arrives (reproducible runs)")
+    ap.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="while an RC override is active, wait for the GCS's override after every frame",
+    )
+    ap.add_argument(
+        "--lockstep-fallback",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="wall seconds to wait for a reply before advancing anyway (default 0.25)",
+    )
+    ap.add_argument(
+        "--lockstep-window",
+        type=int,
+        default=1,
+        metavar="N",
+        help="lock-step frames that may be unanswered at once: 1 = strict (default); N > 1 = paced by "
+        "--speedup, waiting only when N are unanswered (for lossy or slow links)",
+    )
+    ap.add_argument(
+        "--start-paused",
+        action="store_true",
+        help="vehicle time stays at 0 until the first RC override arrives (reproducible runs)",
+    )
     ap.add_argument("--rate-hz", type=float, default=400.0, help="physics rate, >= 200 (default 400)")
     ap.add_argument("--seed", type=int, default=0, help="seed for noise and current phase")
     ap.add_argument("--heading-noise-deg", type=float, default=None, help="override profile sensors")
     ap.add_argument("--depth-noise-m", type=float, default=None, help="override profile sensors")
     ap.add_argument("--latency-s", type=float, default=None, help="override profile measurement latency")
-    ap.add_argument("--command-latency-s", type=float, default=0.0, metavar="S",
-                    help="uplink delay: an RC override takes effect (and shows in RC_CHANNELS) S vehicle seconds "
-                         "after it arrives (default 0)")
-    ap.add_argument("--current-amplitude", type=float, default=None, metavar="N_M",
-                    help="slowly varying current: yaw moment amplitude [N·m]")
+    ap.add_argument(
+        "--command-latency-s",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="uplink delay: an RC override takes effect (and shows in RC_CHANNELS) S vehicle seconds "
+        "after it arrives (default 0)",
+    )
+    ap.add_argument(
+        "--current-amplitude",
+        type=float,
+        default=None,
+        metavar="N_M",
+        help="slowly varying current: yaw moment amplitude [N·m]",
+    )
     ap.add_argument("--current-period", type=float, default=None, metavar="S", help="current period [s]")
-    ap.add_argument("--params-file", type=Path, default=None,
-                    help="parameter file (NAME VALUE): loaded at start, rewritten atomically on PARAM_SET")
-    ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="ipd",
-                    help="hold controller: ipd (native I-PD, IPD_* parameters) or ardusub (ArduSub's ATC_/PSC_ "
-                         "cascades; no IPD_* parameters, like a stock ArduSub)")
-    ap.add_argument("--firmware", choices=["4.6", "4.7"], default="4.6",
-                    help="ArduSub era: parameter names and units (4.7: MAV_GCS_SYSID, MAV1_*, PSC_D_*; default 4.6)")
-    ap.add_argument("--override-expiry", choices=["neutral", "latch"], default="neutral",
-                    help="channel value after an override expires (default neutral 1500 µs)")
-    ap.add_argument("--signing-key-file", type=Path, default=None, metavar="PATH",
-                    help=f"MAVLink 2 signing key (64 hex characters, or a passphrase hashed with SHA-256); also "
-                         f"${ENV_KEY_FILE} or ${ENV_KEY}. With a key, only signed input is accepted (RADIO_STATUS "
-                         "excepted) and all output is signed")
-    ap.add_argument("--signing-key", dest="signing_key_given", nargs="?", const="", default=None,
-                    help=argparse.SUPPRESS)  # refuse a key on the command line without echoing it
+    ap.add_argument(
+        "--params-file",
+        type=Path,
+        default=None,
+        help="parameter file (NAME VALUE): loaded at start, rewritten atomically on PARAM_SET",
+    )
+    ap.add_argument(
+        "--autopilot",
+        choices=sorted(AUTOPILOTS),
+        default="ipd",
+        help="hold controller: ipd (native I-PD, IPD_* parameters) or ardusub (ArduSub's ATC_/PSC_ "
+        "cascades; no IPD_* parameters, like a stock ArduSub)",
+    )
+    ap.add_argument(
+        "--firmware",
+        choices=["4.6", "4.7"],
+        default="4.6",
+        help="ArduSub era: parameter names and units (4.7: MAV_GCS_SYSID, MAV1_*, PSC_D_*; default 4.6)",
+    )
+    ap.add_argument(
+        "--override-expiry",
+        choices=["neutral", "latch"],
+        default="neutral",
+        help="channel value after an override expires (default neutral 1500 µs)",
+    )
+    ap.add_argument(
+        "--signing-key-file",
+        type=Path,
+        default=None,
+        metavar="PATH",
+        help=f"MAVLink 2 signing key (64 hex characters, or a passphrase hashed with SHA-256); also "
+        f"${ENV_KEY_FILE} or ${ENV_KEY}. With a key, only signed input is accepted (RADIO_STATUS "
+        "excepted) and all output is signed",
+    )
+    ap.add_argument(
+        "--signing-key", dest="signing_key_given", nargs="?", const="", default=None, help=argparse.SUPPRESS
+    )  # refuse a key on the command line without echoing it
     ap.add_argument("--log-level", default="WARNING", help="logging level on stderr (default WARNING)")
     ap.add_argument("--dump-defaults", action="store_true", help="print the default parameter file and exit")
     return ap
@@ -88,8 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
     if args.dump_defaults:
         sys.stdout.write(defaults_parm_text())
         return 0
@@ -97,8 +160,11 @@ def main(argv: list[str] | None = None) -> int:
         print("selfosc-sim: --rate-hz must be >= 200, --speedup and --lockstep-fallback > 0", file=sys.stderr)
         return 2
     if args.signing_key_given is not None:
-        print(f"selfosc-sim: a signing key is never taken on the command line (it would show in the process "
-              f"list); use --signing-key-file PATH, ${ENV_KEY_FILE} or ${ENV_KEY}", file=sys.stderr)
+        print(
+            f"selfosc-sim: a signing key is never taken on the command line (it would show in the process "
+            f"list); use --signing-key-file PATH, ${ENV_KEY_FILE} or ${ENV_KEY}",
+            file=sys.stderr,
+        )
         return 2
     if not 1 <= args.lockstep_window <= 100_000:
         print(f"selfosc-sim: --lockstep-window must be in [1, 100000], got {args.lockstep_window}", file=sys.stderr)
@@ -113,14 +179,27 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         profile = load_profile(args.profile)
-        sensors = profile.sensors.model_copy(update={k: v for k, v in (
-            ("heading_noise_deg", args.heading_noise_deg), ("depth_noise_m", args.depth_noise_m),
-            ("latency_s", args.latency_s)) if v is not None})
-        current = profile.current.model_copy(update={k: v for k, v in (
-            ("yaw_amplitude_N_m", args.current_amplitude), ("period_s", args.current_period))
-            if v is not None})
-        profile = profile.model_validate({**profile.model_dump(), "sensors": sensors.model_dump(),
-                                          "current": current.model_dump()})
+        sensors = profile.sensors.model_copy(
+            update={
+                k: v
+                for k, v in (
+                    ("heading_noise_deg", args.heading_noise_deg),
+                    ("depth_noise_m", args.depth_noise_m),
+                    ("latency_s", args.latency_s),
+                )
+                if v is not None
+            }
+        )
+        current = profile.current.model_copy(
+            update={
+                k: v
+                for k, v in (("yaw_amplitude_N_m", args.current_amplitude), ("period_s", args.current_period))
+                if v is not None
+            }
+        )
+        profile = profile.model_validate(
+            {**profile.model_dump(), "sensors": sensors.model_dump(), "current": current.model_dump()}
+        )
     except (ProfileError, ValueError) as exc:
         print(f"selfosc-sim: {exc}", file=sys.stderr)
         return 2
@@ -139,12 +218,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"selfosc-sim: cannot bind {listen[0]}:{listen[1]}: {exc}", file=sys.stderr)
         return 2
     host, port = sock.getsockname()[:2]
-    options = SimOptions(rate_hz=args.rate_hz, speedup=args.speedup, lockstep=args.lockstep,
-                         lockstep_fallback_s=args.lockstep_fallback, seed=args.seed, autopilot=args.autopilot,
-                         override_expiry=args.override_expiry, start_paused=args.start_paused,
-                         firmware=args.firmware, command_latency_s=args.command_latency_s,
-                         lockstep_window=args.lockstep_window,
-                         signing_key=loaded[0] if loaded is not None else None)
+    options = SimOptions(
+        rate_hz=args.rate_hz,
+        speedup=args.speedup,
+        lockstep=args.lockstep,
+        lockstep_fallback_s=args.lockstep_fallback,
+        seed=args.seed,
+        autopilot=args.autopilot,
+        override_expiry=args.override_expiry,
+        start_paused=args.start_paused,
+        firmware=args.firmware,
+        command_latency_s=args.command_latency_s,
+        lockstep_window=args.lockstep_window,
+        signing_key=loaded[0] if loaded is not None else None,
+    )
     if loaded is not None:
         log.warning("MAVLink 2 signing required (key from %s); unsigned input is dropped", loaded[1])
     vehicle = VehicleEndpoint(profile, params, options, sock, out_addr=args.out)
@@ -160,6 +247,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         sock.close()
         counts = dict(sorted(vehicle.state.stats.counts.items()))
-        log.warning("stopped at vehicle time %.3f s after %d frames; counters %s",
-                    vehicle.state.t_us / 1e6, vehicle.telemetry.frames, counts)
+        log.warning(
+            "stopped at vehicle time %.3f s after %d frames; counters %s",
+            vehicle.state.t_us / 1e6,
+            vehicle.telemetry.frames,
+            counts,
+        )
     return 0

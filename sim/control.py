@@ -36,8 +36,14 @@ class IpdGains:
     @classmethod
     def from_params(cls, params: Mapping[str, float], axis: str) -> IpdGains:
         p = f"IPD_{axis}_"
-        return cls(params[p + "KI"], params[p + "KP"], params[p + "KD"], params[p + "KNL"],
-                   params[p + "RLIM"], params[p + "FF"])
+        return cls(
+            params[p + "KI"],
+            params[p + "KP"],
+            params[p + "KD"],
+            params[p + "KNL"],
+            params[p + "RLIM"],
+            params[p + "FF"],
+        )
 
 
 class AxisHold(Protocol):

@@ -72,7 +72,7 @@ def _defs() -> list[ParamDef]:
         ParamDef("MOT_THST_HOVER", REAL32, 0.5, 0.5, 0.5, "forced to 0.5 in ArduSub"),
     ]
     rcmap = [("RCMAP_PITCH", 1), ("RCMAP_ROLL", 2), ("RCMAP_THROTTLE", 3), ("RCMAP_YAW", 4),
-             ("RCMAP_FORWARD", 5), ("RCMAP_LATERAL", 6)]
+             ("RCMAP_FORWARD", 5), ("RCMAP_LATERAL", 6)]  # fmt: skip
     d += [ParamDef(n, INT8, v, 1, 8, "RC channel of this axis") for n, v in rcmap]
     for ch in range(1, 9):
         dz = 40 if ch == 4 else (30 if ch in (1, 2, 3, 5, 6) else 0)
@@ -83,7 +83,7 @@ def _defs() -> list[ParamDef]:
             ParamDef(f"RC{ch}_DZ", INT16, dz, 0, 200, "µs"),
         ]
     streams = [("RAW_SENS", 2), ("EXT_STAT", 2), ("RC_CHAN", 2), ("RAW_CTRL", 0), ("POSITION", 3),
-               ("EXTRA1", 10), ("EXTRA2", 10), ("EXTRA3", 3), ("PARAMS", 0)]
+               ("EXTRA1", 10), ("EXTRA2", 10), ("EXTRA3", 3), ("PARAMS", 0)]  # fmt: skip
     d += [ParamDef(f"SR0_{n}", INT16, v, 0, 400, "Hz") for n, v in streams]
     # ArduSub attitude controller (reference §6.2), served for tuners; used by --autopilot ardusub.
     atc = [("ATC_ANG_YAW_P", 6.0), ("ATC_RAT_YAW_P", 0.18), ("ATC_RAT_YAW_I", 0.018), ("ATC_RAT_YAW_D", 0.0),
@@ -93,19 +93,19 @@ def _defs() -> list[ParamDef]:
            ("ATC_ANG_RLL_P", 6.0), ("ATC_ANG_PIT_P", 6.0),
            ("ATC_RAT_RLL_P", 0.135), ("ATC_RAT_RLL_I", 0.09), ("ATC_RAT_RLL_D", 0.0036),
            ("ATC_RAT_RLL_IMAX", 0.444), ("ATC_RAT_PIT_P", 0.135), ("ATC_RAT_PIT_I", 0.09),
-           ("ATC_RAT_PIT_D", 0.0036), ("ATC_RAT_PIT_IMAX", 0.444)]
+           ("ATC_RAT_PIT_D", 0.0036), ("ATC_RAT_PIT_IMAX", 0.444)]  # fmt: skip
     d += [ParamDef(n, REAL32, v, 0, 1e6) for n, v in atc]
     d.append(ParamDef("ATC_RATE_FF_ENAB", INT8, 1, 0, 1))
     # Depth controller, ≤4.6 names (cm units), reference §6.3.
     psc = [("PSC_POSZ_P", 3.0), ("PSC_VELZ_P", 8.0), ("PSC_VELZ_I", 0.0), ("PSC_VELZ_D", 0.0),
            ("PSC_VELZ_FF", 0.0), ("PSC_VELZ_IMAX", 1000.0), ("PSC_VELZ_FLTE", 5.0), ("PSC_VELZ_FLTD", 5.0),
            ("PSC_ACCZ_P", 0.5), ("PSC_ACCZ_I", 0.1), ("PSC_ACCZ_D", 0.0), ("PSC_ACCZ_IMAX", 100.0),
-           ("PSC_ACCZ_FLTT", 0.0), ("PSC_ACCZ_FLTE", 20.0), ("PSC_ACCZ_FLTD", 0.0), ("PSC_JERK_Z", 50.0)]
+           ("PSC_ACCZ_FLTT", 0.0), ("PSC_ACCZ_FLTE", 20.0), ("PSC_ACCZ_FLTD", 0.0), ("PSC_JERK_Z", 50.0)]  # fmt: skip
     d += [ParamDef(n, REAL32, v, 0, 1e6) for n, v in psc]
     # Native I-PD hold controller (docs/contracts.md), normalized command units.
     d.append(ParamDef("IPD_ENABLE", INT8, 1, 0, 1, "1: hold modes use the I-PD law; 0: ArduSub cascade"))
     ipd = [("KI", 0.05, "1/(unit·s)"), ("KP", 0.3, "1/unit"), ("KD", 0.2, "s/unit"),
-           ("KNL", 0.0, "s²/unit²"), ("RLIM", 0.0, "unit/s, 0 = no limit"), ("FF", 0.0, "normalized")]
+           ("KNL", 0.0, "s²/unit²"), ("RLIM", 0.0, "unit/s, 0 = no limit"), ("FF", 0.0, "normalized")]  # fmt: skip
     for axis, defaults in (("YAW", (0.05, 0.3, 0.2)), ("Z", (0.05, 0.4, 0.4))):
         for i, (suffix, default, unit) in enumerate(ipd):
             value = defaults[i] if i < 3 else default
@@ -263,8 +263,9 @@ class ParamStore:
         Parameter file: loaded on start if it exists, rewritten atomically after every accepted set.
     """
 
-    def __init__(self, overrides: Mapping[str, float] | None = None, path: Path | None = None,
-                 table: ParamTable | None = None) -> None:
+    def __init__(
+        self, overrides: Mapping[str, float] | None = None, path: Path | None = None, table: ParamTable | None = None
+    ) -> None:
         table = table if table is not None else param_table()
         self.defs = table.defs
         self.aliases = dict(table.aliases)
@@ -327,13 +328,16 @@ class ParamStore:
     def save(self) -> None:
         if self.path is None:
             return
-        write_atomic(self.path, "# selfosc-sim saved parameters (explicitly set values)\n"
-                     + format_parm(self.saved, self.defs))
+        write_atomic(
+            self.path, "# selfosc-sim saved parameters (explicitly set values)\n" + format_parm(self.saved, self.defs)
+        )
 
 
 def defaults_parm_text() -> str:
     """The default table as a parameter file (what params/sim-defaults.parm contains)."""
-    head = ("# selfosc-sim default parameters (generated: python3 -m sim --dump-defaults).\n"
-            "# ArduSub <= 4.6 names and Sub defaults, plus the native I-PD hold gains IPD_* (docs/contracts.md).\n"
-            "# A profile's [param_defaults] table and --params-file values are applied on top.\n")
+    head = (
+        "# selfosc-sim default parameters (generated: python3 -m sim --dump-defaults).\n"
+        "# ArduSub <= 4.6 names and Sub defaults, plus the native I-PD hold gains IPD_* (docs/contracts.md).\n"
+        "# A profile's [param_defaults] table and --params-file values are applied on top.\n"
+    )
     return head + format_parm({p.name: coerce(p, p.default) for p in PARAM_DEFS}, PARAM_DEFS)

@@ -76,8 +76,9 @@ class AxisModel:
 
     kind: DragModel = "affine"
 
-    def __init__(self, alpha: float, k_lin: float, k_quad: float, bias: float, full_scale: float,
-                 thruster: Thruster) -> None:
+    def __init__(
+        self, alpha: float, k_lin: float, k_quad: float, bias: float, full_scale: float, thruster: Thruster
+    ) -> None:
         self.alpha = alpha
         self.k_lin = k_lin
         self.k_quad = k_quad
@@ -167,8 +168,9 @@ _AXIS_CLASSES: dict[DragModel, type[AxisModel]] = {
 def yaw_axis(p: YawProfile) -> AxisModel:
     """The yaw axis model of a profile."""
     cls = _AXIS_CLASSES[p.model]
-    return cls(p.alpha, p.k_r_N_m_s_per_rad, p.k_rr_N_m_s2_per_rad2, p.bias_N_m, p.full_scale_N_m,
-               Thruster(p.thrusters))
+    return cls(
+        p.alpha, p.k_r_N_m_s_per_rad, p.k_rr_N_m_s2_per_rad2, p.bias_N_m, p.full_scale_N_m, Thruster(p.thrusters)
+    )
 
 
 def heave_axis(p: HeaveProfile) -> AxisModel:

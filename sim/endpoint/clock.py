@@ -88,9 +88,17 @@ class Clock:
         One physics step; True if it emitted a telemetry frame.
     """
 
-    def __init__(self, state: VehicleState, telemetry: Telemetry, rc: RcChannels, rc_input: RcInput,
-                 lockstep: LockstepReplies, dispatch: Dispatcher, param_server: ParamServer,
-                 step: Callable[[], bool]) -> None:
+    def __init__(
+        self,
+        state: VehicleState,
+        telemetry: Telemetry,
+        rc: RcChannels,
+        rc_input: RcInput,
+        lockstep: LockstepReplies,
+        dispatch: Dispatcher,
+        param_server: ParamServer,
+        step: Callable[[], bool],
+    ) -> None:
         self.state = state
         self.telemetry = telemetry
         self.rc = rc
@@ -158,8 +166,11 @@ class Clock:
                 self.reanchor()
             target_us = self.veh_anchor_us + (now - self.wall_anchor) * speed
             if target_us - self.state.t_us > 0.25 * speed:
-                log.info("pacing fell %.3f s (wall) behind at t=%.3f s; re-anchored",
-                         (target_us - self.state.t_us) / speed, self.state.t_us / 1e6)
+                log.info(
+                    "pacing fell %.3f s (wall) behind at t=%.3f s; re-anchored",
+                    (target_us - self.state.t_us) / speed,
+                    self.state.t_us / 1e6,
+                )
                 self.state.stats.add("overruns")
                 self.reanchor()
                 target_us = self.state.t_us + self.state.dt_us
@@ -172,8 +183,9 @@ class Clock:
             if n == 64 or (self.state.opt.lockstep and self.rc.override_active()):
                 continue
             # sleep until the next step is due (or a packet arrives)
-            wait = ((self.state.t_us + self.state.dt_us - self.veh_anchor_us) / speed
-                    - (time.monotonic() - self.wall_anchor))
+            wait = (self.state.t_us + self.state.dt_us - self.veh_anchor_us) / speed - (
+                time.monotonic() - self.wall_anchor
+            )
             if wait > 0:
                 self.dispatch.poll(min(wait, 0.05))
 

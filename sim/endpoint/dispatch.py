@@ -19,7 +19,7 @@ log = logging.getLogger("sim.endpoint")
 #: Message types that make a peer one that "talks to the vehicle" (rank 2).
 TALKING = frozenset({"RC_CHANNELS_OVERRIDE", "MANUAL_CONTROL", "PARAM_SET", "PARAM_REQUEST_READ",
                      "PARAM_REQUEST_LIST", "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "SET_ATTITUDE_TARGET",
-                     "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"})
+                     "SET_POSITION_TARGET_GLOBAL_INT", "REQUEST_DATA_STREAM", "FILE_TRANSFER_PROTOCOL"})  # fmt: skip
 #: Always accepted, even with MAV_OPTIONS bit 0 or signing (GCS_MAVLINK::accept_packet, GCS_Signing.cpp).
 RADIO_MSGS = frozenset({"RADIO_STATUS", "RADIO"})
 
@@ -50,8 +50,13 @@ class Dispatcher:
         The HEARTBEAT a new peer gets at once.
     """
 
-    def __init__(self, state: VehicleState, peers: PeerTable, handlers: dict[str, Callable[[Any, int], None]],
-                 greeting: Callable[[], Any]) -> None:
+    def __init__(
+        self,
+        state: VehicleState,
+        peers: PeerTable,
+        handlers: dict[str, Callable[[Any, int], None]],
+        greeting: Callable[[], Any],
+    ) -> None:
         self.state = state
         self.peers = peers
         self._handlers = handlers

@@ -38,8 +38,7 @@ class GcsFailsafe:
                 self.state.failsafe = False
             return
         timeout = self.state.params["FS_GCS_TIMEOUT"]
-        lost = (self.state.t_us - self.gcs_last_us > timeout * 1e6
-                and time.monotonic() - self.gcs_last_wall > timeout)
+        lost = self.state.t_us - self.gcs_last_us > timeout * 1e6 and time.monotonic() - self.gcs_last_wall > timeout
         if lost:
             if self.state.t_us - self.failsafe_text_us >= 30_000_000:
                 self.failsafe_text_us = self.state.t_us
@@ -49,7 +48,8 @@ class GcsFailsafe:
                 self.state.stats.add("gcs_failsafe")
                 if self.state.armed and action >= 2:
                     changed = (action == 3 and self.commands.set_mode(MODE_ALT_HOLD)) or (
-                        action == 4 and self.commands.set_mode(MODE_SURFACE))
+                        action == 4 and self.commands.set_mode(MODE_SURFACE)
+                    )
                     if not changed:
                         self.commands.disarm()
         elif self.state.failsafe:

@@ -61,8 +61,9 @@ class FlightControl:
         else:
             self.yaw_hold.disengage()
             self.yaw_centered_us = self.state.t_us
-        self.state.u_yaw = (self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged
-                            else stick_yaw)
+        self.state.u_yaw = (
+            self.yaw_hold.update(m.heading_rad, m.yaw_rate_rad_s, dt_s) if self.yaw_hold.engaged else stick_yaw
+        )
         if mode == MODE_ALT_HOLD:
             if thr_centred:
                 if not self.z_hold.engaged and self.state.t_us - self.z_centered_us >= 250_000:
@@ -70,8 +71,7 @@ class FlightControl:
             else:
                 self.z_hold.disengage()
                 self.z_centered_us = self.state.t_us
-            self.state.u_heave = (self.z_hold.update(-m.depth_m, m.climb_m_s, dt_s) if self.z_hold.engaged
-                                  else stick_z)
+            self.state.u_heave = self.z_hold.update(-m.depth_m, m.climb_m_s, dt_s) if self.z_hold.engaged else stick_z
         elif mode == MODE_SURFACE:
             self.state.u_heave = 0.5 if self.state.plant.depth_m > 0.05 else 0.0
         else:

@@ -34,8 +34,9 @@ class PeerTable:
     stats : Stats
     """
 
-    def __init__(self, sock: socket.socket, out_addr: tuple[str, int] | None, options: SimOptions,
-                 stats: Stats) -> None:
+    def __init__(
+        self, sock: socket.socket, out_addr: tuple[str, int] | None, options: SimOptions, stats: Stats
+    ) -> None:
         self.sock = sock
         sock.setblocking(False)
         self.out_addr = out_addr

@@ -44,11 +44,13 @@ class RcChannels:
     def configure(self) -> None:
         """RCMAP_*, RCn_MIN/TRIM/MAX/DZ and ACRO_YAW_P, from the parameters."""
         p = self.state.params
-        self.rcmap = {axis: p.get_int(f"RCMAP_{axis}") for axis in
-                      ("PITCH", "ROLL", "THROTTLE", "YAW", "FORWARD", "LATERAL")}
+        self.rcmap = {
+            axis: p.get_int(f"RCMAP_{axis}") for axis in ("PITCH", "ROLL", "THROTTLE", "YAW", "FORWARD", "LATERAL")
+        }
         self.rc_cal = [_UNCALIBRATED] + [
-            (p[f"RC{ch}_MIN"], p[f"RC{ch}_TRIM"], p[f"RC{ch}_MAX"], p[f"RC{ch}_DZ"]) if ch <= 8
-            else _UNCALIBRATED for ch in range(1, 19)]
+            (p[f"RC{ch}_MIN"], p[f"RC{ch}_TRIM"], p[f"RC{ch}_MAX"], p[f"RC{ch}_DZ"]) if ch <= 8 else _UNCALIBRATED
+            for ch in range(1, 19)
+        ]
         self.yaw_scale = p["ACRO_YAW_P"] / 3.375
         self._sticks = None
 
@@ -94,9 +96,12 @@ class RcChannels:
         sticks = self._sticks
         if sticks is None:
             yaw_ch = self.rcmap["YAW"]
-            sticks = self._sticks = (max(-1.0, min(1.0, self.norm(yaw_ch) * self.yaw_scale)),
-                                     self.norm(self.rcmap["THROTTLE"]), self._stick_centred(yaw_ch),
-                                     self._throttle_centred())
+            sticks = self._sticks = (
+                max(-1.0, min(1.0, self.norm(yaw_ch) * self.yaw_scale)),
+                self.norm(self.rcmap["THROTTLE"]),
+                self._stick_centred(yaw_ch),
+                self._throttle_centred(),
+            )
         return sticks
 
     def override_active(self) -> bool:

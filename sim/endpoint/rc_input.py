@@ -20,8 +20,7 @@ from sim.endpoint.state import VehicleState
 class RcInput:
     """The two pilot-input messages, the overrides held back by the uplink delay and those deferred a step."""
 
-    def __init__(self, state: VehicleState, rc: RcChannels, lockstep: LockstepReplies,
-                 failsafe: GcsFailsafe) -> None:
+    def __init__(self, state: VehicleState, rc: RcChannels, lockstep: LockstepReplies, failsafe: GcsFailsafe) -> None:
         self.state = state
         self.rc = rc
         self.lockstep = lockstep
@@ -148,6 +147,6 @@ class RcInput:
             6: clamp(1500 + 0.4 * g * y),  # lateral
             7: 1500, 8: 1500,  # camera pan / tilt at rest
             9: 1100, 10: 1100, 11: 1100,  # lights 1, 2 at RC9/10_MIN, video switch
-        }
+        }  # fmt: skip
         for ch, v in vals.items():
             self.rc.set_override(ch, v, wall)

@@ -22,7 +22,7 @@ log = logging.getLogger("sim.endpoint")
 
 # ArduSub mode numbers (mode.h) and which need a position estimate (§1.2).
 MODES: dict[int, str] = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE",
-                         9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}
+                         9: "SURFACE", 16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK"}  # fmt: skip
 MODE_STABILIZE, MODE_ACRO, MODE_ALT_HOLD, MODE_SURFACE, MODE_MANUAL = 0, 1, 2, 9, 19
 NEEDS_POSITION = {3, 4, 7, 16}
 GUIDED_FLAG_MODES = {3, 4, 7, 16}
@@ -55,8 +55,9 @@ class VehicleState:
         The counters of everything unusual.
     """
 
-    def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions, sink: Sink,
-                 stats: Stats) -> None:
+    def __init__(
+        self, profile: VehicleProfile, params: ParamStore, options: SimOptions, sink: Sink, stats: Stats
+    ) -> None:
         self.profile = profile
         self.params = params
         self.opt = options

@@ -56,7 +56,7 @@ ON_REQUEST = {MSG_HEARTBEAT, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION} | set(STR
 DATA_STREAMS: dict[int, tuple[str, ...]] = {
     1: ("RAW_SENS",), 2: ("EXT_STAT",), 3: ("RC_CHAN",), 4: ("RAW_CTRL",), 6: ("POSITION",),
     10: ("EXTRA1",), 11: ("EXTRA2",), 12: ("EXTRA3",),
-}
+}  # fmt: skip
 DATA_STREAMS[0] = tuple(g for gs in DATA_STREAMS.values() for g in gs)
 
 # Vectored frame factors (§4.2): motor → (yaw, throttle, forward, lateral); roll/pitch not simulated.
@@ -150,8 +150,9 @@ class Telemetry:
         if self.state.armed:
             base |= 128
         status = 5 if self.state.failsafe else (4 if self.state.armed else 3)
-        return self.state.mav.heartbeat_encode(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                               base, self.state.mode, status)
+        return self.state.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.state.mode, status
+        )
 
     def send_heartbeat(self) -> None:
         self.state.mav.send(self.heartbeat_msg())
@@ -167,8 +168,9 @@ class Telemetry:
             m = state.meas
             alt_mm = round(-m.depth_m * 1000.0)
             hdg = round(math.degrees(m.heading_rad) * 100.0) % 36000
-            mav.global_position_int_send(state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm,
-                                         0, 0, round(-m.climb_m_s * 100.0), hdg)
+            mav.global_position_int_send(
+                state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm, 0, 0, round(-m.climb_m_s * 100.0), hdg
+            )
         elif msg_id == MSG_VFR_HUD:
             m = state.meas
             heading = round(math.degrees(m.heading_rad)) % 360
@@ -189,23 +191,39 @@ class Telemetry:
             errors = state.stats.counts
             health = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE  # ArduPilot: fence "healthy" (not breached)
             bad = errors["bad_data"] + errors["parse_errors"] + errors["signing_rejected"]
-            mav.sys_status_send(sensors, sensors, health, 100, 16000, -1, -1, 0, min(65535, bad),
-                                min(65535, errors["wrong_sysid"]), min(65535, errors["bad_values"]),
-                                min(65535, errors["lockstep_fallbacks"]), min(65535, errors["overruns"]))
+            mav.sys_status_send(
+                sensors,
+                sensors,
+                health,
+                100,
+                16000,
+                -1,
+                -1,
+                0,
+                min(65535, bad),
+                min(65535, errors["wrong_sysid"]),
+                min(65535, errors["bad_values"]),
+                min(65535, errors["lockstep_fallbacks"]),
+                min(65535, errors["overruns"]),
+            )
         elif msg_id == MSG_SYSTEM_TIME:
             mav.system_time_send(state.boot_unix_us + state.t_us, state.time_boot_ms)
         elif msg_id == MSG_HEARTBEAT:
             self.send_heartbeat()
         elif msg_id == MSG_AUTOPILOT_VERSION:
-            caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
+            caps = (
+                mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+            )
             version = FLIGHT_SW_VERSION_47 if state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
             mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5E1F05C)
         elif msg_id == MSG_HOME_POSITION:
-            mav.home_position_send(HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                   0.0, 0.0, 0.0, state.t_us)
+            mav.home_position_send(
+                HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, state.t_us
+            )
         else:
             return False
         return True

@@ -56,8 +56,14 @@ class VehicleEndpoint:
         A GCS address to send to from the start (``--out``).
     """
 
-    def __init__(self, profile: VehicleProfile, params: ParamStore, options: SimOptions,
-                 sock: socket.socket, out_addr: tuple[str, int] | None = None) -> None:
+    def __init__(
+        self,
+        profile: VehicleProfile,
+        params: ParamStore,
+        options: SimOptions,
+        sock: socket.socket,
+        out_addr: tuple[str, int] | None = None,
+    ) -> None:
         stats = Stats()
         peers = PeerTable(sock, out_addr, options, stats)
         self.state = VehicleState(profile, params, options, peers, stats)
@@ -74,8 +80,16 @@ class VehicleEndpoint:
         self._refresh_config()
         handlers = message_handlers(self.telemetry, self.commands, self.failsafe, self.rc_input, self.param_server)
         self.dispatch = Dispatcher(self.state, peers, handlers, self.telemetry.heartbeat_msg)
-        self.clock = Clock(self.state, self.telemetry, self.rc, self.rc_input, self.lockstep, self.dispatch,
-                           self.param_server, self.step)
+        self.clock = Clock(
+            self.state,
+            self.telemetry,
+            self.rc,
+            self.rc_input,
+            self.lockstep,
+            self.dispatch,
+            self.param_server,
+            self.step,
+        )
 
     def run(self, stop: Callable[[], bool] | None = None) -> None:
         """Serve until :meth:`stop` (signal handler) or until ``stop()`` returns True."""
