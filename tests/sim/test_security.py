@@ -71,7 +71,7 @@ def test_signed_peer_is_served_unsigned_peer_is_ignored(key_file: Path, start_si
     assert hb is not None and hb._signed  # the vehicle signs its output (verified with the key)
     assert plain.recv("HEARTBEAT", 3) is not None  # an unsigned GCS still sees the (signed) vehicle, as with AP
     assert good.set_param("IPD_YAW_KP", 0.9).param_value == pytest.approx(0.9)
-    plain.drain()
+    plain.drain(0.2)  # the echo of good's PARAM_SET reaches plain a moment after good (the sim sends in turn)
     plain.mav.param_set_send(1, 1, b"IPD_YAW_KP", 0.1, 9)  # unsigned: dropped, no echo
     plain.mav.param_request_read_send(1, 1, b"IPD_Z_KI", -1)
     assert plain.recv("PARAM_VALUE", 1.0) is None
@@ -140,7 +140,7 @@ def test_param_set_from_any_sysid_unless_mav_options(start_sim: Callable[..., Si
     other = gcs_factory(sim.address, sysid=42)
     assert other.set_param("IPD_YAW_KI", 0.2).param_value == pytest.approx(0.2)
     assert gcs.set_param("MAV_OPTIONS", 1).param_value == 1
-    other.drain()
+    other.drain(0.2)  # the echo of the MAV_OPTIONS PARAM_SET may reach other after gcs
     other.mav.param_set_send(1, 1, b"IPD_YAW_KI", 0.3, 9)
     assert other.recv("PARAM_VALUE", 1.0) is None
     other.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # nor may it arm
