@@ -165,16 +165,10 @@ class ArduSubYawHold:
         slew = _get(params, "ATC_SLEW_YAW", 6000.0) / 100.0 * DEG
         self.slew = min(self.rate_max, slew) if slew > 0.0 else self.rate_max
         self.ff_enabled = _get(params, "ATC_RATE_FF_ENAB", 1.0) != 0.0
-        self.pid.set_gains(
-            _get(params, "ATC_RAT_YAW_P", 0.18),
-            _get(params, "ATC_RAT_YAW_I", 0.018),
-            _get(params, "ATC_RAT_YAW_D", 0.0),
-            _get(params, "ATC_RAT_YAW_FF", 0.0),
-            _get(params, "ATC_RAT_YAW_IMAX", 0.222),
-            _get(params, "ATC_RAT_YAW_FLTT", 5.0),
-            _get(params, "ATC_RAT_YAW_FLTE", 0.0),
-            _get(params, "ATC_RAT_YAW_FLTD", 5.0),
-        )
+        self.pid.set_gains(_get(params, "ATC_RAT_YAW_P", 0.18), _get(params, "ATC_RAT_YAW_I", 0.018),
+                           _get(params, "ATC_RAT_YAW_D", 0.0), _get(params, "ATC_RAT_YAW_FF", 0.0),
+                           _get(params, "ATC_RAT_YAW_IMAX", 0.222), _get(params, "ATC_RAT_YAW_FLTT", 5.0),
+                           _get(params, "ATC_RAT_YAW_FLTE", 0.0), _get(params, "ATC_RAT_YAW_FLTD", 5.0))  # fmt: skip
 
     def engage(self, x: float, rate: float, u_prev: float) -> None:
         self.engaged = True
@@ -249,26 +243,13 @@ class ArduSubDepthHold:
         dn = _get(params, "PILOT_SPEED_DN", 0.0) / 100.0
         self.speed_up = up if up > 0.0 else math.inf
         self.speed_dn = dn if dn > 0.0 else self.speed_up
-        self.vel_pid.set_gains(
-            m.get("PSC_D_VEL_P", 8.0),
-            m.get("PSC_D_VEL_I", 0.0),
-            m.get("PSC_D_VEL_D", 0.0),
-            m.get("PSC_D_VEL_FF", 0.0),
-            m.get("PSC_D_VEL_IMAX", 10.0),
-            0.0,
-            m.get("PSC_D_VEL_FLTE", 5.0),
-            m.get("PSC_D_VEL_FLTD", 5.0),
-        )
-        self.acc_pid.set_gains(
-            m.get("PSC_D_ACC_P", 0.05),
-            m.get("PSC_D_ACC_I", 0.01),
-            m.get("PSC_D_ACC_D", 0.0),
-            0.0,
-            m.get("PSC_D_ACC_IMAX", 0.1),
-            m.get("PSC_D_ACC_FLTT", 0.0),
-            0.0,
-            m.get("PSC_D_ACC_FLTD", 0.0),
-        )  # FLTE is applied to the measured acceleration
+        self.vel_pid.set_gains(m.get("PSC_D_VEL_P", 8.0), m.get("PSC_D_VEL_I", 0.0), m.get("PSC_D_VEL_D", 0.0),
+                               m.get("PSC_D_VEL_FF", 0.0), m.get("PSC_D_VEL_IMAX", 10.0), 0.0,
+                               m.get("PSC_D_VEL_FLTE", 5.0), m.get("PSC_D_VEL_FLTD", 5.0))  # fmt: skip
+        # acc_pid gets no FLTE: it is applied to the measured acceleration
+        self.acc_pid.set_gains(m.get("PSC_D_ACC_P", 0.05), m.get("PSC_D_ACC_I", 0.01), m.get("PSC_D_ACC_D", 0.0),
+                               0.0, m.get("PSC_D_ACC_IMAX", 0.1), m.get("PSC_D_ACC_FLTT", 0.0),
+                               0.0, m.get("PSC_D_ACC_FLTD", 0.0))  # fmt: skip
         self.acc_flte = m.get("PSC_D_ACC_FLTE", 20.0)
 
     def engage(self, x: float, rate: float, u_prev: float) -> None:
