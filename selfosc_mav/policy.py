@@ -20,7 +20,6 @@ ordered list of rules (:data:`RULES`), each taking the state the earlier ones le
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -35,8 +34,6 @@ from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
-
-log = logging.getLogger(__name__)
 
 #: Gross-error guard: a refined α this far from the describing function's is not trusted.
 REFINED_ALPHA_SANITY = 0.3
@@ -181,9 +178,17 @@ def _user_structure(s: _State) -> Decision:
 
 
 def _refined_evidence(s: _State) -> Decision:
+    failure = None
     if len(s.experiments) > 1:
-        s.joint_affine = _joint_affine(s.primary, s.experiments)
+        s.joint_affine, failure = _joint_affine(s.primary, s.experiments)
     s.evidence = refined_evidence(s.experiments, s.primary_index, s.joint_affine)
+    decision = _weigh_refined_evidence(s)
+    if failure is not None:  # not a report note (it never was), but the log says it
+        return decision.model_copy(update={"reason": f"{failure}; {decision.reason}"})
+    return decision
+
+
+def _weigh_refined_evidence(s: _State) -> Decision:
     if s.evidence is None:
         return Decision(rule=Rule.REFINED_EVIDENCE, outcome=s.structure,
                         reason="no refined fit of every structure for every experiment")
@@ -300,21 +305,22 @@ def identify(experiments: Sequence[AnalyzedRecord], structure: StructureRequest 
 # -- the evidence the rules weigh ------------------------------------------------------------------------------
 
 
-def _joint_affine(primary: AnalyzedRecord, experiments: Sequence[AnalyzedRecord]) -> RefinedFit | None:
-    """The affine fit of all experiments together, started from the primary's (its fit if the joint one fails)."""
+def _joint_affine(primary: AnalyzedRecord,
+                  experiments: Sequence[AnalyzedRecord]) -> tuple[RefinedFit | None, str | None]:
+    """The affine fit of all experiments together, started from the primary's (its fit if the joint one fails),
+    and why the joint fit failed (None if it did not)."""
     start = primary.refined.get(Structure.AFFINE)
     if start is None:
-        return None
+        return None, None
     try:
         return refine(
             [e.segment() for e in experiments], structure="affine", alpha=start.alpha,
             k_lin=start.k_lin, k_quad=start.k_quad, delta=start.delta, delay_s=start.delay_s, staged=False,
             lag_s=start.lag_s,
             known_delay_s=primary.delay_transport_s if primary.delay_source == DelaySource.GIVEN else 0.0,
-        )  # fmt: skip
+        ), None  # fmt: skip
     except IdentificationError as exc:
-        log.warning("joint affine refinement failed (%s); using the primary experiment's", exc)
-        return start
+        return start, f"joint affine refinement failed ({exc}); the primary experiment's is used"
 
 
 def refined_evidence(experiments: Sequence[AnalyzedRecord], primary_index: int,

@@ -106,12 +106,20 @@ def design_for(identification: Identification, ax: AxisProfile, options: TuneOpt
     return Design(ipd=ipd, model_function=mf)
 
 
+def _identify(experiments: list[AnalyzedExperiment], options: TuneOptions) -> Identification:
+    """The identification policy's verdict, each of its decisions logged with its reason."""
+    identification = identify(experiments, options.structure, options.estimator)
+    for decision in identification.decisions:
+        log.info("identification, %s: %s (%s)", decision.rule, decision.outcome, decision.reason)
+    return identification
+
+
 def identify_and_design(
     axis: Axis, profile: VehicleProfile, experiments: list[AnalyzedExperiment], options: TuneOptions, dialect: str,
 ) -> tuple[TuneResult, IPDDesign, ModelFunction]:
     """Model choice (paper §4), I-PD design (eqs. 10–14) and its stability check, as a report with nothing
     written (the offline analysis, and the first half of :func:`tune`)."""
-    identification = identify(experiments, options.structure, options.estimator)
+    identification = _identify(experiments, options)
     design = design_for(identification, profile.for_axis(axis), options)
     report = TuneResult.assemble(
         axis=axis, vehicle=profile.name, started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
@@ -188,7 +196,7 @@ def tune(
     record_paths: list[Path] = []
     experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment)
     started = datetime.now(UTC).isoformat(timespec="seconds")
-    identification = identify(experiments, options.structure, options.estimator)
+    identification = _identify(experiments, options)
     design = design_for(identification, profile.for_axis(axis), options)
     planned, mapping = planned_with_mapping(axis, dialect, design.ipd)
     if mapping is not None:

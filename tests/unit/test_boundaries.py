@@ -78,8 +78,6 @@ class Layer:
     allowed: frozenset[str] | None
     pure: bool = False
     """Also nothing outside numerics and PURE_ALLOWED's stdlib (no I/O, no clocks, no pymavlink)."""
-    confirm: str = ""
-    """Lead: confirm at merge (a row the design does not fix yet, or a module another helper is writing)."""
     pending: str = ""
     """The tree breaks this row until that change is merged: expected to fail (strictly) until then."""
 
@@ -91,33 +89,30 @@ def _layer(group: str, *allowed: str, **kw: Any) -> Layer:
     return Layer(group, frozenset(allowed) | ({"errors"} if group not in FOUNDATIONS else set()), **kw)
 
 
-# The table (design.md: cli -> tune -> {transaction, policy, experiment, link, ident, design, report, config};
-# report a view of results; ident/design pure). LEAD, AT MERGE: confirm every row with ``confirm=`` (modules
-# other helpers are writing, or rows the design leaves open) and drop ``pending=`` once that change is in (its
-# row then passes, and a strict xfail that passes fails the run, so it cannot be forgotten). A group with no
-# module yet is skipped; a module with no row fails test_every_module_has_a_row.
+# The table (design.md: cli -> tune -> {transaction, policy, analysis, experiment, link, ident, design, report,
+# config}; report a view of results and records; ident/design/policy pure). A row with ``pending=`` is one the
+# tree breaks until a change lands (a strict xfail: once it passes, the run fails until the marker goes). A group
+# with no module is skipped; a module with no row fails test_every_module_has_a_row.
 LAYERS: list[Layer] = [
     Layer("cli", None),
     _layer("tune", "transaction", "policy", "analysis", "experiment", "link", "ident", "design", "report",
-           "results", "config", "axes", "enums", "files", "paramfile", "backup", "writeback", "verify",
-           confirm="backup, writeback, verify, paramfile: while transaction.py takes over the gain writing"),
+           "results", "config", "axes", "enums", "files", "paramfile", "backup", "writeback", "verify"),
+    # the gain-writing transaction: backup -> write -> read back -> verify -> keep the better or revert
     _layer("transaction", "link", "design", "results", "config", "files", "paramfile", "backup", "writeback",
-           "verify", "experiment", "axes", "enums", confirm="new module (spine helper); which steps it calls"),
-    _layer("policy", "ident", "design", "results", "config", "axes", "enums", pure=True,
-           confirm="new module (spine helper); config for the profile's thresholds"),
-    _layer("analysis", "ident", "design", "results", "config", "axes", "enums", pure=True,
-           confirm="a module the design names (tune's per-record analysis); not written yet"),
-    _layer("report", "results", "files", "axes", "enums", pending="report becomes a view of results.py (spine)"),
-    _layer("results", "ident", "design", "axes", "enums", confirm="new module (spine helper): data only"),
-    _layer("verify", "experiment", "link", "ident", "design", "results", "config", "files", "axes", "enums",
-           pending="verify takes its result type from results.py, not report.py (spine)"),
+           "verify", "experiment", "axes", "enums"),
+    _layer("policy", "ident", "design", "results", "config", "axes", "enums", pure=True),
+    # per-record analysis: reads records (experiment), asks the pure layers, logs
+    _layer("analysis", "experiment", "ident", "design", "results", "config", "link", "axes", "enums"),
+    # a view: of the results, and of the records for the plot; never link, tune or the transaction
+    _layer("report", "results", "experiment", "files", "axes", "enums"),
+    _layer("results", "ident", "design", "axes", "enums"),
+    _layer("verify", "experiment", "link", "ident", "design", "results", "config", "files", "axes", "enums"),
     _layer("experiment", "link", "ident", "axes", "enums", "files", "config"),
-    _layer("backup", "link", "design", "results", "files", "paramfile", "writeback", "axes", "enums",
-           confirm="the parameter backup: part of the transaction's layer"),
-    _layer("writeback", "link", "results", "files", "paramfile", "axes", "enums",
-           confirm="the parameter restore: part of the transaction's layer"),
+    _layer("backup", "link", "design", "results", "files", "paramfile", "writeback", "axes", "enums"),
+    _layer("restore", "link", "design", "backup", "writeback", "files", "paramfile", "axes", "enums"),
+    _layer("writeback", "link", "results", "files", "paramfile", "axes", "enums"),
     _layer("link", "axes", "enums", "files"),
-    _layer("config", "axes", "enums", "files", confirm="config reads profile files (files for the path rules)"),
+    _layer("config", "axes", "enums", "files"),
     _layer("paramfile", "files", "axes", "enums"),
     _layer("files"),
     _layer("ident", "axes", "enums", pure=True),
