@@ -218,7 +218,7 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
         transport, transport_std, source = max(echo.delay_s, 0.0), echo.std_s, DelaySource.ECHO
     if fits:
         best = fits.get(Structure.AFFINE) or min(fits.values(), key=lambda f: f.rms_residual)
-        transport_std = best.std["delay_s"]
+        transport_std = best.std.delay_s
         if source in (DelaySource.NONE, DelaySource.ECHO):
             transport, source = max(best.delay_s, 0.0), DelaySource.FITTED
         if best.lag_s > 0.0 and cycle.omega_rad_s > 0.0:

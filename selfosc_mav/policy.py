@@ -68,8 +68,7 @@ class AnalyzedRecord(Protocol):
 def fit_parameters(fit: RefinedFit) -> tuple[ModelParameters, ModelParameters]:
     """A refined fit's values and their standard deviations."""
     values = ModelParameters.of(fit)
-    std = ModelParameters(alpha=fit.std["alpha"], k_lin=fit.std["k_lin"], k_quad=fit.std["k_quad"],
-                          delta=fit.std["delta"])
+    std = ModelParameters(alpha=fit.std.alpha, k_lin=fit.std.k_lin, k_quad=fit.std.k_quad, delta=fit.std.delta)
     return values, std
 
 

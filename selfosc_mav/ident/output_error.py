@@ -16,7 +16,7 @@ from scipy.optimize import least_squares
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import IdentificationError
 from selfosc_mav.ident.forward_model import hermite, simulate_nodes
-from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
+from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, FitStd, RefinedFit
 from selfosc_mav.ident.segment import PreparedSegment
 
 __all__ = ["fit_output_error"]
@@ -175,7 +175,7 @@ def fit_output_error(
     cov = cov * np.outer(factor, factor)
     stds_vec = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     a, kl, kq, d, tau, lag = unpack(theta)
-    std = {name: (float(stds_vec[index[name]]) if name in index else 0.0) for name in PARAMETER_NAMES}
+    std = FitStd(**{name: (float(stds_vec[index[name]]) if name in index else 0.0) for name in PARAMETER_NAMES})
     rms = math.sqrt(float(res @ res) / res.size)
     y_all = np.concatenate([p.y - np.mean(p.y) for p in prepared])
     spread = math.sqrt(float(y_all @ y_all) / y_all.size)

@@ -206,7 +206,7 @@ def _fit_lag_mode(
     # A lag shows up in the pure-delay fit as extra delay (same phase to first order): without a significant
     # one beyond the given delay there is no lag to find, and the second fit is skipped.
     excess = plain.delay_s - given_delay_s if fit_delay else math.inf
-    if lag0 <= 0.0 and excess <= max(LAG_MIN_SIGMA * plain.std["delay_s"], LAG_MIN_DELAY_FRACTION * period):
+    if lag0 <= 0.0 and excess <= max(LAG_MIN_SIGMA * plain.std.delay_s, LAG_MIN_DELAY_FRACTION * period):
         return plain.model_copy(update={"lag_choice": "auto: delay"})
     plain_values = {n: plain.value(n) for n in PARAMETER_NAMES}
     if lag0 > 0.0:
@@ -236,7 +236,7 @@ def _fit_lag_mode(
     ssr_lag = lagged.rms_residual**2 * lagged.samples
     f_stat = (ssr_plain - ssr_lag) / max(ssr_lag / dof, 1e-300)
     total = plain.evaluations + lagged.evaluations
-    if f_stat >= LAG_MIN_F and lagged.lag_s >= LAG_MIN_SIGMA * lagged.std["lag_s"]:
+    if f_stat >= LAG_MIN_F and lagged.lag_s >= LAG_MIN_SIGMA * lagged.std.lag_s:
         return lagged.model_copy(update={"lag_choice": "auto: lag", "evaluations": total})
     return plain.model_copy(update={"lag_choice": "auto: delay", "evaluations": total})
 

@@ -9,12 +9,35 @@ from pydantic import BaseModel, ConfigDict, Field, computed_field
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError
 
-__all__ = ["PARAMETER_NAMES", "Z95", "RefinedFit"]
+__all__ = ["PARAMETER_NAMES", "Z95", "FitStd", "RefinedFit"]
 
 PARAMETER_NAMES = ("alpha", "k_lin", "k_quad", "delta", "delay_s", "lag_s")
 
 #: Two-sided 95 % quantile of the normal distribution.
 Z95 = 1.959963984540054
+
+
+class FitStd(BaseModel):
+    """Standard deviation of each fitted parameter of :data:`PARAMETER_NAMES` (0 for one held fixed).
+
+    Units as the parameters: α, k_lin, k_quad, δ in command units per unit of x (and its derivatives), τ and
+    T_a in s.
+    """
+
+    model_config = ConfigDict(frozen=True)
+
+    alpha: float
+    k_lin: float
+    k_quad: float
+    delta: float
+    delay_s: float
+    lag_s: float
+
+    def of(self, name: str) -> float:
+        """The standard deviation of parameter ``name`` (one of :data:`PARAMETER_NAMES`)."""
+        if name not in PARAMETER_NAMES:
+            raise ConfigError(f"unknown parameter {name!r}; known: {PARAMETER_NAMES}")
+        return float(getattr(self, name))
 
 
 class RefinedFit(BaseModel):
@@ -38,8 +61,8 @@ class RefinedFit(BaseModel):
     lag_choice : str
         How the lag was decided: ``"off"`` (not tried), ``"on"`` (always fitted), ``"auto: lag"`` /
         ``"auto: delay"`` (the rule of :data:`LAG_MIN_F` and :data:`LAG_MIN_SIGMA` kept / rejected it).
-    std : dict
-        Standard deviation of each fitted parameter (keys of :data:`PARAMETER_NAMES`; 0 for fixed ones).
+    std : FitStd
+        Standard deviation of each fitted parameter (0 for fixed ones).
     rms_residual : float
         Root-mean-square of the measured − simulated position (units of x).
     relative_residual : float
@@ -68,7 +91,7 @@ class RefinedFit(BaseModel):
     k_quad: float
     delta: float
     delay_s: float
-    std: dict[str, float]
+    std: FitStd
     rms_residual: float
     relative_residual: float
     samples: int
@@ -90,13 +113,13 @@ class RefinedFit(BaseModel):
 
     def ci95(self, name: str) -> tuple[float, float]:
         """95 % confidence interval (value ± 1.96·std) of parameter ``name``."""
-        v, s = self.value(name), self.std[name]
+        v, s = self.value(name), self.std.of(name)
         return v - Z95 * s, v + Z95 * s
 
     def relative_std(self, name: str) -> float:
         """std/|value| of parameter ``name`` (inf for a zero value)."""
         v = abs(self.value(name))
-        return self.std[name] / v if v > 0.0 else math.inf
+        return self.std.of(name) / v if v > 0.0 else math.inf
 
     @property
     def drag_relative_std(self) -> float:

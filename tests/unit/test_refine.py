@@ -84,7 +84,7 @@ def test_delay_and_noise_linear_plant_with_confidence_intervals() -> None:
     np.testing.assert_allclose(fit.alpha, alpha, rtol=0.02)
     np.testing.assert_allclose(fit.k_lin, k_lin, rtol=0.02)
     assert abs(fit.delay_s - 0.05) < 0.005
-    assert fit.k_quad == 0.0 and fit.std["k_quad"] == 0.0
+    assert fit.k_quad == 0.0 and fit.std.k_quad == 0.0
     for name, truth in (("alpha", alpha), ("k_lin", k_lin), ("delay_s", 0.05)):
         lo, hi = fit.ci95(name)
         assert lo <= truth <= hi, (name, lo, truth, hi)
@@ -153,7 +153,7 @@ def test_bias_and_joint_fit_of_two_experiments_falcon_heave() -> None:
 def test_fixed_delay_is_kept() -> None:
     t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, FALCON_RELAY, rate_hz=50.0, latency_s=0.04)
     fit = _fit("linear", t, y, u, i0, FALCON_RELAY, 50.0, fit_delay=False)
-    assert fit.delay_s == 0.01 and not fit.fitted_delay and fit.std["delay_s"] == 0.0
+    assert fit.delay_s == 0.01 and not fit.fitted_delay and fit.std.delay_s == 0.0
     assert fit.model_dump(mode="json")["ci95"]["alpha"][0] < fit.alpha
 
 

@@ -109,7 +109,7 @@ def test_noisy_lag_free_record_rejects_the_lag() -> None:
     # 0.2° noise, no lag: the lag does not pass the F / 3 σ rule (seeded), so T_a is reported as 0.
     fit, _ = _fit(FALCON_YAW, FALCON_RELAY, "linear", 0.0, noise=math.radians(0.2), seed=3)
     assert fit.lag_choice == "auto: delay" and fit.lag_s == 0.0 and not fit.fitted_lag
-    assert fit.std["lag_s"] == 0.0
+    assert fit.std.lag_s == 0.0
 
 
 def test_lag_in_json_and_structures() -> None:
