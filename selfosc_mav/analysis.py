@@ -17,8 +17,8 @@ from selfosc_mav.axes import Axis
 from selfosc_mav.config import AxisProfile, HeaveProfile, VehicleProfile
 from selfosc_mav.enums import DelaySource, StopReason, Structure
 from selfosc_mav.errors import IdentificationError
+from selfosc_mav.experiment.plan import Envelope, ExperimentPlan
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.experiment.relay_run import Envelope, ExperimentPlan
 from selfosc_mav.ident.echo_delay import EchoDelay, echo_delay, switch_times
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle

@@ -22,8 +22,8 @@ from selfosc_mav.cli_common import (
 )
 from selfosc_mav.cli_options import DEFAULT_VERIFY_STEP, AnalyzeOptions, TuneCommandOptions, check_verify_step
 from selfosc_mav.errors import ConfigError, ExperimentAbort
+from selfosc_mav.experiment.plan import Progress
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.experiment.relay_run import Progress
 
 
 def add_tune_commands(sub: Any) -> None:
@@ -135,9 +135,10 @@ class _ProgressPrinter:
 
 
 def _run_tune(args: argparse.Namespace, axis: Axis) -> int:
+    from selfosc_mav.analysis import AnalyzedExperiment
     from selfosc_mav.config import load_profile
     from selfosc_mav.report import human_summary, save_report
-    from selfosc_mav.tune import AnalyzedExperiment, TuneOptions, tune
+    from selfosc_mav.tune import TuneOptions, tune
 
     require_connection(args)
     profile = load_profile(args.profile)
@@ -225,10 +226,11 @@ def _add_analyze(sub: Any) -> None:
 
 
 def _run_analyze(args: argparse.Namespace) -> int:
+    from selfosc_mav.analysis import analyze_record
     from selfosc_mav.config import load_profile
     from selfosc_mav.errors import IdentificationError
     from selfosc_mav.report import human_summary, save_report
-    from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design, planned_parameters
+    from selfosc_mav.tune import TuneOptions, identify_and_design, planned_parameters
 
     profile = load_profile(args.profile)
     records = [RunRecord.load(path) for path in args.records]

@@ -22,9 +22,6 @@ from selfosc_mav.analysis import (
     AnalyzedExperiment,
     analyze_record,
     experiment_plans,
-    loop_delay_s,
-    record_echo_delay,
-    record_segment,
 )
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.config import AxisProfile, Dialect, ModelFunctionKind, VehicleProfile
@@ -34,21 +31,19 @@ from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
 from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
 from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutError, UnstableDesignError
+from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.experiment.relay_run import ProgressCallback, RelayExperiment
+from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.link.base import VehicleLink
-from selfosc_mav.policy import REFINED_ALPHA_SANITY, identify
+from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
 from selfosc_mav.results import Design, Identification, TuneResult
 from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, resolve_dialect
 from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
 
-__all__ = [
-    "REFINED_ALPHA_SANITY", "AnalyzedExperiment", "TuneOptions", "TuneOutcome", "analyze_record", "design_for",
-    "experiment_plans", "identify_and_design", "loop_delay_s", "planned_parameters", "planned_with_mapping",
-    "record_echo_delay", "record_segment", "resolve_dialect", "tune",
-]  # fmt: skip
+__all__ = ["TuneOptions", "TuneOutcome", "design_for", "identify_and_design", "planned_parameters",
+           "planned_with_mapping", "tune"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 

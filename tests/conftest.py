@@ -18,10 +18,6 @@ import sim.pytest_plugin
 PLUGIN_NAME = "selfosc_sim"
 #: The fixtures that start the simulator process (sim/pytest_plugin.py); every simulator fixture builds on them.
 SIM_FIXTURES = frozenset({"selfosc_sim", "selfosc_sim_module"})
-#: Fixtures defined in test modules that still start the simulator their own way (not through SIM_FIXTURES).
-#: Lead: move them onto ``selfosc_sim`` (tests/link/test_sim_integration.py, tests/link/test_release_udp.py)
-#: and empty this set.
-LEGACY_SIM_FIXTURES = frozenset({"sim_address", "sim_link"})
 INTEGRATION_DIR = Path(__file__).parent / "integration"
 
 
@@ -39,7 +35,7 @@ def starts_the_simulator(item: pytest.Item) -> bool:
     if INTEGRATION_DIR in Path(item.path).parents:
         return True
     used = set(getattr(item, "fixturenames", ()))
-    return bool(used & (SIM_FIXTURES | LEGACY_SIM_FIXTURES))
+    return bool(used & SIM_FIXTURES)
 
 
 @pytest.hookimpl(tryfirst=True)  # before -m deselects by marker

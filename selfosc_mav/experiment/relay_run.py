@@ -27,7 +27,7 @@ from selfosc_mav.enums import AbortReason, StopReason
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
 from selfosc_mav.experiment.echo import EchoMonitor
 from selfosc_mav.experiment.guards import SampleGuard
-from selfosc_mav.experiment.plan import Envelope, ExperimentPlan, ExperimentResult, Progress, ProgressCallback
+from selfosc_mav.experiment.plan import ExperimentPlan, ExperimentResult, Progress, ProgressCallback
 from selfosc_mav.experiment.record import Recorder, RunRecord
 from selfosc_mav.ident.estimators import estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze_limit_cycle, is_steady
@@ -35,9 +35,7 @@ from selfosc_mav.ident.relay import HysteresisRelay
 from selfosc_mav.link.base import MODE_MANUAL, Sample, VehicleLink, command_to_pwm, pwm_to_command
 from selfosc_mav.link.override import OverrideSession
 
-# The plan and result types are re-exported for the importers that still take them from here
-# (tune.py, cli_vehicle.py, tests/unit/test_refine_pipeline.py, tests/unit/test_echo_delay.py).
-__all__ = ["Envelope", "ExperimentPlan", "ExperimentResult", "Progress", "ProgressCallback", "RelayExperiment"]
+__all__ = ["RelayExperiment"]
 
 log = logging.getLogger(__name__)
 

@@ -20,7 +20,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-from selfosc_mav.axes import AXES, Axis
+from selfosc_mav.axes import Axis
 
 if TYPE_CHECKING:
     from selfosc_mav.link.params import ParamReads
@@ -34,10 +34,6 @@ MODE_GUIDED = 4
 MODE_SURFACE = 9
 MODE_POSHOLD = 16
 MODE_MANUAL = 19
-
-#: The MAVLink message each axis is measured from (kept for its importers; new code asks
-#: ``selfosc_mav.axes.spec(axis).measurement_message``).
-SAMPLE_MESSAGE: dict[Axis, str] = {axis: s.measurement_message for axis, s in AXES.items()}
 
 PWM_NEUTRAL_US = 1500
 PWM_HALF_RANGE_US = 400

@@ -23,6 +23,7 @@ from typing import Any
 import pytest
 
 from selfosc_mav.experiment.record import RunRecord
+from sim.pytest_plugin import SimFactory
 from sim.testing import SimProcess
 from tests.integration.conftest import ROOT, Observer, run_cli
 
@@ -197,14 +198,14 @@ def journal_relay_s(path: Path) -> float:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(3))
-def test_no_false_pilot_through_a_lossy_link(tmp_path: Path, seed: int) -> None:
+def test_no_false_pilot_through_a_lossy_link(selfosc_sim: SimFactory, tmp_path: Path, seed: int) -> None:
     # Issue 10's campaign link (20 % loss, 150 ms ± 30 ms each way, 10 % duplication, reordering) in real
     # time (no lock-step: the proxy's latency would make every frame wait for the fallback): stale, late
     # and duplicated echoes of our own commands never look like a pilot. A dry run, so nothing is written.
     from tests.support.lossy_proxy import LossyProxy
 
-    with SimProcess(["--profile", "falcon", "--speedup", "1"]) as sim, \
-            LossyProxy(sim.address, loss=0.2, latency_s=0.15, jitter_s=0.03, duplicate=0.1, seed=seed) as proxy:
+    sim = selfosc_sim("--profile", "falcon", speedup=1)
+    with LossyProxy(sim.address, loss=0.2, latency_s=0.15, jitter_s=0.03, duplicate=0.1, seed=seed) as proxy:
         run = run_cli("--connect", f"udpout:{proxy.address}", "--profile", "falcon", "tune-yaw", "--arm",
                       "--quiet", "--dry-run", "--dialect", "ipd", "--out", str(tmp_path), timeout_s=200.0)
     assert "(pilot)" not in run.stderr, run.stderr

@@ -21,6 +21,7 @@ import pytest
 
 from selfosc_mav.backup import BackupIdentity, format_backup, read_backup
 from selfosc_mav.cli import main
+from sim.pytest_plugin import SimFactory
 from sim.testing import SimProcess
 from tests.integration.conftest import Observer, run_cli
 from tests.support.lossy_proxy import LossyProxy
@@ -63,17 +64,16 @@ def _restore(capsys: pytest.CaptureFixture[str], address: str, backup: Path, *ex
 
 
 @pytest.fixture(scope="module")
-def shared(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[SimProcess, Path, Observer]]:
+def shared(selfosc_sim_module: SimFactory,
+           tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[SimProcess, Path, Observer]]:
     """One lock-step FALCON simulator for the tests that leave its parameters at the defaults."""
-    folder = tmp_path_factory.mktemp("shared-sim")
-    params = folder / "sim.parm"
-    sim = SimProcess(["--profile", "falcon", "--lockstep", "--speedup", "20", "--params-file", str(params)]).start()
+    params = tmp_path_factory.mktemp("shared-sim") / "sim.parm"
+    sim = selfosc_sim_module("--profile", "falcon", lockstep=True, speedup=20, params_file=params)
     obs = Observer(sim.address)
     try:
         yield sim, params, obs
     finally:
         obs.close()
-        sim.stop()
 
 
 def _snapshot(params: Path) -> str | None:

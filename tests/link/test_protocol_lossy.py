@@ -19,6 +19,7 @@ from selfosc_mav.errors import LinkError, ParameterError, ParameterMissingError,
 from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, MODE_STABILIZE
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.params import param_presence, read_param_any
+from sim.pytest_plugin import SimFactory
 from tests.support.lossy_proxy import LossyProxy
 from tests.support.peers import PeerParam, ScriptedVehicle, default_params
 
@@ -220,14 +221,12 @@ def test_duplicated_and_reordered_samples_are_delivered_once_in_order() -> None:
 
 @pytest.mark.slow  # the same through the whole CLI, 10 seeds: tests/integration/test_faults_verify.py
 @pytest.mark.skipif(importlib.util.find_spec("sim") is None, reason="bundled simulator not available")
-def test_dialect_probes_against_the_simulator_under_loss() -> None:
+def test_dialect_probes_against_the_simulator_under_loss(selfosc_sim: SimFactory) -> None:
     """The simulator's stock-ArduSub mode (≤ 4.6: silent on unknown names; sim/README.md: no IPD_* with
     ``--autopilot ardusub``) at 20 % loss + 150 ± 30 ms: the two silent names are decided by the full list."""
-    from sim.testing import SimProcess
-
     expected = {"IPD_YAW_KP": False, "PSC_D_POS_P": False, "PSC_POSZ_P": True}
+    sim = selfosc_sim("--profile", "falcon", "--autopilot", "ardusub")
     with (
-        SimProcess(["--profile", "falcon", "--autopilot", "ardusub"]) as sim,
         LossyProxy(sim.address, seed=11, **LOSSY) as proxy,
         MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=10.0) as link,
     ):

@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from selfosc_mav.link.base import MODE_MANUAL
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.override_keeper import OverrideKeeper
+from sim.pytest_plugin import SimFactory
 from tests.support.lossy_proxy import LossyProxy
 from tests.support.peers import ScriptedVehicle
 
@@ -92,14 +93,10 @@ def latest_echo(link: MavlinkLink, ch: int, settle_s: float) -> int:
 
 
 @pytest.fixture
-def sim_link() -> Iterator[tuple[MavlinkLink, OverrideDropper, LossyProxy]]:
-    from sim.testing import SimProcess
-
+def sim_link(selfosc_sim: SimFactory) -> Iterator[tuple[MavlinkLink, OverrideDropper, LossyProxy]]:
     dropper = OverrideDropper(4)
-    with (
-        SimProcess(["--profile", "falcon", "--override-expiry", "latch"]) as sim,
-        LossyProxy(sim.address, drop_filter=dropper) as proxy,
-    ):
+    sim = selfosc_sim("--profile", "falcon", "--override-expiry", "latch")
+    with LossyProxy(sim.address, drop_filter=dropper) as proxy:
         link = MavlinkLink.connect(f"udpout:{proxy.address}", timeout_s=10.0, release_timeout_s=3.0)
         try:
             link.write_param("RC_OVERRIDE_TIME", 1.0)

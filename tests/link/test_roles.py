@@ -8,7 +8,6 @@ import pytest
 
 from selfosc_mav.errors import ParameterTimeoutError
 from selfosc_mav.link.base import (
-    SAMPLE_MESSAGE,
     OverrideChannel,
     ParameterAccess,
     TelemetrySource,
@@ -37,10 +36,6 @@ def test_mavlink_link_has_every_role() -> None:
         link.close()
         peer.close()
     assert link.transport.closed
-
-
-def test_sample_message_is_the_axis_spec() -> None:
-    assert SAMPLE_MESSAGE == {"yaw": "ATTITUDE", "heave": "GLOBAL_POSITION_INT"}
 
 
 class OnlyParameters:

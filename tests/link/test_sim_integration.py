@@ -3,12 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import os
-import re
-import subprocess
-import sys
-import threading
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -17,6 +11,7 @@ from selfosc_mav.link.base import MODE_MANUAL, command_to_pwm
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.link.params import PARAM_ALIASES, read_param_any
+from sim.pytest_plugin import SimFactory
 
 pytestmark = [
     pytest.mark.timeout(40),
@@ -27,32 +22,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture
-def sim_address() -> Iterator[str]:
-    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim", "--listen", "127.0.0.1:0", "--profile", "falcon", "--lockstep"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
-        text=True,
-        cwd=REPO,
-        env=env,
-    )
-    try:
-        assert proc.stdout is not None
-        line: list[str] = []
-        reader = threading.Thread(target=lambda: line.append(proc.stdout.readline() if proc.stdout else ""))
-        reader.start()
-        reader.join(timeout=15)
-        m = re.fullmatch(r"READY udp:(127\.0\.0\.1):(\d+)", line[0].strip() if line else "")
-        assert m, f"no READY line from the simulator (got {line!r})"
-        yield f"udpout:{m.group(1)}:{m.group(2)}"
-    finally:
-        proc.terminate()  # by PID: only the process we started
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+def sim_address(selfosc_sim: SimFactory) -> str:
+    return f"udpout:{selfosc_sim('--profile', 'falcon', lockstep=True).address}"
 
 
 def test_params_arm_manual_samples_and_override(sim_address: str) -> None:

@@ -11,9 +11,9 @@ import random
 
 import pytest
 
+from selfosc_mav.analysis import record_echo_delay
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.ident.echo_delay import MIN_SWITCHES, echo_delay, switch_times
-from selfosc_mav.tune import record_echo_delay
 from tests.support.fake_link import FakeLink, FakePlant
 
 
@@ -88,7 +88,8 @@ def test_switch_times_start_at_the_relay() -> None:
 def test_fake_link_echo_is_recorded_by_the_relay_experiment() -> None:
     """FakeLink applies an override at once and reports RC_CHANNELS with every sample: each switch shows in
     the next report, one sample interval (20 ms at 50 Hz) after its deciding sample."""
-    from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
+    from selfosc_mav.experiment.plan import ExperimentPlan
+    from selfosc_mav.experiment.relay_run import RelayExperiment
     from selfosc_mav.ident.relay import RelaySettings
 
     link = FakeLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, full_scale=600.0), sample_rate_hz=50.0, armed=True)
@@ -103,7 +104,8 @@ def test_fake_link_echo_is_recorded_by_the_relay_experiment() -> None:
 
 
 def test_no_rc_channels_means_no_echo_and_no_delay() -> None:
-    from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
+    from selfosc_mav.experiment.plan import ExperimentPlan
+    from selfosc_mav.experiment.relay_run import RelayExperiment
     from selfosc_mav.ident.relay import RelaySettings
 
     link = FakeLink(yaw=FakePlant(alpha=80.0, k_lin=300.0, full_scale=600.0), sample_rate_hz=50.0, armed=True,

@@ -12,12 +12,14 @@ from pathlib import Path
 
 import pytest
 
+from selfosc_mav.analysis import analyze_record
 from selfosc_mav.config import load_profile
+from selfosc_mav.experiment.plan import ExperimentPlan
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.experiment.relay_run import ExperimentPlan, RelayExperiment
+from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import Axis
-from selfosc_mav.tune import TuneOptions, analyze_record, identify_and_design
+from selfosc_mav.tune import TuneOptions, identify_and_design
 from tests.support.fake_link import FakeLink, FakePlant
 from tests.support.relay_loop import sampled_relay_loop
 from tests.unit.test_refine import FALCON_RELAY, FALCON_YAW

@@ -241,7 +241,7 @@ def test_heave_leaving_the_envelope_after_entering_aborts() -> None:
 def test_override_echo_is_recorded_at_the_telemetry_rate_and_times_the_command_path(tmp_path: Path) -> None:
     # The FakeLink applies an override at once and reports RC_CHANNELS with each sample, so every switch
     # shows in the next report: delay bracketed by [0, one sample interval] (analytic, 1/200 Hz = 5 ms).
-    from selfosc_mav.tune import record_echo_delay
+    from selfosc_mav.analysis import record_echo_delay
 
     link = falcon_link()
     record = RelayExperiment(link, yaw_plan(), tmp_path / "r.json").run().record
@@ -256,7 +256,7 @@ def test_override_echo_is_recorded_at_the_telemetry_rate_and_times_the_command_p
 
 
 def test_no_echo_when_disabled_or_not_reported(tmp_path: Path) -> None:
-    from selfosc_mav.tune import record_echo_delay
+    from selfosc_mav.analysis import record_echo_delay
 
     link = falcon_link()
     record = RelayExperiment(link, yaw_plan(echo_rate_hz=0.0), tmp_path / "a.json").run().record
