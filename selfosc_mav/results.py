@@ -15,7 +15,7 @@ from __future__ import annotations
 from enum import StrEnum
 from typing import Any, Literal, Protocol
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, ConfigDict, model_serializer
 from pydantic_core.core_schema import SerializerFunctionWrapHandler
 
 from selfosc_mav.axes import Axis
@@ -288,8 +288,9 @@ class TuneResult(_Result):
     tuned_params_file: str | None = None
     verification: Verification | None = None
     notes: list[str] = []
-    decisions: list[Decision] = Field(default=[], exclude=True)
-    """The identification policy's decisions (their notes are in ``notes``; not in the JSON report)."""
+    decisions: list[Decision] = []
+    """The identification policy's decisions in the order its rules ran, each with its reason (those worth a
+    line are also in ``notes``)."""
 
     @classmethod
     def assemble(cls, *, axis: Axis, vehicle: str, started_utc: str, experiments: list[ExperimentSummary],
