@@ -42,7 +42,12 @@ def build_wheel(out: Path) -> Path:
 def test_the_wheel_carries_the_bundled_profiles(tmp_path: Path) -> None:
     names = set(zipfile.ZipFile(build_wheel(tmp_path)).namelist())
     assert set(BUNDLED) <= names
-    assert "selfosc_mav/cli.py" in names and "sim/cli.py" in names
+    # every module of both packages, so a new subpackage missing from pyproject's explicit list is caught here
+    listing = ["git", "ls-files", "--cached", "--others", "--exclude-standard", "selfosc_mav", "sim"]
+    sources = subprocess.run(listing, cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    modules = {name for name in sources if name.endswith(".py")}
+    assert modules and "sim/endpoint/dispatch.py" in modules
+    assert sorted(modules - names) == []
 
 
 @pytest.mark.slow
