@@ -18,7 +18,7 @@ from selfosc_mav.design.dialects import DIALECT_PROBES
 from selfosc_mav.errors import ConfigError, LinkError, ParameterError
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.link.params import param_presence, values_match
-from selfosc_mav.writeback import READ_DEADLINE_S, read_back, same_as_written, write_verified
+from selfosc_mav.writeback import READ_DEADLINE_S, read_back, write_verified
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ def apply_restore(link: VehicleLink, plan: RestorePlan, read_deadline_s: float =
         raise
     if not same:
         differ = ", ".join(f"{n} {values[n]:.9g} (wrote {v:.9g})" for n, v in changed.items()
-                           if not same_as_written(values[n], v))
+                           if not values_match(v, values[n]))
         raise ParameterError(f"read-back differs ({differ}); {_put_back(link, changed, current)}")
     return stored
 

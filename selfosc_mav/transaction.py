@@ -1,11 +1,11 @@
 """The gain-writing transaction: backup → write → read back → verify → keep the better or revert.
 
 Nothing is written unless a backup of every parameter to be touched is on disk; each write is verified by its
-echo and all are read back (equal within float32, :func:`selfosc_mav.writeback.same_as_written`); any failure
-puts the backup back before it is raised. With ``--verify`` the guarded closed-loop step decides: a pass
-keeps the new gains; a miss with ``--revert-on-fail`` restores the backup; a miss without it gives the
-previous gains the same step and keeps whichever set followed the model function better. The vehicle is
-never left worse than it was found.
+echo and all are read back, compared by the one float32 rule (:func:`selfosc_mav.link.params.values_match`,
+also used for the restore); any failure puts the backup back before it is raised. With ``--verify`` the
+guarded closed-loop step decides: a pass keeps the new gains; a miss with ``--revert-on-fail`` restores the
+backup; a miss without it gives the previous gains the same step and keeps whichever set followed the model
+function better. The vehicle is never left worse than it was found.
 
 Also here: which parameter dialect to write (:func:`resolve_dialect`) and the atomic tuned-parameter file.
 """
@@ -33,7 +33,7 @@ from selfosc_mav.errors import (
 )
 from selfosc_mav.files import write_atomic
 from selfosc_mav.link.base import VehicleLink
-from selfosc_mav.link.params import param_presence
+from selfosc_mav.link.params import param_presence, values_match
 from selfosc_mav.paramfile import format_params
 from selfosc_mav.results import Verification, WriteOutcome
 from selfosc_mav.verify import StepGuard, VerificationAbort, verify_step_response
@@ -43,7 +43,6 @@ from selfosc_mav.writeback import (
     RestoreIncompleteError,
     read_back,
     restore_backup,
-    same_as_written,
     write_verified,
 )
 
@@ -201,7 +200,7 @@ class GainTransaction:
                 raise ParameterError(f"{why}; {state}") from exc
             raise
         if not out.verified:
-            differ = {n: v for n, v in out.readback.items() if not same_as_written(v, self.planned[n])}
+            differ = {n: v for n, v in out.readback.items() if not values_match(self.planned[n], v)}
             why = f"read-back differs from what was written ({differ})"
             raise ParameterError(f"{why}; {self._roll_back(why)}")
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from selfosc_mav.errors import LinkError, ParameterError, ParameterMissingError, ParameterTimeoutError
 from selfosc_mav.link.base import VehicleLink
-from selfosc_mav.link.params import float32
+from selfosc_mav.link.params import values_match
 
 log = logging.getLogger(__name__)
 
@@ -128,11 +128,6 @@ def _describe_failure(exc: BaseException) -> str:
     return str(exc)
 
 
-def same_as_written(stored: float, written: float) -> bool:
-    """Whether a parameter the vehicle reports equals what was written: MAVLink carries float32 values."""
-    return float32(stored) == float32(written)
-
-
 def read_back(link: VehicleLink, params: Mapping[str, float],
               deadline_s: float = READ_DEADLINE_S) -> tuple[dict[str, float], bool]:
     """Read every parameter again (retried, see :func:`read_values`) and compare within float32 precision.
@@ -140,7 +135,7 @@ def read_back(link: VehicleLink, params: Mapping[str, float],
     Raises ParameterTimeoutError when a parameter gives no answer within ``deadline_s``.
     """
     values = read_values(link, list(params), deadline_s=deadline_s, what="read-back")
-    same = all(same_as_written(values[n], v) for n, v in params.items())
+    same = all(values_match(v, values[n]) for n, v in params.items())
     return values, same
 
 

@@ -10,21 +10,21 @@ import pytest
 
 from selfosc_mav.backup import backup_parameters
 from selfosc_mav.errors import ParameterError, ParameterTimeoutError
+from selfosc_mav.link.params import values_match
 from selfosc_mav.writeback import (
     RestoreIncompleteError,
     read_back,
     read_values,
     restore_backup,
-    same_as_written,
     write_verified,
 )
 from tests.support.flaky_link import FlakyLink
 
 
 def test_written_values_compare_as_the_float32_that_travels() -> None:
-    assert same_as_written(0.1, float(np.float32(0.1)))  # what PARAM_VALUE carries back for 0.1
-    assert not same_as_written(0.1, 0.1 + 1e-6)
-    assert not same_as_written(float("nan"), float("nan"))
+    assert values_match(float(np.float32(0.1)), 0.1)  # what PARAM_VALUE carries back for 0.1
+    assert not values_match(0.1 + 1e-6, 0.1)
+    assert not values_match(float("nan"), float("nan"))
 
 
 def test_a_lost_answer_is_asked_again() -> None:
