@@ -8,7 +8,8 @@ from collections.abc import Callable, Mapping
 
 import pytest
 
-from sim.ardusub_control import ArduSubDepthHold, ArduSubYawHold, sqrt_controller
+from sim.ardusub_common import sqrt_controller
+from sim.ardusub_control import ArduSubDepthHold, ArduSubYawHold
 from sim.control import AUTOPILOTS
 from sim.params import ParamStore, param_table
 from sim.physics import Plant, wrap_pi

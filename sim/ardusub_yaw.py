@@ -1,0 +1,79 @@
+"""ArduSub-like heading hold for ``--autopilot ardusub`` (the module docstring of :mod:`sim.ardusub_control`
+describes the cascade and its simplifications)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from sim.ardusub_common import DEG, Pid, param, sqrt_controller
+from sim.physics import wrap_pi
+
+
+class ArduSubYawHold:
+    """Heading hold: input shaping, angle sqrt_controller, rate PID (see module docstring)."""
+
+    def __init__(self, axis: str, wrap: bool, params: Mapping[str, float]) -> None:
+        self.axis = axis
+        self.wrap = wrap
+        self.engaged = False
+        self.target = 0.0  # desired heading (what the GCS set) [rad]
+        self.shaped = 0.0  # attitude target [rad]
+        self.shaped_rate = 0.0  # target rate fed forward [rad/s]
+        self.pid = Pid()
+        self._limited = False
+        self.configure(params)
+
+    def configure(self, params: Mapping[str, float]) -> None:
+        self.ang_p = param(params, "ATC_ANG_YAW_P", 6.0)
+        self.input_tc = param(params, "ATC_INPUT_TC", 0.15)
+        self.accel_max = param(params, "ATC_ACCEL_Y_MAX", 110000.0) / 100.0 * DEG  # cdeg/s² → rad/s²
+        rate_max = param(params, "ATC_RATE_Y_MAX", 180.0) * DEG
+        self.rate_max = rate_max if rate_max > 0.0 else math.inf
+        slew = param(params, "ATC_SLEW_YAW", 6000.0) / 100.0 * DEG
+        self.slew = min(self.rate_max, slew) if slew > 0.0 else self.rate_max
+        self.ff_enabled = param(params, "ATC_RATE_FF_ENAB", 1.0) != 0.0
+        self.pid.set_gains(param(params, "ATC_RAT_YAW_P", 0.18), param(params, "ATC_RAT_YAW_I", 0.018),
+                           param(params, "ATC_RAT_YAW_D", 0.0), param(params, "ATC_RAT_YAW_FF", 0.0),
+                           param(params, "ATC_RAT_YAW_IMAX", 0.222), param(params, "ATC_RAT_YAW_FLTT", 5.0),
+                           param(params, "ATC_RAT_YAW_FLTE", 0.0), param(params, "ATC_RAT_YAW_FLTD", 5.0))  # fmt: skip
+
+    def engage(self, x: float, rate: float, u_prev: float) -> None:
+        self.engaged = True
+        self.target = self.shaped = wrap_pi(x)
+        self.shaped_rate = 0.0
+        self.pid.reset(u_prev)
+        self._limited = False
+
+    def disengage(self) -> None:
+        self.engaged = False
+
+    def set_target(self, x_ref: float) -> None:
+        self.target = wrap_pi(x_ref)
+
+    def _shape(self, dt: float) -> None:
+        err = wrap_pi(self.target - self.shaped)
+        if self.ff_enabled:
+            desired = sqrt_controller(err, 1.0 / max(self.input_tc, 0.01), self.accel_max, dt)
+            desired = max(-self.slew, min(self.slew, desired))
+            dv = self.accel_max * dt
+            self.shaped_rate += max(-dv, min(dv, desired - self.shaped_rate))
+            self.shaped = wrap_pi(self.shaped + self.shaped_rate * dt)
+        else:
+            step = self.slew * dt
+            self.shaped = wrap_pi(self.shaped + max(-step, min(step, err)))
+            self.shaped_rate = 0.0
+
+    def update(self, x: float, rate: float, dt_s: float) -> float:
+        self._shape(dt_s)
+        a_max = min(max(self.accel_max / 2.0, 10.0 * DEG), 120.0 * DEG)
+        e = wrap_pi(self.shaped - x)
+        demand = self.shaped_rate + sqrt_controller(e, self.ang_p, a_max, dt_s)
+        demand = max(-self.rate_max, min(self.rate_max, demand))
+        u = self.pid.update(demand, rate, dt_s, self._limited)
+        self._limited = abs(u) >= 1.0
+        if u != u:
+            return 0.0
+        return 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+
+
