@@ -90,3 +90,45 @@ def param(params: Mapping[str, float], name: str, default: float) -> float:
     return float(value) if math.isfinite(value) else default
 
 
+
+
+class LowPass2p:
+    """ArduPilot's LowPassFilter2p (Filter/LowPassFilter2p.cpp): second-order Butterworth biquad at
+    ``cutoff_hz``, coefficients from the sample rate 1/dt; ``cutoff_hz`` ≤ 0 passes the input through."""
+
+    def __init__(self, cutoff_hz: float) -> None:
+        self.cutoff_hz = cutoff_hz
+        self._dt = 0.0
+        self._b0 = 1.0
+        self._b1 = self._b2 = self._a1 = self._a2 = 0.0
+        self._d1 = self._d2 = 0.0
+        self._primed = False
+
+    def _coefficients(self, dt: float) -> None:
+        self._dt = dt
+        fr = 1.0 / (dt * self.cutoff_hz)
+        ohm = math.tan(math.pi / fr)
+        c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+        self._b0 = ohm * ohm / c
+        self._b1 = 2.0 * self._b0
+        self._b2 = self._b0
+        self._a1 = 2.0 * (ohm * ohm - 1.0) / c
+        self._a2 = (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c
+
+    def reset(self, value: float) -> None:
+        """Steady state at ``value`` (the next outputs equal it while the input does)."""
+        gain = self._b0 + self._b1 + self._b2
+        self._d1 = self._d2 = value / gain if gain else 0.0
+        self._primed = True
+
+    def apply(self, sample: float, dt: float) -> float:
+        if self.cutoff_hz <= 0.0 or dt <= 0.0 or 1.0 / dt <= 2.0 * self.cutoff_hz:
+            return sample
+        if dt != self._dt:
+            self._coefficients(dt)
+        if not self._primed:
+            self.reset(sample)
+        d0 = sample - self._d1 * self._a1 - self._d2 * self._a2
+        out = d0 * self._b0 + self._d1 * self._b1 + self._d2 * self._b2
+        self._d2, self._d1 = self._d1, d0
+        return out
