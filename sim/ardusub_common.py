@@ -90,8 +90,6 @@ def param(params: Mapping[str, float], name: str, default: float) -> float:
     return float(value) if math.isfinite(value) else default
 
 
-
-
 class LowPass2p:
     """ArduPilot's LowPassFilter2p (Filter/LowPassFilter2p.cpp): second-order Butterworth biquad at
     ``cutoff_hz``, coefficients from the sample rate 1/dt; ``cutoff_hz`` ≤ 0 passes the input through."""

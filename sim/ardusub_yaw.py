@@ -99,5 +99,3 @@ class ArduSubYawHold:
         if u != u:
             return 0.0
         return 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
-
-

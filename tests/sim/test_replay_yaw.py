@@ -11,6 +11,7 @@ same command timeline as ``closedloop.events.json``: ALT_HOLD, the +30° target 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +22,8 @@ from sim.ardusub_yaw import ArduSubYawHold
 from sim.params import ParamStore, param_table
 from sim.physics import Plant
 from sim.profile import load_profile
+from sim.testing import SimProcess
+from tests.sim.conftest import Gcs
 from tests.support import traces as tr
 
 DT = 1.0 / 400.0  # SCHED_LOOP_RATE 400 (params/ardusub-4.7.0-dev-2598e9d4-vectored-defaults.parm)
@@ -154,3 +157,40 @@ def test_target_timeout_returns_to_the_previous_heading(replays: dict[str, dict[
     at = lambda s: ys[round((last_send + s) / DT)]  # noqa: E731
     assert at(4.5) > 0.9  # still held
     assert abs(at(6.5)) < 0.15  # back on the heading it held before the step
+
+
+def test_heading_step_over_mavlink(start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> None:
+    """`selfosc-sim --profile ardusub_sitl_vectored --autopilot ardusub --firmware 4.6`: the +30° step of the
+    defaults run, commanded as the recording did (SET_ATTITUDE_TARGET mask 71, re-sent every 0.5 s)."""
+    speedup = 4.0
+    sim = start_sim("--profile", "ardusub_sitl_vectored", "--autopilot", "ardusub", "--firmware", "4.6",
+                    "--speedup", str(speedup))  # fmt: skip
+    gcs = gcs_factory(sim.address)
+    assert gcs.recv("HEARTBEAT", 5) is not None
+    assert gcs.set_rate(30, 50).result == 0  # ATTITUDE at 50 Hz
+    assert gcs.command(400, 1).result == 0
+    assert gcs.command(176, 1, 2).result == 0  # ALT_HOLD
+    gcs.drain(1.0 / speedup)  # 1 s of vehicle time: the holds engaged (250 ms centred sticks)
+    att = gcs.recv("ATTITUDE", 2.0)
+    assert att is not None
+    yaw0, step = att.yaw, math.radians(30.0)
+    q = [math.cos((yaw0 + step) / 2), 0.0, 0.0, math.sin((yaw0 + step) / 2)]
+    t0 = att.time_boot_ms
+    next_send = 0
+    ts, ys = [], []
+    while True:
+        m = gcs.recv("ATTITUDE", 2.0)
+        assert m is not None
+        if m.time_boot_ms >= next_send:
+            gcs.mav.set_attitude_target_send(0, 1, 1, 71, q, 0, 0, 0, 0.5)
+            next_send = m.time_boot_ms + round(RESEND_S * 1000)
+        ts.append((m.time_boot_ms - t0) / 1e3)
+        ys.append(math.remainder(m.yaw - yaw0, 2 * math.pi) / step)
+        if ts[-1] > 8.0:
+            break
+    t, y = np.asarray(ts), np.asarray(ys)
+    t_rec, y_rec, _, _ = recorded("defaults", 30)
+    ours, fw = tr.step_figures(t, y), tr.step_figures(t_rec, y_rec)
+    assert _close(ours.rise_s, fw.rise_s), (ours, fw)
+    # the creep to 33.4° at 7 s (README, "Stock cascade in ALT_HOLD")
+    assert _close(float(np.interp(7.0, t, y)), float(np.interp(7.0, t_rec, y_rec)), 0.03)
