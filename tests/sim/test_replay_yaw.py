@@ -28,6 +28,7 @@ from tests.support import traces as tr
 
 DT = 1.0 / 400.0  # SCHED_LOOP_RATE 400 (params/ardusub-4.7.0-dev-2598e9d4-vectored-defaults.parm)
 RESEND_S = 0.5  # traces README, closedloop step 4: "re-sent every 0.5 s for 15 s"
+SEND_FOR_S = 15.0
 PWM_PER_U = 400.0  # traces README: servo = 1500 ± 400·u (AP_Motors6DOF, linear thrust → PWM)
 RUNS = ("defaults", "tuned_yaw_omega0_2")
 
@@ -36,11 +37,14 @@ pytestmark = pytest.mark.skipif(tr.traces_dir() is None, reason=f"recorded firmw
 
 @dataclass
 class Replayed:
-    """One step of the replay: t [s] from the step command, y normalized, u (yaw command, −1..1)."""
+    """One step of the replay: t [s] from the step command, y normalized, u (yaw command, −1..1), while the
+    target was re-sent; ``after_t`` [s from the stop], ``after_y``: the 12 s without messages that followed."""
 
     t: np.ndarray
     y: np.ndarray
     u: np.ndarray
+    after_t: np.ndarray
+    after_y: np.ndarray
 
 
 def _params(events: list[dict[str, Any]]) -> dict[str, float]:
@@ -69,8 +73,8 @@ def replay(run: str) -> dict[int, Replayed]:
     hold.engage(plant.measure().heading_rad, 0.0, 0.0)  # the override was released (all 0) before ALT_HOLD
     t_steps = [s["att_time_boot_ms"] / 1e3 for s in steps]
     # the target is the heading at the step ± the step (README step 4), here the simulator's own heading
-    sends = sorted((t0 + k * RESEND_S, i) for i, (t0, stop) in enumerate(zip(t_steps, stops, strict=True))
-                   for k in range(int((stop - t0) / RESEND_S) + 1))  # fmt: skip
+    # "re-sent every 0.5 s for 15 s": at 0, 0.5, ..., 14.5 s; attitude_target_stopped is logged ~0.6 s later
+    sends = sorted((t0 + k * RESEND_S, i) for i, t0 in enumerate(t_steps) for k in range(round(SEND_FOR_S / RESEND_S)))
     x0 = [math.nan] * len(steps)
     out: list[list[tuple[float, float, float]]] = [[] for _ in steps]
     i_send = 0
@@ -86,12 +90,14 @@ def replay(run: str) -> dict[int, Replayed]:
         u = hold.update(m.heading_rad, m.yaw_rate_rad_s, DT)
         plant.step(u, 0.0)
         for i, (t0, stop) in enumerate(zip(t_steps, stops, strict=True)):
-            if t0 <= now < stop:
-                out[i].append((now + DT - t0, (plant.heading_unwrapped_rad - x0[i]) / math.radians(steps[i]["deg"]), u))
+            if t0 <= now < stop + 12.0:
+                y = (plant.heading_unwrapped_rad - x0[i]) / math.radians(steps[i]["deg"])
+                out[i].append((now + DT - t0, y, u))
     result = {}
-    for s, pts in zip(steps, out, strict=True):
+    for s, pts, t0, stop in zip(steps, out, t_steps, stops, strict=True):
         t, y, u = (np.asarray(c, dtype=np.float64) for c in zip(*pts, strict=True))
-        result[s["deg"]] = Replayed(t, y, u)
+        on = t <= stop - t0
+        result[s["deg"]] = Replayed(t[on], y[on], u[on], t[~on] - (stop - t0), y[~on])
     return result
 
 
@@ -140,23 +146,22 @@ def test_heading_step_matches_the_firmware(replays: dict[str, dict[int, Replayed
     assert float(np.max(np.abs(ours.u))) < 1.0 and float(np.max(servo_rec)) < 400.0  # neither saturates
 
 
-def test_target_timeout_returns_to_the_previous_heading(replays: dict[str, dict[int, Replayed]]) -> None:
-    # closedloop.summary.txt "after target stops": y 1.02 at +4.5 s, 0.0 at +6 s (defaults, mode_althold.cpp 5000 ms)
-    hold = ArduSubYawHold("YAW", True, _params(tr.load_events("defaults")))
-    plant = _plant(0.0)
-    hold.engage(0.0, 0.0, 0.0)
-    step = math.radians(30.0)
-    ys = []
-    for k in range(round(30.0 / DT)):
-        if k * DT < 15.0 and k % round(RESEND_S / DT) == 0:
-            hold.set_attitude_target(step)
-        m = plant.measure()
-        plant.step(hold.update(m.heading_rad, m.yaw_rate_rad_s, DT), 0.0)
-        ys.append(plant.heading_unwrapped_rad / step)
-    last_send = 14.5 + DT  # the last of the 0.5 s re-sends before 15 s
-    at = lambda s: ys[round((last_send + s) / DT)]  # noqa: E731
-    assert at(4.5) > 0.9  # still held
-    assert abs(at(6.5)) < 0.15  # back on the heading it held before the step
+@pytest.mark.parametrize("run", RUNS)
+@pytest.mark.parametrize("deg", [30, -30])
+def test_target_timeout_returns_to_the_previous_heading(replays: dict[str, dict[int, Replayed]], run: str,
+                                                        deg: int) -> None:  # fmt: skip
+    """mode_althold.cpp run_pre: 5 s after the last SET_ATTITUDE_TARGET, back to last_pilot_heading (the heading
+    ALT_HOLD engaged on); the recording's "tool_yaw_after_target_stops" phase (summary: defaults y 1.02 at
+    +4.5 s, 0.0 at +6 s)."""
+    events = tr.load_events(run)
+    steps = [e for e in events if e["event"] == "heading_step"]
+    occurrence = next(i for i, e in enumerate(steps) if e["deg"] == deg)
+    t, yaw = tr.cut_phase(tr.load_closedloop(run), "tool_yaw_after_target_stops", "yaw_rad", occurrence)
+    y = tr.normalize_heading(yaw, steps[occurrence]["yaw0"], math.radians(deg))
+    ours = replays[run][deg]
+    assert float(np.interp(3.5, ours.after_t, ours.after_y)) > 0.85  # still held (timeout from the last message)
+    assert float(np.interp(8.0, ours.after_t, ours.after_y)) == pytest.approx(float(np.interp(8.0, t, y)), abs=0.1)
+    assert tr.nise(ours.after_t, ours.after_y, t, y) <= 0.05
 
 
 def test_heading_step_over_mavlink(start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> None:
