@@ -28,7 +28,6 @@ class ArduSubYawHold:
         self.attitude_target_age_s = math.inf  # since the last set_attitude_target [s]
         self.pid = Pid()
         self.gyro_filter = LowPass2p(0.0)
-        self._limited = False
         self.configure(params)
 
     def configure(self, params: Mapping[str, float]) -> None:
@@ -53,7 +52,6 @@ class ArduSubYawHold:
         self.shaped_rate = 0.0
         self.attitude_target_age_s = math.inf
         self.pid.reset(u_prev)
-        self._limited = False
         self.gyro_filter.reset(rate)
 
     def disengage(self) -> None:
@@ -94,8 +92,9 @@ class ArduSubYawHold:
         e = wrap_pi(self.shaped - x)
         demand = self.shaped_rate + sqrt_controller(e, self.ang_p, a_max, dt_s)
         demand = max(-self.rate_max, min(self.rate_max, demand))
-        u = self.pid.update(demand, self.gyro_filter.apply(rate, dt_s), dt_s, self._limited)
-        self._limited = abs(u) >= 1.0
+        # AP_Motors6DOF never sets limit.yaw (output_armed_stabilizing_vectored[_6dof] clears it and only the
+        # throttle limits are set), so the rate integrator is bounded by IMAX alone, saturated or not
+        u = self.pid.update(demand, self.gyro_filter.apply(rate, dt_s), dt_s, False)
         if u != u:
             return 0.0
         return 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
