@@ -1,5 +1,17 @@
 """ArduSub-like heading hold for ``--autopilot ardusub`` (the module docstring of :mod:`sim.ardusub_control`
-describes the cascade and its simplifications)."""
+describes the cascade and its simplifications).
+
+Where this module goes beyond that description (firmware read at ArduPilot master; checked against the recorded
+SITL steps, tests/sim/test_replay_yaw.py):
+
+* the rate PID measures the gyro after the INS_GYRO_FILTER 2-pole low-pass (AP_InertialSensor_Backend applies
+  ``_gyro_filter``; AC_AttitudeControl_Sub::rate_controller_run uses ``get_gyro_latest``, the filtered gyro);
+* the yaw integrator is never frozen for saturation: AP_Motors6DOF's stabilizing mixers clear ``limit.yaw`` and
+  never set it, so only ATC_RAT_YAW_IMAX bounds it;
+* :meth:`ArduSubYawHold.set_attitude_target` is ALT_HOLD's SET_ATTITUDE_TARGET: 5 s after the last message
+  the hold returns to the heading it engaged on (``last_pilot_heading``); :meth:`ArduSubYawHold.set_target`
+  holds without a timeout.
+"""
 
 from __future__ import annotations
 
