@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from sim.ardusub_common import LowPass2p
 from sim.ardusub_yaw import ArduSubYawHold
 from sim.params import ParamStore, param_table
 from sim.physics import Plant
@@ -32,7 +33,7 @@ SEND_FOR_S = 15.0
 PWM_PER_U = 400.0  # traces README: servo = 1500 ± 400·u (AP_Motors6DOF, linear thrust → PWM)
 RUNS = ("defaults", "tuned_yaw_omega0_2")
 
-pytestmark = pytest.mark.skipif(tr.traces_dir() is None, reason=f"recorded firmware traces not found at {tr.TRACES}")
+needs_traces = pytest.mark.skipif(tr.traces_dir() is None, reason=f"recorded firmware traces not found at {tr.TRACES}")
 
 
 @dataclass
@@ -124,6 +125,7 @@ def _close(ours: float, theirs: float, rel: float = 0.10) -> bool:
     return (math.isnan(ours) and math.isnan(theirs)) or abs(ours - theirs) <= rel * abs(theirs)
 
 
+@needs_traces
 @pytest.mark.parametrize("run", RUNS)
 @pytest.mark.parametrize("deg", [30, -30])
 def test_heading_step_matches_the_firmware(replays: dict[str, dict[int, Replayed]], run: str, deg: int) -> None:
@@ -146,6 +148,7 @@ def test_heading_step_matches_the_firmware(replays: dict[str, dict[int, Replayed
     assert float(np.max(np.abs(ours.u))) < 1.0 and float(np.max(servo_rec)) < 400.0  # neither saturates
 
 
+@needs_traces
 @pytest.mark.parametrize("run", RUNS)
 @pytest.mark.parametrize("deg", [30, -30])
 def test_target_timeout_returns_to_the_previous_heading(replays: dict[str, dict[int, Replayed]], run: str,
@@ -164,6 +167,7 @@ def test_target_timeout_returns_to_the_previous_heading(replays: dict[str, dict[
     assert tr.nise(ours.after_t, ours.after_y, t, y) <= 0.05
 
 
+@needs_traces
 def test_heading_step_over_mavlink(start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> None:
     """`selfosc-sim --profile ardusub_sitl_vectored --autopilot ardusub --firmware 4.6`: the +30° step of the
     defaults run, commanded as the recording did (SET_ATTITUDE_TARGET mask 71, re-sent every 0.5 s)."""
@@ -199,3 +203,13 @@ def test_heading_step_over_mavlink(start_sim: Callable[..., SimProcess], gcs_fac
     assert _close(ours.rise_s, fw.rise_s), (ours, fw)
     # the creep to 33.4° at 7 s (README, "Stock cascade in ALT_HOLD")
     assert _close(float(np.interp(7.0, t, y)), float(np.interp(7.0, t_rec, y_rec)), 0.03)
+
+
+def test_gyro_filter_is_a_butterworth_at_the_cutoff() -> None:
+    # LowPassFilter2p: unity at DC, −3 dB (1/√2) at the cutoff; 20 Hz sampled at 400 Hz as the hold runs it
+    f = LowPass2p(20.0)
+    assert [f.apply(1.0, DT) for _ in range(400)][-1] == pytest.approx(1.0)
+    f = LowPass2p(20.0)
+    out = [f.apply(math.sin(2 * math.pi * 20.0 * k * DT), DT) for k in range(4000)]
+    assert max(out[2000:]) == pytest.approx(1 / math.sqrt(2), rel=0.02)
+    assert LowPass2p(0.0).apply(0.3, DT) == 0.3  # INS_GYRO_FILTER 0: no filter
