@@ -37,8 +37,13 @@ DEFAULTS_PARM = "ardusub-4.7.0-dev-2598e9d4-vectored-defaults.parm"
 PHASES = ("tool_depth_step_+1m", "tool_depth_step_-1m", "tool2m_depth_step_+2m", "tool2m_depth_step_-2m")
 RUNS = ("defaults", "tuned_depth_omega0_0.8")
 
-CLAMP_XFAIL = pytest.mark.xfail(strict=True, reason="the position-error clamp v²/(2a) + a/(2P²) (AC_P_1D "
-                                "update_all) is not applied yet in sim.ardusub_depth; see the helper's report")
+CLAMP_XFAIL = pytest.mark.xfail(
+    strict=True,
+    reason="the firmware cuts these steps to 1.11 m / 1.33 m by its "
+    "position-error clamp v²/(2a) + a/(2P²) (AC_P_1D::update_all); sim.ardusub_depth computes "
+    "the bounds but does not apply them yet (with the sim's PILOT_SPEED_UP/PILOT_ACCEL_Z "
+    "defaults 100/100 they would cut the 1 m step test_ardusub_control expects)",
+)
 
 
 @dataclass(frozen=True)
@@ -118,8 +123,11 @@ def _cases() -> list[object]:
             for run in RUNS for i, phase in enumerate(PHASES)]  # fmt: skip
 
 
-OVERSHOOT_XFAIL = pytest.mark.xfail(strict=True, reason="overshoot 16.6 % against the firmware's 12.5 % (y/final; "
-                                    "the sim coasts further in the dead band after the descent)")
+OVERSHOOT_XFAIL = pytest.mark.xfail(
+    strict=True,
+    reason="overshoot 16.6 % against the firmware's 12.5 % (y/final; "
+    "the sim coasts further in the dead band after the descent)",
+)
 #: the ±1 m steps (the 2 m steps' overshoot waits for the clamp)
 OVERSHOOT_CASES = [pytest.param(run, i, id=f"{run}-{PHASES[i]}",
                                 marks=[OVERSHOOT_XFAIL] if (run, i) == ("tuned_depth_omega0_0.8", 0) else [])
