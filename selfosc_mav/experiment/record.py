@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from selfosc_mav.axes import Axis
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.files import read_text, write_atomic
+from selfosc_mav.link.rate_watch import RateEpisode
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +89,9 @@ class RunRecord(BaseModel):
     release_confirmed: bool | None = None
     """Whether the vehicle confirmed the release of the override (RC_CHANNELS back at neutral); None: no
     release happened or the link cannot tell."""
+    rate_episodes: list[RateEpisode] = Field(default_factory=list)
+    """Stretches where the measurement message came too slowly (a router resetting stream rates, see
+    :mod:`selfosc_mav.link.rate_watch`); empty in records from before the watch existed."""
     notes: list[str] = Field(default_factory=list)
     """Warnings the operator must see (e.g. pilot input not watched, release not confirmed)."""
 
@@ -365,7 +369,8 @@ class Recorder:
     def journal(self, *fields: str) -> None:
         """Journal the record's current values of these metadata ``fields`` (one ``set`` line)."""
         if self._journal is not None:
-            self._journal.update(**{name: getattr(self.record, name) for name in fields})
+            # dumped, not getattr: nested models (rate_episodes) must reach the journal as plain dicts
+            self._journal.update(**self.record.model_dump(mode="python", include=set(fields)))
 
     def save(self) -> None:
         """Write the final record; then remove the journal, or, if the record could not be written, end the

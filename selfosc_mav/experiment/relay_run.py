@@ -34,6 +34,7 @@ from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze
 from selfosc_mav.ident.relay import HysteresisRelay
 from selfosc_mav.link.base import MODE_MANUAL, Sample, VehicleLink, command_to_pwm, pwm_to_command
 from selfosc_mav.link.override import OverrideSession
+from selfosc_mav.link.rate_watch import RateWatch
 
 __all__ = ["RelayExperiment"]
 
@@ -41,6 +42,9 @@ log = logging.getLogger(__name__)
 
 #: Requests of the telemetry rate (each followed by a measurement) before the experiment is refused.
 RATE_ATTEMPTS = 2
+#: How long the measurement stream may stay too slow during the run before it aborts [s of vehicle time]
+#: (or three oscillation periods, if longer): time for a few re-requests (RateWatch, every 1 s).
+RATE_GRACE_S = 3.0
 
 
 class RelayExperiment:
@@ -61,6 +65,7 @@ class RelayExperiment:
         self._echo = EchoMonitor(link, plan)
         self._session: OverrideSession | None = None
         self._mode_before: int | None = None
+        self._rate: RateWatch | None = None
 
     def run(self) -> ExperimentResult:
         plan, link = self._plan, self._link
@@ -108,6 +113,7 @@ class RelayExperiment:
                 self._session.release()  # idempotent; the session's exit already did it on every path
             if reason_aborted != AbortReason.PILOT:  # the pilot has the vehicle: leave its mode alone
                 self._restore_mode(self._mode_before)
+            self._close_rate_watch(rec)
             rec.save()
 
     # -- phases ---------------------------------------------------------------------------------------
@@ -163,9 +169,11 @@ class RelayExperiment:
         """Neutral command for ``plan.settle_s`` of vehicle time; the setpoint defaults to where it ends."""
         plan, record = self._plan, rec.record
         self._link.flush_samples(plan.axis)  # start from fresh samples, not a backlog from the rate check
+        self._rate = self._new_rate_watch(rec)
         sample = self._guard.next_sample()
         start = sample.time_s
         while True:
+            self._watch_rate(rec, sample)
             self._guard.check(sample, reference=None)
             self._echo.collect(rec, sample, keep=False)
             self._send(sample, command_to_pwm(0.0))
@@ -188,8 +196,11 @@ class RelayExperiment:
         tracker = LimitCycleTracker(plan.relay, plan.min_cycles, plan.steady_tol, plan.discard_cycles)
         setpoint = record.setpoint
         start: float | None = None
+        if self._rate is not None:
+            self._rate.phase = "relay"
         while True:
             sample = self._guard.next_sample()
+            self._watch_rate(rec, sample, tracker.periods[-1] if tracker.cycles else None)
             self._guard.check(sample, reference=setpoint)
             self._echo.collect(rec, sample, keep=True)  # before deciding: a pilot gets no further relay command
             error = axis.error(setpoint, sample.value)
@@ -239,6 +250,55 @@ class RelayExperiment:
                 return limit_cycle, StopReason.TIME_LIMIT
 
     # -- helpers --------------------------------------------------------------------------------------
+
+    def _new_rate_watch(self, rec: Recorder) -> RateWatch:
+        """The rate watch of the measurement message for the rest of the run (with the echo, if asked for)."""
+        plan = self._plan
+        also = {"RC_CHANNELS": plan.echo_rate_asked_hz} if rec.record.echo_channel is not None else {}
+        watch = RateWatch(
+            self._link,
+            spec(plan.axis).measurement_message,
+            plan.telemetry_rate_hz,
+            min_fraction=plan.min_rate_fraction,
+            grace_s=RATE_GRACE_S,
+            also=also,
+        )
+        watch.phase = "settle"
+        return watch
+
+    def _watch_rate(self, rec: Recorder, sample: Sample, period_s: float | None = None) -> None:
+        """Feed the rate watch; journal a finished episode; abort ``telemetry_rate`` if it cannot be held."""
+        watch = self._rate
+        if watch is None:
+            return
+        if period_s is not None:
+            watch.grace_s = max(RATE_GRACE_S, 3.0 * period_s)
+        status = watch.check(sample.time_s)
+        if len(watch.episodes) != len(rec.record.rate_episodes):
+            rec.record.rate_episodes = list(watch.episodes)
+            rec.journal("rate_episodes")
+        if status == "lost":
+            raise ExperimentAbort(AbortReason.TELEMETRY_RATE, watch.lost_message())
+
+    def _close_rate_watch(self, rec: Recorder) -> None:
+        """Put the rate episodes in the record; each in the relay phase also in its notes (it shaped the data)."""
+        watch, record = self._rate, rec.record
+        if watch is None:
+            return
+        record.rate_episodes = list(watch.close())
+        t0 = record.time_s[0] if record.time_s else 0.0
+        for ep in record.rate_episodes:
+            if ep.phase != "relay":
+                continue
+            back = "never came back" if ep.end_s is None else f"back after {ep.end_s - ep.start_s:.2f} s"
+            record.notes.append(
+                f"{ep.message} came too slowly in the relay phase: a {ep.longest_gap_s:.2f} s gap at t = "
+                f"{ep.start_s - t0:.1f} s ({ep.lowest_hz:.1f} Hz, {ep.rate_before_hz:.0f} Hz before), {back} "
+                f"({ep.requests} request(s)); the cycles around it have fewer samples. Another ground station or "
+                "a router is probably resetting the stream rates (README: Tuning a real vehicle)"
+            )
+        if record.rate_episodes:
+            rec.journal("rate_episodes", "notes")
 
     def _analyze(self, record: RunRecord, min_cycles: int | None = None) -> LimitCycle | None:
         i0 = record.relay_start_index
