@@ -1,0 +1,56 @@
+"""tune-yaw --arm --verify through a router that resets the stream rates (MAVProxy's default --streamrate 4), over
+real UDP: the run either holds its rates (the re-requests win) or stops with exit 1 and a message naming the
+cause; either way nothing is half-written, the override is released and the records are saved."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.testing import SimProcess
+from tests.integration.conftest import Observer, run_cli
+from tests.integration.test_faults_udp import IPD_YAW, records, released, watch_rc
+from tests.support.router import StreamRateRouter
+
+
+@pytest.mark.parametrize("period_s", [2.0])
+def test_tune_yaw_through_a_stream_rate_router(start_sim: Callable[..., SimProcess],
+                                               observer: Callable[[str], Observer], tmp_path: Path,
+                                               period_s: float) -> None:
+    sim = start_sim("falcon")
+    obs = observer(sim.address)  # beside the router, straight to the vehicle: what the vehicle really does
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    report_path = tmp_path / "tune-yaw.json"
+    # every 2 s of wall time (MAVProxy: 15 s), so that resets fall in every phase of a lock-step run
+    with StreamRateRouter(sim.address, period_s=period_s, first_s=3.0) as router:
+        run = run_cli("--connect", f"udpout:{router.address}", "--profile", "falcon", "tune-yaw", "--arm",
+                      "--quiet", "--verify", "--out", str(tmp_path), "--json", str(report_path))
+        resets = router.resets
+    assert resets >= 2, "the router did not reset the rates during the run"
+    assert run.code in (0, 1), run.stderr + run.stdout
+    watch_rc(obs)
+    released(obs)  # RC 4 back at neutral on the vehicle: the override is released
+    saved = records(tmp_path)
+    assert saved, "no run record saved"
+    assert not list(tmp_path.glob("*.record.jsonl")), "a journal left behind: a record was not written whole"
+    # the resets reached the experiments: their episodes are in the records, none silently
+    episodes = [ep for rec in saved for ep in rec.get("rate_episodes", [])]
+    assert episodes, "no rate episode recorded although the router reset the rates"
+    assert all(ep["message"] == "ATTITUDE" and ep["longest_gap_s"] > 0.1 for ep in episodes)
+    after = {n: obs.read_param(n) for n in IPD_YAW}
+    if run.code == 0:
+        report = json.loads(report_path.read_text())
+        assert report["written"] and report["verified"]
+        for name, value in report["params_written"].items():
+            assert np.float32(after[name]) == np.float32(value), name
+    else:
+        stopped = [r for r in saved if r["abort_reason"] == "telemetry_rate"]
+        if stopped:
+            assert "MAVProxy: --streamrate -1" in run.stderr and "fell from" in run.stderr
+        if report_path.exists() and json.loads(report_path.read_text()).get("verified"):
+            return  # verified new values kept, the verification step failed afterwards
+        assert after == before, "parameters neither at their backup nor at verified new values"

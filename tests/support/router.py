@@ -1,0 +1,158 @@
+"""A MAVLink router on loopback that, like MAVProxy with its default ``--streamrate 4``, resets the stream rates.
+
+Put it between the companion (and any other ground station) and the simulator::
+
+    with StreamRateRouter(sim.address, period_s=2.0) as router:
+        run_cli("--connect", f"udpout:{router.address}", ...)
+
+Every datagram from a client goes up to the vehicle through one upstream socket (the vehicle sees one link, as
+behind MAVProxy or BlueOS's mavlink-router); every datagram from the vehicle goes down to every client that
+has sent something. The router is a ground station of its own (system ``sysid`` 255, component 230, as
+MAVProxy): it sends a HEARTBEAT every second and REQUEST_DATA_STREAM(MAV_DATA_STREAM_ALL, ``rate_hz``, start)
+to the vehicle at start and every ``period_s`` of wall time (MAVProxy: at connect and every 15 s;
+/work/shared/ardusub-sitl-traces README "Companion through MAVProxy as a router").
+
+The firmware applies REQUEST_DATA_STREAM to every message of each group, over any SET_MESSAGE_INTERVAL
+(GCS_Common.cpp handle_request_data_stream → initialise_message_intervals_for_stream → set_ap_message_interval),
+so ATTITUDE, GLOBAL_POSITION_INT and RC_CHANNELS fall to 4 Hz. The bundled simulator keeps an explicit
+SET_MESSAGE_INTERVAL over the SR0_* group rate instead (sim/endpoint/telemetry.py recompute_intervals), so with
+``reset_intervals`` (default True) the router also sends MAV_CMD_SET_MESSAGE_INTERVAL(``rate_hz``) for those
+three messages: what the firmware does to them, done by hand. Loopback only; stopped by :meth:`close`.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import socket
+import threading
+import time
+from types import TracebackType
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+LOOPBACK = "127.0.0.1"
+#: The messages the relay experiment and the verification step need, and what the firmware resets (§5.3).
+RESET_MESSAGES = (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                  mavlink2.MAVLINK_MSG_ID_RC_CHANNELS)
+
+
+class _Sink:
+    """A file-like target for pymavlink's encoder: the bytes go to the vehicle through the upstream socket."""
+
+    def __init__(self, sock: socket.socket, upstream: tuple[str, int]) -> None:
+        self._sock, self._upstream = sock, upstream
+
+    def write(self, data: bytes) -> int:
+        try:
+            return self._sock.sendto(data, self._upstream)
+        except OSError:
+            return 0
+
+
+class StreamRateRouter:
+    """UDP MAVLink router that resets the vehicle's stream rates now and then (module docstring).
+
+    Parameters
+    ----------
+    upstream : str
+        ``HOST:PORT`` of the vehicle (simulator); loopback only.
+    period_s : float
+        Wall seconds between two REQUEST_DATA_STREAMs (MAVProxy: 15).
+    rate_hz : int
+        The rate it asks for (MAVProxy's ``--streamrate``, default 4).
+    reset_intervals : bool
+        Also reset the three measured messages with SET_MESSAGE_INTERVAL (the firmware's effect, module docstring).
+    first_s : float
+        Wall seconds after start of the first reset (0: at once, as MAVProxy at connect).
+    """
+
+    def __init__(self, upstream: str, period_s: float = 2.0, rate_hz: int = 4, *, reset_intervals: bool = True,
+                 first_s: float = 0.0, sysid: int = 255, compid: int = 230) -> None:
+        host, port = upstream.rsplit(":", 1)
+        if host not in (LOOPBACK, "localhost"):
+            raise ValueError(f"StreamRateRouter is for loopback only, got upstream {upstream!r}")
+        self._upstream = (LOOPBACK, int(port))
+        self.period_s = period_s
+        self.rate_hz = rate_hz
+        self.reset_intervals = reset_intervals
+        self._down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._down.bind((LOOPBACK, 0))
+        self._up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._up.bind((LOOPBACK, 0))
+        self._mav = mavlink2.MAVLink(_Sink(self._up, self._upstream), srcSystem=sysid, srcComponent=compid)
+        self._clients: list[tuple[str, int]] = []
+        self._target = (1, 1)
+        self._next_reset = time.monotonic() + first_s
+        self._next_heartbeat = time.monotonic()
+        self.resets = 0
+        self.forwarded = {"up": 0, "down": 0}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="stream-rate-router", daemon=True)
+        self._thread.start()
+
+    @property
+    def address(self) -> str:
+        """``HOST:PORT`` the clients connect to (``udpout:`` on the companion's side)."""
+        host, port = self._down.getsockname()
+        return f"{host}:{port}"
+
+    def reset_now(self) -> None:
+        """What MAVProxy does at connect and every 15 s: every stream group to ``rate_hz``."""
+        sysid, compid = self._target
+        for _ in range(2):  # no answer exists: twice, as a GCS does, so one lost datagram does not matter
+            self._mav.request_data_stream_send(sysid, compid, mavlink2.MAV_DATA_STREAM_ALL, self.rate_hz, 1)
+        if self.reset_intervals:
+            for msg_id in RESET_MESSAGES:
+                self._mav.command_long_send(sysid, compid, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            msg_id, 1e6 / self.rate_hz, 0, 0, 0, 0, 0)
+        self.resets += 1
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= self._next_heartbeat:
+                self._mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self._next_heartbeat = now + 1.0
+            if now >= self._next_reset:
+                self.reset_now()
+                self._next_reset = now + self.period_s
+            wait = max(0.0, min(self._next_heartbeat, self._next_reset) - time.monotonic())
+            try:
+                readable, _, _ = select.select([self._down, self._up], [], [], min(wait, 0.05))
+            except (OSError, ValueError):
+                return
+            for sock in readable:
+                try:
+                    data, source = sock.recvfrom(65535)
+                except OSError:
+                    continue
+                if sock is self._down:
+                    if source not in self._clients:
+                        self._clients.append(source)
+                    self._send(self._up, data, self._upstream, "up")
+                else:
+                    for client in self._clients:
+                        self._send(self._down, data, client, "down")
+
+    def _send(self, sock: socket.socket, data: bytes, to: tuple[str, int], direction: str) -> None:
+        try:
+            sock.sendto(data, to)
+            self.forwarded[direction] += 1
+        except OSError:
+            pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._down.close()
+        self._up.close()
+
+    def __enter__(self) -> StreamRateRouter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
