@@ -257,7 +257,7 @@ class RateWatch:
         if self._open is not None:
             self._open.requests += 1
 
-    def close(self, t: float | None = None) -> list[RateEpisode]:
+    def close(self) -> list[RateEpisode]:
         """End the watch: an open episode is kept (``end_s`` None); returns every episode."""
         if self._open is not None and self.status != "lost":
             self.episodes.append(self._open)
