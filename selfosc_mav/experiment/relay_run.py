@@ -34,7 +34,7 @@ from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze
 from selfosc_mav.ident.relay import HysteresisRelay
 from selfosc_mav.link.base import MODE_MANUAL, Sample, VehicleLink, command_to_pwm, pwm_to_command
 from selfosc_mav.link.override import OverrideSession
-from selfosc_mav.link.rate_watch import RateWatch
+from selfosc_mav.link.rate_watch import ROUTER_HINT, RateWatch
 
 __all__ = ["RelayExperiment"]
 
@@ -159,8 +159,8 @@ class RelayExperiment:
             raise ExperimentAbort(
                 AbortReason.TELEMETRY_RATE,
                 f"the vehicle sends {message} at {achieved:.1f} Hz, below {plan.min_rate_fraction:.0%} of the "
-                f"{plan.telemetry_rate_hz:.0f} Hz the experiment needs; use a faster link or lower "
-                "telemetry_rate_hz in the vehicle profile",
+                f"{plan.telemetry_rate_hz:.0f} Hz the experiment needs: the link may be too slow (use a faster one), "
+                f"or {ROUTER_HINT}",
             )
         log.info("%s at %.1f Hz (asked %.0f Hz)", message, achieved, plan.telemetry_rate_hz)
         self._echo.request(rec)

@@ -54,3 +54,27 @@ def test_tune_yaw_through_a_stream_rate_router(start_sim: Callable[..., SimProce
         if report_path.exists() and json.loads(report_path.read_text()).get("verified"):
             return  # verified new values kept, the verification step failed afterwards
         assert after == before, "parameters neither at their backup nor at verified new values"
+
+
+def test_tune_yaw_stops_cleanly_when_the_router_wins(start_sim: Callable[..., SimProcess],
+                                                    observer: Callable[[str], Observer], tmp_path: Path) -> None:
+    # from 4 s on (normally in the first experiment; on a slow host it may be the pre-check: the same abort), a
+    # ground station that sets 4 Hz again after every request of ours: the run must stop, cleanly
+    sim = start_sim("falcon")
+    obs = observer(sim.address)
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    with StreamRateRouter(sim.address, period_s=2.0, first_s=4.0, fight=True) as router:
+        run = run_cli("--connect", f"udpout:{router.address}", "--profile", "falcon", "tune-yaw", "--arm",
+                      "--quiet", "--verify", "--out", str(tmp_path))
+    assert router.resets >= 2
+    assert run.code == 1, run.stderr + run.stdout
+    assert "experiment aborted (telemetry_rate)" in run.stderr, run.stderr
+    assert "MAVProxy: --streamrate -1" in run.stderr
+    watch_rc(obs)
+    released(obs)
+    assert {n: obs.read_param(n) for n in IPD_YAW} == before  # nothing written
+    *done, stopped = records(tmp_path)  # the experiments before the one the router stopped are kept too
+    assert all(r["outcome"] == "complete" for r in done)
+    assert (stopped["outcome"], stopped["abort_reason"]) == ("aborted", "telemetry_rate")
+    assert stopped["release_confirmed"] in (True, None)
+    assert not list(tmp_path.glob("backup-*"))

@@ -67,10 +67,13 @@ class StreamRateRouter:
         Also reset the three measured messages with SET_MESSAGE_INTERVAL (the firmware's effect, module docstring).
     first_s : float
         Wall seconds after start of the first reset (0: at once, as MAVProxy at connect).
+    fight : bool
+        After the first reset, reset again right after forwarding a client's MAV_CMD_SET_MESSAGE_INTERVAL (a
+        ground station that wins: the companion cannot hold its rate).
     """
 
     def __init__(self, upstream: str, period_s: float = 2.0, rate_hz: int = 4, *, reset_intervals: bool = True,
-                 first_s: float = 0.0, sysid: int = 255, compid: int = 230) -> None:
+                 first_s: float = 0.0, fight: bool = False, sysid: int = 255, compid: int = 230) -> None:
         host, port = upstream.rsplit(":", 1)
         if host not in (LOOPBACK, "localhost"):
             raise ValueError(f"StreamRateRouter is for loopback only, got upstream {upstream!r}")
@@ -78,6 +81,9 @@ class StreamRateRouter:
         self.period_s = period_s
         self.rate_hz = rate_hz
         self.reset_intervals = reset_intervals
+        self.fight = fight
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
         self._down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._down.bind((LOOPBACK, 0))
         self._up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -133,9 +139,20 @@ class StreamRateRouter:
                     if source not in self._clients:
                         self._clients.append(source)
                     self._send(self._up, data, self._upstream, "up")
+                    if self.fight and self.resets and self._asks_interval(data):
+                        self.reset_now()
                 else:
                     for client in self._clients:
                         self._send(self._down, data, client, "down")
+
+    def _asks_interval(self, data: bytes) -> bool:
+        """Whether a client's datagram holds a MAV_CMD_SET_MESSAGE_INTERVAL."""
+        try:
+            messages = self._parser.parse_buffer(data) or []
+        except Exception:  # a datagram we cannot parse is forwarded, not judged
+            return False
+        return any(m.get_type() == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+                   for m in messages)
 
     def _send(self, sock: socket.socket, data: bytes, to: tuple[str, int], direction: str) -> None:
         try:
