@@ -186,3 +186,20 @@ def test_old_records_without_episodes_still_load(tmp_path: Path) -> None:
     path.write_text(json.dumps(raw))
     assert RunRecord.load(path).rate_episodes == []
     assert math.isfinite(RunRecord.load(path).setpoint)
+
+
+def test_episodes_reach_the_journal_of_a_killed_run(tmp_path: Path) -> None:
+    # the journal is all a SIGKILLed run leaves: its episodes must be in it as plain JSON, and load back
+    from selfosc_mav.experiment.record import Recorder, journal_path
+    from selfosc_mav.link.rate_watch import RateEpisode
+
+    record = RunRecord(axis="yaw", vehicle_system_id=1, hysteresis=0.1, relay_amplitude=0.5, setpoint=0.0,
+                       started_utc="2026-12-16T00:00:00+00:00")
+    path = tmp_path / "yaw.record.json"
+    rec = Recorder(record, path)
+    rec.sample(1.0, 0.0, 0.0, 0.0, 0.0)
+    record.rate_episodes = [RateEpisode(message="ATTITUDE", start_s=1.0, end_s=1.5, rate_before_hz=100.0,
+                                        lowest_hz=4.0, longest_gap_s=0.25, requests=1, phase="relay")]
+    rec.journal("rate_episodes")  # a metadata line is flushed at once
+    loaded = RunRecord.load(journal_path(path))
+    assert loaded.rate_episodes == record.rate_episodes
