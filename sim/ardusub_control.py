@@ -9,16 +9,21 @@ attitude_controller_run_quat:
    target moves to the desired heading at the slew rate and no rate is fed forward.
 2. angle loop: rate demand = shaped rate + ``sqrt_controller(target − ψ, ATC_ANG_YAW_P, a_max)`` with
    a_max = clamp(ATC_ACCEL_Y_MAX/2, 10, 120) °/s², limited to ATC_RATE_Y_MAX.
-3. rate PID (AC_PID): u = P·e + I + D·ė + FF·target, integrator clamped to ±ATC_RAT_YAW_IMAX and frozen while
-   the output saturates in the error's direction; target/error/derivative low-passes at FLTT/FLTE/FLTD.
+3. rate PID (AC_PID) on the gyro seen through INS_GYRO_FILTER's 2-pole low-pass: u = P·e + I + D·ė + FF·target,
+   integrator clamped to ±ATC_RAT_YAW_IMAX only (AP_Motors6DOF's vectored mixers never set limit.yaw, so it is
+   not frozen on saturation); target/error/derivative low-passes at FLTT/FLTE/FLTD. A SET_ATTITUDE_TARGET heading
+   is held 5 s after the last one, then the heading held before it returns (mode_althold.cpp).
 
 Depth (ALT_HOLD), after AC_PosControl's z cascade, metre units inside (the ≤ 4.6 cm-era parameters are
 converted: ACCZ_P/I/D × 0.1, ACCZ_IMAX × 0.001, VELZ_IMAX × 0.01):
 
-1. velocity demand = ``sqrt_controller(target − z, PSC_POSZ_P, PILOT_ACCEL_Z)`` limited to PILOT_SPEED_UP/DN;
+1. position error clamped to ±inv_sqrt_controller(PILOT_SPEED_UP/DN, PSC_POSZ_P, PILOT_ACCEL_Z) — the target is
+   moved with it, so a step beyond ≈ 1 + 2/(2·P²) m is cut short — then velocity demand =
+   ``sqrt_controller(error, PSC_POSZ_P, PILOT_ACCEL_Z)``;
 2. acceleration demand = PID_Basic(VELZ_P, VELZ_I, VELZ_D, IMAX; error low-pass FLTE);
-3. throttle = 0.5 + PID(ACCZ_P/I/D) on (demand − measured acceleration), the measured acceleration being the
-   climb rate differentiated and low-passed at ACCZ_FLTE; u = throttle_bi = 2·(throttle − 0.5), saturated ±1.
+3. throttle = PSC_ACCZ_FF·demand + PID(ACCZ_P/I/D, IMAX ≥ hover) on (demand − measured acceleration), error
+   low-passed at FLTE, through the motors' 2 Hz throttle filter, clamped 0..1; u = 2·(throttle − 0.5).
+   Details and sources: :mod:`sim.ardusub_depth`.
 
 Targets: SET_ATTITUDE_TARGET yaw sets the desired heading (shaped as above); SET_POSITION_TARGET_GLOBAL_INT in
 ALT_HOLD sets the depth target directly (no kinematic shaping, as the reference describes), engagement is

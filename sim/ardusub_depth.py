@@ -5,11 +5,10 @@ Followed from the firmware (ArduPilot 2598e9d4, the build of ../shared/ardusub-s
 
 * ArduSub mode_althold.cpp ``control_depth``: with the stick centred, ``set_pos_target_U_from_climb_rate(0)``
   then ``update_U_controller``; a SET_POSITION_TARGET_GLOBAL_INT moves the Z target in one jump.
-* AC_PosControl ``update_U_controller``: position error through AC_P_1D, then sqrt_controller(P,
-  PILOT_ACCEL_Z). The firmware clamps that error to [err_min, err_max] = ±inv_sqrt_controller(PILOT_SPEED_UP/DN,
-  PSC_POSZ_P, PILOT_ACCEL_Z) and moves the *target* to that distance from the vehicle (``target = measurement +
-  error``), which cuts steps beyond ≈ 1.11 m short; the bounds are computed here but not applied yet (the
-  velocity is limited to the same speeds instead); velocity AC_PID_Basic; acceleration AC_PID on (target − measured
+* AC_PosControl ``update_U_controller``: position error through AC_P_1D, whose error is clamped to
+  ±inv_sqrt_controller(PILOT_SPEED_UP/DN, PSC_POSZ_P, PILOT_ACCEL_Z) — and the *target* is moved to that
+  distance from the vehicle (``target = measurement + error``), which cuts steps beyond ≈ 1.11 m short —, then
+  sqrt_controller(P, PILOT_ACCEL_Z); velocity AC_PID_Basic; acceleration AC_PID on (target − measured
   acceleration) plus FF·target (``get_ff``), IMAX at least MOT_THST_HOVER·1000, + hover throttle; the
   integrators freeze while the motors report throttle_upper/lower.
 * AC_AttitudeControl_Sub ``set_throttle_out(thr, true, POSCONTROL_THROTTLE_CUTOFF_FREQ_HZ = 2)`` and
@@ -138,11 +137,14 @@ class ArduSubDepthHold:
         if self._climb_last is not None and dt_s > 0.0:
             accel = (rate - self._climb_last) / dt_s  # the IMU's vertical acceleration, from the climb rate
         self._climb_last = rate
-        # The firmware clamps the error to [err_min, err_max] and moves the target with it (AC_P_1D::update_all);
-        # not applied yet (the sim's PILOT_SPEED_UP/PILOT_ACCEL_Z defaults, 100/100, would cut a 1 m step to
-        # 0.56 m): the output is limited to the same speeds instead, which reaches the far target in the end.
-        vel = sqrt_controller(self.target - x, self.pos_p, self.accel_max, dt_s)
-        vel = max(-self.speed_dn, min(self.speed_up, vel))
+        err = self.target - x
+        if self.err_min < 0.0 and err < self.err_min:
+            err = self.err_min
+            self.target = x + err
+        elif self.err_max > 0.0 and err > self.err_max:
+            err = self.err_max
+            self.target = x + err
+        vel = sqrt_controller(err, self.pos_p, self.accel_max, dt_s)
         acc = self.vel_pid.update(vel, rate, dt_s, self._limited)
         thr_out = THROTTLE_HOVER + self.acc_pid.update(acc, accel, dt_s, self._limited)
         if thr_out != thr_out:

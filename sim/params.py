@@ -57,9 +57,9 @@ def _defs() -> list[ParamDef]:
         ParamDef("RC_OPTIONS", INT32, 0, 0, 1e6, "bit 1 (2): ignore MAVLink overrides"),
         ParamDef("MAV_OPTIONS", INT16, 0, 0, 32767, "bit 0 (1): accept MAVLink only from the GCS system id"),
         ParamDef("ACRO_YAW_P", REAL32, 3.375, 1, 10, "yaw stick scale; MANUAL yaw = norm(ch4)*ACRO_YAW_P/3.375"),
-        ParamDef("PILOT_SPEED_UP", INT16, 100, 20, 500, "cm/s"),
+        ParamDef("PILOT_SPEED_UP", INT16, 200, 20, 500, "cm/s"),  # ArduSub default (traces params/ dump)
         ParamDef("PILOT_SPEED_DN", INT16, 0, 0, 500, "cm/s, 0 = PILOT_SPEED_UP"),
-        ParamDef("PILOT_ACCEL_Z", INT16, 100, 50, 500, "cm/s/s"),
+        ParamDef("PILOT_ACCEL_Z", INT16, 200, 50, 500, "cm/s/s"),  # ArduSub default (traces params/ dump)
         ParamDef("THR_DZ", INT16, 100, 0, 300, "throttle dead zone in ALT_HOLD (control_in units)"),
         ParamDef("SURFACE_DEPTH", REAL32, -10.0, -100, 0, "cm"),
         ParamDef("JS_GAIN_DEFAULT", REAL32, 0.5, 0.1, 1.0, "MANUAL_CONTROL pilot gain"),

@@ -37,15 +37,6 @@ DEFAULTS_PARM = "ardusub-4.7.0-dev-2598e9d4-vectored-defaults.parm"
 PHASES = ("tool_depth_step_+1m", "tool_depth_step_-1m", "tool2m_depth_step_+2m", "tool2m_depth_step_-2m")
 RUNS = ("defaults", "tuned_depth_omega0_0.8")
 
-CLAMP_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="the firmware cuts these steps to 1.11 m / 1.33 m by its "
-    "position-error clamp v²/(2a) + a/(2P²) (AC_P_1D::update_all); sim.ardusub_depth computes "
-    "the bounds but does not apply them yet (with the sim's PILOT_SPEED_UP/PILOT_ACCEL_Z "
-    "defaults 100/100 they would cut the 1 m step test_ardusub_control expects)",
-)
-
-
 @dataclass(frozen=True)
 class Step:
     t: np.ndarray
@@ -119,8 +110,7 @@ def _ours(run: str, index: int) -> Step:
 
 
 def _cases() -> list[object]:
-    return [pytest.param(run, i, id=f"{run}-{phase}", marks=[CLAMP_XFAIL] if "2m" in phase else [])
-            for run in RUNS for i, phase in enumerate(PHASES)]  # fmt: skip
+    return [pytest.param(run, i, id=f"{run}-{phase}") for run in RUNS for i, phase in enumerate(PHASES)]
 
 
 OVERSHOOT_XFAIL = pytest.mark.xfail(
@@ -128,7 +118,7 @@ OVERSHOOT_XFAIL = pytest.mark.xfail(
     reason="overshoot 16.6 % against the firmware's 12.5 % (y/final; "
     "the sim coasts further in the dead band after the descent)",
 )
-#: the ±1 m steps (the 2 m steps' overshoot waits for the clamp)
+#: the ±1 m steps (the ±2 m steps' overshoot is 2–3 points high with the clamp: see the module docstring)
 OVERSHOOT_CASES = [pytest.param(run, i, id=f"{run}-{PHASES[i]}",
                                 marks=[OVERSHOOT_XFAIL] if (run, i) == ("tuned_depth_omega0_0.8", 0) else [])
                    for run in RUNS for i in (0, 1)]  # fmt: skip
