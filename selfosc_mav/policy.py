@@ -13,8 +13,9 @@ ordered list of rules (:data:`RULES`), each taking the state the earlier ones le
    over-cancel at large commands, so the linear model is used;
 6. no quadratic drag found: a quadratic model cannot be designed for (eq. 12), so the linear one is used;
 7. the estimator: the refined estimates unless there is no refined fit;
-8. the sanity gate: a refined α more than :data:`REFINED_ALPHA_SANITY` from the describing function's is
-   a failed fit, not a better one;
+8. the evidence on the refined fit (:mod:`selfosc_mav.fit_choice`): converged, determined, causal, not
+   contradicted by a better-fitting structure or the other experiment, and reproducing the recorded
+   oscillation better than the describing function simulated on equal terms; else the describing function;
 9. a negative drag estimate is set to 0 for the design.
 """
 
@@ -28,6 +29,7 @@ import numpy as np
 
 from selfosc_mav.enums import DelaySource, Estimator, Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
+from selfosc_mav.fit_choice import choose_fit
 from selfosc_mav.ident.estimators import Estimates
 from selfosc_mav.ident.input_gain import InputGain, input_gain
 from selfosc_mav.ident.limit_cycle import LimitCycle
@@ -35,7 +37,8 @@ from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_pri
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
 
-#: Gross-error guard: a refined α this far from the describing function's is not trusted.
+#: The describing function's α accuracy the paper's rule allows for (§3.3, |p_α| < 0.1, with margin): a refined α
+#: further than this from it is reported, but only the evidence of :mod:`selfosc_mav.fit_choice` decides.
 REFINED_ALPHA_SANITY = 0.3
 #: The affine model (15) is preferred by the refined evidence only if each drag term carries at least this
 #: fraction of the drag at the oscillation's velocity amplitude (and is determined to better than 3 σ).
@@ -54,6 +57,10 @@ class AnalyzedRecord(Protocol):
     def estimates(self) -> Estimates: ...
     @property
     def refined(self) -> Mapping[str, RefinedFit]: ...
+    @property
+    def delay_s(self) -> float: ...
+    @property
+    def delay_sampling_s(self) -> float: ...
     @property
     def delay_transport_s(self) -> float: ...
     @property
@@ -80,7 +87,9 @@ class _Candidate:
     fit: RefinedFit | None
     estimator: Estimator
     estimator_reason: str
-    sanity_note: str | None = None
+    evidence: str = "not applicable"
+    """Why the refined fit is trusted or not (:func:`selfosc_mav.fit_choice.choose_fit`), with the numbers."""
+    trusted: bool = True
 
     @property
     def chosen(self) -> ModelParameters:
@@ -131,15 +140,12 @@ class _State:
         if fit is None:
             return _Candidate(df, fit, Estimator.DF, "output-error refinement unavailable: the describing-function "
                                                      "estimates are used")
-        candidate = _Candidate(df, fit, Estimator.REFINED, "the output-error refinement of the recorded oscillation")
-        if df.alpha > 0 and abs(fit.alpha / df.alpha - 1.0) > REFINED_ALPHA_SANITY:
-            # The describing function's own α error is about 10% (paper §3.3, |p_α| < 0.1); a refined α further
-            # than this from it means the fit went wrong (noise, a spurious lag), not that it is better.
-            candidate.estimator = Estimator.DF
-            candidate.sanity_note = (f"the refined α {fit.alpha:.4g} is {fit.alpha / df.alpha - 1:+.0%} from the "
-                                     f"describing function's {df.alpha:.4g}: not trusted, the describing-function "
-                                     "estimates are used")
-        return candidate
+        choice = choose_fit(self.experiments, self.primary_index, structure, df, fit)
+        if choice.estimator is Estimator.REFINED and choice.fit is not None:
+            return _Candidate(df, choice.fit, Estimator.REFINED,
+                              "the output-error refinement of the recorded oscillation", choice.reason)
+        return _Candidate(df, fit, Estimator.DF, "the output-error refinement of the recorded oscillation",
+                          choice.reason, trusted=False)
 
 
 # -- the rules, in order ---------------------------------------------------------------------------------------
@@ -254,11 +260,9 @@ def _estimator(s: _State) -> Decision:
 def _refined_sanity(s: _State) -> Decision:
     c = s.candidate
     assert c is not None
-    if c.sanity_note is not None:
-        return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator, reason=c.sanity_note, note=c.sanity_note)
-    return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator,
-                    reason=f"refined α within {REFINED_ALPHA_SANITY:.0%} of the describing function's"
-                    if c.estimator is Estimator.REFINED else "not applicable")
+    if not c.trusted:
+        return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator, reason=c.evidence, note=c.evidence)
+    return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator, reason=c.evidence)
 
 
 def _negative_drag_clamp(s: _State) -> Decision:
