@@ -13,7 +13,7 @@ ordered list of rules (:data:`RULES`), each taking the state the earlier ones le
    over-cancel at large commands, so the linear model is used;
 6. no quadratic drag found: a quadratic model cannot be designed for (eq. 12), so the linear one is used;
 7. the estimator: the refined estimates unless there is no refined fit;
-8. the evidence on the refined fit (:mod:`selfosc_mav.fit_choice`): converged, determined, causal, not
+8. the evidence on the refined fit (:mod:`selfosc_mav.ident.fit_choice`): converged, determined, causal, not
    contradicted by a better-fitting structure or the other experiment, and reproducing the recorded
    oscillation better than the describing function simulated on equal terms; else the describing function;
 9. a negative drag estimate is set to 0 for the design.
@@ -29,8 +29,8 @@ import numpy as np
 
 from selfosc_mav.enums import DelaySource, Estimator, Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
-from selfosc_mav.fit_choice import choose_fit
 from selfosc_mav.ident.estimators import Estimates
+from selfosc_mav.ident.fit_choice import choose_fit
 from selfosc_mav.ident.input_gain import InputGain, input_gain
 from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
@@ -38,7 +38,7 @@ from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
 
 #: The describing function's α accuracy the paper's rule allows for (§3.3, |p_α| < 0.1, with margin): a refined α
-#: further than this from it is reported, but only the evidence of :mod:`selfosc_mav.fit_choice` decides.
+#: further than this from it is reported, but only the evidence of :mod:`selfosc_mav.ident.fit_choice` decides.
 REFINED_ALPHA_SANITY = 0.3
 #: The affine model (15) is preferred by the refined evidence only if each drag term carries at least this
 #: fraction of the drag at the oscillation's velocity amplitude (and is determined to better than 3 σ).
@@ -88,7 +88,7 @@ class _Candidate:
     estimator: Estimator
     estimator_reason: str
     evidence: str = "not applicable"
-    """Why the refined fit is trusted or not (:func:`selfosc_mav.fit_choice.choose_fit`), with the numbers."""
+    """Why the refined fit is trusted or not (:func:`selfosc_mav.ident.fit_choice.choose_fit`), with the numbers."""
     trusted: bool = True
 
     @property

@@ -1,4 +1,4 @@
-"""The refined fit or the describing function, by evidence (selfosc_mav.fit_choice): recorded ArduSub runs and
+"""The refined fit or the describing function, by evidence (selfosc_mav.ident.fit_choice): recorded ArduSub runs and
 synthetic failures."""
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ def yaw_runs() -> dict[str, Identification]:
     return {run: identify(_analysed(run)) for run in YAW_RUNS}
 
 
+# Five long firmware records; the joint affine refinement of yaw_default_sr alone takes 30–80 s on a loaded
+# 2-core machine, beyond the default 120 s budget with the other runs.
+@pytest.mark.timeout(600)
 def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth(
         yaw_runs: dict[str, Identification]) -> None:
     choices = {run: (ident.structure, ident.estimator) for run, ident in yaw_runs.items()}
@@ -63,6 +66,7 @@ def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth(
     assert "experiment 1's fit is used" in _sanity(yaw_runs["yaw_default_sr"])
 
 
+@pytest.mark.timeout(300)
 def test_the_recorded_heave_runs_keep_the_describing_function_with_the_evidence_against_the_linear_fit() -> None:
     # The input-gain rule (thrust ∝ |u|^1.9–2.0) makes every heave design linear; the linear refined fit needs a
     # spurious 0.2–0.3 s lag (acausal delay) or is contradicted by the better-fitting nonlinear fit of the same

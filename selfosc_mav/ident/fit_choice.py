@@ -1,7 +1,7 @@
 """Which estimates of one structure a design uses: the output-error fit or the describing function, by evidence.
 
-Pure (no I/O, clock or logging); used by :mod:`selfosc_mav.policy`. The refined (output-error) fit is used
-unless the evidence says it is wrong, checked in this order:
+Pure (no I/O, clock or logging), like the rest of :mod:`selfosc_mav.ident`; used by :mod:`selfosc_mav.policy`.
+The refined (output-error) fit is used unless the evidence says it is wrong, checked in this order:
 
 1. it converged (the optimizer's own verdict);
 2. its parameters are determined: α and the structure's drag each more than 3 standard deviations from 0;
@@ -39,7 +39,6 @@ from selfosc_mav.errors import IdentificationError
 from selfosc_mav.ident.forward_model import simulate_response
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit
 from selfosc_mav.ident.segment import prepare_segment
-from selfosc_mav.results import ModelParameters
 
 #: Two estimates of the same α agree if within this fraction (the DF's own α error is about 10 %,
 #: paper §3.3; the refined fits of the five clean ArduSub yaw runs spread by ±10 % about the truth).
@@ -56,6 +55,27 @@ ACAUSAL_MIN_S = 0.01
 STRUCTURE_MARGIN = 0.05
 #: Relay amplitudes equal to this fraction count as the same input (same thrust per unit command).
 SAME_INPUT = 0.02
+
+
+class Parameters(Protocol):
+    """Model parameters (:class:`selfosc_mav.results.ModelParameters`, a :class:`RefinedFit`)."""
+
+    @property
+    def alpha(self) -> float: ...
+    @property
+    def k_lin(self) -> float: ...
+    @property
+    def k_quad(self) -> float: ...
+    @property
+    def delta(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class _Values:
+    alpha: float
+    k_lin: float
+    k_quad: float
+    delta: float
 
 
 class FitRecord(Protocol):
@@ -83,14 +103,14 @@ class FitChoice:
     """The experiment whose refined fit is used (the primary unless rule 6 moved to the other one)."""
 
 
-def output_error(segment: RecordSegment, p: ModelParameters, delay_s: float, lag_s: float = 0.0) -> float:
+def output_error(segment: RecordSegment, p: Parameters, delay_s: float, lag_s: float = 0.0) -> float:
     """RMS of measured − simulated position for fixed parameters, the initial state (x₀, ẋ₀) fitted [units of x].
 
     Parameters
     ----------
     segment : RecordSegment
         The record; its command drives the forward model (:func:`~selfosc_mav.ident.forward_model.simulate_response`).
-    p : ModelParameters
+    p : Parameters
         α, k_x, k_xx, δ (normalized command units per unit of x and its derivatives).
     delay_s, lag_s : float
         Transport delay τ and actuator lag T_a [s].
@@ -111,13 +131,11 @@ def output_error(segment: RecordSegment, p: ModelParameters, delay_s: float, lag
     return float(np.sqrt(np.mean(np.square(result.fun))))
 
 
-def df_parameters(df: ModelParameters, structure: Structure) -> ModelParameters:
+def df_parameters(df: Parameters, structure: Structure) -> Parameters:
     """The describing-function estimates as the structure has them (the drag term it lacks is 0)."""
-    if structure is Structure.LINEAR:
-        return df.model_copy(update={"k_quad": 0.0})
-    if structure is Structure.NONLINEAR:
-        return df.model_copy(update={"k_lin": 0.0})
-    return df
+    k_lin = 0.0 if structure is Structure.NONLINEAR else df.k_lin
+    k_quad = 0.0 if structure is Structure.LINEAR else df.k_quad
+    return _Values(alpha=df.alpha, k_lin=k_lin, k_quad=k_quad, delta=df.delta)
 
 
 def _drag_names(structure: Structure) -> tuple[str, ...]:
@@ -148,36 +166,43 @@ def _flaw(fit: RefinedFit, structure: Structure, others: Mapping[str, RefinedFit
     return None
 
 
-def choose_fit(experiments: Sequence[FitRecord], primary: int, structure: Structure, df: ModelParameters,
+def choose_fit(experiments: Sequence[FitRecord], primary: int, structure: Structure, df: Parameters,
                fit: RefinedFit | None) -> FitChoice:
     """Rules 1–6 of this module on ``fit`` (the primary's, or the joint one) against ``df`` of ``structure``."""
     if fit is None:
         return FitChoice(Estimator.DF, None, "no refined fit", primary)
     record = experiments[primary]
     flaw = _flaw(fit, structure, record.refined)
-    df_alpha = f"describing function's α {df.alpha:.4g} ({fit.alpha / df.alpha - 1.0:+.0%})" if df.alpha > 0 else ""
     if flaw is not None:
-        return FitChoice(Estimator.DF, None, f"{flaw}: not trusted, the describing-function estimates are used "
-                                             f"({df_alpha})", primary)
+        return FitChoice(Estimator.DF, None, f"{flaw}: not trusted, the describing-function estimates are "
+                                             f"used{_df_alpha(df, fit)}", primary)
     source, note = primary, ""
     other = _other_experiment(experiments, primary, structure, fit)
     if other is not None:
         source, fit, note = other
         record = experiments[source]
+    df_alpha = _df_alpha(df, fit)
     try:
-        refined_error = output_error(record.segment(), ModelParameters.of(fit), fit.delay_s, fit.lag_s)
+        refined_error = output_error(record.segment(), fit, fit.delay_s, fit.lag_s)
         df_error = output_error(record.segment(), df_parameters(df, structure),
                                 record.delay_s - record.delay_sampling_s)
     except IdentificationError as exc:
-        return FitChoice(Estimator.REFINED, fit, f"{note}refined α {fit.alpha:.4g} ({df_alpha}); the describing "
+        return FitChoice(Estimator.REFINED, fit, f"{note}refined α {fit.alpha:.4g}{df_alpha}; the describing "
                                                  f"function could not be simulated ({exc})", source)
     errors = f"output error {refined_error:.3g} vs the describing function's {df_error:.3g} on the same record"
     if not refined_error < df_error:
         return FitChoice(Estimator.DF, None, f"{note}the refined fit reproduces the oscillation no better than "
                                              f"the describing function ({errors}): not trusted, the "
-                                             f"describing-function estimates are used ({df_alpha})", source)
+                                             f"describing-function estimates are used{df_alpha}", source)
     return FitChoice(Estimator.REFINED, fit, f"{note}refined α {fit.alpha:.4g}, relative residual "
-                                             f"{fit.relative_residual:.3g}, {errors} ({df_alpha})", source)
+                                             f"{fit.relative_residual:.3g}, {errors}{df_alpha}", source)
+
+
+def _df_alpha(df: Parameters, fit: RefinedFit) -> str:
+    """The paper's estimate beside the refined one (one input, reported; it decides nothing alone)."""
+    if df.alpha > 0.0:
+        return f" (describing function's α {df.alpha:.4g}, refined {fit.alpha / df.alpha - 1.0:+.0%} from it)"
+    return f" (describing function's α {df.alpha:.4g})"
 
 
 def _other_experiment(experiments: Sequence[FitRecord], primary: int, structure: Structure,
