@@ -28,6 +28,7 @@ from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
 from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Sample, VehicleLink, heartbeat_loss_s
+from selfosc_mav.link.commands import VehicleCommander
 from selfosc_mav.results import Verification
 
 log = logging.getLogger(__name__)
@@ -47,6 +48,8 @@ CHECK_PERIOD_S = 0.02
 #: RC_CHANNELS rate asked for during the step, to watch the pilot's stick [Hz].
 ECHO_RATE_HZ = 10.0
 
+#: LOCAL_POSITION_NED rate asked for during a depth step, to know ArduSub's home-vs-origin offset [Hz].
+DEPTH_FRAME_RATE_HZ = 10.0
 #: The step was refused before it was sent: its target would leave the envelope (no AbortReason member yet).
 STEP_REFUSED = "step_refused"
 ABORT_REASONS = (AbortReason.MODE_CHANGED, AbortReason.DISARMED, AbortReason.LINK_LOST, AbortReason.EXCURSION,
@@ -267,6 +270,12 @@ def verify_step_response(
     except LinkError as exc:
         raise run.abort(AbortReason.LINK_LOST, f"no answer to the ALT_HOLD request ({exc})") from exc
     restore_mode = True
+    commander = getattr(link, "commands", None)  # a MavlinkLink's; other links have no EKF frames to follow
+    if not s.wrapped and isinstance(commander, VehicleCommander):
+        try:
+            commander.request_depth_frame(DEPTH_FRAME_RATE_HZ)
+        except LinkError as exc:
+            log.warning("LOCAL_POSITION_NED not requested (%s): the depth target stays home-relative", exc)
     signed_step = step * s.measured_per_step
     times: list[float] = []
     response: list[float] = []
@@ -288,6 +297,10 @@ def verify_step_response(
             log.warning(message)
             if notes is not None:
                 notes.append(message)
+        offset = commander.depth_offset_m() if not s.wrapped and isinstance(commander, VehicleCommander) else None
+        if offset is not None and notes is not None:
+            notes.append("depth target sent relative to the EKF origin (ArduSub ALT_HOLD's frame): relative_alt + "
+                         f"LOCAL_POSITION_NED.z = {offset:+.3f} m")
         target = s.wrap(x0 + signed_step)
 
         def send_target() -> None:

@@ -120,6 +120,15 @@ def build_parser() -> argparse.ArgumentParser:
         "cascades; no IPD_* parameters, like a stock ArduSub)",
     )
     ap.add_argument(
+        "--origin-offset-m",
+        type=float,
+        default=None,
+        metavar="M",
+        help="how far the EKF origin lies below home [m]: ALT_HOLD depth targets and LOCAL_POSITION_NED are "
+        "origin-relative, relative_alt home-relative, as on ArduSub (default 0.05 with --autopilot ardusub, "
+        "0 with ipd)",
+    )
+    ap.add_argument(
         "--firmware",
         choices=["4.6", "4.7"],
         default="4.6",
@@ -173,6 +182,9 @@ def main(argv: list[str] | None = None) -> int:
         loaded = load_signing_key(args.signing_key_file, os.environ)
     except SigningKeyError as exc:
         print(f"selfosc-sim: {exc}", file=sys.stderr)
+        return 2
+    if args.origin_offset_m is not None and not abs(args.origin_offset_m) <= 10.0:  # also refuses nan
+        print(f"selfosc-sim: --origin-offset-m must be within ±10 m, got {args.origin_offset_m}", file=sys.stderr)
         return 2
     if not 0.0 <= args.command_latency_s <= 2.0:
         print(f"selfosc-sim: --command-latency-s must be in [0, 2] s, got {args.command_latency_s}", file=sys.stderr)
@@ -229,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
         start_paused=args.start_paused,
         firmware=args.firmware,
         command_latency_s=args.command_latency_s,
+        origin_offset_m=args.origin_offset_m,
         lockstep_window=args.lockstep_window,
         signing_key=loaded[0] if loaded is not None else None,
     )

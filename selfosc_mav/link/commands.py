@@ -12,6 +12,7 @@ import math
 import queue
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -19,6 +20,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from selfosc_mav.axes import wrap_pi
 from selfosc_mav.errors import CommandRejectedError, LinkTimeoutError
 from selfosc_mav.link.connection import MavlinkConnection
+from selfosc_mav.link.depth_frame import DepthFrame, origin_alt
 from selfosc_mav.link.heartbeat import VehicleHeartbeat
 from selfosc_mav.link.wire import get_before
 
@@ -78,6 +80,11 @@ class VehicleCommander:
         self._transport = transport
         self._heartbeat = heartbeat
         self._t0 = time.monotonic()
+        self._depth_frame: DepthFrame | None = None
+        self._depth_queue: queue.Queue[Any] | None = None
+        self._depth_subscription = ExitStack()
+        self._offset_logged: float | None = None
+        transport.on_tick(self._drain_depth_frame)
 
     def _boot_ms(self) -> int:
         """Our ``time_boot_ms`` [ms since the link opened, 32-bit]."""
@@ -272,9 +279,56 @@ class VehicleCommander:
         t = self._boot_ms()
         self._transport.send(lambda mav: mav.set_attitude_target_send(t, sysid, compid, mask, q, 0.0, 0.0, 0.0, 0.5))
 
+    def request_depth_frame(self, rate_hz: float = 10.0, timeout_s: float = 2.0) -> bool:
+        """Start following the home-vs-EKF-origin depth offset (:mod:`selfosc_mav.link.depth_frame`).
+
+        Asks for LOCAL_POSITION_NED at ``rate_hz`` with MAV_CMD_SET_MESSAGE_INTERVAL only, never
+        REQUEST_DATA_STREAM (that would also change GLOBAL_POSITION_INT, the stream the depth is measured
+        on). Returns whether the vehicle accepted; either way the messages that arrive are used. Idempotent.
+        """
+        if self._depth_frame is None:
+            frame = DepthFrame()
+            self._depth_queue = self._depth_subscription.enter_context(
+                self._transport.subscribe({"GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"})
+            )
+            self._depth_frame = frame
+        result = self.command_until_ack(
+            CMD_SET_MESSAGE_INTERVAL, [mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 1e6 / rate_hz], timeout_s
+        )
+        if result != RESULT_ACCEPTED:
+            how = "unanswered" if result is None else result_name(result)
+            log.info("LOCAL_POSITION_NED at %g Hz: SET_MESSAGE_INTERVAL %s; depth targets stay home-relative "
+                     "unless it arrives anyway", rate_hz, how)
+            return False
+        return True
+
+    def _drain_depth_frame(self) -> None:
+        q, frame = self._depth_queue, self._depth_frame
+        if q is None or frame is None:
+            return
+        while True:
+            try:
+                frame.add(q.get_nowait())
+            except queue.Empty:
+                return
+
+    def depth_offset_m(self) -> float | None:
+        """relative_alt + LOCAL_POSITION_NED.z [m] now, or None (not requested, not sent, or stale)."""
+        self._drain_depth_frame()
+        return None if self._depth_frame is None else self._depth_frame.offset_m()
+
     def set_depth_target(self, depth_m: float) -> None:
-        """Depth target [m, down positive] in ALT_HOLD: SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m (no ACK)."""
+        """Depth target [m below home, down positive] in ALT_HOLD: SET_POSITION_TARGET_GLOBAL_INT (no ACK).
+
+        ``alt`` = −depth_m converted to the EKF-origin frame ArduSub's ALT_HOLD takes it in, when the offset
+        is known (:meth:`request_depth_frame`); otherwise −depth_m as before.
+        """
         sysid, compid = self._transport.target()
+        offset = self.depth_offset_m()
+        alt = origin_alt(-float(depth_m), offset)
+        if offset is not None and (self._offset_logged is None or abs(offset - self._offset_logged) > 0.005):
+            self._offset_logged = offset
+            log.info("depth target in the EKF-origin frame: relative_alt + LOCAL_POSITION_NED.z = %+.3f m", offset)
         # everything ignored but the Z position (bit 4 = Z ignore cleared)
         mask = 0b0000_1101_1111_1011
         t = self._boot_ms()
@@ -287,7 +341,7 @@ class VehicleCommander:
                 mask,
                 0,
                 0,
-                -float(depth_m),
+                alt,
                 0.0,
                 0.0,
                 0.0,

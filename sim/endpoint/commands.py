@@ -27,7 +27,7 @@ from sim.endpoint.state import (
     SEV_WARNING,
     VehicleState,
 )
-from sim.endpoint.telemetry import MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, ON_REQUEST, Telemetry
+from sim.endpoint.telemetry import MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION, Telemetry
 from sim.physics import wrap_pi
 
 log = logging.getLogger("sim.endpoint")
@@ -124,7 +124,7 @@ class Commands:
             result = self.telemetry.send_message_interval(int(p[0]))
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msg_id = int(p[0])
-            result = MAV_RESULT_ACCEPTED if msg_id in ON_REQUEST else MAV_RESULT_FAILED
+            result = MAV_RESULT_ACCEPTED if self.telemetry.produces(msg_id) else MAV_RESULT_FAILED
             if result == MAV_RESULT_ACCEPTED:
                 after = msg_id
         elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -165,7 +165,9 @@ class Commands:
             self.state.stats.add("bad_values")
             return
         if self.state.mode == MODE_ALT_HOLD and self.flight.z_hold.engaged:
-            depth = min(max(-alt, 0.0), self.state.profile.heave.floor_depth_m)
+            # ArduSub's ALT_HOLD takes alt as up from the EKF origin, whatever the frame field says (ArduSub
+            # GCS_Mavlink.cpp: pos_control.set_pos_desired_U_cm(packet.alt*100)); the hold runs below home
+            depth = min(max(-alt + self.state.origin_offset_m, 0.0), self.state.profile.heave.floor_depth_m)
             self.flight.z_hold.set_target(-depth)
         else:
             self.state.stats.add("ignored_setpoints")

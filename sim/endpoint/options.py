@@ -33,6 +33,11 @@ class SimOptions:
     by ``speedup``, waiting only when N frames are unanswered (sim/README.md, "Lock-step")."""
     signing_key: bytes | None = None
     """32-byte MAVLink 2 signing secret: when set, sign everything and accept only signed input (sim.signing)."""
+    origin_offset_m: float | None = None
+    """How far the EKF origin lies below home [m]; None = the autopilot's default (:data:`ORIGIN_OFFSET_M`).
+    ArduSub sets home and origin from the baro at different moments, so its ALT_HOLD controller (origin frame,
+    LOCAL_POSITION_NED) and relative_alt (home frame) differ by a constant: relative_alt + LOCAL_POSITION_NED.z
+    = −origin_offset_m (firmware traces: −0.049 m on one boot; README "Depth measurements")."""
     command_latency_s: float = 0.0
     """Uplink delay [s of vehicle time]: a received RC override takes effect (and shows in RC_CHANNELS) this
     much later, as over a slow network. The measurement latency is the profile's ``sensors.latency_s``."""
@@ -60,3 +65,15 @@ class Stats:
 
     def add(self, what: str, n: int = 1) -> None:
         self.counts[what] += n
+
+
+#: Default home-vs-origin offset per autopilot [m]: the firmware's 0.049 m of the traces rounded; 0 for the
+#: native I-PD (its hold and relative_alt share one frame, as before).
+ORIGIN_OFFSET_M = {"ardusub": 0.05, "ipd": 0.0}
+
+
+def origin_offset_m(options: SimOptions) -> float:
+    """The home-vs-origin offset [m] the vehicle runs with (the option, else the autopilot's default)."""
+    if options.origin_offset_m is not None:
+        return options.origin_offset_m
+    return ORIGIN_OFFSET_M.get(options.autopilot, 0.0)

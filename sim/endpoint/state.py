@@ -12,7 +12,7 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim.endpoint.options import SimOptions, Stats
+from sim.endpoint.options import SimOptions, Stats, origin_offset_m
 from sim.params import ParamStore
 from sim.physics import Measurement, Plant
 from sim.profile import VehicleProfile
@@ -63,6 +63,8 @@ class VehicleState:
         self.opt = options
         self.stats = stats
         self.dt_us = round(1e6 / options.rate_hz)
+        self.origin_offset_m = origin_offset_m(options)
+        """How far the EKF origin lies below home [m] (the plant's depth is below home)."""
         self.plant = Plant(profile, self.dt_us / 1e6, seed=options.seed)
         self.t_us = 0
         self.step_count = 0

@@ -30,7 +30,9 @@ MSG_HEARTBEAT = 0
 MSG_SYS_STATUS = 1
 MSG_SYSTEM_TIME = 2
 MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
 MSG_GLOBAL_POSITION_INT = 33
+MSG_GPS_GLOBAL_ORIGIN = 49
 MSG_SERVO_OUTPUT_RAW = 36
 MSG_RC_CHANNELS = 65
 MSG_VFR_HUD = 74
@@ -51,7 +53,12 @@ STREAMED: dict[int, tuple[str, bool]] = {
     MSG_RC_CHANNELS: ("RC_CHAN", True),
     MSG_SERVO_OUTPUT_RAW: ("RC_CHAN", True),
 }
+#: Only a stock ArduSub's EKF frames (``--autopilot ardusub``): ArduSub streams LOCAL_POSITION_NED in the
+#: POSITION group with GLOBAL_POSITION_INT (GCS_Mavlink.cpp STREAM_POSITION_msgs: MSG_LOCATION,
+#: MSG_LOCAL_POSITION) and sends GPS_GLOBAL_ORIGIN on request. The native I-PD mode sends neither, as before.
+STREAMED_ARDUSUB: dict[int, tuple[str, bool]] = {MSG_LOCAL_POSITION_NED: ("POSITION", True)}
 ON_REQUEST = {MSG_HEARTBEAT, MSG_AUTOPILOT_VERSION, MSG_HOME_POSITION} | set(STREAMED)
+ON_REQUEST_ARDUSUB = {MSG_GPS_GLOBAL_ORIGIN} | set(STREAMED_ARDUSUB)
 #: REQUEST_DATA_STREAM ids → stream groups (MAV_DATA_STREAM_*).
 DATA_STREAMS: dict[int, tuple[str, ...]] = {
     1: ("RAW_SENS",), 2: ("EXT_STAT",), 3: ("RC_CHAN",), 4: ("RAW_CTRL",), 6: ("POSITION",),
@@ -80,12 +87,19 @@ class Telemetry:
         self.next_heartbeat_us = 0
         self.last_heartbeat_wall = 0.0
         self.frames = 0
+        ardusub = state.opt.autopilot == "ardusub"
+        self.streamed = {**STREAMED, **STREAMED_ARDUSUB} if ardusub else dict(STREAMED)
+        self.requestable = ON_REQUEST | ON_REQUEST_ARDUSUB if ardusub else set(ON_REQUEST)
         self.recompute_intervals()
+
+    def produces(self, msg_id: int) -> bool:
+        """Whether this vehicle sends ``msg_id`` on request (MAV_CMD_REQUEST_MESSAGE)."""
+        return msg_id in self.requestable
 
     def recompute_intervals(self) -> None:
         p = self.state.params
         old_frame = self.frame_interval_us
-        for msg_id, (group, _) in STREAMED.items():
+        for msg_id, (group, _) in self.streamed.items():
             if msg_id in self.explicit_interval_us:
                 iv = self.explicit_interval_us[msg_id]
             else:
@@ -97,16 +111,16 @@ class Telemetry:
                 self.interval_us[msg_id] = iv
                 self.next_due_us[msg_id] = self.state.t_us + iv if iv > 0 else 0
         self._update_plain_due()
-        stamped = [iv for m, iv in self.interval_us.items() if iv > 0 and STREAMED[m][1]]
+        stamped = [iv for m, iv in self.interval_us.items() if iv > 0 and self.streamed[m][1]]
         self.frame_interval_us = min(stamped) if stamped else 0
         if self.frame_interval_us != old_frame:
             self.next_frame_us = self.state.t_us + self.frame_interval_us
             for m, iv in self.interval_us.items():
-                if iv > 0 and STREAMED[m][1] and iv == self.frame_interval_us:
+                if iv > 0 and self.streamed[m][1] and iv == self.frame_interval_us:
                     self.next_due_us[m] = self.next_frame_us
 
     def _update_plain_due(self) -> None:
-        dues = [self.next_due_us[m] for m, iv in self.interval_us.items() if iv > 0 and not STREAMED[m][1]]
+        dues = [self.next_due_us[m] for m, iv in self.interval_us.items() if iv > 0 and not self.streamed[m][1]]
         self._next_plain_due = min(dues) if dues else 1 << 62
 
     def _advance_due(self, msg_id: int, iv: int) -> None:
@@ -125,7 +139,7 @@ class Telemetry:
         self.state.meas_cache = None
         if self.state.t_us + half >= self._next_plain_due:
             for msg_id, iv in self.interval_us.items():
-                if iv <= 0 or STREAMED[msg_id][1]:
+                if iv <= 0 or self.streamed[msg_id][1]:
                     continue
                 if self.state.t_us + half >= self.next_due_us[msg_id]:
                     self._advance_due(msg_id, iv)
@@ -138,7 +152,7 @@ class Telemetry:
             if self.next_frame_us <= self.state.t_us:
                 self.next_frame_us = self.state.t_us + self.frame_interval_us
             for msg_id, iv in self.interval_us.items():
-                if iv > 0 and STREAMED[msg_id][1] and self.state.t_us + half >= self.next_due_us[msg_id]:
+                if iv > 0 and self.streamed[msg_id][1] and self.state.t_us + half >= self.next_due_us[msg_id]:
                     self._advance_due(msg_id, iv)
                     self.send_message(msg_id)
         return frame
@@ -171,6 +185,13 @@ class Telemetry:
             mav.global_position_int_send(
                 state.time_boot_ms, HOME_LAT_E7, HOME_LON_E7, alt_mm, alt_mm, 0, 0, round(-m.climb_m_s * 100.0), hdg
             )
+        elif msg_id == MSG_LOCAL_POSITION_NED and msg_id in self.streamed:
+            m = state.meas
+            # z is down from the EKF origin, which lies origin_offset_m below home: relative_alt + z = −offset
+            z = m.depth_m - state.origin_offset_m
+            mav.local_position_ned_send(state.time_boot_ms, 0.0, 0.0, z, 0.0, 0.0, -m.climb_m_s)
+        elif msg_id == MSG_GPS_GLOBAL_ORIGIN and msg_id in self.requestable:
+            mav.gps_global_origin_send(HOME_LAT_E7, HOME_LON_E7, round(-state.origin_offset_m * 1000.0), state.t_us)
         elif msg_id == MSG_VFR_HUD:
             m = state.meas
             heading = round(math.degrees(m.heading_rad)) % 360
@@ -221,8 +242,10 @@ class Telemetry:
             version = FLIGHT_SW_VERSION_47 if state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
             mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5E1F05C)
         elif msg_id == MSG_HOME_POSITION:
+            # x, y, z: home in the local (origin) frame, NED: home is origin_offset_m above the origin
             mav.home_position_send(
-                HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, state.t_us
+                HOME_LAT_E7, HOME_LON_E7, 0, 0.0, 0.0, -state.origin_offset_m, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                state.t_us
             )
         else:
             return False
@@ -241,14 +264,14 @@ class Telemetry:
 
     def send_message_interval(self, msg_id: int) -> int:
         """MAV_CMD_GET_MESSAGE_INTERVAL: MESSAGE_INTERVAL (−1 = off) for a streamed message, else FAILED."""
-        if msg_id in STREAMED:
+        if msg_id in self.streamed:
             iv = self.interval_us[msg_id]
             self.state.mav.message_interval_send(msg_id, iv if iv > 0 else -1)
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_FAILED
 
     def set_message_interval(self, msg_id: int, interval: float) -> int:
-        if msg_id not in STREAMED:
+        if msg_id not in self.streamed:
             return MAV_RESULT_FAILED
         if interval == 0.0:
             self.explicit_interval_us.pop(msg_id, None)
