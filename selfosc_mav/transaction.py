@@ -13,9 +13,10 @@ Also here: which parameter dialect to write (:func:`resolve_dialect`) and the at
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from selfosc_mav.axes import Axis
@@ -55,6 +56,19 @@ DIALECT_TIMEOUT_S = 30.0
 #: After a link loss in the verification step, how long to wait for the heartbeat to come back before the
 #: backup is restored anyway [s]; if it does not, writes cannot succeed and the new gains stay.
 LINK_BACK_GRACE_S = 3.0
+
+#: Default verification window: 12/ω0 [s] (the model function has settled), but never shorter than this [s]:
+#: the creep and hunting the thrusters' dead band causes on the firmware take longer than the model does.
+#: Firmware traces (README "Stock cascade in ALT_HOLD", "Tuned sets"): the stock heading creeps past its
+#: target to a peak at 7 s and is not within 5 % at 15 s; the tuned ω0 2 yaw still hunts at 15 s (final
+#: 0.92–0.94), while the 6 s window of 12/ω0 reported NISE 2.8 % against 4.9–9.2 % over the 15 s recording.
+MIN_WINDOW_S = 15.0
+WINDOW_PER_OMEGA0 = 12.0
+
+
+def verification_window_s(omega0_rad_s: float) -> float:
+    """The default verification window [s]: max(12/ω0, :data:`MIN_WINDOW_S`) (``--verify-duration`` overrides)."""
+    return max(WINDOW_PER_OMEGA0 / omega0_rad_s, MIN_WINDOW_S)
 
 
 def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = DIALECT_TIMEOUT_S) -> str:
@@ -112,6 +126,9 @@ class StepPlan:
     nise_threshold: float
     guard: StepGuard
     revert_on_fail: bool = False
+    explicit_duration: bool | None = None
+    """``duration_s`` is the user's ``--verify-duration`` (kept as is); None: taken as the user's unless it is
+    12/ω0, the value the tune pipeline passes without the option, which :func:`verification_window_s` replaces."""
 
 
 class GainTransaction:
@@ -214,6 +231,8 @@ class GainTransaction:
         pilot's mode). Any other error during the step also restores.
         """
 
+        plan = self.plan_step(plan)
+
         def run_step(expect_mode: int | None) -> Verification:
             return verify_step_response(self.link, plan.axis, plan.model_function, plan.step, plan.duration_s,
                                         plan.nise_threshold, guard=plan.guard, expect_mode=expect_mode,
@@ -245,6 +264,15 @@ class GainTransaction:
             raise VerificationAbort(AbortReason.LINK_LOST, f"link lost after the verification step ({exc})",
                                     moved=True, parameters="the new gains stay") from exc
         self._keep_the_better_gains(verification, lambda: run_step(mode_left))
+
+    def plan_step(self, plan: StepPlan) -> StepPlan:
+        """The step as it will be made: the default window is :func:`verification_window_s`."""
+        mf = plan.model_function
+        explicit = plan.explicit_duration
+        if explicit is None:
+            explicit = not math.isclose(plan.duration_s, WINDOW_PER_OMEGA0 / mf.omega0_rad_s, rel_tol=1e-9)
+        duration = plan.duration_s if explicit else verification_window_s(mf.omega0_rad_s)
+        return replace(plan, duration_s=duration)
 
     def _after_abort(self, abort: VerificationAbort) -> VerificationAbort:
         """What the parameters are after an aborted step (module rule), as the abort to raise."""
