@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from selfosc_mav.axes import Axis
+from selfosc_mav.axes import Axis, spec
 from selfosc_mav.backup import backup_parameters, read_backup
 from selfosc_mav.config import Dialect
 from selfosc_mav.design.dialects import DIALECT_PROBES
@@ -64,11 +64,46 @@ LINK_BACK_GRACE_S = 3.0
 #: 0.92–0.94), while the 6 s window of 12/ω0 reported NISE 2.8 % against 4.9–9.2 % over the 15 s recording.
 MIN_WINDOW_S = 15.0
 WINDOW_PER_OMEGA0 = 12.0
+#: A depth step is kept within this share of the firmware's position-error clamp (:func:`position_error_clamp_m`):
+#: at the clamp the target is moved, so the step would be cut short; the margin keeps it a plain step.
+CLAMP_SHARE = 0.9
+#: A step this close above the share still fits [m]: the firmware's defaults give 0.9 · 1.111 = 1.000 m for the
+#: default 1 m step (PSC_POSZ_P 3, PILOT_SPEED_UP and PILOT_ACCEL_Z 200).
+CLAMP_TOLERANCE_M = 0.001
+#: The ArduSub Z position P gain per dialect's name; the pilot limits are cm/s and cm/s² on 4.6 and 4.7 alike
+#: (firmware traces params/ardusub-4.7.0-dev-…-defaults.parm: PILOT_SPEED_UP 200, PILOT_ACCEL_Z 200).
+POS_P_NAMES = ("PSC_D_POS_P", "PSC_POSZ_P")
+PILOT_LIMITS = ("PILOT_SPEED_UP", "PILOT_SPEED_DN", "PILOT_ACCEL_Z")
+#: How long the clamp's parameters may take to read [s] (they only shape the step; unread, it is kept).
+CLAMP_READ_S = 5.0
 
 
 def verification_window_s(omega0_rad_s: float) -> float:
     """The default verification window [s]: max(12/ω0, :data:`MIN_WINDOW_S`) (``--verify-duration`` overrides)."""
     return max(WINDOW_PER_OMEGA0 / omega0_rad_s, MIN_WINDOW_S)
+
+
+def inv_sqrt_controller(output: float, p: float, d_max: float) -> float:
+    """The error at which ArduPilot's square-root controller asks for ``output`` (AP_Math control.cpp
+    ``inv_sqrt_controller``): output/p in its linear part, d_max/(2p²) + output²/(2 d_max) beyond it."""
+    if d_max > 0.0 and p == 0.0:
+        return output * output / (2.0 * d_max)
+    if d_max <= 0.0 and p != 0.0:
+        return output / p
+    if d_max <= 0.0 and p == 0.0:
+        return 0.0
+    if abs(output) < d_max / p:
+        return output / p
+    return d_max / (2.0 * p * p) + output * output / (2.0 * d_max)
+
+
+def position_error_clamp_m(pos_p: float, speed_m_s: float, accel_m_s2: float) -> float:
+    """The largest Z position error [m] AC_PosControl lets its P stage see: a target further from the vehicle is
+    moved to that distance (AC_P_1D ``update_all``; limits from ``set_limits`` = inv_sqrt_controller of the
+    pilot speed [m/s] with the pilot acceleration [m/s²]: ArduSub's ALT_HOLD init sets the U correction
+    speed and acceleration from −get_pilot_speed_dn(), PILOT_SPEED_UP and PILOT_ACCEL_Z).
+    1.11 m at the defaults (P 3, 2 m/s, 2 m/s²), as the firmware's ±2 m steps showed (traces README)."""
+    return inv_sqrt_controller(speed_m_s, pos_p, accel_m_s2)
 
 
 def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = DIALECT_TIMEOUT_S) -> str:
@@ -129,6 +164,9 @@ class StepPlan:
     explicit_duration: bool | None = None
     """``duration_s`` is the user's ``--verify-duration`` (kept as is); None: taken as the user's unless it is
     12/ω0, the value the tune pipeline passes without the option, which :func:`verification_window_s` replaces."""
+    explicit_step: bool | None = None
+    """``step`` is the user's ``--verify-step`` (cut to the clamp with a warning); None: the user's unless it is
+    the axis's default step."""
 
 
 class GainTransaction:
@@ -266,13 +304,49 @@ class GainTransaction:
         self._keep_the_better_gains(verification, lambda: run_step(mode_left))
 
     def plan_step(self, plan: StepPlan) -> StepPlan:
-        """The step as it will be made: the default window is :func:`verification_window_s`."""
+        """The step as it will be made: the default window (:func:`verification_window_s`), and a depth step on
+        an ArduSub dialect kept within :data:`CLAMP_SHARE` of the position-error clamp (a note says so)."""
         mf = plan.model_function
         explicit = plan.explicit_duration
         if explicit is None:
             explicit = not math.isclose(plan.duration_s, WINDOW_PER_OMEGA0 / mf.omega0_rad_s, rel_tol=1e-9)
         duration = plan.duration_s if explicit else verification_window_s(mf.omega0_rad_s)
-        return replace(plan, duration_s=duration)
+        step = plan.step
+        if not spec(plan.axis).wrapped:
+            explicit_step = plan.explicit_step
+            if explicit_step is None:
+                explicit_step = not math.isclose(step, spec(plan.axis).default_verify_step_si, rel_tol=1e-9)
+            step = self._step_within_clamp(step, explicit_step)
+        return replace(plan, step=step, duration_s=duration)
+
+    def _step_within_clamp(self, step: float, explicit: bool) -> float:
+        """``step`` [m down], or the largest that fits CLAMP_SHARE of the firmware's clamp (ArduSub dialects)."""
+        p_name = next((name for name in POS_P_NAMES if name in self.planned), None)
+        if p_name is None:
+            return step  # the I-PD dialect: no ArduSub position controller, no clamp
+        reads = self.link.read_params([p_name, *PILOT_LIMITS], timeout_s=min(CLAMP_READ_S, self.read_deadline_s))
+        missing = [n for n in (p_name, *PILOT_LIMITS) if n not in reads.values]
+        if missing:
+            self.notes.append(f"the position-error clamp is not known ({', '.join(missing)} not read): the "
+                              f"{step:g} m verification step is kept")
+            return step
+        values = reads.values
+        pos_p = values[p_name]  # read back after the write: the new gains' P
+        # the step goes down: AC_PosControl limits a downward error with the down speed (0 = PILOT_SPEED_UP,
+        # ArduSub get_pilot_speed_dn)
+        speed = (values["PILOT_SPEED_DN"] or values["PILOT_SPEED_UP"]) / 100.0
+        accel = values["PILOT_ACCEL_Z"] / 100.0
+        clamp = position_error_clamp_m(pos_p, speed, accel)
+        fits = CLAMP_SHARE * clamp
+        if clamp <= 0.0 or step <= fits + CLAMP_TOLERANCE_M:
+            return step
+        text = (f"the {step:g} m depth step exceeds {CLAMP_SHARE:.0%} of ArduSub's position-error clamp "
+                f"v²/(2a) + a/(2P²) = {clamp:.3f} m (v = {speed:g} m/s, a = {accel:g} m/s², {p_name} = {pos_p:g}; "
+                f"AC_PosControl would cut it short): the step is {fits:.3f} m")
+        if explicit:
+            log.warning("--verify-step: %s", text)
+        self.notes.append(text)
+        return fits
 
     def _after_abort(self, abort: VerificationAbort) -> VerificationAbort:
         """What the parameters are after an aborted step (module rule), as the abort to raise."""

@@ -1,7 +1,9 @@
-"""The verification step's planning (transaction.GainTransaction.plan_step): the window rule."""
+"""The verification step's planning (transaction.GainTransaction.plan_step): the window rule and the depth step
+kept inside ArduSub's position-error clamp."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import pytest
@@ -12,9 +14,18 @@ from selfosc_mav.transaction import (
     MIN_WINDOW_S,
     GainTransaction,
     StepPlan,
+    position_error_clamp_m,
     verification_window_s,
 )
 from selfosc_mav.verify import StepGuard
+
+
+def test_clamp_matches_the_firmware_steps() -> None:
+    # traces README "Steps larger than about 1.1 m are cut short": ±2 m moved 1.11 m (P 3) and 1.33 m (P 1.74)
+    assert position_error_clamp_m(3.0, 2.0, 2.0) == pytest.approx(1.111, abs=0.001)
+    assert position_error_clamp_m(1.74, 2.0, 2.0) == pytest.approx(1.330, abs=0.001)
+    # linear part of the sqrt controller (AP_Math inv_sqrt_controller): output/p below d_max/p
+    assert position_error_clamp_m(3.0, 0.5, 2.0) == pytest.approx(0.5 / 3.0)
 
 
 def test_window_rule() -> None:
@@ -34,6 +45,9 @@ class _Link:
                           unanswered=[n for n in names if n not in self.values])
 
 
+FIRMWARE = {"PILOT_SPEED_UP": 200.0, "PILOT_SPEED_DN": 0.0, "PILOT_ACCEL_Z": 200.0}
+
+
 def _plan(axis: str, step: float, duration_s: float | None = None, **kw: Any) -> StepPlan:
     mf = model_function("bessel", 1.0)
     return StepPlan(axis=axis, model_function=mf, step=step,  # type: ignore[arg-type]
@@ -50,3 +64,44 @@ def test_default_window_is_replaced_and_an_explicit_one_kept() -> None:
     assert tx.plan_step(_plan("heave", 1.0)).duration_s == MIN_WINDOW_S
     assert tx.plan_step(_plan("heave", 1.0, 5.0)).duration_s == 5.0
     assert tx.plan_step(_plan("heave", 1.0, explicit_duration=True)).duration_s == pytest.approx(12.0)
+
+
+def test_ipd_dialect_reads_nothing_and_keeps_the_step() -> None:
+    tx = _transaction({}, {"IPD_Z_KP": 1.0})
+    assert tx.plan_step(_plan("heave", 1.8)).step == 1.8
+    assert tx.link.reads == []  # type: ignore[attr-defined]
+
+
+def test_a_step_beyond_the_clamp_is_cut_with_a_note(caplog: pytest.LogCaptureFixture) -> None:
+    # the new P (read back) is 4: clamp = 1 + 2/(2·16) = 1.0625 m, 90 % = 0.956 m
+    tx = _transaction({**FIRMWARE, "PSC_POSZ_P": 4.0}, {"PSC_POSZ_P": 4.0})
+    plan = tx.plan_step(_plan("heave", 1.0))
+    assert plan.step == pytest.approx(0.9 * (1.0 + 2.0 / 32.0))
+    assert any("1.062 m" in n and "PSC_POSZ_P = 4" in n for n in tx.notes), tx.notes
+    assert not any(r.levelname == "WARNING" for r in caplog.records)  # the default step: no warning
+
+
+def test_an_explicit_step_beyond_the_clamp_is_cut_with_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    tx = _transaction({**FIRMWARE, "PSC_D_POS_P": 1.74}, {"PSC_D_POS_P": 1.74})
+    plan = tx.plan_step(_plan("heave", 2.0))  # the firmware moved 1.33 m of a 2 m step at P 1.74
+    assert plan.step == pytest.approx(0.9 * 1.330, abs=0.001)
+    assert any(r.levelname == "WARNING" and "--verify-step" in r.getMessage() for r in caplog.records)
+
+
+def test_a_step_that_fits_is_kept() -> None:
+    tx = _transaction({**FIRMWARE, "PSC_POSZ_P": 1.74}, {"PSC_POSZ_P": 1.74})
+    assert tx.plan_step(_plan("heave", 1.0)).step == 1.0  # 1.0 ≤ 0.9 · 1.33
+    tx = _transaction({**FIRMWARE, "PSC_POSZ_P": 3.0}, {"PSC_POSZ_P": 3.0})
+    assert tx.plan_step(_plan("heave", 1.0)).step == 1.0  # the firmware's defaults: 0.9 · 1.111 = 1.000 m
+    assert tx.notes == []
+
+
+def test_unreadable_limits_keep_the_step_with_a_note() -> None:
+    tx = _transaction({"PSC_POSZ_P": 3.0}, {"PSC_POSZ_P": 3.0})
+    assert tx.plan_step(_plan("heave", 1.5)).step == 1.5
+    assert any("not known" in n for n in tx.notes)
+
+
+def test_yaw_is_not_clamped() -> None:
+    tx = _transaction(FIRMWARE, {"ATC_ANG_YAW_P": 6.0})
+    assert tx.plan_step(_plan("yaw", math.radians(30.0))).step == pytest.approx(math.radians(30.0))
