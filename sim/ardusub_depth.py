@@ -132,6 +132,10 @@ class ArduSubDepthHold:
     def set_target(self, x_ref: float) -> None:
         self.target = x_ref
 
+    def set_attitude_target(self, x_ref: float) -> None:
+        """(A depth hold takes no attitude target; present for the AxisHold protocol.)"""
+        self.set_target(x_ref)
+
     def update(self, x: float, rate: float, dt_s: float) -> float:
         accel = 0.0
         if self._climb_last is not None and dt_s > 0.0:

@@ -58,6 +58,10 @@ class AxisHold(Protocol):
 
     def set_target(self, x_ref: float) -> None: ...
 
+    def set_attitude_target(self, x_ref: float) -> None:
+        """A heading from SET_ATTITUDE_TARGET (ArduSub's hold lets it lapse 5 s after the last one)."""
+        ...
+
     def update(self, x: float, rate: float, dt_s: float) -> float: ...
 
     def configure(self, params: Mapping[str, float]) -> None: ...
@@ -101,6 +105,10 @@ class IpdHold:
 
     def set_target(self, x_ref: float) -> None:
         self.target = wrap_pi(x_ref) if self.wrap else x_ref
+
+    def set_attitude_target(self, x_ref: float) -> None:
+        """Our own I-PD holds a SET_ATTITUDE_TARGET heading until the next one (no timeout)."""
+        self.set_target(x_ref)
 
     def update(self, x: float, rate: float, dt_s: float) -> float:
         g = self.gains

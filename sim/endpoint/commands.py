@@ -150,7 +150,7 @@ class Commands:
             return
         yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
         if self.state.mode in (MODE_STABILIZE, MODE_ALT_HOLD) and self.flight.yaw_hold.engaged:
-            self.flight.yaw_hold.set_target(wrap_pi(yaw))
+            self.flight.yaw_hold.set_attitude_target(wrap_pi(yaw))
         else:
             self.state.stats.add("ignored_setpoints")
 

@@ -295,4 +295,10 @@ class Telemetry:
         rate = float(msg.req_message_rate) if msg.start_stop else 0.0
         for g in groups:
             self.state.params.set(f"SR0_{g}", rate, persist=False)
+        # ArduPilot (GCS_Common.cpp handle_request_data_stream -> initialise_message_intervals_for_stream) sets
+        # every message of the group to the stream's rate, undoing a SET_MESSAGE_INTERVAL: how a router's
+        # periodic REQUEST_DATA_STREAM (MAVProxy --streamrate 4) cuts a companion's 100 Hz to 4 Hz
+        for msg_id, (group, _) in self.streamed.items():
+            if group in groups:
+                self.explicit_interval_us.pop(msg_id, None)
         self.recompute_intervals()
