@@ -15,11 +15,11 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-## Lint, type-check and run the whole default test suite (two workers: most tests wait on a simulator's clock).
+## Lint, type-check and run the whole default test suite (three workers: most tests wait on a simulator's clock).
 test: $(STAMP)
 	$(BIN)/ruff check selfosc_mav sim tests benchmarks
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -n 2
+	$(BIN)/python -m pytest -n 3
 
 lint: $(STAMP)
 	$(BIN)/ruff check selfosc_mav sim tests benchmarks
