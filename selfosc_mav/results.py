@@ -13,7 +13,7 @@ and in physical units (N, N·m) where the profile gives the full-scale force or 
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, model_serializer
 from pydantic_core.core_schema import SerializerFunctionWrapHandler
@@ -24,6 +24,7 @@ from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import DelaySource, Estimator, StopReason, Structure
 from selfosc_mav.ident.echo_delay import EchoDelay
+from selfosc_mav.ident.fit_choice import Parameters
 from selfosc_mav.ident.input_gain import InputGain
 from selfosc_mav.ident.model_select import ModelChoice
 from selfosc_mav.ident.refine import RefinedFit
@@ -38,17 +39,6 @@ class _Result(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-class _Parameters(Protocol):
-    @property
-    def alpha(self) -> float: ...
-    @property
-    def k_lin(self) -> float: ...
-    @property
-    def k_quad(self) -> float: ...
-    @property
-    def delta(self) -> float: ...
-
-
 class ModelParameters(_Result):
     """α, k_lin (k_x), k_quad (k_xx), δ of eqs. (1), (2), (15)."""
 
@@ -58,7 +48,7 @@ class ModelParameters(_Result):
     delta: float
 
     @classmethod
-    def of(cls, source: _Parameters) -> ModelParameters:
+    def of(cls, source: Parameters) -> ModelParameters:
         """The four parameters of estimates or a fit (anything with ``alpha``, ``k_lin``, ``k_quad``, ``delta``)."""
         return cls(alpha=source.alpha, k_lin=source.k_lin, k_quad=source.k_quad, delta=source.delta)
 
