@@ -28,7 +28,6 @@ from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
 from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Sample, VehicleLink, heartbeat_loss_s
-from selfosc_mav.link.commands import VehicleCommander
 from selfosc_mav.results import Verification
 
 log = logging.getLogger(__name__)
@@ -270,10 +269,9 @@ def verify_step_response(
     except LinkError as exc:
         raise run.abort(AbortReason.LINK_LOST, f"no answer to the ALT_HOLD request ({exc})") from exc
     restore_mode = True
-    commander = getattr(link, "commands", None)  # a MavlinkLink's; other links have no EKF frames to follow
-    if not s.wrapped and isinstance(commander, VehicleCommander):
+    if not s.wrapped:
         try:
-            commander.request_depth_frame(DEPTH_FRAME_RATE_HZ)
+            link.request_depth_frame(DEPTH_FRAME_RATE_HZ)
         except LinkError as exc:
             log.warning("LOCAL_POSITION_NED not requested (%s): the depth target stays home-relative", exc)
     signed_step = step * s.measured_per_step
@@ -297,7 +295,7 @@ def verify_step_response(
             log.warning(message)
             if notes is not None:
                 notes.append(message)
-        offset = commander.depth_offset_m() if not s.wrapped and isinstance(commander, VehicleCommander) else None
+        offset = link.depth_offset_m() if not s.wrapped else None
         if offset is not None and notes is not None:
             notes.append("depth target sent relative to the EKF origin (ArduSub ALT_HOLD's frame): relative_alt + "
                          f"LOCAL_POSITION_NED.z = {offset:+.3f} m")

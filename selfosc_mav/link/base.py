@@ -151,6 +151,15 @@ class VehicleCommands(Protocol):
         """Depth target in ALT_HOLD (SET_POSITION_TARGET_GLOBAL_INT alt = −depth_m); no ACK exists."""
         ...
 
+    def request_depth_frame(self, rate_hz: float = 10.0, timeout_s: float = 2.0) -> bool:
+        """Start following the vehicle's home-vs-EKF-origin depth offset, so depth targets are sent in the frame
+        ArduSub's ALT_HOLD takes them in; returns whether the vehicle agreed to stream what it needs."""
+        ...
+
+    def depth_offset_m(self) -> float | None:
+        """The home-vs-EKF-origin depth offset now [m] (relative_alt + LOCAL_POSITION_NED.z), None if unknown."""
+        ...
+
 
 @runtime_checkable
 class TelemetrySource(Protocol):

@@ -258,6 +258,14 @@ class MavlinkLink:
         """See :meth:`VehicleCommander.set_depth_target`."""
         self.commands.set_depth_target(depth_m)
 
+    def request_depth_frame(self, rate_hz: float = 10.0, timeout_s: float = 2.0) -> bool:
+        """See :meth:`VehicleCommander.request_depth_frame`."""
+        return self.commands.request_depth_frame(rate_hz, timeout_s)
+
+    def depth_offset_m(self) -> float | None:
+        """See :meth:`VehicleCommander.depth_offset_m`."""
+        return self.commands.depth_offset_m()
+
     # ---------------------------------------------------------------- TelemetrySource
     def request_rate(self, message: str, rate_hz: float, timeout_s: float = 3.0) -> None:
         """See :meth:`TelemetryStreams.request_rate`."""

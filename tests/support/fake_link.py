@@ -654,6 +654,12 @@ class FakeLink:
         with self._lock:
             self.targets.append((self.time_s, "depth_m", float(depth_m)))
 
+    def request_depth_frame(self, rate_hz: float = 10.0, timeout_s: float = 2.0) -> bool:
+        return False  # one depth frame only: home and origin coincide
+
+    def depth_offset_m(self) -> float | None:
+        return None
+
     def read_param(self, name: str, timeout_s: float = 3.0) -> float:
         with self._lock:
             self._check_alive(f"read {name}")
