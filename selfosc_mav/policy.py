@@ -21,7 +21,7 @@ ordered list of rules (:data:`RULES`), each taking the state the earlier ones le
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -30,11 +30,11 @@ import numpy as np
 from selfosc_mav.enums import DelaySource, Estimator, Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
 from selfosc_mav.ident.estimators import Estimates
-from selfosc_mav.ident.fit_choice import choose_fit
+from selfosc_mav.ident.fit_choice import FitRecord, choose_fit
 from selfosc_mav.ident.input_gain import InputGain, input_gain
 from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
-from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine
+from selfosc_mav.ident.refine import RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
 
 #: The describing function's α accuracy the paper's rule allows for (§3.3, |p_α| < 0.1, with margin): a refined α
@@ -48,28 +48,20 @@ StructureRequest = Structure | str
 """A structure the user asked for, or ``"auto"`` (the rules decide)."""
 
 
-class AnalyzedRecord(Protocol):
-    """What the policy reads of one analysed experiment (:class:`selfosc_mav.analysis.AnalyzedExperiment`)."""
+class AnalyzedRecord(FitRecord, Protocol):
+    """What the policy reads of one analysed experiment (:class:`selfosc_mav.analysis.AnalyzedExperiment`):
+    what the fit choice reads (:class:`~selfosc_mav.ident.fit_choice.FitRecord`), and more."""
 
     @property
     def cycle(self) -> LimitCycle: ...
     @property
     def estimates(self) -> Estimates: ...
     @property
-    def refined(self) -> Mapping[str, RefinedFit]: ...
-    @property
-    def delay_s(self) -> float: ...
-    @property
-    def delay_sampling_s(self) -> float: ...
-    @property
     def delay_transport_s(self) -> float: ...
     @property
     def delay_source(self) -> DelaySource: ...
     @property
     def hysteresis(self) -> float: ...
-    @property
-    def relay_amplitude(self) -> float: ...
-    def segment(self) -> RecordSegment: ...
 
 
 def fit_parameters(fit: RefinedFit) -> tuple[ModelParameters, ModelParameters]:
