@@ -37,9 +37,6 @@ from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_pri
 from selfosc_mav.ident.refine import RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
 
-#: The describing function's α accuracy the paper's rule allows for (§3.3, |p_α| < 0.1, with margin): a refined α
-#: further than this from it is reported, but only the evidence of :mod:`selfosc_mav.ident.fit_choice` decides.
-REFINED_ALPHA_SANITY = 0.3
 #: The affine model (15) is preferred by the refined evidence only if each drag term carries at least this
 #: fraction of the drag at the oscillation's velocity amplitude (and is determined to better than 3 σ).
 STRUCTURE_EVIDENCE_SHARE = 0.05

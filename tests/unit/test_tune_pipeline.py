@@ -175,7 +175,6 @@ def test_nonlinear_choice_on_quadratic_plant(tmp_path: Path) -> None:
 def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_path: Path) -> None:
     from selfosc_mav.analysis import analyze_record
     from selfosc_mav.experiment.record import RunRecord
-    from selfosc_mav.policy import REFINED_ALPHA_SANITY
     from selfosc_mav.tune import identify_and_design
 
     link = falcon_link()
@@ -186,7 +185,7 @@ def test_grossly_wrong_refined_fit_falls_back_to_the_describing_function(tmp_pat
     report, _, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
     assert report.estimator == "refined"  # a sound fit is used
     fit = analyzed[0].refined["linear"]
-    analyzed[0].refined["linear"] = fit.model_copy(update={"alpha": fit.alpha * (1.0 + 1.5 * REFINED_ALPHA_SANITY)})
+    analyzed[0].refined["linear"] = fit.model_copy(update={"alpha": fit.alpha * 1.45})  # 45 % off: grossly wrong
     report, design, _ = identify_and_design("yaw", profile, analyzed, options, dialect="ipd")
     assert report.estimator == "df"
     assert any("not trusted" in note for note in report.notes)
