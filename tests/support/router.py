@@ -14,10 +14,8 @@ to the vehicle at start and every ``period_s`` of wall time (MAVProxy: at connec
 
 The firmware applies REQUEST_DATA_STREAM to every message of each group, over any SET_MESSAGE_INTERVAL
 (GCS_Common.cpp handle_request_data_stream → initialise_message_intervals_for_stream → set_ap_message_interval),
-so ATTITUDE, GLOBAL_POSITION_INT and RC_CHANNELS fall to 4 Hz. The bundled simulator keeps an explicit
-SET_MESSAGE_INTERVAL over the SR0_* group rate instead (sim/endpoint/telemetry.py recompute_intervals), so with
-``reset_intervals`` (default True) the router also sends MAV_CMD_SET_MESSAGE_INTERVAL(``rate_hz``) for those
-three messages: what the firmware does to them, done by hand. Loopback only; stopped by :meth:`close`.
+so ATTITUDE, GLOBAL_POSITION_INT and RC_CHANNELS fall to 4 Hz; the bundled simulator does the same
+(sim/endpoint/telemetry.py on_REQUEST_DATA_STREAM). Loopback only; stopped by :meth:`close`.
 """
 
 from __future__ import annotations
@@ -34,9 +32,6 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 LOOPBACK = "127.0.0.1"
-#: The messages the relay experiment and the verification step need, and what the firmware resets (§5.3).
-RESET_MESSAGES = (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                  mavlink2.MAVLINK_MSG_ID_RC_CHANNELS)
 
 
 class _Sink:
@@ -63,8 +58,6 @@ class StreamRateRouter:
         Wall seconds between two REQUEST_DATA_STREAMs (MAVProxy: 15).
     rate_hz : int
         The rate it asks for (MAVProxy's ``--streamrate``, default 4).
-    reset_intervals : bool
-        Also reset the three measured messages with SET_MESSAGE_INTERVAL (the firmware's effect, module docstring).
     first_s : float
         Wall seconds after start of the first reset (0: at once, as MAVProxy at connect).
     fight : bool
@@ -72,15 +65,14 @@ class StreamRateRouter:
         ground station that wins: the companion cannot hold its rate).
     """
 
-    def __init__(self, upstream: str, period_s: float = 2.0, rate_hz: int = 4, *, reset_intervals: bool = True,
-                 first_s: float = 0.0, fight: bool = False, sysid: int = 255, compid: int = 230) -> None:
+    def __init__(self, upstream: str, period_s: float = 2.0, rate_hz: int = 4, *, first_s: float = 0.0,
+                 fight: bool = False, sysid: int = 255, compid: int = 230) -> None:
         host, port = upstream.rsplit(":", 1)
         if host not in (LOOPBACK, "localhost"):
             raise ValueError(f"StreamRateRouter is for loopback only, got upstream {upstream!r}")
         self._upstream = (LOOPBACK, int(port))
         self.period_s = period_s
         self.rate_hz = rate_hz
-        self.reset_intervals = reset_intervals
         self.fight = fight
         self._parser = mavlink2.MAVLink(None)
         self._parser.robust_parsing = True
@@ -110,10 +102,6 @@ class StreamRateRouter:
         sysid, compid = self._target
         for _ in range(2):  # no answer exists: twice, as a GCS does, so one lost datagram does not matter
             self._mav.request_data_stream_send(sysid, compid, mavlink2.MAV_DATA_STREAM_ALL, self.rate_hz, 1)
-        if self.reset_intervals:
-            for msg_id in RESET_MESSAGES:
-                self._mav.command_long_send(sysid, compid, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                            msg_id, 1e6 / self.rate_hz, 0, 0, 0, 0, 0)
         self.resets += 1
 
     def _run(self) -> None:
