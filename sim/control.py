@@ -7,8 +7,10 @@ command units:
 
 with conditional-integration anti-windup, x₀ the measurement when the hold engaged (heading unwrapped
 continuously from there) and the integrator initialised so u is continuous at engagement (bumpless). Heading
-errors are wrapped to (−π, π]. ``ardusub`` is ArduSub's own cascade (:mod:`sim.ardusub_control`), also used
-when IPD_ENABLE = 0.
+errors are wrapped to (−π, π]. With a thruster map declared (IPD_<AXIS>_TDZ, _TEXP, _TREV) the law's output
+is a force v, saturated to [−TREV, 1], and the command is the map's inverse u = map⁻¹(v) (like ArduCopter's
+MOT_THST_EXPO); the defaults (0, 1, 1) are the identity. ``ardusub`` is ArduSub's own cascade
+(:mod:`sim.ardusub_control`), also used when IPD_ENABLE = 0.
 """
 
 from __future__ import annotations
@@ -23,6 +25,42 @@ from sim.physics import wrap_pi
 
 
 @dataclass(frozen=True)
+class ThrustCompensation:
+    """The inverse thruster map of IPD_<AXIS>_TDZ/_TEXP/_TREV (docs/contracts.md, "Thruster-map compensation").
+
+    Mirrors the contract's map f(u) = 0 for |u| ≤ d, sign(u)·r(u)·|u|^p past it (r = TREV in reverse): written
+    here on its own because the simulator never imports the companion. The defaults are the identity.
+    """
+
+    dead_band: float = 0.0
+    exponent: float = 1.0
+    reverse_ratio: float = 1.0
+
+    @property
+    def identity(self) -> bool:
+        return self.dead_band == 0.0 and self.exponent == 1.0 and self.reverse_ratio == 1.0
+
+    def force(self, u: float) -> float:
+        """The force the map gives for command u (for a bumpless engagement)."""
+        if self.identity:
+            return u
+        u = 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+        if abs(u) <= self.dead_band:
+            return 0.0
+        f = float(abs(u) ** self.exponent)
+        return f if u > 0.0 else -self.reverse_ratio * f
+
+    def command(self, v: float) -> float:
+        """The smallest command whose force is v; a force the dead band cannot give gets its edge."""
+        if v == 0.0 or self.identity:
+            return v
+        u = min(abs(v) / (1.0 if v > 0.0 else self.reverse_ratio), 1.0) ** (1.0 / self.exponent)
+        if self.dead_band > 0.0:
+            u = min(max(u, math.nextafter(self.dead_band, 1.0)), 1.0)
+        return math.copysign(u, v)
+
+
+@dataclass(frozen=True)
 class IpdGains:
     """Gains in normalized units per axis unit (rad or m): see docs/contracts.md for units."""
 
@@ -32,10 +70,13 @@ class IpdGains:
     knl: float
     rlim: float
     ff: float
+    thrust: ThrustCompensation = ThrustCompensation()
 
     @classmethod
     def from_params(cls, params: Mapping[str, float], axis: str) -> IpdGains:
         p = f"IPD_{axis}_"
+        thrust = ThrustCompensation(params.get(p + "TDZ", 0.0), params.get(p + "TEXP", 1.0),
+                                    params.get(p + "TREV", 1.0))  # absent (an older table): linear
         return cls(
             params[p + "KI"],
             params[p + "KP"],
@@ -43,6 +84,7 @@ class IpdGains:
             params[p + "KNL"],
             params[p + "RLIM"],
             params[p + "FF"],
+            thrust,
         )
 
 
@@ -98,7 +140,7 @@ class IpdHold:
         self.x0 = x
         self._x_unwrapped = x
         self._x_last = x
-        self.integ = u_prev - self._rest(rate)
+        self.integ = self.gains.thrust.force(u_prev) - self._rest(rate)
 
     def disengage(self) -> None:
         self.engaged = False
@@ -122,15 +164,16 @@ class IpdHold:
             xu = x
         rest = self._rest(rate) - g.kp * (xu - self.x0)
         integ = self.integ + g.ki * e * dt_s
-        u = integ + rest
+        v = integ + rest
+        low = -g.thrust.reverse_ratio  # the force the thrusters have in reverse (−1 without a map)
         # conditional integration: do not wind further into saturation
-        if (u > 1.0 and e > 0.0) or (u < -1.0 and e < 0.0):
-            u = self.integ + rest
+        if (v > 1.0 and e > 0.0) or (v < low and e < 0.0):
+            v = self.integ + rest
         else:
             self.integ = integ
-        if u != u:
+        if v != v:
             return 0.0
-        return 1.0 if u > 1.0 else (-1.0 if u < -1.0 else u)
+        return g.thrust.command(1.0 if v > 1.0 else (low if v < low else v))
 
 
 HoldFactory = Callable[[str, bool, Mapping[str, float]], AxisHold]

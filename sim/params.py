@@ -106,12 +106,17 @@ def _defs() -> list[ParamDef]:
     d.append(ParamDef("IPD_ENABLE", INT8, 1, 0, 1, "1: hold modes use the I-PD law; 0: ArduSub cascade"))
     ipd = [("KI", 0.05, "1/(unit·s)"), ("KP", 0.3, "1/unit"), ("KD", 0.2, "s/unit"),
            ("KNL", 0.0, "s²/unit²"), ("RLIM", 0.0, "unit/s, 0 = no limit"), ("FF", 0.0, "normalized")]  # fmt: skip
+    # Thruster-map compensation (docs/contracts.md): u = map⁻¹(v); the defaults are the identity (linear map).
+    thrust = [("TDZ", 0.0, 0.0, 0.5, "dead band, normalized command (25 µs of 400 µs = 0.0625)"),
+              ("TEXP", 1.0, 0.1, 4.0, "force ∝ |u|^TEXP past the dead band (1 linear, 2 T200-like)"),
+              ("TREV", 1.0, 0.1, 2.0, "reverse force / forward force at the same |u|")]  # fmt: skip
     for axis, defaults in (("YAW", (0.05, 0.3, 0.2)), ("Z", (0.05, 0.4, 0.4))):
         for i, (suffix, default, unit) in enumerate(ipd):
             value = defaults[i] if i < 3 else default
             lo = 0.0 if suffix == "RLIM" else (-1.0 if suffix == "FF" else -1e6)
             hi = 1.0 if suffix == "FF" else 1e6
             d.append(ParamDef(f"IPD_{axis}_{suffix}", REAL32, value, lo, hi, unit))
+        d += [ParamDef(f"IPD_{axis}_{suffix}", REAL32, v, lo, hi, doc) for suffix, v, lo, hi, doc in thrust]
     for p in d:
         assert len(p.name) <= 16, p.name
     return d
