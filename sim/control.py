@@ -75,8 +75,9 @@ class IpdGains:
     @classmethod
     def from_params(cls, params: Mapping[str, float], axis: str) -> IpdGains:
         p = f"IPD_{axis}_"
-        thrust = ThrustCompensation(params.get(p + "TDZ", 0.0), params.get(p + "TEXP", 1.0),
-                                    params.get(p + "TREV", 1.0))  # absent (an older table): linear
+        thrust = ThrustCompensation(
+            params.get(p + "TDZ", 0.0), params.get(p + "TEXP", 1.0), params.get(p + "TREV", 1.0)
+        )  # absent (an older table): linear
         return cls(
             params[p + "KI"],
             params[p + "KP"],
