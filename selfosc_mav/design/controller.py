@@ -7,6 +7,10 @@ controller was engaged (:meth:`IPDController.reset`), so P acts on the measureme
 and a target change never kicks the output; the integrator starts so that the output is continuous at
 engagement (bumpless). For headings (``wrap_angle=True``) the error x_ref − x is wrapped to (−π, π] and the
 measurement is unwrapped continuously from x₀, so a step from 350° to 10° is a 20° turn to starboard.
+
+With a thruster map (``actuator``) the law's output is a force v, limited to what the map gives at the
+command limits, and the command is the map's inverse u = map⁻¹(v), as the simulator's hold does with
+IPD_<AXIS>_TDZ/_TEXP/_TREV (docs/contracts.md, "Thruster-map compensation").
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import math
 from selfosc_mav.axes import wrap_pi
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.errors import ConfigError
+from selfosc_mav.ident.actuator import ThrusterMap
 
 __all__ = ["IPDController"]
 
@@ -43,6 +48,9 @@ class IPDController:
         Output saturation [cmd]; ±inf for none. Default ±1 (normalized RC command).
     wrap_angle : bool
         True for a heading: wrap errors to (−π, π] and unwrap the measurement.
+    actuator : ThrusterMap, optional
+        Thruster map to compensate: the gains are in its force units, the output limits become the forces at
+        ``u_min``/``u_max`` and :meth:`update` returns the map's inverse of the force (module docstring).
     """
 
     def __init__(
@@ -57,6 +65,7 @@ class IPDController:
         u_min: float = -1.0,
         u_max: float = 1.0,
         wrap_angle: bool = False,
+        actuator: ThrusterMap | None = None,
     ) -> None:
         self.KI = _finite("KI", KI)
         self.KP = _finite("KP", KP)
@@ -69,6 +78,9 @@ class IPDController:
         self.feedforward = _finite("feedforward", feedforward)
         if math.isnan(u_min) or math.isnan(u_max) or not u_min < u_max:
             raise ConfigError(f"output limits must satisfy u_min < u_max, got {u_min!r}, {u_max!r}")
+        self.actuator = actuator if actuator is not None and not actuator.linear else None
+        if self.actuator is not None:  # saturation in force: what the thrusters give at the command limits
+            u_min, u_max = self.actuator.force(u_min), self.actuator.force(u_max)
         self.u_min = float(u_min)
         self.u_max = float(u_max)
         self.wrap_angle = wrap_angle
@@ -90,7 +102,7 @@ class IPDController:
         wrap_angle: bool = False,
         use_feedforward: bool = True,
     ) -> IPDController:
-        """Controller with the gains of an :class:`~selfosc_mav.design.ipd.IPDDesign`."""
+        """Controller with the gains of an :class:`~selfosc_mav.design.ipd.IPDDesign` (and its thruster map)."""
         return cls(
             design.KI,
             design.KP,
@@ -101,6 +113,7 @@ class IPDController:
             u_min=u_min,
             u_max=u_max,
             wrap_angle=wrap_angle,
+            actuator=design.actuator,
         )
 
     @property
@@ -125,27 +138,32 @@ class IPDController:
         x0 : float
             Measurement at engagement (rad or m): the reference point of the P term.
         u0 : float
-            Output the vehicle had just before engagement [cmd].
+            Output the vehicle had just before engagement [cmd] (a command also with a thruster map).
         xdot0 : float
             Rate at engagement [x/s].
         """
-        x0 = _finite("x0", x0)
+        u0 = _finite("u0", u0)
+        self._engage(_finite("x0", x0), u0 if self.actuator is None else self.actuator.force(u0), xdot0)
+
+    def _engage(self, x0: float, v0: float, xdot0: float) -> None:
+        """Engage at ``x0`` with the law's output (a force with a thruster map) ``v0`` right now."""
         self._x0 = x0
         self._x_unwrapped = x0
         self._x_last = x0
-        self._i_term = _finite("u0", u0) - self.feedforward - self._rate_terms(_finite("xdot0", xdot0))
+        self._i_term = v0 - self.feedforward - self._rate_terms(_finite("xdot0", xdot0))
         self._engaged = True
-        self.last_output = min(max(u0, self.u_min), self.u_max)
+        self.last_output = min(max(v0, self.u_min), self.u_max)
 
     def update(self, x: float, xdot: float, x_ref: float, dt: float) -> float:
         """One control step: measurement x, rate ẋ, target x_ref, step dt [s]; returns the command [cmd].
 
-        If the controller was never reset, the first call engages it at x with the integrator at 0.
+        If the controller was never reset, the first call engages it at x with the integrator at 0. With a
+        thruster map, :attr:`last_output` is the force and the command returned is its inverse.
         """
         if not (math.isfinite(dt) and dt > 0.0):
             raise ConfigError(f"dt must be a finite number > 0 s, got {dt!r}")
         if not self._engaged:
-            self.reset(x, u0=self.feedforward, xdot0=0.0)
+            self._engage(_finite("x", x), self.feedforward, 0.0)
         if self.wrap_angle:
             self._x_unwrapped += wrap_pi(x - self._x_last)
             error = wrap_pi(x_ref - x)
@@ -170,4 +188,4 @@ class IPDController:
         clipped = min(max(u, self.u_min), self.u_max)
         self.saturated = limited or clipped != u
         self.last_output = clipped
-        return clipped
+        return clipped if self.actuator is None else self.actuator.command(clipped)

@@ -1,8 +1,9 @@
 """From an I-PD design to the parameters a vehicle stores.
 
 Dialect ``ipd``: the simulator's native I-PD controller (docs/contracts.md), one parameter per term of
-Fig. 3. Dialects ``ardusub-4.6`` and ``ardusub-4.7``: a stock ArduSub's own cascade gains (ATC_ yaw, PSC_
-depth in the era's names and units), mapped by :mod:`selfosc_mav.design.ardusub`.
+Fig. 3, and with a thruster map the three parameters of its inverse (TDZ, TEXP, TREV: docs/contracts.md,
+"Thruster-map compensation"). Dialects ``ardusub-4.6`` and ``ardusub-4.7``: a stock ArduSub's own cascade
+gains (ATC_ yaw, PSC_ depth in the era's names and units), mapped by :mod:`selfosc_mav.design.ardusub`.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.ardusub import ArduSubMapping, map_design
 from selfosc_mav.design.ardusub_gains import Era
 from selfosc_mav.design.ipd import IPDDesign
+from selfosc_mav.ident.actuator import ThrusterMap
 
 #: Dialect names → ArduSub firmware era.
 ARDUSUB_DIALECTS: dict[str, Era] = {"ardusub-4.6": "4.6", "ardusub-4.7": "4.7"}
@@ -55,18 +57,62 @@ class IPDGains(Protocol):
     def delta_ff(self) -> float: ...
 
 
+#: The ``ipd`` dialect's thruster-map parameters (docs/contracts.md): dead band, exponent, reverse ratio.
+COMPENSATION_SUFFIXES = ("TDZ", "TEXP", "TREV")
+
+
 def ipd_parameter_names(axis: Axis | str) -> list[str]:
-    """The parameters the ``ipd`` dialect writes for ``axis``, in write order."""
+    """The gain parameters the ``ipd`` dialect writes for ``axis``, in write order."""
     prefix = spec(axis).ipd_prefix
     return [prefix + suffix for suffix in ("KI", "KP", "KD", "KNL", "RLIM", "FF")]
 
 
-def ipd_parameters(axis: Axis | str, design: IPDGains) -> dict[str, float]:
-    """Parameter values of the ``ipd`` dialect: gains as designed, RLIM 0 meaning "no limit"."""
+def compensation_parameter_names(axis: Axis | str) -> list[str]:
+    """The thruster-map parameters of ``axis`` (written after the gains, when the design has a map)."""
+    prefix = spec(axis).ipd_prefix
+    return [prefix + suffix for suffix in COMPENSATION_SUFFIXES]
+
+
+def compensation_values(axis: Axis | str, actuator: ThrusterMap | None) -> dict[str, float]:
+    """The thruster-map parameters for ``actuator``; none for no map or a linear one merely assumed.
+
+    A map that was identified or declared is written even when linear (0, 1, 1): it puts back the identity
+    over a compensation an earlier tune left. An assumed linear map says nothing about the thrusters, so the
+    vehicle's parameters are left alone (as before the compensation existed).
+    """
+    if actuator is None or (actuator.linear and actuator.source == "assumed_linear"):
+        return {}
+    values = (actuator.dead_band, actuator.exponent, actuator.reverse_ratio)
+    return dict(zip(compensation_parameter_names(axis), (float(v) for v in values), strict=True))
+
+
+def ipd_parameters(axis: Axis | str, design: IPDGains, actuator: ThrusterMap | None = None) -> dict[str, float]:
+    """Parameter values of the ``ipd`` dialect: gains as designed, RLIM 0 meaning "no limit", then the thruster
+    map's parameters (:func:`compensation_values`) of ``actuator`` or, when None, of the design's own map."""
     limit = design.rate_limit
     rlim = 0.0 if limit is None or not math.isfinite(limit) else float(limit)
     values = [design.KI, design.KP, design.KD, design.k_nl, rlim, design.delta_ff]
-    return dict(zip(ipd_parameter_names(axis), (float(v) for v in values), strict=True))
+    params = dict(zip(ipd_parameter_names(axis), (float(v) for v in values), strict=True))
+    mapped = actuator if actuator is not None else getattr(design, "actuator", None)
+    params.update(compensation_values(axis, mapped))
+    return params
+
+
+def without_compensation(axis: Axis | str, params: dict[str, float]) -> tuple[dict[str, float], str | None]:
+    """``params`` without the thruster-map parameters, for a vehicle that lacks them, and the note to report
+    (None when there were none to drop)."""
+    names = compensation_parameter_names(axis)
+    dropped = [n for n in names if n in params]
+    if not dropped:
+        return params, None
+    kept = {k: v for k, v in params.items() if k not in names}
+    nonlinear = not (params.get(names[0], 0.0) == 0.0 and params.get(names[1], 1.0) == 1.0
+                     and params.get(names[2], 1.0) == 1.0)  # fmt: skip
+    note = (f"the vehicle has no {', '.join(dropped)} (an older simulator or firmware): the thruster map is not "
+            "compensated and they were not written"
+            + ("; the gains are in the map's force units, so the hold will not follow the model function "
+               "near zero thrust" if nonlinear else ""))  # fmt: skip
+    return kept, note
 
 
 def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign) -> ArduSubMapping:
@@ -75,13 +121,16 @@ def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign) -> ArduSu
 
 
 def dialect_parameters(
-    axis: Axis | str, dialect: str, design: IPDDesign
+    axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None
 ) -> tuple[dict[str, float], ArduSubMapping | None]:
     """Parameter values of any dialect, with the ArduSub mapping (None for ``ipd``).
+
+    ``actuator``: the thruster map the ``ipd`` dialect compensates (None: the design's own, if any). The
+    ArduSub dialects ignore it here (their cascade is mapped by :mod:`selfosc_mav.design.ardusub`).
 
     Raises KeyError for an unknown dialect (the caller names it).
     """
     if dialect == "ipd":
-        return ipd_parameters(axis, design), None
+        return ipd_parameters(axis, design, actuator), None
     mapping = ardusub_mapping(axis, dialect, design)
     return {k: float(v) for k, v in mapping.params.items()}, mapping

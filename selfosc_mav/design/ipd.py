@@ -18,6 +18,12 @@ K_D ≈ −10.3). The closed loop still has the positive damping K_D* and the st
 errors in k̃_x, so by default (``negative_kd="allow"``) the value is kept and flagged (``kd_negative``, a
 note); ``"clamp"`` sets K_D = 0 (flag ``kd_clamped``: the loop is then more damped than G_m and condition
 (18)/(19) holds trivially), ``"error"`` raises :class:`~selfosc_mav.errors.DesignError`.
+
+Thruster map (``actuator``, :class:`~selfosc_mav.ident.actuator.ThrusterMap`): when the identified plant
+α ẍ + k_x ẋ + k_xx|ẋ|ẋ + δ = f is in the map's normalized force units, so is the design: the equations are
+the same, every gain is a force per unit of x, and the k̃_xx|ẋ|ẋ compensation and the feed-forward δ̃ are
+forces, applied before the inverse map u = map⁻¹(v) the controller sends (docs/contracts.md, "Thruster-map
+compensation"). The design keeps the map so that the dialect writes it with the gains.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.design.stability import Condition20, ErrorBounds, StabilityCheck, check_stability
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, DesignError, UnstableDesignError
+from selfosc_mav.ident.actuator import ThrusterMap
 
 __all__ = ["Condition20", "ErrorBounds", "IPDDesign", "StabilityCheck", "design_ipd"]
 
@@ -81,6 +88,9 @@ class IPDDesign(BaseModel):
         K_D was clamped to 0 (``negative_kd="clamp"``).
     notes : tuple of str
         Warnings for a human reader.
+    actuator : ThrusterMap or None
+        The thruster map the gains are designed through (they are in its force units); None: the plant is in
+        command units (a linear actuator). In the JSON only when set.
     """
 
     model_config = ConfigDict(frozen=True)
@@ -106,6 +116,7 @@ class IPDDesign(BaseModel):
     kd_negative: bool = False
     kd_clamped: bool = False
     notes: tuple[str, ...] = ()
+    actuator: ThrusterMap | None = Field(default=None, exclude_if=lambda v: v is None)
 
     @computed_field  # type: ignore[prop-decorator]
     @property
@@ -158,6 +169,7 @@ def design_ipd(
     *,
     controller: Structure | str | None = None,
     negative_kd: str = "allow",
+    actuator: ThrusterMap | None = None,
 ) -> IPDDesign:
     """Design the I-PD controller of Fig. 3 for an identified model and check its stability (§3.3).
 
@@ -183,6 +195,9 @@ def design_ipd(
         k̃_xx (condition 19 in the worst case).
     negative_kd : {"allow", "clamp", "error"}
         What to do when K_D* − k̃_x < 0 (see module docstring).
+    actuator : ThrusterMap, optional
+        The thruster map the identified plant is in force units of (module docstring); None = linear, the
+        plant in command units.
 
     Returns
     -------
@@ -254,6 +269,12 @@ def design_ipd(
             notes.append(msg + "; clamped to 0, the closed loop is more damped than the model function")
         else:
             notes.append(msg + "; kept (the closed loop still has damping K_D*)")
+    if actuator is not None and not actuator.linear:
+        notes.append(
+            f"gains in the thruster map's force units (dead band {actuator.dead_band:.4g}, exponent "
+            f"{actuator.exponent:.3g}, reverse {actuator.reverse_ratio:.3g}, {actuator.source}): the controller "
+            "must send the map's inverse of its output"
+        )
     if not stability.condition20_ok:
         notes.append(
             f"condition (20) fails: worst-case alpha~/alpha = {stability.condition20_lhs:.4g} <= "
@@ -281,4 +302,5 @@ def design_ipd(
         kd_negative=kd_negative,
         kd_clamped=kd_clamped,
         notes=tuple(notes),
+        actuator=actuator,
     )
