@@ -22,7 +22,7 @@ from pathlib import Path
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.backup import backup_parameters, read_backup
 from selfosc_mav.config import Dialect
-from selfosc_mav.design.dialects import DIALECT_PROBES
+from selfosc_mav.design.dialects import DIALECT_PROBES, compensation_parameter_names, without_compensation
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import (
@@ -148,6 +148,24 @@ def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: floa
         "the vehicle has none of " + ", ".join(n for n, _ in DIALECT_PROBES) + ": cannot tell which gains to "
         "write; pass --dialect, or run with --dry-run to get the design"
     )
+
+
+def drop_absent_compensation(link: VehicleLink, axis: Axis, planned: dict[str, float],
+                              probe_timeout_s: float = DIALECT_TIMEOUT_S) -> tuple[dict[str, float], str | None]:
+    """``planned`` without the ``ipd`` dialect's thruster-map parameters when the vehicle lacks them (an older
+    simulator or firmware), and the note saying so; unchanged when it has them or none are planned.
+
+    Asked before the backup (which would refuse a missing name), of the first one like a dialect probe.
+
+    Raises
+    ------
+    ParameterTimeoutError
+        The vehicle did not answer whether it has it: nothing was done.
+    """
+    names = [n for n in compensation_parameter_names(axis) if n in planned]
+    if not names or param_presence(link, names[:1], probe_timeout_s)[names[0]]:
+        return planned, None
+    return without_compensation(axis, planned)
 
 
 @dataclass(frozen=True)

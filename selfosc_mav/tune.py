@@ -38,7 +38,7 @@ from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
 from selfosc_mav.results import Design, Identification, TuneResult
-from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, resolve_dialect
+from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, drop_absent_compensation, resolve_dialect
 from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
 
@@ -196,6 +196,9 @@ def tune(
     planned, mapping = planned_with_mapping(axis, dialect, design.ipd)
     if mapping is not None:
         notes.extend(mapping.notes)
+    if not options.dry_run:  # issue 13: an older vehicle without the thruster-map parameters gets the gains only
+        planned, absent = drop_absent_compensation(link, axis, planned, options.dialect_timeout_s)
+        notes.extend([absent] if absent else [])
     transaction = GainTransaction(link, planned, read_deadline_s=options.read_deadline_s,
                                   restore_deadline_s=options.restore_deadline_s)
 

@@ -7,6 +7,7 @@ import math
 
 import pytest
 
+from selfosc_mav.axes import Axis
 from selfosc_mav.design.controller import IPDController
 from selfosc_mav.design.dialects import (
     compensation_values,
@@ -75,3 +76,18 @@ def test_controller_sends_the_inverse_and_saturates_in_force() -> None:
     assert c.integral_term == pytest.approx(T200.force(-0.5))
     first = IPDController(0.0, 1.0, 0.0, feedforward=0.1, actuator=T200)
     assert first.update(0.0, 0.0, 0.0, 0.01) == pytest.approx(math.sqrt(0.1))  # first call: force = FF
+
+
+def test_transaction_drops_the_map_on_a_vehicle_without_it() -> None:
+    # the fake vehicle's table (tests/support/fake_link.py) is an older one: IPD_* gains, no TDZ/TEXP/TREV
+    from selfosc_mav.transaction import drop_absent_compensation
+    from tests.support.fake_link import FakeLink
+
+    planned = ipd_parameters("yaw", _design(T200))
+    old = FakeLink()
+    kept, note = drop_absent_compensation(old, Axis.YAW, planned, 5.0)
+    assert list(kept) == ipd_parameter_names("yaw") and note is not None and "not compensated" in note
+    new = FakeLink(params={**old.params, "IPD_YAW_TDZ": 0.0, "IPD_YAW_TEXP": 1.0, "IPD_YAW_TREV": 1.0})
+    assert drop_absent_compensation(new, Axis.YAW, planned, 5.0) == (planned, None)
+    gains_only = ipd_parameters("yaw", _design(None))
+    assert drop_absent_compensation(old, Axis.YAW, gains_only, 5.0) == (gains_only, None)
