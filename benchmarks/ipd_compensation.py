@@ -29,13 +29,13 @@ from tests.support.design_verify import BLUEROV2_HEAVY, write_and_verify  # noqa
 PROFILE_OMEGA0 = {Axis.YAW: 1.0, Axis.HEAVE: 0.8}
 
 
-def run_case(axis: Axis, omega0: float, compensate: bool, seed: int) -> dict[str, object]:
+def run_case(axis: Axis, omega0: float, compensate: bool, seed: int, speedup: float = 20.0) -> dict[str, object]:
     design = BLUEROV2_HEAVY[axis].design(omega0, compensate=compensate)
     started = time.monotonic()
-    args = ["--profile", "bluerov2_heavy", "--lockstep", "--speedup", "20", "--seed", str(seed)]
+    args = ["--profile", "bluerov2_heavy", "--lockstep", "--speedup", f"{speedup:g}", "--seed", str(seed)]
     with SimProcess(args) as sim:
         verification, notes = write_and_verify(sim.address, axis, design)
-    return {"axis": str(axis), "omega0": omega0, "compensated": compensate, "seed": seed,
+    return {"axis": str(axis), "omega0": omega0, "compensated": compensate, "seed": seed, "speedup": speedup,
             "nise": verification.nise, "passed": verification.passed, "wall_s": round(time.monotonic() - started, 1),
             "notes": notes}  # fmt: skip
 
@@ -46,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--omega0", nargs="+", type=float, default=None, help="rad/s (default: the profile's)")
     p.add_argument("--compensation", choices=("both", "on", "off"), default="both")
     p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--speedup", type=float, default=20.0,
+                   help="simulator speed-up (20). The step has no RC override, so lock-step does not hold the "
+                        "simulator back during it: at 20 the first sample the companion reads after sending the "
+                        "target is up to ~0.25 s of vehicle time late, and the response seems to lead the model")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     comps = {"both": (False, True), "on": (True,), "off": (False,)}[args.compensation]
@@ -56,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         for omega0 in args.omega0 or [PROFILE_OMEGA0[axis]]:
             for compensate in comps:
                 for seed in range(args.seeds):
-                    row = run_case(axis, omega0, compensate, seed)
+                    row = run_case(axis, omega0, compensate, seed, args.speedup)
                     rows.append(row)
                     print(f"{name:6} {omega0:6.2f} {'on' if compensate else 'off':>5} {seed:4d} "
                           f"{row['nise']:8.2%} {row['wall_s']:7.1f}", flush=True)

@@ -1,7 +1,7 @@
 """Issue 13 over real UDP: the I-PD designed from the simulator's true BlueROV2 Heavy plant (T200-like thrusters),
 written with its thruster-map compensation (IPD_<AXIS>_TDZ/_TEXP/_TREV) through the gain transaction, follows the
-model function on the lock-step verification step (target NISE ≤ 5 %; measured 0.95 % yaw, 1.1 % heave with
-benchmarks/ipd_compensation.py, 260 % and 49 % without the compensation)."""
+model function on the lock-step verification step (target NISE ≤ 5 %; measured 0.48 % yaw, 0.16 % heave with
+benchmarks/ipd_compensation.py, 251 % and 49 % without the compensation)."""
 
 from __future__ import annotations
 

@@ -74,6 +74,9 @@ def write_and_verify(address: str, axis: Axis, design: IPDDesign, *, vehicle_pro
         transaction.write_and_read_back()
         if not link.status().armed:
             link.arm()
+        # the rate the relay experiments would have left the measurement at (the profile's): at the default few
+        # Hz the step's first sample, its time origin, comes up to a sample interval late
+        link.request_rate(spec(axis).measurement_message, profile.link.telemetry_rate_hz)
         transaction.verify(StepPlan(
             axis=axis, model_function=mf, step=step or spec(axis).default_verify_step_si,
             duration_s=duration_s or verification_window_s(mf.omega0_rad_s), nise_threshold=threshold,
