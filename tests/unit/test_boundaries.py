@@ -116,7 +116,7 @@ LAYERS: list[Layer] = [
     _layer("paramfile", "files", "axes", "enums"),
     _layer("files"),
     _layer("ident", "axes", "enums", pure=True),
-    _layer("design", "axes", "enums", pure=True),
+    _layer("design", "ident", "axes", "enums", pure=True),  # ident.actuator: the thruster map (issue 13)
     _layer("axes", pure=True),
     _layer("enums", pure=True),
     _layer("errors", pure=True),
