@@ -17,7 +17,8 @@ The bounds, all documented in the options' help and in the README:
                             below ``heave.max_depth_m − heave.min_depth_m`` [m] (and from the setpoint
                             depth, when the profile has one, not beyond ``max_depth_m``)
 ``--nise-threshold``        (0, 10]; NISE 1 is a response no better than not moving at all
-``--omega0``                (0, 100] rad/s
+``--omega0``                (0, 100] rad/s, or ``auto`` (tune-yaw, tune-depth, analyze): chosen for the
+                            identified plant (selfosc_mav.design.omega0)
 ``--extra-delay-ms``        [0, 2000] ms
 ``--telemetry-rate``        [1, 1000] Hz
 ``design --alpha``          > 0;  ``--k-lin`` >= 0;  ``--k-quad`` > 0;  ``--delta`` finite
@@ -30,7 +31,7 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -127,11 +128,23 @@ class DesignOptions(GlobalOptions):
         return self
 
 
+def omega0_arg(text: str) -> float | str:
+    """argparse type of ``--omega0`` for tune-yaw, tune-depth and analyze: a number [rad/s] or ``auto``
+    (the range is checked by the options model)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: a frequency in rad/s or 'auto'") from None
+
+
 class _DesignChoices(GlobalOptions):
     """Options that tune-yaw, tune-depth and analyze share (model function, structure, estimator, delay)."""
 
     model_function: Literal["bessel", "butterworth"] | None = None
-    omega0: float | None = Field(default=None, gt=0, le=OMEGA0_MAX_RAD_S, description="rad/s, at most 100")
+    omega0: Annotated[float, Field(gt=0, le=OMEGA0_MAX_RAD_S)] | Literal["auto"] | None = Field(
+        default=None, description="rad/s, at most 100, or auto")
     structure: Structure | Literal["auto"] = "auto"
     extra_delay_ms: float = Field(default=0.0, ge=0, le=EXTRA_DELAY_MAX_MS, description="ms, 0 to 2000")
     estimator: Estimator = Estimator.REFINED
@@ -187,7 +200,12 @@ def validate_options(model: type[_Options], args: argparse.Namespace) -> _Option
 def describe_errors(model: type[_Options], exc: ValidationError) -> str:
     """One clause per bad value: ``--sysid -5: must be greater than or equal to 1 (a MAVLink system id is 1..255)``."""
     parts = []
-    for err in exc.errors():
+    errors = exc.errors()
+    # a number-or-"auto" option (--omega0) fails both branches of its union: the number's reason is the one to give
+    numbers = {err["loc"][0] for err in errors if len(err["loc"]) > 1 and not str(err["loc"][1]).startswith("literal")}
+    errors = [err for err in errors if not (len(err["loc"]) > 1 and str(err["loc"][1]).startswith("literal")
+                                            and err["loc"][0] in numbers)]  # fmt: skip
+    for err in errors:
         loc = err["loc"]
         if not loc:  # a model validator's ConfigError keeps its own message
             parts.append(str(err["msg"]).removeprefix("Value error, "))

@@ -20,7 +20,13 @@ from selfosc_mav.cli_common import (
     signing_key,
     vehicle,
 )
-from selfosc_mav.cli_options import DEFAULT_VERIFY_STEP, AnalyzeOptions, TuneCommandOptions, check_verify_step
+from selfosc_mav.cli_options import (
+    DEFAULT_VERIFY_STEP,
+    AnalyzeOptions,
+    TuneCommandOptions,
+    check_verify_step,
+    omega0_arg,
+)
 from selfosc_mav.errors import ConfigError, ExperimentAbort
 from selfosc_mav.experiment.plan import Progress
 from selfosc_mav.experiment.record import RunRecord
@@ -83,8 +89,10 @@ def _add_tune(sub: Any, s: AxisSpec) -> None:
                         "ardusub-4.6 / ardusub-4.7 (stock ArduSub ATC_/PSC_ gains; profile: auto)")
     p.add_argument("--model-function", choices=("bessel", "butterworth"), default=None,
                    help="closed-loop model function (profile default)")
-    p.add_argument("--omega0", type=float, default=None,
-                   help="model function frequency [rad/s], in (0, 100] (profile default)")
+    p.add_argument("--omega0", type=omega0_arg, default=None,
+                   help="model function frequency [rad/s], in (0, 100], or auto: the fastest the identified plant "
+                        "supports (no saturation on the verification step, stability margin, loop delay; profile "
+                        "default)")
     p.add_argument("--structure", choices=("auto", "linear", "nonlinear", "affine"), default="auto",
                    help="model structure: auto = the paper's two-experiment rule")
     p.add_argument("--extra-delay-ms", type=float, default=0.0,
@@ -214,7 +222,8 @@ def _add_analyze(sub: Any) -> None:
     )
     p.add_argument("records", nargs="+", type=Path, metavar="RECORD", help="run record(s) of one axis")
     p.add_argument("--model-function", choices=("bessel", "butterworth"), default=None)
-    p.add_argument("--omega0", type=float, default=None, help="model function frequency [rad/s], in (0, 100]")
+    p.add_argument("--omega0", type=omega0_arg, default=None,
+                   help="model function frequency [rad/s], in (0, 100], or auto")
     p.add_argument("--structure", choices=("auto", "linear", "nonlinear", "affine"), default="auto")
     p.add_argument("--extra-delay-ms", type=float, default=0.0,
                    help="known loop latency beyond sampling [ms], 0..2000")

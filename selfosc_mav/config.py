@@ -15,7 +15,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -75,7 +75,8 @@ class AxisProfile(_Strict):
     """Moment [N·m] (yaw) or force [N] (heave) at full command, if known."""
     experiments: list[RelayExperimentSpec] = Field(min_length=1, max_length=4)
     model_function: ModelFunctionKind = "bessel"
-    omega0_rad_s: float = Field(gt=0, le=OMEGA0_MAX_RAD_S)
+    omega0_rad_s: Annotated[float, Field(gt=0, le=OMEGA0_MAX_RAD_S)] | Literal["auto"]
+    """Model function frequency [rad/s], or "auto": chosen for the identified plant (selfosc_mav.design.omega0)."""
     settle_s: float = Field(default=2.0, ge=0, le=600)
     """Seconds of settling before each relay experiment (at most 10 min)."""
     max_duration_s: float = Field(default=60.0, gt=0, le=MAX_DURATION_LIMIT_S)

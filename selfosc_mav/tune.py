@@ -12,7 +12,7 @@ parameter to be touched is on disk; the report is saved on every path.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -29,15 +29,17 @@ from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
+from selfosc_mav.design.omega0 import advise_hysteresis, choose_omega0
 from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
 from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutError, UnstableDesignError
 from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
+from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
-from selfosc_mav.results import Design, Identification, TuneResult
+from selfosc_mav.results import Design, ExperimentSummary, Identification, TuneResult
 from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, drop_absent_compensation, resolve_dialect
 from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
@@ -61,7 +63,7 @@ class TuneOptions:
     arm: bool = False
     dialect: Dialect | None = None
     model_function: ModelFunctionKind | None = None
-    omega0_rad_s: float | None = None
+    omega0_rad_s: float | Literal["auto"] | None = None
     structure: Structure | Literal["auto"] = "auto"
     extra_delay_s: float = 0.0
     """Loop latency known beyond the sampling delay, added to the delay correction of the estimates."""
@@ -91,13 +93,37 @@ class TuneOutcome:
     records: list[Path] = field(default_factory=list)
 
 
-def design_for(identification: Identification, ax: AxisProfile, options: TuneOptions) -> Design:
+def design_for(identification: Identification, ax: AxisProfile, options: TuneOptions,
+               experiments: Sequence[ExperimentSummary] = ()) -> Design:
     """The I-PD design (eqs. 10–14) of the identified model, and its stability check (eqs. 18–28); the model
-    function is the user's or the axis profile's."""
-    mf = model_function(options.model_function or ax.model_function, options.omega0_rad_s or ax.omega0_rad_s)
-    p = identification.identified
+    function is the user's or the axis profile's. ω0 ``auto`` is chosen for the identified plant
+    (:func:`~selfosc_mav.design.omega0.choose_omega0`: the verification step, the thruster map, the loop delay
+    the primary experiment measured), and the design's notes get the hysteresis advice from that experiment's
+    noise (the refined fit's rms residual) when ω0 is chosen or the hysteresis used is too small."""
+    kind = options.model_function or ax.model_function
+    omega0 = options.omega0_rad_s or ax.omega0_rad_s
+    p, s = identification.identified, spec(options.axis)
+    actuator: ThrusterMap | None = getattr(identification, "actuator", None)  # helper "actuator"'s field (issue 13)
+    index = identification.primary_experiment
+    primary = experiments[index] if 0 <= index < len(experiments) else None
+    fit = primary.refined.get(identification.structure) if primary is not None and primary.refined else None
+    choice = None
+    if omega0 == "auto":
+        lag = fit.lag_s if fit is not None and fit.lag_s > 0.0 else (actuator.lag_s if actuator is not None else 0.0)
+        delay = (primary.delay_s if primary is not None else options.extra_delay_s) + lag
+        step = (options.verify_step or s.default_verify_step_si) * s.measured_per_step
+        choice = choose_omega0(p.alpha, p.k_lin, p.k_quad, p.delta, identification.structure, kind, step,
+                               actuator=actuator, loop_delay_s=delay)
+        omega0 = choice.omega0_rad_s
+        log.info("%s", choice.reason)
+    mf = model_function(kind, omega0)
     ipd = design_ipd(alpha=p.alpha, k_lin=p.k_lin, k_quad=p.k_quad, delta=p.delta,
-                     structure=identification.structure, model_fn=mf)
+                     structure=identification.structure, model_fn=mf, actuator=actuator)
+    notes = [choice.reason] if choice is not None else []
+    if fit is not None and primary is not None:
+        advice = advise_hysteresis(fit.rms_residual, primary.hysteresis, s.display_per_si, s.display_unit)
+        notes += [advice.note] if choice is not None or advice.ok is False else []
+    ipd = ipd.model_copy(update={"omega0_choice": choice, "notes": ipd.notes + tuple(notes)})
     return Design(ipd=ipd, model_function=mf)
 
 
@@ -115,7 +141,7 @@ def identify_and_design(
     """Model choice (paper §4), I-PD design (eqs. 10–14) and its stability check, as a report with nothing
     written (the offline analysis, and the first half of :func:`tune`)."""
     identification = _identify(experiments, options)
-    design = design_for(identification, profile.for_axis(axis), options)
+    design = design_for(identification, profile.for_axis(axis), options, [e.summary() for e in experiments])
     report = TuneResult.assemble(
         axis=axis, vehicle=profile.name, started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
         experiments=[e.summary() for e in experiments], identification=identification, design=design,
@@ -192,7 +218,7 @@ def tune(
     experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment)
     started = datetime.now(UTC).isoformat(timespec="seconds")
     identification = _identify(experiments, options)
-    design = design_for(identification, profile.for_axis(axis), options)
+    design = design_for(identification, profile.for_axis(axis), options, [e.summary() for e in experiments])
     planned, mapping = planned_with_mapping(axis, dialect, design.ipd)
     if mapping is not None:
         notes.extend(mapping.notes)

@@ -34,6 +34,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 
 from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.design.omega0 import Omega0Choice
 from selfosc_mav.design.stability import Condition20, ErrorBounds, StabilityCheck, check_stability
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, DesignError, UnstableDesignError
@@ -91,6 +92,9 @@ class IPDDesign(BaseModel):
     actuator : ThrusterMap or None
         The thruster map the gains are designed through (they are in its force units); None: the plant is in
         command units (a linear actuator). In the JSON only when set.
+    omega0_choice : Omega0Choice or None
+        How ω0 was chosen when the profile or the user asked for ``auto`` (:mod:`selfosc_mav.design.omega0`);
+        None (and not in the JSON) when it was given.
     """
 
     model_config = ConfigDict(frozen=True)
@@ -117,6 +121,7 @@ class IPDDesign(BaseModel):
     kd_clamped: bool = False
     notes: tuple[str, ...] = ()
     actuator: ThrusterMap | None = Field(default=None, exclude_if=lambda v: v is None)
+    omega0_choice: Omega0Choice | None = Field(default=None, exclude_if=lambda v: v is None)
 
     @computed_field  # type: ignore[prop-decorator]
     @property
