@@ -29,7 +29,7 @@ from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.design.omega0 import advise_hysteresis, choose_omega0
+from selfosc_mav.design.omega0 import advise_hysteresis, choose_omega0, loop_delay_s
 from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
 from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutError, UnstableDesignError
 from selfosc_mav.experiment.plan import ProgressCallback
@@ -110,7 +110,8 @@ def design_for(identification: Identification, ax: AxisProfile, options: TuneOpt
     choice = None
     if omega0 == "auto":
         lag = fit.lag_s if fit is not None and fit.lag_s > 0.0 else (actuator.lag_s if actuator is not None else 0.0)
-        delay = (primary.delay_s if primary is not None else options.extra_delay_s) + lag
+        delay = (loop_delay_s(primary.delay_s, primary.delay_sampling_s, primary.delay_transport_s, lag)
+                 if primary is not None else options.extra_delay_s + lag)
         step = (options.verify_step or s.default_verify_step_si) * s.measured_per_step
         choice = choose_omega0(p.alpha, p.k_lin, p.k_quad, p.delta, identification.structure, kind, step,
                                actuator=actuator, loop_delay_s=delay)

@@ -39,7 +39,8 @@ from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.ident.actuator import ThrusterMap
 
-__all__ = ["HysteresisAdvice", "Omega0Choice", "Omega0Limit", "advise_hysteresis", "choose_omega0", "step_forces"]
+__all__ = ["HysteresisAdvice", "Omega0Choice", "Omega0Limit", "advise_hysteresis", "choose_omega0", "loop_delay_s",
+           "step_forces"]
 
 #: Share of the available force the verification step may ask at its peak.
 FORCE_SHARE = 0.8
@@ -271,6 +272,18 @@ def _reason(omega0: float, limited_by: Omega0Limit, feasible: bool, peak: tuple[
         why += (f"; no omega0 meets the stability condition with its margin ({STABILITY_MARGIN:g}x) within the "
                 "force and the delay limits: the fastest that keeps to those two is used")
     return f"{head}, {why}"
+
+
+def loop_delay_s(delay_s: float, sampling_s: float | None, transport_s: float | None, lag_s: float) -> float:
+    """The loop delay τ for the delay limit from an experiment's measurements [s].
+
+    ``delay_s`` is what the estimates were rotated by: sampling + transport + the phase atan(ωT_a)/ω of a fitted
+    thruster lag at the limit cycle's ω. With a fitted transport delay τ = sampling + transport + T_a (the lag
+    counted once, as the delay it is at low frequency); without one, ``delay_s`` + T_a.
+    """
+    if transport_s is not None:
+        return (sampling_s or 0.0) + transport_s + lag_s
+    return delay_s + lag_s
 
 
 class HysteresisAdvice(BaseModel):

@@ -20,6 +20,7 @@ from selfosc_mav.design.omega0 import (
     Omega0Limit,
     advise_hysteresis,
     choose_omega0,
+    loop_delay_s,
     step_forces,
 )
 from selfosc_mav.design.stability import ErrorBounds, robust_margin
@@ -105,3 +106,10 @@ def test_hysteresis_advice() -> None:
     assert advise_hysteresis(0.01).ok is None
     with pytest.raises(ConfigError, match="noise_std"):
         advise_hysteresis(-1.0)
+
+
+def test_loop_delay_counts_the_lag_once() -> None:
+    # a BlueROV2 Heavy yaw experiment (lock-step simulator, 20 ms latency, 0.1 s T200 lag): delay_s 0.125 s already
+    # holds the lag's phase; sampling 3.4 ms + transport 17.9 ms + fitted lag 0.101 s = 0.122 s
+    assert loop_delay_s(0.1253, 0.0034, 0.0179, 0.1012) == pytest.approx(0.1225)
+    assert loop_delay_s(0.02, 0.005, None, 0.1) == pytest.approx(0.12)  # no transport fit: delay_s + lag
