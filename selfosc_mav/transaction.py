@@ -150,22 +150,42 @@ def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: floa
     )
 
 
+#: How long the read of an earlier tune's thruster-map parameters may take [s] (only a vehicle without them, which
+#: ignores unknown names, lets it run out; then nothing is reset).
+COMPENSATION_READ_S = 2.0
+
+
 def drop_absent_compensation(link: VehicleLink, axis: Axis, planned: dict[str, float],
                               probe_timeout_s: float = DIALECT_TIMEOUT_S) -> tuple[dict[str, float], str | None]:
-    """``planned`` without the ``ipd`` dialect's thruster-map parameters when the vehicle lacks them (an older
-    simulator or firmware), and the note saying so; unchanged when it has them or none are planned.
+    """The ``ipd`` dialect's thruster-map parameters (IPD_<AXIS>_TDZ/_TEXP/_TREV) made consistent with the vehicle,
+    asked before the backup (which would refuse a missing name); returns the parameters to write and a note.
 
-    Asked before the backup (which would refuse a missing name), of the first one like a dialect probe.
+    * Planned, but the vehicle lacks them (an older simulator or firmware): dropped, and the note says so.
+    * Not planned (a design without a thruster map, in command units) on an ``ipd`` vehicle whose values are not
+      the identity (an earlier tune's compensation): the identity (0, 1, 1) is added, so these gains are not sent
+      through a stale map.
+    * Otherwise unchanged, no note.
 
     Raises
     ------
     ParameterTimeoutError
-        The vehicle did not answer whether it has it: nothing was done.
+        The vehicle did not answer whether it has the first one: nothing was done.
     """
-    names = [n for n in compensation_parameter_names(axis) if n in planned]
-    if not names or param_presence(link, names[:1], probe_timeout_s)[names[0]]:
+    names = compensation_parameter_names(axis)
+    planned_names = [n for n in names if n in planned]
+    if planned_names:
+        if param_presence(link, planned_names[:1], probe_timeout_s)[planned_names[0]]:
+            return planned, None
+        return without_compensation(axis, planned)
+    if not any(n.startswith(spec(axis).ipd_prefix) for n in planned):
+        return planned, None  # an ArduSub dialect: no thruster-map parameters at all
+    now = link.read_params(names, timeout_s=min(COMPENSATION_READ_S, probe_timeout_s)).values
+    identity = dict(zip(names, (0.0, 1.0, 1.0), strict=True))
+    if len(now) < len(names) or all(values_match(identity[n], now[n]) for n in names):
         return planned, None
-    return without_compensation(axis, planned)
+    stale = ", ".join(f"{n}={now[n]:g}" for n in names)
+    return {**planned, **identity}, (f"the vehicle's thruster-map compensation from an earlier tune ({stale}) is set "
+                                     "back to linear: this design has no thruster map (its gains are in command units)")
 
 
 @dataclass(frozen=True)

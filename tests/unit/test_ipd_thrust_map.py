@@ -91,3 +91,18 @@ def test_transaction_drops_the_map_on_a_vehicle_without_it() -> None:
     assert drop_absent_compensation(new, Axis.YAW, planned, 5.0) == (planned, None)
     gains_only = ipd_parameters("yaw", _design(None))
     assert drop_absent_compensation(old, Axis.YAW, gains_only, 5.0) == (gains_only, None)
+
+
+def test_a_design_without_map_resets_an_earlier_compensation() -> None:
+    from selfosc_mav.transaction import drop_absent_compensation
+    from tests.support.fake_link import FakeLink
+
+    gains_only = ipd_parameters("yaw", _design(None))
+    earlier = FakeLink(params={**FakeLink().params, "IPD_YAW_TDZ": 0.0625, "IPD_YAW_TEXP": 2.0, "IPD_YAW_TREV": 0.8})
+    planned, note = drop_absent_compensation(earlier, Axis.YAW, gains_only, 5.0)
+    assert planned == {**gains_only, "IPD_YAW_TDZ": 0.0, "IPD_YAW_TEXP": 1.0, "IPD_YAW_TREV": 1.0}
+    assert note is not None and "IPD_YAW_TEXP=2" in note and "set back to linear" in note
+    linear = FakeLink(params={**FakeLink().params, "IPD_YAW_TDZ": 0.0, "IPD_YAW_TEXP": 1.0, "IPD_YAW_TREV": 1.0})
+    assert drop_absent_compensation(linear, Axis.YAW, gains_only, 5.0) == (gains_only, None)
+    ardusub = {"ATC_ANG_YAW_P": 6.0}
+    assert drop_absent_compensation(earlier, Axis.YAW, ardusub, 5.0) == (ardusub, None)
