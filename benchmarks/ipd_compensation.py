@@ -38,9 +38,17 @@ def auto_omega0(axis: Axis) -> float:
     """ω0 chosen by selfosc_mav.design.omega0 for the true plant, the default step and :data:`LOOP_DELAY_S`."""
     m, s = BLUEROV2_HEAVY[axis], spec(axis)
     fs = m.full_scale
-    choice = choose_omega0(m.alpha / fs, m.k_lin / fs, m.k_quad / fs, m.delta / fs, m.structure, "bessel",
-                           s.default_verify_step_si * s.measured_per_step, actuator=m.actuator,
-                           loop_delay_s=LOOP_DELAY_S)
+    choice = choose_omega0(
+        m.alpha / fs,
+        m.k_lin / fs,
+        m.k_quad / fs,
+        m.delta / fs,
+        m.structure,
+        "bessel",
+        s.default_verify_step_si * s.measured_per_step,
+        actuator=m.actuator,
+        loop_delay_s=LOOP_DELAY_S,
+    )
     print(f"{axis}: {choice.reason}")
     return choice.omega0_rad_s
 
@@ -62,10 +70,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--omega0", nargs="+", default=None, help="rad/s or auto (default: the profile's)")
     p.add_argument("--compensation", choices=("both", "on", "off"), default="both")
     p.add_argument("--seeds", type=int, default=1)
-    p.add_argument("--speedup", type=float, default=20.0,
-                   help="simulator speed-up (20). The step has no RC override, so lock-step does not hold the "
-                        "simulator back during it: at 20 the first sample the companion reads after sending the "
-                        "target is up to ~0.25 s of vehicle time late, and the response seems to lead the model")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=20.0,
+        help="simulator speed-up (20). The step has no RC override, so lock-step does not hold the "
+        "simulator back during it: at 20 the first sample the companion reads after sending the "
+        "target is up to ~0.25 s of vehicle time late, and the response seems to lead the model",
+    )
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     comps = {"both": (False, True), "on": (True,), "off": (False,)}[args.compensation]
@@ -79,8 +91,11 @@ def main(argv: list[str] | None = None) -> int:
                 for seed in range(args.seeds):
                     row = run_case(axis, omega0, compensate, seed, args.speedup)
                     rows.append(row)
-                    print(f"{name:6} {omega0:6.2f} {'on' if compensate else 'off':>5} {seed:4d} "
-                          f"{row['nise']:8.2%} {row['wall_s']:7.1f}", flush=True)
+                    print(
+                        f"{name:6} {omega0:6.2f} {'on' if compensate else 'off':>5} {seed:4d} "
+                        f"{row['nise']:8.2%} {row['wall_s']:7.1f}",
+                        flush=True,
+                    )
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

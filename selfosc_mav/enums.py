@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 
-__all__ = ["AbortReason", "DelaySource", "Estimator", "StopReason", "Structure"]
+__all__ = ["AbortReason", "DelaySource", "Estimator", "Omega0Limit", "StopReason", "Structure"]
 
 
 class Structure(StrEnum):
@@ -58,3 +58,12 @@ class AbortReason(StrEnum):
     NO_ECHO = "no_echo"
     BAD_SAMPLE = "bad_sample"
     RELEASE_UNCONFIRMED = "release_unconfirmed"
+
+
+class Omega0Limit(StrEnum):
+    """What stopped an automatically chosen ω0 from being faster (selfosc_mav.design.omega0)."""
+
+    SATURATION = "saturation"
+    STABILITY = "stability"
+    DELAY = "delay"
+    RANGE = "range"

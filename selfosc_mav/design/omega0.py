@@ -26,7 +26,6 @@ hysteresis from the measured noise. Pure: no I/O.
 from __future__ import annotations
 
 import math
-from enum import StrEnum
 from functools import lru_cache
 
 import numpy as np
@@ -35,12 +34,19 @@ from scipy.linalg import expm
 
 from selfosc_mav.design.model_function import ModelFunction, model_function
 from selfosc_mav.design.stability import ErrorBounds, check_stability
-from selfosc_mav.enums import Structure
+from selfosc_mav.enums import Omega0Limit, Structure
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.ident.actuator import ThrusterMap
 
-__all__ = ["HysteresisAdvice", "Omega0Choice", "Omega0Limit", "advise_hysteresis", "choose_omega0", "loop_delay_s",
-           "step_forces"]
+__all__ = [
+    "HysteresisAdvice",
+    "Omega0Choice",
+    "Omega0Limit",
+    "advise_hysteresis",
+    "choose_omega0",
+    "loop_delay_s",
+    "step_forces",
+]
 
 #: Share of the available force the verification step may ask at its peak.
 FORCE_SHARE = 0.8
@@ -56,15 +62,6 @@ OMEGA0_AUTO_MAX_RAD_S = 10.0
 HYSTERESIS_PER_SIGMA = 5.0
 _GRID_POINTS = 240
 _SPAN = 30.0  # ω0·t of the unit trace: the 3rd-order families have settled well before
-
-
-class Omega0Limit(StrEnum):
-    """What stopped ω0 from being faster."""
-
-    SATURATION = "saturation"
-    STABILITY = "stability"
-    DELAY = "delay"
-    RANGE = "range"
 
 
 class Omega0Choice(BaseModel):
@@ -128,8 +125,9 @@ def _unit_trace(kind: str, norm: str) -> tuple[np.ndarray, np.ndarray]:
     return rows[:, 0].copy(), rows[:, 1].copy()
 
 
-def step_forces(alpha: float, k_lin: float, k_quad: float, delta: float, mf: ModelFunction,
-                step: float) -> tuple[float, float]:
+def step_forces(
+    alpha: float, k_lin: float, k_quad: float, delta: float, mf: ModelFunction, step: float
+) -> tuple[float, float]:
     """Peak forward and reverse force (both ≥ 0) the plant asks along the model response to ``step``.
 
     f = α ẍ_m + k_x ẋ_m + k_xx|ẋ_m|ẋ_m + δ with x_m = s·g(ω0 t) (module docstring); force units of the plant.
@@ -182,8 +180,9 @@ def choose_omega0(
         if not math.isfinite(value):
             raise ConfigError(f"choose_omega0: {name} must be finite, got {value!r}")
     if alpha <= 0.0 or step == 0.0 or loop_delay_s < 0.0:
-        raise ConfigError(f"choose_omega0 needs alpha > 0 ({alpha!r}), a step != 0 ({step!r}) and a delay >= 0 "
-                          f"({loop_delay_s!r})")
+        raise ConfigError(
+            f"choose_omega0 needs alpha > 0 ({alpha!r}), a step != 0 ({step!r}) and a delay >= 0 ({loop_delay_s!r})"
+        )
     structure = Structure(structure)
     controller = Structure(controller) if controller is not None else structure
     bounds = bounds or ErrorBounds()
@@ -243,8 +242,17 @@ def choose_omega0(
     stab_min = None if stab.size == 0 or stab[0] == 0 else float(grid[stab[0]])
     stab_max = None if stab.size == 0 or stab[-1] == len(grid) - 1 else float(grid[stab[-1]])
     peak = step_forces(alpha, kx, kxx, delta, model_function(kind, omega0), step)
-    reason = _reason(omega0, limited_by, feasible and all_ok(omega0), peak, available, loop_delay_s, stab_min,
-                     stab_max, hard_ok=bool(hard.any()))
+    reason = _reason(
+        omega0,
+        limited_by,
+        feasible and all_ok(omega0),
+        peak,
+        available,
+        loop_delay_s,
+        stab_min,
+        stab_max,
+        hard_ok=bool(hard.any()),
+    )
     feasible = feasible and all_ok(omega0)
     return Omega0Choice(omega0_rad_s=omega0, limited_by=limited_by, feasible=feasible, reason=reason,
                         saturation_max_rad_s=sat_max, delay_max_rad_s=delay_max, stability_min_rad_s=stab_min,
@@ -252,25 +260,38 @@ def choose_omega0(
                         loop_delay_s=loop_delay_s, step=step)  # fmt: skip
 
 
-def _reason(omega0: float, limited_by: Omega0Limit, feasible: bool, peak: tuple[float, float],
-            available: tuple[float, float], delay_s: float, stab_min: float | None, stab_max: float | None, *,
-            hard_ok: bool) -> str:
+def _reason(
+    omega0: float,
+    limited_by: Omega0Limit,
+    feasible: bool,
+    peak: tuple[float, float],
+    available: tuple[float, float],
+    delay_s: float,
+    stab_min: float | None,
+    stab_max: float | None,
+    *,
+    hard_ok: bool,
+) -> str:
     head = f"omega0 {omega0:.3g} rad/s chosen automatically"
     why = {
         Omega0Limit.SATURATION: f"limited by saturation: the verification step's peak force {max(peak):.3g} reaches "
-                                f"{FORCE_SHARE:.0%} of the thrusters' {available[0]:.3g} forward / {available[1]:.3g} "
-                                "reverse",
+        f"{FORCE_SHARE:.0%} of the thrusters' {available[0]:.3g} forward / {available[1]:.3g} "
+        "reverse",
         Omega0Limit.STABILITY: f"limited by the stability condition's margin ({STABILITY_MARGIN:g}x; allowed range "
-                               f"{stab_min or 0:.3g}..{stab_max or math.inf:.3g} rad/s)",
+        f"{stab_min or 0:.3g}..{stab_max or math.inf:.3g} rad/s)",
         Omega0Limit.DELAY: f"limited by the loop delay: omega0 * {delay_s * 1000:.0f} ms <= {DELAY_PHASE_RAD:g} rad",
         Omega0Limit.RANGE: f"at the top of the searched range ({OMEGA0_AUTO_MAX_RAD_S:g} rad/s)",
     }[limited_by]
     if not hard_ok:
-        why += (f"; even the slowest omega0 searched ({OMEGA0_AUTO_MIN_RAD_S:g} rad/s) breaks it: the step is too "
-                "large for the thrusters (or the delay too long), pass --omega0 or a smaller --verify-step")
+        why += (
+            f"; even the slowest omega0 searched ({OMEGA0_AUTO_MIN_RAD_S:g} rad/s) breaks it: the step is too "
+            "large for the thrusters (or the delay too long), pass --omega0 or a smaller --verify-step"
+        )
     elif not feasible:
-        why += (f"; no omega0 meets the stability condition with its margin ({STABILITY_MARGIN:g}x) within the "
-                "force and the delay limits: the fastest that keeps to those two is used")
+        why += (
+            f"; no omega0 meets the stability condition with its margin ({STABILITY_MARGIN:g}x) within the "
+            "force and the delay limits: the fastest that keeps to those two is used"
+        )
     return f"{head}, {why}"
 
 
@@ -301,8 +322,9 @@ class HysteresisAdvice(BaseModel):
     note: str
 
 
-def advise_hysteresis(noise_std: float, used: float | None = None, unit_per_si: float = 1.0,
-                      unit: str = "") -> HysteresisAdvice:
+def advise_hysteresis(
+    noise_std: float, used: float | None = None, unit_per_si: float = 1.0, unit: str = ""
+) -> HysteresisAdvice:
     """Hysteresis of at least :data:`HYSTERESIS_PER_SIGMA` σ of the measurement noise, and a note.
 
     ``noise_std`` and ``used`` in SI units of x (rad or m); ``unit_per_si`` and ``unit`` only shape the note
@@ -314,8 +336,10 @@ def advise_hysteresis(noise_std: float, used: float | None = None, unit_per_si: 
     minimum = HYSTERESIS_PER_SIGMA * noise_std
     ok = None if used is None else used >= minimum
     shown = f"{minimum * unit_per_si:.3g}{unit}"
-    note = (f"hysteresis: at least {HYSTERESIS_PER_SIGMA:g} sigma of the measured noise "
-            f"({noise_std * unit_per_si:.3g}{unit}) = {shown}")
+    note = (
+        f"hysteresis: at least {HYSTERESIS_PER_SIGMA:g} sigma of the measured noise "
+        f"({noise_std * unit_per_si:.3g}{unit}) = {shown}"
+    )
     if used is not None:
         note += (f"; the {used * unit_per_si:.3g}{unit} used is " + ("enough" if ok else
                  "too small: noise can switch the relay early and bias the estimates"))  # fmt: skip

@@ -42,8 +42,15 @@ class TrueModel:
     def design(self, omega0_rad_s: float, *, compensate: bool = True, kind: str = "bessel") -> IPDDesign:
         """The I-PD design in the map's normalized force units (plant / full scale)."""
         fs = self.full_scale
-        return design_ipd(self.alpha / fs, self.k_lin / fs, self.k_quad / fs, self.delta / fs, self.structure,
-                          model_function(kind, omega0_rad_s), actuator=self.actuator if compensate else None)
+        return design_ipd(
+            self.alpha / fs,
+            self.k_lin / fs,
+            self.k_quad / fs,
+            self.delta / fs,
+            self.structure,
+            model_function(kind, omega0_rad_s),
+            actuator=self.actuator if compensate else None,
+        )
 
 
 _T200 = ThrusterMap(dead_band=25.0 / 400.0, exponent=2.0, reverse_ratio=0.8, lag_s=0.1, source="profile")
@@ -55,9 +62,17 @@ BLUEROV2_HEAVY: dict[Axis, TrueModel] = {
 }
 
 
-def write_and_verify(address: str, axis: Axis, design: IPDDesign, *, vehicle_profile: str = "bluerov2_heavy",
-                     step: float | None = None, duration_s: float | None = None,
-                     threshold: float = 0.05, out_dir: Path | None = None) -> tuple[Verification, list[str]]:
+def write_and_verify(
+    address: str,
+    axis: Axis,
+    design: IPDDesign,
+    *,
+    vehicle_profile: str = "bluerov2_heavy",
+    step: float | None = None,
+    duration_s: float | None = None,
+    threshold: float = 0.05,
+    out_dir: Path | None = None,
+) -> tuple[Verification, list[str]]:
     """Write ``design`` in the ``ipd`` dialect to the simulator at ``address`` (a ``host:port`` it listens on),
     arm, and make the verification step; returns the verification and the transaction's notes.
 

@@ -54,7 +54,10 @@ def test_no_map_or_an_assumed_linear_one_writes_only_the_gains() -> None:
     assert compensation_values("yaw", LINEAR) == {}
     # a linear map that was identified puts the identity back over an earlier compensation
     assert compensation_values("yaw", ThrusterMap(source="identified")) == {
-        "IPD_YAW_TDZ": 0.0, "IPD_YAW_TEXP": 1.0, "IPD_YAW_TREV": 1.0}
+        "IPD_YAW_TDZ": 0.0,
+        "IPD_YAW_TEXP": 1.0,
+        "IPD_YAW_TREV": 1.0,
+    }
 
 
 def test_without_compensation_for_an_older_vehicle() -> None:

@@ -77,8 +77,9 @@ def test_linear_condition_23_sets_a_lower_bound() -> None:
     c = choose_omega0(alpha, kx, 0.0, 0.0, Structure.LINEAR, "bessel", 0.5, loop_delay_s=DELAY_PHASE_RAD / 1.0)
     assert c.stability_min_rad_s == pytest.approx(need, rel=0.03)
     assert need < 1.0 and c.feasible and c.limited_by == Omega0Limit.DELAY
-    slow = choose_omega0(alpha, kx, 0.0, 0.0, Structure.LINEAR, "bessel", 0.5,
-                         loop_delay_s=DELAY_PHASE_RAD / (0.5 * need))
+    slow = choose_omega0(
+        alpha, kx, 0.0, 0.0, Structure.LINEAR, "bessel", 0.5, loop_delay_s=DELAY_PHASE_RAD / (0.5 * need)
+    )
     assert not slow.feasible and "no omega0 meets the stability condition" in slow.reason
     assert slow.omega0_rad_s == pytest.approx(0.5 * need, rel=1e-6)  # the fastest within force and delay
 

@@ -17,8 +17,11 @@ from tests.unit.test_tune_pipeline import falcon_link
 
 
 def test_auto_omega0_is_chosen_and_reported(tmp_path: Path) -> None:
-    outcome = tune(falcon_link(), load_profile("falcon"),
-                   TuneOptions(axis="yaw", out_dir=tmp_path, omega0_rad_s="auto", dry_run=True))
+    outcome = tune(
+        falcon_link(),
+        load_profile("falcon"),
+        TuneOptions(axis="yaw", out_dir=tmp_path, omega0_rad_s="auto", dry_run=True),
+    )
     design = outcome.report.design
     choice = design.omega0_choice
     assert choice is not None and choice.feasible
