@@ -53,3 +53,16 @@ def test_omega0_option() -> None:
     assert ok.omega0 == "auto"  # type: ignore[attr-defined]
     with pytest.raises(ConfigError, match=r"^--omega0 1000: must be less than or equal to 100 \(rad/s"):
         validate_options(TuneCommandOptions, argparse.Namespace(omega0=1000.0))
+
+
+def test_profile_accepts_auto(tmp_path: Path) -> None:
+    from selfosc_mav.config import PROFILE_DIR
+
+    text = (PROFILE_DIR / "bluerov2_heavy.toml").read_text()
+    assert "omega0_rad_s = 1.0" in text
+    path = tmp_path / "auto.toml"
+    path.write_text(text.replace("omega0_rad_s = 1.0", 'omega0_rad_s = "auto"'))
+    assert load_profile(str(path)).yaw.omega0_rad_s == "auto"
+    path.write_text(text.replace("omega0_rad_s = 1.0", 'omega0_rad_s = "fast"'))
+    with pytest.raises(ConfigError, match=r"yaw\.omega0_rad_s.*'fast'"):
+        load_profile(str(path))
