@@ -27,6 +27,14 @@ quadratic K_D·K_a² − K_P·K_a + K_I = 0), depth −i_a³ + K_D·i_a² − K_
 
 NISE = ∫(y − y_m)² dt / ∫(1 − y_m)² dt over 12/ω0 — the metric of tune.py's verification step.
 
+On the identified nonlinear plant
+---------------------------------
+Given the identified thruster map or plant (``map_design(..., actuator=, plant=)``), the polynomial-matching
+solution above is only the start: the verification step is simulated with the firmware's cascade at its loop rate
+(saturation, clamp, filters, FF, dead band, u|u| thrust: :mod:`selfosc_mav.design.ardusub_cascade`) and its NISE
+minimised over the documented ranges (:mod:`selfosc_mav.design.ardusub_cascade_map`); ``nise_predicted`` and
+``nise_defaults`` are then that simulation's. Poles, zeros and the equivalents stay the linear view of the result.
+
 What differs from a true I-PD
 -----------------------------
 * **Proportional on error.** ArduSub's P terms act on the error (angle P → rate demand; position P →
@@ -56,34 +64,30 @@ What differs from a true I-PD
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 
 from selfosc_mav.axes import Axis, spec
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings
+from selfosc_mav.design.ardusub_cascade_map import choose_by_simulation
+from selfosc_mav.design.ardusub_cascade_spec import CASCADES, Cascade
 from selfosc_mav.design.ardusub_gains import (
-    DEPTH_DEFAULTS_46,
-    DEPTH_RANGES_46,
-    DEPTH_RANGES_47,
-    YAW_DEFAULTS,
-    YAW_RANGES,
     DepthGains,
     Equivalent,
     Era,
     Gains,
     YawGains,
-    depth_from_ipd,
-    yaw_from_ipd,
+    check_ranges,
+    in_range,
 )
 from selfosc_mav.design.ardusub_loop import characteristic_polynomial, closed_loop, predicted_nise
-from selfosc_mav.design.ardusub_search import SearchVar, nearest_cascade, poly_error
+from selfosc_mav.design.ardusub_search import nearest_cascade, poly_error
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import Structure
-from selfosc_mav.errors import DesignError
+from selfosc_mav.ident.actuator import ThrusterMap
+from selfosc_mav.ident.plant import PlantModel
 
 __all__ = ["ArduSubMapping", "map_design"]
 
@@ -119,8 +123,10 @@ class ArduSubMapping(BaseModel):
     poly_error: float
     """Σ (ln(c_i/c0) − ln a_i)² of the closed loop's normalized characteristic polynomial (0 when exact)."""
     nise_predicted: float
+    """Predicted NISE of the verification step: the linear closed loop's, or the simulated cascade's (module
+    docstring)."""
     nise_defaults: float
-    """Predicted NISE of ArduSub's default gains on the same identified plant."""
+    """Predicted NISE of ArduSub's default gains on the same identified plant (the same way)."""
     notes: tuple[str, ...] = ()
 
     @computed_field  # type: ignore[prop-decorator]
@@ -133,90 +139,6 @@ class ArduSubMapping(BaseModel):
     def _pairs(self, values: list[complex]) -> list[list[float]]:
         """Complex numbers as [re, im] (JSON has none)."""
         return [[float(v.real), float(v.imag)] for v in values]
-
-
-@dataclass(frozen=True)
-class _Cascade:
-    """One axis's cascade as the mapping sees it (nothing below branches on the axis)."""
-
-    free_gain: str
-    """The ẍ-feedback gain the three equations leave free, in words."""
-    free_values: NDArray[np.float64]
-    """Its values scanned for exact solutions (over its documented range)."""
-    added_inertia: Callable[[float], float]
-    """K_A for a value of the free gain."""
-    exact: Callable[[float, float, float, float, float], Sequence[Gains]]
-    """(K_I, K_P, K_D, free gain, IMAX) → every exact cascade."""
-    search: tuple[SearchVar, ...]
-    """The gains the least-squares fallback searches."""
-    search_start: tuple[float, ...]
-    """ArduSub's defaults of those gains."""
-    build: Callable[[list[float], float], Gains]
-    """Gains from values of the searched ones and the IMAX."""
-    defaults: Gains
-    """ArduSub's default gains."""
-    imax_default: float
-    """Default integrator limit (gain-set units)."""
-    imax_max: float
-    """Its documented maximum."""
-    imax_per_command: float
-    """Integrator-limit units per command unit (1 yaw; depth: the accel-I term is throttle, u = 2·throttle)."""
-    imax_name: dict[str, str]
-    """The IMAX parameter by era."""
-
-
-_CASCADES: dict[Axis, _Cascade] = {
-    Axis.YAW: _Cascade(
-        free_gain="ATC_RAT_YAW_D",
-        free_values=np.linspace(*YAW_RANGES["ATC_RAT_YAW_D"], 41),
-        added_inertia=lambda rat_d: rat_d,
-        exact=lambda ki, kp, kd, rat_d, imax: yaw_from_ipd(ki, kp, kd, rat_d, imax=imax),
-        search=(
-            SearchVar("ang_p", 0.05, YAW_RANGES["ATC_ANG_YAW_P"][1], True),
-            SearchVar("rat_p", *YAW_RANGES["ATC_RAT_YAW_P"], True),
-            SearchVar("rat_i", *YAW_RANGES["ATC_RAT_YAW_I"], True),
-            SearchVar("rat_d", *YAW_RANGES["ATC_RAT_YAW_D"], False),
-        ),
-        search_start=(6.0, 0.18, 0.018, 0.0),
-        build=lambda x, imax: YawGains(x[0], x[1], x[2], x[3], 0.15, imax),
-        defaults=YawGains.from_params({}),
-        imax_default=YAW_DEFAULTS["ATC_RAT_YAW_IMAX"],
-        imax_max=YAW_RANGES["ATC_RAT_YAW_IMAX"][1],
-        imax_per_command=1.0,
-        imax_name={"4.6": "ATC_RAT_YAW_IMAX", "4.7": "ATC_RAT_YAW_IMAX"},
-    ),
-    Axis.HEAVE: _Cascade(
-        free_gain="the acceleration P",
-        free_values=np.geomspace(*DEPTH_RANGES_47["PSC_D_ACC_P"], 41),
-        added_inertia=lambda acc_p: 2.0 * acc_p,
-        exact=lambda ki, kp, kd, acc_p, imax: depth_from_ipd(ki, kp, kd, acc_p, acc_imax=imax),
-        search=(
-            SearchVar("pos_p", *DEPTH_RANGES_47["PSC_D_POS_P"], True),
-            SearchVar("vel_p", *DEPTH_RANGES_47["PSC_D_VEL_P"], True),
-            SearchVar("acc_p", *DEPTH_RANGES_47["PSC_D_ACC_P"], True),
-            SearchVar("acc_i", 1e-4, DEPTH_RANGES_47["PSC_D_ACC_I"][1], True),
-        ),
-        search_start=(3.0, 8.0, 0.05, 0.01),
-        build=lambda x, imax: DepthGains(x[0], x[1], x[2], x[3], 0.0, imax),
-        defaults=DepthGains.from_params({}, "4.6"),
-        imax_default=DEPTH_DEFAULTS_46["PSC_ACCZ_IMAX"] * 0.001,
-        imax_max=DEPTH_RANGES_47["PSC_D_ACC_IMAX"][1],
-        imax_per_command=0.5,
-        imax_name={"4.6": "PSC_ACCZ_IMAX", "4.7": "PSC_D_ACC_IMAX"},
-    ),
-}  # fmt: skip
-
-
-def _in_range(gains: Gains) -> bool:
-    if isinstance(gains, YawGains):
-        vals = {"ATC_ANG_YAW_P": gains.ang_p, "ATC_RAT_YAW_P": gains.rat_p, "ATC_RAT_YAW_I": gains.rat_i,
-                "ATC_RAT_YAW_D": gains.rat_d}  # fmt: skip
-        ranges = YAW_RANGES
-    else:
-        vals = {"PSC_D_POS_P": gains.pos_p, "PSC_D_VEL_P": gains.vel_p, "PSC_D_ACC_P": gains.acc_p,
-                "PSC_D_ACC_I": gains.acc_i}  # fmt: skip
-        ranges = DEPTH_RANGES_47
-    return all(ranges[k][0] - 1e-12 <= v <= ranges[k][1] + 1e-12 for k, v in vals.items())
 
 
 def _with_tc(gains: YawGains, alpha: float, damping: float, mf: ModelFunction) -> tuple[YawGains, float]:
@@ -243,19 +165,19 @@ def _finish(gains: Gains, alpha: float, damping: float, mf: ModelFunction, shape
 
 
 def _exact_family(
-    cascade: _Cascade, alpha: float, damping: float, mf: ModelFunction, shape: bool, imax: float
+    cascade: Cascade, alpha: float, damping: float, mf: ModelFunction, shape: bool, imax: float
 ) -> list[tuple[Gains, float]]:
     """In-range exact solutions over a grid of the free (ẍ-feedback) gain, each with its predicted NISE."""
     found: list[tuple[Gains, float]] = []
     for free in cascade.free_values:
         ki_ = (alpha + cascade.added_inertia(free)) / mf.a3
         for g in cascade.exact(ki_, mf.a1 * ki_, mf.a2 * ki_ - damping, float(free), imax):
-            if _in_range(g):
+            if in_range(g):
                 found.append(_finish(g, alpha, damping, mf, shape))
     return found
 
 
-def _bias_imax(cascade: _Cascade, delta: float, era: Era) -> tuple[float, bool, str | None]:
+def _bias_imax(cascade: Cascade, delta: float, era: Era) -> tuple[float, bool, str | None]:
     """IMAX (YawGains/DepthGains units) and whether it must be written to hold the bias δ̃."""
     default, hi = cascade.imax_default, cascade.imax_max
     need = 1.25 * abs(delta) * cascade.imax_per_command
@@ -269,8 +191,9 @@ def _bias_imax(cascade: _Cascade, delta: float, era: Era) -> tuple[float, bool, 
 
 
 def map_design(
-    axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_ref: float = 0.0, shape: bool = True
-) -> ArduSubMapping:
+    axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_ref: float = 0.0, shape: bool = True,
+    actuator: ThrusterMap | None = None, plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
+) -> ArduSubMapping:  # fmt: skip
     """Map an I-PD design (paper eqs. 10–14) to ArduSub's cascade gains for ``axis`` (see module docstring).
 
     Parameters
@@ -286,6 +209,14 @@ def map_design(
         Speed [rad/s or m/s] at which a quadratic drag is linearized (0 = small-signal).
     shape : bool
         Choose ATC_INPUT_TC to cancel a reference-path zero (yaw only); False keeps 0.15 s.
+    actuator : ThrusterMap, optional
+        The identified thruster map. With it or ``plant``, the gains are chosen and the NISE predicted by
+        simulating the firmware's cascade on the nonlinear plant (:mod:`selfosc_mav.design.ardusub_cascade_map`),
+        starting from the polynomial-matching solution; with neither, the linear mapping alone (as before).
+    plant : PlantModel, optional
+        The identified plant in the map's force units (default: the design's α̃, k̃_x, k̃_xx, δ̃).
+    settings : FirmwareSettings, optional
+        The vehicle's other cascade parameters (default: the firmware's defaults).
 
     Returns
     -------
@@ -293,7 +224,7 @@ def map_design(
         Never with a value outside the documented ranges.
     """
     axis = spec(axis).axis
-    cascade = _CASCADES[axis]
+    cascade = CASCADES[axis]
     mf = design.model
     alpha = float(design.alpha)
     eps = 0.0
@@ -333,10 +264,26 @@ def map_design(
         )
         notes.append("poles differ from the model function's (no in-range exact cascade)")
     nise = predicted_nise(chosen, alpha, eps, mf)[0]
-    params = chosen.to_params(era, imax=write_imax)
-    _check_ranges(params)
-    num, _ = closed_loop(chosen, alpha, eps)
     nise_def = predicted_nise(cascade.defaults, alpha, eps, mf)[0]
+    if actuator is not None or plant is not None:
+        plant = plant or PlantModel(alpha, float(design.k_lin), float(design.k_quad), float(design.delta_ff))
+        sim = choose_by_simulation(axis, cascade.sim_search, lambda x: cascade.sim_build(x, imax), chosen,
+                                   cascade.defaults, plant, actuator, mf, settings)  # fmt: skip
+        exact = exact and sim.gains == chosen
+        chosen, nise, nise_def = sim.gains, sim.nise, sim.nise_defaults
+        criterion = (
+            "the simulated verification step (firmware cascade at its loop rate on the identified nonlinear plant "
+            "and thruster map) nearest the model function: NISE minimised over the documented ranges, from the "
+            f"polynomial-matching solution ({criterion}) and ArduSub's defaults"
+        )
+        notes.append(
+            f"predicted NISE {sim.nise:.1%} from the simulated {_step_text(axis, sim.step)} step over "
+            f"{sim.window_s:g} s (polynomial-matching gains {sim.nise_start:.1%}, ArduSub defaults "
+            f"{sim.nise_defaults:.1%}); it assumes the identified plant, thruster map and a constant bias"
+        )
+    params = chosen.to_params(era, imax=write_imax)
+    check_ranges(params)
+    num, _ = closed_loop(chosen, alpha, eps)
     ka = chosen.equivalent().KA
     target_ki = (alpha + ka) / mf.a3
     target = Equivalent(KI=target_ki, KP=mf.a1 * target_ki, KD=mf.a2 * target_ki - eps, KA=ka)
@@ -353,9 +300,5 @@ def map_design(
     )  # fmt: skip
 
 
-def _check_ranges(params: dict[str, float]) -> None:
-    ranges = {**YAW_RANGES, **DEPTH_RANGES_46, **DEPTH_RANGES_47}
-    for name, value in params.items():
-        lo, hi = ranges[name]
-        if not (lo - 1e-9 * max(1.0, abs(lo)) <= value <= hi + 1e-9 * max(1.0, abs(hi))) or not math.isfinite(value):
-            raise DesignError(f"mapping produced {name} = {value!r} outside [{lo}, {hi}]")
+def _step_text(axis: Axis, step: float) -> str:
+    return f"{math.degrees(step):.3g}°" if axis is Axis.YAW else f"{step:.3g} m"

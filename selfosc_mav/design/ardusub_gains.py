@@ -26,12 +26,15 @@ equivalent; :mod:`selfosc_mav.design.ardusub` chooses among them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict
+
+from selfosc_mav.errors import DesignError
 
 __all__ = [
     "DEPTH_DEFAULTS_46",
@@ -44,8 +47,10 @@ __all__ = [
     "Era",
     "Gains",
     "YawGains",
+    "check_ranges",
     "depth_from_ipd",
     "depth_param_names",
+    "in_range",
     "yaw_from_ipd",
     "yaw_param_names",
 ]
@@ -191,12 +196,12 @@ class DepthGains:
 
     @classmethod
     def from_params(cls, params: dict[str, float], era: Era) -> DepthGains:
-        if era == "4.6":
-            d = {**DEPTH_DEFAULTS_46, **params}
+        if era == "4.6":  # other parameters (a whole parameter list) are ignored
+            d = {**DEPTH_DEFAULTS_46, **{k: v for k, v in params.items() if k in DEPTH_DEFAULTS_46}}
             m = {_NAMES_46_TO_47[k]: v * _SCALE_46_TO_47.get(k, 1.0) for k, v in d.items()}
         else:
             defaults = {_NAMES_46_TO_47[k]: v * _SCALE_46_TO_47.get(k, 1.0) for k, v in DEPTH_DEFAULTS_46.items()}
-            m = {**defaults, **params}
+            m = {**defaults, **{k: v for k, v in params.items() if k in defaults}}
         return cls(m["PSC_D_POS_P"], m["PSC_D_VEL_P"], m["PSC_D_ACC_P"], m["PSC_D_ACC_I"], m["PSC_D_ACC_D"],
                    m["PSC_D_ACC_IMAX"])  # fmt: skip
 
@@ -249,3 +254,25 @@ def depth_from_ipd(KI: float, KP: float, KD: float, acc_p: float, acc_imax: floa
         pz = float(KI / (ia * pv))
         out.append(DepthGains(pz, pv, acc_p, ia / 2.0, 0.0, acc_imax))
     return out
+
+
+def in_range(gains: Gains) -> bool:
+    """Every searched gain of ``gains`` inside its documented range."""
+    if isinstance(gains, YawGains):
+        vals = {"ATC_ANG_YAW_P": gains.ang_p, "ATC_RAT_YAW_P": gains.rat_p, "ATC_RAT_YAW_I": gains.rat_i,
+                "ATC_RAT_YAW_D": gains.rat_d}  # fmt: skip
+        ranges = YAW_RANGES
+    else:
+        vals = {"PSC_D_POS_P": gains.pos_p, "PSC_D_VEL_P": gains.vel_p, "PSC_D_ACC_P": gains.acc_p,
+                "PSC_D_ACC_I": gains.acc_i}  # fmt: skip
+        ranges = DEPTH_RANGES_47
+    return all(ranges[k][0] - 1e-12 <= v <= ranges[k][1] + 1e-12 for k, v in vals.items())
+
+
+def check_ranges(params: dict[str, float]) -> None:
+    """DesignError naming the first parameter outside its documented range."""
+    ranges = {**YAW_RANGES, **DEPTH_RANGES_46, **DEPTH_RANGES_47}
+    for name, value in params.items():
+        lo, hi = ranges[name]
+        if not (lo - 1e-9 * max(1.0, abs(lo)) <= value <= hi + 1e-9 * max(1.0, abs(hi))) or not math.isfinite(value):
+            raise DesignError(f"mapping produced {name} = {value!r} outside [{lo}, {hi}]")

@@ -1,9 +1,15 @@
-"""The nearest in-range ArduSub cascade when no exact one exists (:mod:`selfosc_mav.design.ardusub`).
+"""Searches for in-range ArduSub cascades (:mod:`selfosc_mav.design.ardusub`), in coordinates scaled to [0, 1]
+(log or linear per gain) over the box of documented ranges.
 
-Least squares on the logarithms of the closed loop's normalized characteristic-polynomial coefficients,
-Σ_i (ln(c_i/c0) − ln a_i)², i = 1..3, minimized over the box of documented ranges (bounded L-BFGS-B from
-several starts, ArduSub's defaults among them, in coordinates scaled to [0, 1]); ties (a one-parameter family
-of minima) are broken by the predicted NISE.
+* :func:`nearest_cascade`, when no exact one exists on the linear plant: least squares on the logarithms of the
+  closed loop's normalized characteristic-polynomial coefficients, Σ_i (ln(c_i/c0) − ln a_i)², i = 1..3 (bounded
+  L-BFGS-B from several starts, ArduSub's defaults among them); ties (a one-parameter family of minima) are
+  broken by the predicted NISE.
+* :func:`population_search`, on the identified nonlinear plant: the simulated verification step's NISE
+  (:mod:`selfosc_mav.design.ardusub_cascade`) is not smooth in the gains (saturation, dead band, clamp) and each
+  evaluation is a 15 s simulation, so it is minimised by a seeded random search that evaluates a whole population
+  per simulation: the starts (the polynomial-matching solution, ArduSub's defaults) and a spread over the box,
+  then shrinking clouds around the best so far. The same inputs give the same gains.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from selfosc_mav.design.ardusub_gains import Gains
 from selfosc_mav.design.ardusub_loop import characteristic_polynomial, predicted_nise
 from selfosc_mav.design.model_function import ModelFunction
 
-__all__ = ["SearchVar", "nearest_cascade", "poly_error"]
+__all__ = ["SearchVar", "nearest_cascade", "poly_error", "population_search"]
 
 
 @dataclass(frozen=True)
@@ -96,3 +102,59 @@ def nearest_cascade(
     near = [z for f, z in results if f <= best + 1e-6 * max(1.0, best)]
     ranked = [(predicted_nise(build(z), alpha, damping, mf, n=600)[0], i) for i, z in enumerate(near)]
     return build(near[min(ranked)[1]])
+
+
+#: Population per pass of :func:`population_search` and the cloud's spread (scaled units) around the best; the
+#: first pass spreads over the whole box. About 400 gain sets in four simulations.
+PASSES: tuple[tuple[int, float], ...] = ((160, 1.0), (96, 0.12), (96, 0.04), (64, 0.012))
+
+
+def population_search(
+    vars_: tuple[SearchVar, ...], starts: Sequence[Sequence[float]], gains_of: Callable[[list[float]], Gains],
+    cost: Callable[[list[Gains]], NDArray[np.float64]], *, seed: int = 0,
+    passes: tuple[tuple[int, float], ...] = PASSES,
+) -> tuple[list[Gains], NDArray[np.float64]]:  # fmt: skip
+    """Gain sets ranked by ``cost`` (best first) after a seeded population search over the scaled box.
+
+    Parameters
+    ----------
+    vars_ : tuple of SearchVar
+        The searched gains and their ranges.
+    starts : sequence of sequences of float
+        Gain values to start from (clipped into the box): they are in the first population.
+    gains_of : callable
+        The cascade's gains from values of the searched ones.
+    cost : callable
+        The costs of a population of gain sets at once (∞ for a useless one).
+    seed : int
+        Seed of the random numbers (the result depends on nothing else).
+    passes : tuple of (population, spread)
+        Each pass's size and the spread of its cloud around the best so far; a spread ≥ 1 means uniform over
+        the box plus a 0.1-spread around each start.
+
+    Returns
+    -------
+    gains, costs
+        Every distinct set evaluated in the last pass and the best of earlier passes, best first.
+    """
+    rng = np.random.default_rng(seed)
+    d = len(vars_)
+    z_starts = [_encode(vars_, [float(v) for v in s]) for s in starts]
+    best_z: list[NDArray[np.float64]] = []
+    best_c: list[float] = []
+    for size, spread in passes:
+        if spread >= 1.0 or not best_z:
+            around = [np.clip(z + 0.1 * rng.standard_normal((max(1, size // 8), d)), 0.0, 1.0) for z in z_starts]
+            pop = np.vstack([np.asarray(z_starts), *around, rng.random((size, d))])
+        else:
+            centre = best_z[0]
+            axes = np.vstack([centre + spread * np.eye(d), centre - spread * np.eye(d)])
+            cloud = centre + spread * rng.standard_normal((size, d))
+            pop = np.clip(np.vstack([np.asarray(best_z[:4]), axes, cloud]), 0.0, 1.0)
+        gains = [gains_of(_decode(vars_, z)) for z in pop]
+        costs = np.asarray(cost(gains), dtype=float)
+        order = np.argsort(costs, kind="stable")
+        best_z = [pop[i] for i in order[:8]]
+        best_c = [float(costs[i]) for i in order[:8]]
+    ranked = [gains_of(_decode(vars_, z)) for z in best_z]
+    return ranked, np.asarray(best_c)

@@ -14,6 +14,8 @@ from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.ardusub import ArduSubMapping, map_design
 from selfosc_mav.design.ardusub_gains import Era
 from selfosc_mav.design.ipd import IPDDesign
+from selfosc_mav.ident.actuator import ThrusterMap
+from selfosc_mav.ident.plant import PlantModel
 
 #: Dialect names → ArduSub firmware era.
 ARDUSUB_DIALECTS: dict[str, Era] = {"ardusub-4.6": "4.6", "ardusub-4.7": "4.7"}
@@ -69,9 +71,11 @@ def ipd_parameters(axis: Axis | str, design: IPDGains) -> dict[str, float]:
     return dict(zip(ipd_parameter_names(axis), (float(v) for v in values), strict=True))
 
 
-def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign) -> ArduSubMapping:
-    """The ArduSub cascade for ``design`` in the era of ``dialect`` (``ardusub-4.6`` or ``ardusub-4.7``)."""
-    return map_design(axis, design, ARDUSUB_DIALECTS[dialect])
+def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None,
+                    plant: PlantModel | None = None) -> ArduSubMapping:  # fmt: skip
+    """The ArduSub cascade for ``design`` in the era of ``dialect`` (``ardusub-4.6`` or ``ardusub-4.7``); with the
+    identified thruster map or plant, chosen on the simulated firmware cascade (:func:`map_design`)."""
+    return map_design(axis, design, ARDUSUB_DIALECTS[dialect], actuator=actuator, plant=plant)
 
 
 def dialect_parameters(

@@ -1,0 +1,118 @@
+"""Stock ArduSub gains chosen on the identified nonlinear plant (issue 13: "choose the cascade gains by simulating
+the identified nonlinear plant with the firmware's cascade and minimising the step's error against the model
+function").
+
+The polynomial-matching cascade of :mod:`selfosc_mav.design.ardusub` is exact only for the linear small-signal
+loop. On a vehicle with u|u| thrusters and a dead band, a thrust-saturated depth step and a square-root angle
+controller, its step differs from the model function's (the firmware traces: stock depth predicted 53.6 %,
+measured 68.8 %). Here the verification step itself is simulated (:mod:`selfosc_mav.design.ardusub_cascade`) and
+its NISE minimised over the documented ranges (:func:`selfosc_mav.design.ardusub_search.population_search`),
+starting from the polynomial-matching solution and ArduSub's defaults. The search runs the loops at
+:data:`SEARCH_LOOP_HZ` and samples at :data:`SEARCH_SAMPLE_HZ` (four times fewer steps: the ranking hardly
+changes); the best sets are then simulated again at the firmware's rate, and that NISE is the prediction.
+
+What remains (said in the mapping's notes): the prediction is only as good as the identified plant and thruster
+map; a bias δ is assumed constant and held by the integrator from the start; the firmware's parameters the
+mapping does not write are taken at their defaults (:class:`~selfosc_mav.design.ardusub_cascade.FirmwareSettings`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from selfosc_mav.axes import Axis
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings, simulated_nise, verification_plan
+from selfosc_mav.design.ardusub_gains import Gains
+from selfosc_mav.design.ardusub_search import SearchVar, population_search
+from selfosc_mav.design.model_function import ModelFunction
+from selfosc_mav.ident.actuator import ThrusterMap
+from selfosc_mav.ident.plant import PlantModel
+
+__all__ = ["SEARCH_LOOP_HZ", "SEARCH_SAMPLE_HZ", "SimulatedChoice", "choose_by_simulation"]
+
+#: The search's loop rate [Hz] (the firmware's 400 Hz for the prediction) and its telemetry rate [Hz].
+SEARCH_LOOP_HZ = 200.0
+SEARCH_SAMPLE_HZ = 50.0
+#: The telemetry rate the verification samples at [Hz] (the bundled profiles' ``telemetry_rate_hz``).
+VERIFY_SAMPLE_HZ = 100.0
+
+
+@dataclass(frozen=True)
+class SimulatedChoice:
+    """The gains the simulation chose and what it predicts for the verification step."""
+
+    gains: Gains
+    nise: float
+    """Predicted NISE of ``gains`` (the firmware's loop rate)."""
+    nise_start: float
+    """Predicted NISE of the polynomial-matching solution the search started from."""
+    nise_defaults: float
+    """Predicted NISE of ArduSub's default gains on the same plant and step."""
+    step: float
+    """The verification step of ``gains`` [rad or m] (a depth step cut to the position-error clamp)."""
+    window_s: float
+    evaluated: int
+    """Gain sets simulated."""
+
+
+def choose_by_simulation(
+    axis: Axis, vars_: tuple[SearchVar, ...], gains_of: Callable[[list[float]], Gains], start: Gains,
+    defaults: Gains, plant: PlantModel, actuator: ThrusterMap | None, mf: ModelFunction,
+    settings: FirmwareSettings | None = None, *, search: bool = True,
+) -> SimulatedChoice:  # fmt: skip
+    """The in-range gains whose simulated verification step is nearest the model function (module docstring).
+
+    Parameters
+    ----------
+    axis : Axis
+        The axis of ``start`` and ``defaults``.
+    vars_ : tuple of SearchVar
+        The searched gains (names of the gain set's fields) and their documented ranges.
+    gains_of : callable
+        Gains from values of the searched ones (the IMAX and unsearched gains fixed).
+    start, defaults : YawGains or DepthGains
+        The polynomial-matching solution and ArduSub's defaults: the search's starts, and the references the
+        result is compared with.
+    plant : PlantModel
+        The identified plant in the map's force units.
+    actuator : ThrusterMap or None
+        The thruster map (None: linear).
+    mf : ModelFunction
+        The target step response.
+    settings : FirmwareSettings, optional
+        The firmware's other parameters.
+    search : bool
+        False: only predict ``start`` (and ``defaults``).
+    """
+    settings = settings or FirmwareSettings()
+    coarse = replace(settings, loop_hz=SEARCH_LOOP_HZ)
+    evaluated = 0
+
+    def cost(gains: list[Gains]) -> np.ndarray:
+        nonlocal evaluated
+        evaluated += len(gains)
+        return simulated_nise(axis, gains, plant, actuator, mf, settings=coarse, sample_hz=SEARCH_SAMPLE_HZ)[0]
+
+    candidates: list[Gains] = [start, defaults]
+    if search:
+        starts: Sequence[Sequence[float]] = [[_value(g, v) for v in vars_] for g in (start, defaults)]
+        ranked, _ = population_search(vars_, starts, gains_of, cost)
+        candidates += ranked
+    fine, _ = simulated_nise(axis, candidates, plant, actuator, mf, settings=settings, sample_hz=VERIFY_SAMPLE_HZ)
+    evaluated += len(candidates)
+    # never the defaults themselves unless they are also a searched set: they are the reference, not a design
+    pick = 0 if not search else 2 + int(np.argmin(fine[2:]))
+    if search and fine[0] <= fine[pick]:
+        pick = 0  # the polynomial-matching solution is as good: keep the exact one
+    steps, window = verification_plan(axis, mf, [candidates[pick]], settings)
+    return SimulatedChoice(gains=candidates[pick], nise=float(fine[pick]), nise_start=float(fine[0]),
+                           nise_defaults=float(fine[1]), step=float(steps[0]), window_s=window,
+                           evaluated=evaluated)  # fmt: skip
+
+
+def _value(gains: Gains, var: SearchVar) -> float:
+    """The searched gain ``var`` of ``gains``, clipped into its range."""
+    return min(max(float(getattr(gains, var.name)), var.lo), var.hi)
