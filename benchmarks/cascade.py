@@ -1,0 +1,164 @@
+"""The stock ArduSub cascade's predicted verification NISE against the one measured on the bundled simulator (issue
+12: "the tool's own prediction of the cascade's step must match the (now faithful) simulator within 5 percentage
+points"; issue 13: stock-ArduSub gains chosen on the identified nonlinear plant), and how long the choice takes.
+
+Per simulator profile and axis, with the TRUE plant of the profile (in its thrusters' force units: α, drag and bias
+over the full-scale force; the thruster map from its ``[*.thrusters]``):
+
+1. ``map_design(axis, design, "4.6", actuator=, plant=, settings=)`` on the I-PD design for the companion profile's
+   model function (``--vehicle``, default bluerov2_heavy: Bessel ω0 1.0 yaw, 0.8 depth): the search's wall time,
+   the tuned gains and their predicted NISE;
+2. ``python -m sim --profile P --autopilot ardusub --firmware 4.6 --lockstep --speedup S``; the stock gains as the
+   simulator boots with them (read back, with the firmware settings the prediction needs) and their predicted NISE;
+3. for the stock and the tuned gains (written by PARAM_SET): the vehicle armed in MANUAL at neutral for 3 s (as
+   the experiments release it), then the companion's own verification step (selfosc_mav.verify, in ALT_HOLD, the
+   step and window transaction.plan_step would choose) — the measured NISE.
+
+Usage::
+
+    python3 benchmarks/cascade.py                                 # both sim profiles, both axes
+    python3 benchmarks/cascade.py --profiles ardusub_sitl_vectored --axes yaw --json cascade.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from selfosc_mav.config import load_profile as load_vehicle
+from selfosc_mav.design.ardusub import map_design
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings, simulated_nise, verification_plan
+from selfosc_mav.design.ardusub_gains import (
+    DEPTH_DEFAULTS_46,
+    YAW_DEFAULTS,
+    DepthGains,
+    Gains,
+    YawGains,
+)
+from selfosc_mav.design.ipd import design_ipd
+from selfosc_mav.design.model_function import ModelFunction, model_function
+from selfosc_mav.ident.actuator import ThrusterMap
+from selfosc_mav.ident.plant import PlantModel
+from selfosc_mav.link.base import MODE_MANUAL
+from selfosc_mav.link.mavlink import MavlinkLink
+from selfosc_mav.verify import verify_step_response
+from sim.profile import load_profile as load_sim
+from sim.testing import SimProcess
+
+#: The firmware parameters FirmwareSettings reads (the yaw ones and the ≤ 4.6 depth ones).
+SETTINGS_NAMES = ("ATC_ACCEL_Y_MAX", "ATC_RATE_Y_MAX", "ATC_SLEW_YAW", "ATC_RATE_FF_ENAB", "INS_GYRO_FILTER",
+                  "ATC_RAT_YAW_FF", "ATC_RAT_YAW_FLTT", "ATC_RAT_YAW_FLTE", "ATC_RAT_YAW_FLTD", "PILOT_SPEED_UP",
+                  "PILOT_SPEED_DN", "PILOT_ACCEL_Z", "PSC_VELZ_FLTE", "PSC_ACCZ_FF", "PSC_ACCZ_FLTE")  # fmt: skip
+RELEASED_S = 3.0  # vehicle seconds at neutral in MANUAL before the verification enters ALT_HOLD
+
+
+def truth(sim_profile: str, axis: str) -> tuple[PlantModel, ThrusterMap]:
+    """The simulator profile's plant in its thrusters' force units, and its thruster map."""
+    p = load_sim(sim_profile)
+    if axis == "yaw":
+        y = p.yaw
+        alpha, k_lin, k_quad, bias, full, th = (y.alpha, y.k_r_N_m_s_per_rad, y.k_rr_N_m_s2_per_rad2, y.bias_N_m,
+                                                y.full_scale_N_m, y.thrusters)  # fmt: skip
+    else:
+        h = p.heave
+        alpha, k_lin, k_quad, bias, full, th = (h.alpha, h.k_w_N_s_per_m, h.k_ww_N_s2_per_m2, h.bias_N,
+                                                h.full_scale_N, h.thrusters)  # fmt: skip
+    actuator = ThrusterMap(dead_band=th.dead_band_us / 400.0, exponent=2.0 if th.curve == "quadratic" else 1.0,
+                           reverse_ratio=th.reverse_ratio, lag_s=th.time_constant_s, source="profile")  # fmt: skip
+    return PlantModel(alpha / full, k_lin / full, k_quad / full, bias / full), actuator
+
+
+def measure(sim_profile: str, axis: str, gains: dict[str, float], mf: ModelFunction, step: float, window_s: float,
+            speedup: float) -> tuple[float, dict[str, float]]:  # fmt: skip
+    """The verification NISE on the simulator with ``gains`` written (none: its boot gains), and the parameters
+    read before the write."""
+    names = [*SETTINGS_NAMES, *(YAW_DEFAULTS if axis == "yaw" else DEPTH_DEFAULTS_46)]
+    with SimProcess(["--profile", sim_profile, "--autopilot", "ardusub", "--firmware", "4.6", "--lockstep",
+                     "--speedup", str(speedup)]) as sim:  # fmt: skip
+        link = MavlinkLink.connect(f"udpout:{sim.address}", timeout_s=10.0)
+        try:
+            link.write_param("FS_GCS_ENABLE", 0.0)
+            params = link.read_params(names).values
+            for name, value in gains.items():
+                link.write_param(name, value)
+            link.request_rate("ATTITUDE" if axis == "yaw" else "GLOBAL_POSITION_INT", 100.0)
+            link.set_mode(MODE_MANUAL)
+            link.arm()
+            first = link.next_sample(axis, 3.0)  # type: ignore[arg-type]
+            while link.next_sample(axis, 3.0).time_s - first.time_s < RELEASED_S:  # type: ignore[arg-type]
+                pass
+            result = verify_step_response(link, axis, mf, step, window_s, threshold=1.0)  # type: ignore[arg-type]
+        finally:
+            link.close()
+    return result.nise, params
+
+
+def gains_of(axis: str, params: dict[str, float]) -> Gains:
+    return YawGains.from_params(params) if axis == "yaw" else DepthGains.from_params(params, "4.6")
+
+
+def run_case(sim_profile: str, axis: str, vehicle: str, speedup: float) -> dict[str, Any]:
+    ax = load_vehicle(vehicle).for_axis(axis)
+    mf = model_function(ax.model_function, ax.omega0_rad_s)
+    plant, actuator = truth(sim_profile, axis)
+    structure = "affine" if plant.k_lin > 0 and plant.k_quad > 0 else ("nonlinear" if plant.k_quad > 0 else "linear")
+    design = design_ipd(alpha=plant.alpha, k_lin=plant.k_lin, k_quad=plant.k_quad, delta=plant.delta,
+                        structure=structure, model_fn=mf)  # fmt: skip
+    # the stock gains and the firmware settings as the simulator has them
+    plan = _plan(axis, mf, gains_of(axis, {}), FirmwareSettings())
+    nise_stock_meas, params = measure(sim_profile, axis, {}, mf, *plan, speedup)
+    settings = FirmwareSettings.from_params(params)
+    stock = gains_of(axis, params)
+    nise_stock_pred = float(simulated_nise(axis, [stock], plant, actuator, mf, settings=settings)[0][0])
+    t0 = time.perf_counter()
+    mapping = map_design(axis, design, "4.6", actuator=actuator, plant=plant, settings=settings)
+    search_s = time.perf_counter() - t0
+    tuned = gains_of(axis, {**params, **mapping.params})
+    nise_tuned_meas, _ = measure(sim_profile, axis, mapping.params, mf, *_plan(axis, mf, tuned, settings), speedup)
+    return {"sim_profile": sim_profile, "axis": axis, "omega0": mf.omega0_rad_s, "stock_params": params,
+            "tuned_params": mapping.params, "search_s": search_s,
+            "stock": {"predicted": nise_stock_pred, "measured": nise_stock_meas},
+            "tuned": {"predicted": mapping.nise_predicted, "measured": nise_tuned_meas},
+            "linear_prediction_of_stock": map_design(axis, design, "4.6").nise_defaults}  # fmt: skip
+
+
+def _plan(axis: str, mf: ModelFunction, gains: Gains, settings: FirmwareSettings) -> tuple[float, float]:
+    steps, window = verification_plan(axis, mf, [gains], settings)
+    return float(steps[0]), window
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--profiles", nargs="+", default=["ardusub_sitl_vectored", "bluerov2_heavy"])
+    ap.add_argument("--axes", nargs="+", default=["yaw", "heave"])
+    ap.add_argument("--vehicle", default="bluerov2_heavy", help="companion profile (model function)")
+    ap.add_argument("--speedup", type=float, default=4.0)
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    rows = []
+    print(f"{'sim profile':24} {'axis':5} {'gains':6} {'predicted':>9} {'measured':>9} {'diff pp':>8}  search")
+    for prof in args.profiles:
+        for axis in args.axes:
+            r = run_case(prof, axis, args.vehicle, args.speedup)
+            rows.append(r)
+            for kind in ("stock", "tuned"):
+                p, m = r[kind]["predicted"], r[kind]["measured"]
+                linear = r["linear_prediction_of_stock"]
+                extra = f"{r['search_s']:.1f} s" if kind == "tuned" else f"(linear said {linear:.1%})"
+                print(f"{prof:24} {axis:5} {kind:6} {p:9.1%} {m:9.1%} {100 * (p - m):+8.1f}  {extra}", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2))
+    worst = max(abs(r[k]["predicted"] - r[k]["measured"]) for r in rows for k in ("stock", "tuned"))
+    print(f"worst |predicted - measured|: {100 * worst:.1f} pp (target 5)")
+    return 0 if math.isfinite(worst) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
