@@ -10,6 +10,7 @@ over the full-scale force; the thruster map from its ``[*.thrusters]``):
    the tuned gains and their predicted NISE;
 2. ``python -m sim --profile P --autopilot ardusub --firmware 4.6 --lockstep --speedup S``; the stock gains as the
    simulator boots with them (read back, with the firmware settings the prediction needs) and their predicted NISE;
+   (wall time and this process's CPU time: on a shared machine the CPU time is what an idle one would take);
 3. for the stock and the tuned gains (written by PARAM_SET): the vehicle armed in MANUAL at neutral for 3 s (as
    the experiments release it), then the companion's own verification step (selfosc_mav.verify, in ALT_HOLD, the
    step and window transaction.plan_step would choose) — the measured NISE.
@@ -117,13 +118,13 @@ def run_case(sim_profile: str, axis: str, vehicle: str, speedup: float) -> dict[
     settings = FirmwareSettings.from_params(params)
     stock = gains_of(axis, params)
     nise_stock_pred = float(simulated_nise(axis, [stock], plant, actuator, mf, settings=settings)[0][0])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     mapping = map_design(axis, design, "4.6", actuator=actuator, plant=plant, settings=settings)
-    search_s = time.perf_counter() - t0
+    search_s, search_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     tuned = gains_of(axis, {**params, **mapping.params})
     nise_tuned_meas, _ = measure(sim_profile, axis, mapping.params, mf, *_plan(axis, mf, tuned, settings), speedup)
     return {"sim_profile": sim_profile, "axis": axis, "omega0": mf.omega0_rad_s, "stock_params": params,
-            "tuned_params": mapping.params, "search_s": search_s,
+            "tuned_params": mapping.params, "search_s": search_s, "search_cpu_s": search_cpu_s,
             "stock": {"predicted": nise_stock_pred, "measured": nise_stock_meas},
             "tuned": {"predicted": mapping.nise_predicted, "measured": nise_tuned_meas},
             "linear_prediction_of_stock": map_design(axis, design, "4.6").nise_defaults}  # fmt: skip
@@ -151,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
             for kind in ("stock", "tuned"):
                 p, m = r[kind]["predicted"], r[kind]["measured"]
                 linear = r["linear_prediction_of_stock"]
-                extra = f"{r['search_s']:.1f} s" if kind == "tuned" else f"(linear said {linear:.1%})"
+                extra = (f"{r['search_s']:.1f} s wall, {r['search_cpu_s']:.1f} s CPU" if kind == "tuned" else
+                         f"(linear said {linear:.1%})")  # fmt: skip
                 print(f"{prof:24} {axis:5} {kind:6} {p:9.1%} {m:9.1%} {100 * (p - m):+8.1f}  {extra}", flush=True)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
