@@ -140,8 +140,11 @@ def test_depth_step_matches_the_firmware(run: str, step_m: float) -> None:
     assert abs(gap) <= 0.05  # issue 12: the predicted NISE within 5 points of the firmware's
 
 
-@pytest.mark.parametrize(("run", "step_m"), [pytest.param(run, step, marks=[DESCENT_XFAIL] if run != "defaults"
-                                                          and step > 0 else []) for run, step in DEPTH_CASES])
+OVERSHOOT_CASES = [pytest.param(run, step, marks=[DESCENT_XFAIL] if run != "defaults" and step > 0 else [])
+                   for run, step in DEPTH_CASES]  # fmt: skip
+
+
+@pytest.mark.parametrize(("run", "step_m"), OVERSHOOT_CASES)
 def test_depth_step_overshoot_matches_the_firmware(run: str, step_m: float) -> None:
     ours, fw, *_ = _depth_case(run, step_m)
     # 10 %, or 2.5 points (the saturated stock steps overshoot 2 %; the tuned ascents 12–15 %)
