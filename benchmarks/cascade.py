@@ -45,35 +45,17 @@ from selfosc_mav.design.ardusub_gains import (
 )
 from selfosc_mav.design.ipd import design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.ident.actuator import ThrusterMap
-from selfosc_mav.ident.plant import PlantModel
 from selfosc_mav.link.base import MODE_MANUAL
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.verify import verify_step_response
-from sim.profile import load_profile as load_sim
 from sim.testing import SimProcess
+from tests.support.sim_truth import true_plant
 
 #: The firmware parameters FirmwareSettings reads (the yaw ones and the ≤ 4.6 depth ones).
 SETTINGS_NAMES = ("ATC_ACCEL_Y_MAX", "ATC_RATE_Y_MAX", "ATC_SLEW_YAW", "ATC_RATE_FF_ENAB", "INS_GYRO_FILTER",
                   "ATC_RAT_YAW_FF", "ATC_RAT_YAW_FLTT", "ATC_RAT_YAW_FLTE", "ATC_RAT_YAW_FLTD", "PILOT_SPEED_UP",
                   "PILOT_SPEED_DN", "PILOT_ACCEL_Z", "PSC_VELZ_FLTE", "PSC_ACCZ_FF", "PSC_ACCZ_FLTE")  # fmt: skip
 RELEASED_S = 3.0  # vehicle seconds at neutral in MANUAL before the verification enters ALT_HOLD
-
-
-def truth(sim_profile: str, axis: str) -> tuple[PlantModel, ThrusterMap]:
-    """The simulator profile's plant in its thrusters' force units, and its thruster map."""
-    p = load_sim(sim_profile)
-    if axis == "yaw":
-        y = p.yaw
-        alpha, k_lin, k_quad, bias, full, th = (y.alpha, y.k_r_N_m_s_per_rad, y.k_rr_N_m_s2_per_rad2, y.bias_N_m,
-                                                y.full_scale_N_m, y.thrusters)  # fmt: skip
-    else:
-        h = p.heave
-        alpha, k_lin, k_quad, bias, full, th = (h.alpha, h.k_w_N_s_per_m, h.k_ww_N_s2_per_m2, h.bias_N,
-                                                h.full_scale_N, h.thrusters)  # fmt: skip
-    actuator = ThrusterMap(dead_band=th.dead_band_us / 400.0, exponent=2.0 if th.curve == "quadratic" else 1.0,
-                           reverse_ratio=th.reverse_ratio, lag_s=th.time_constant_s, source="profile")  # fmt: skip
-    return PlantModel(alpha / full, k_lin / full, k_quad / full, bias / full), actuator
 
 
 def measure(sim_profile: str, axis: str, gains: dict[str, float], mf: ModelFunction, step: float, window_s: float,
@@ -108,7 +90,7 @@ def gains_of(axis: str, params: dict[str, float]) -> Gains:
 def run_case(sim_profile: str, axis: str, vehicle: str, speedup: float) -> dict[str, Any]:
     ax = load_vehicle(vehicle).for_axis(axis)
     mf = model_function(ax.model_function, ax.omega0_rad_s)
-    plant, actuator = truth(sim_profile, axis)
+    plant, actuator = true_plant(sim_profile, axis)
     structure = "affine" if plant.k_lin > 0 and plant.k_quad > 0 else ("nonlinear" if plant.k_quad > 0 else "linear")
     design = design_ipd(alpha=plant.alpha, k_lin=plant.k_lin, k_quad=plant.k_quad, delta=plant.delta,
                         structure=structure, model_fn=mf)  # fmt: skip
