@@ -211,18 +211,20 @@ def simulate_steps(
     per_sample = max(1, round(settings.loop_hz / sample_hz))
     n_samples = math.ceil(duration_s * settings.loop_hz / per_sample) + 1
     loop = YawLoop(g, plant, actuator, settings) if a is Axis.YAW else DepthLoop(g, plant, actuator, settings)
-    for _ in range(round(settle_s * settings.loop_hz)):
-        loop.update(dt)
-    x0 = loop.x.copy()
-    target = steps if a is Axis.YAW else -steps  # depth goes down: the height target drops
-    loop.set_target(x0 + target)
     ys = np.empty((len(gains), n_samples))
     us = np.empty_like(ys)
-    for k in range(n_samples):
-        ys[:, k] = (loop.x - x0) / target
-        us[:, k] = loop.u
-        for _ in range(per_sample):
+    # a diverging set overflows to inf/NaN quietly (its NISE is ∞); the others are unaffected
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(round(settle_s * settings.loop_hz)):
             loop.update(dt)
+        x0 = loop.x.copy()
+        target = steps if a is Axis.YAW else -steps  # depth goes down: the height target drops
+        loop.set_target(x0 + target)
+        for k in range(n_samples):
+            ys[:, k] = (loop.x - x0) / target
+            us[:, k] = loop.u
+            for _ in range(per_sample):
+                loop.update(dt)
     t = np.arange(n_samples, dtype=np.float64) * (per_sample * dt)
     return SimulatedSteps(t=t, y=ys, u=us, step=steps)
 

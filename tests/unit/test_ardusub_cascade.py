@@ -186,3 +186,13 @@ def test_map_design_on_the_nonlinear_plant_minimises_the_simulated_step(axis: st
     assert any("predicted NISE" in n for n in m.notes)
     # the same inputs give the same gains (a seeded search)
     assert map_design(axis, design, "4.6", plant=plant, actuator=SITL_MAP).params == m.params
+
+
+def test_an_unstable_set_costs_much_and_quietly() -> None:
+    # a negative rate P destabilises the rate loop (the saturated command keeps it finite); no warning, and the
+    # other set of the population is unaffected
+    sets = [YawGains(6.0, 0.18, 0.018), YawGains(6.0, -2.5, 0.018)]
+    mf = model_function("bessel", 1.0)
+    nise, _ = simulated_nise("yaw", sets, PlantModel(0.005, 0.0, 0.1), None, mf, duration_s=20.0)
+    alone, _ = simulated_nise("yaw", sets[:1], PlantModel(0.005, 0.0, 0.1), None, mf, duration_s=20.0)
+    assert nise[0] == pytest.approx(alone[0], rel=1e-12) and nise[1] > 100.0
