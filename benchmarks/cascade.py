@@ -15,10 +15,17 @@ over the full-scale force; the thruster map from its ``[*.thrusters]``):
    the experiments release it), then the companion's own verification step (selfosc_mav.verify, in ALT_HOLD, the
    step and window transaction.plan_step would choose) — the measured NISE.
 
+``--identified``: offline, on the plants the companion identified in the recorded firmware runs
+(../shared/ardusub-sitl-traces/companion/*/ *.report.json, command units: no thruster map identified yet), the
+linear mapping's gains and the simulation-chosen ones, each simulated on the TRUE SITL plant and map (the
+companion's cascade simulation, which the table above shows within a point of the simulator): what the choice
+gives before the thruster map is identified.
+
 Usage::
 
     python3 benchmarks/cascade.py                                 # both sim profiles, both axes
     python3 benchmarks/cascade.py --profiles ardusub_sitl_vectored --axes yaw --json cascade.json
+    python3 benchmarks/cascade.py --identified
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ from selfosc_mav.design.ardusub_gains import (
 )
 from selfosc_mav.design.ipd import design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
+from selfosc_mav.ident.plant import PlantModel
 from selfosc_mav.link.base import MODE_MANUAL
 from selfosc_mav.link.mavlink import MavlinkLink
 from selfosc_mav.verify import verify_step_response
@@ -112,6 +120,29 @@ def run_case(sim_profile: str, axis: str, vehicle: str, speedup: float) -> dict[
             "linear_prediction_of_stock": map_design(axis, design, "4.6").nise_defaults}  # fmt: skip
 
 
+def identified_cases() -> int:
+    """The ``--identified`` table (module docstring)."""
+    root = Path(__file__).resolve().parents[1] / ".." / "shared" / "ardusub-sitl-traces" / "companion"
+    if not root.is_dir():
+        print(f"no traces at {root}")
+        return 1
+    print(f"{'run':20} {'axis':5} {'w0':>4} {'stock':>7} {'linear map':>10} {'chosen: pred':>12} {'true':>7}")
+    for run in sorted(p for p in root.iterdir() if p.is_dir()):
+        report = json.loads(next(run.glob("*.report.json")).read_text())
+        axis, ident, model = report["axis"], report["identified"], report["design"]["model"]
+        mf = model_function(model["kind"], model["omega0"])
+        plant = PlantModel(ident["alpha"], ident["k_lin"], ident["k_quad"], ident["delta"])
+        design = design_ipd(alpha=plant.alpha, k_lin=plant.k_lin, k_quad=plant.k_quad, delta=plant.delta,
+                            structure=report["design"]["structure"], model_fn=mf)  # fmt: skip
+        linear, chosen = map_design(axis, design, "4.6"), map_design(axis, design, "4.6", plant=plant)
+        true, actuator = true_plant("ardusub_sitl_vectored", axis)
+        stock = YawGains.from_params({}) if axis == "yaw" else DepthGains(3.0, 8.0, 0.2, 0.4)  # sub.parm defaults
+        on_true = simulated_nise(axis, [stock, linear.gains, chosen.gains], true, actuator, mf)[0]
+        row = f"{run.name:20} {axis:5} {mf.omega0_rad_s:4g} {on_true[0]:7.1%} {on_true[1]:10.1%} "
+        print(row + f"{chosen.nise_predicted:12.1%} {on_true[2]:7.1%}", flush=True)
+    return 0
+
+
 def _plan(axis: str, mf: ModelFunction, gains: Gains, settings: FirmwareSettings) -> tuple[float, float]:
     steps, window = verification_plan(axis, mf, [gains], settings)
     return float(steps[0]), window
@@ -124,7 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicle", default="bluerov2_heavy", help="companion profile (model function)")
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--identified", action="store_true", help="the traces' identified plants, offline")
     args = ap.parse_args(argv)
+    if args.identified:
+        return identified_cases()
     rows = []
     print(f"{'sim profile':24} {'axis':5} {'gains':6} {'predicted':>9} {'measured':>9} {'diff pp':>8}  search")
     for prof in args.profiles:

@@ -214,7 +214,10 @@ def map_design(
         simulating the firmware's cascade on the nonlinear plant (:mod:`selfosc_mav.design.ardusub_cascade_map`),
         starting from the polynomial-matching solution; with neither, the linear mapping alone (as before).
     plant : PlantModel, optional
-        The identified plant in the map's force units (default: the design's α̃, k̃_x, k̃_xx, δ̃).
+        The identified plant in the map's force units (default: the design's α̃, k̃_x, k̃_xx, δ̃). Without
+        ``actuator`` the thrusters are taken as linear: on a vehicle with u|u| thrusters pass the identified map
+        too (benchmarks/cascade.py ``--identified``: the command-unit fits of the recorded firmware runs chose
+        depth gains far better than the linear mapping's, but yaw gains that were worse in 2 of 7 runs).
     settings : FirmwareSettings, optional
         The vehicle's other cascade parameters (default: the firmware's defaults).
 
