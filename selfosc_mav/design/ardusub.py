@@ -217,7 +217,7 @@ def map_design(
         The identified plant in the map's force units (default: the design's α̃, k̃_x, k̃_xx, δ̃). Without
         ``actuator`` the thrusters are taken as linear: on a vehicle with u|u| thrusters pass the identified map
         too (benchmarks/cascade.py ``--identified``: the command-unit fits of the recorded firmware runs chose
-        depth gains far better than the linear mapping's, but yaw gains that were worse in 2 of 7 runs).
+        depth gains far better than the linear mapping's, but yaw gains that were worse in the 3 runs of 7 at ω0 1).
     settings : FirmwareSettings, optional
         The vehicle's other cascade parameters (default: the firmware's defaults).
 
