@@ -13,6 +13,11 @@ m = (f(C) + f(−C)) / 2. The truth the estimates are compared with is therefore
 α/(fs·K), k_x/(fs·K), k_xx/(fs·K) and δ_n = (δ − fs·m)/(fs·K). (A thruster lag has no such equivalent: it is
 left out of the truth and shows up as error.)
 
+Truth in force units. When the report carries a non-linear thruster map (``actuator``: measured, or declared by
+the profile), the companion's estimates are in that map's force units (full forward command = 1), and the
+truth is the plant over the full-scale force: α/fs, k_x/fs, k_xx/fs, δ/fs. The describing-function columns are
+taken into the same units through the report's map (K and m of the primary experiment's relay levels).
+
 Drag error: the profiles' drag laws differ from the model structure the companion chooses (FALCON has both
 k_x and k_xx, eq. 15), so drag is compared as a curve: the RMS over one oscillation (ẋ = X_m ω cos θ, θ
 uniform) of d̂(ẋ) − d(ẋ), relative to the RMS of d(ẋ), with d(ẋ) = k_x ẋ + k_xx|ẋ|ẋ. For a single-term truth
@@ -57,6 +62,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PROFILES = ("falcon", "videoray", "bluerov2_heavy")
 #: noise level index → (heading noise [deg], depth noise [m]) as the issue lists them
 NOISE_LEVELS = {0: (0.0, 0.0), 1: (0.2, 0.01), 2: (0.5, 0.03)}
+#: noise index of "the profile's own sensors" (``--bundled-sensors``: noise and latency as params/sim/ has them)
+BUNDLED = -1
 #: "on" thrusters for profiles that have ideal ones: an ESC dead band and a spin-up lag like a T200
 THRUSTERS_ON = {"dead_band_us": 25.0, "time_constant_s": 0.1}
 THRUSTERS_OFF = {"dead_band_us": 0.0, "curve": "linear", "reverse_ratio": 1.0, "time_constant_s": 0.0}
@@ -79,6 +86,8 @@ class Case:
     @property
     def label(self) -> str:
         where = "" if self.latency_at == "sensor" else "-uplink"
+        if self.noise == BUNDLED:
+            return f"{self.profile}-{self.axis}-{self.rate_hz:g}Hz-bundled-thr{self.thrusters}-s{self.seed}"
         return (f"{self.profile}-{self.axis}-{self.rate_hz:g}Hz-n{self.noise}-{1000 * self.latency_s:g}ms{where}-"
                 f"thr{self.thrusters}-s{self.seed}")
 
@@ -151,6 +160,39 @@ def truth(case: Case, profile: dict[str, Any], relay_amplitude: float) -> dict[s
             "lag_s": float(thr.get("time_constant_s", 0.0))}
 
 
+def truth_force_units(case: Case, profile: dict[str, Any]) -> dict[str, float]:
+    """True α, k_lin, k_quad, δ in a thruster map's force units: the plant over the full-scale force."""
+    ax = profile[case.axis]
+    if case.axis == "yaw":
+        alpha = ax["inertia_kg_m2"] + ax.get("added_inertia_kg_m2", 0.0)
+        k_lin, k_quad = ax.get("k_r_N_m_s_per_rad", 0.0), ax.get("k_rr_N_m_s2_per_rad2", 0.0)
+        delta, fs = ax.get("bias_N_m", 0.0), ax["full_scale_N_m"]
+    else:
+        alpha = ax["mass_kg"] + ax.get("added_mass_kg", 0.0)
+        k_lin, k_quad = ax.get("k_w_N_s_per_m", 0.0), ax.get("k_ww_N_s2_per_m2", 0.0)
+        delta, fs = ax.get("bias_N", 0.0), ax["full_scale_N"]
+    return {"alpha": alpha / fs, "k_lin": k_lin / fs, "k_quad": k_quad / fs, "delta": delta / fs,
+            "lag_s": float(ax.get("thrusters", {}).get("time_constant_s", 0.0))}
+
+
+def _force_units(est: dict[str, float], actuator: dict[str, Any], primary: dict[str, Any]) -> dict[str, float]:
+    """Command-unit estimates of the primary experiment in the report's thruster map's force units."""
+    from selfosc_mav.ident.actuator import ThrusterMap
+
+    thrusters = ThrusterMap.model_validate(actuator)
+    c = primary["relay_amplitude"]
+    a, kl, kq, d = thrusters.to_force_units(est["alpha"], est["k_lin"], est["k_quad"], est["delta"], -c, c)
+    return {"alpha": a, "k_lin": kl, "k_quad": kq, "delta": d}
+
+
+def mapped(actuator: dict[str, Any] | None) -> bool:
+    """Whether the report's estimates are in a thruster map's force units (a non-linear map)."""
+    if not actuator:
+        return False
+    return not (actuator.get("dead_band", 0.0) == 0.0 and actuator.get("exponent", 1.0) == 1.0
+                and actuator.get("reverse_ratio", 1.0) == 1.0)
+
+
 def drag_error(est: dict[str, float], true: dict[str, float], v_amp: float) -> float:
     """Relative RMS error of the drag curve over one oscillation of velocity amplitude v_amp."""
     theta = [2.0 * math.pi * (i + 0.5) / 64 for i in range(64)]
@@ -177,7 +219,7 @@ def _structure_only(est: dict[str, float], structure: str) -> dict[str, float]:
 # -- one run --------------------------------------------------------------------------------------------------
 
 
-def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False) -> dict[str, Any]:
+def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False, verify: bool = True) -> dict[str, Any]:
     """Start a simulator, run the CLI tune against it, return the measured row.
 
     The run's folder (records, report, plot) is removed afterwards unless ``keep`` or the run failed; a failed
@@ -187,12 +229,13 @@ def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False) -> dict[s
     profile = sim_profile(case)
     profile_path = tmp / f"{case.profile}-bench.toml"
     profile_path.write_text(_dump_toml(profile) + "\n")
-    heading_noise, depth_noise = NOISE_LEVELS[case.noise]
+    heading_noise, depth_noise = NOISE_LEVELS.get(case.noise, (0.0, 0.0))
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     sim_cmd = [sys.executable, "-m", "sim", "--profile", str(profile_path), "--listen", "127.0.0.1:0",
-               "--lockstep", "--speedup", "20", "--seed", str(case.seed), "--heading-noise-deg", str(heading_noise),
-               "--depth-noise-m", str(depth_noise), "--params-file", str(tmp / "sim.parm"),
-               "--latency-s" if case.latency_at == "sensor" else "--command-latency-s", str(case.latency_s)]
+               "--lockstep", "--speedup", "20", "--seed", str(case.seed), "--params-file", str(tmp / "sim.parm")]
+    if case.noise != BUNDLED:  # else the profile's own [sensors]
+        sim_cmd += ["--heading-noise-deg", str(heading_noise), "--depth-noise-m", str(depth_noise),
+                    "--latency-s" if case.latency_at == "sensor" else "--command-latency-s", str(case.latency_s)]
     sim = subprocess.Popen(sim_cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env, cwd=ROOT)
     row: dict[str, Any] = {"case": case}
     try:
@@ -205,8 +248,8 @@ def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False) -> dict[s
         command = "tune-yaw" if case.axis == "yaw" else "tune-depth"
         report_path = tmp / "report.json"
         cli = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{address}", "--profile", case.profile,
-               command, "--arm", "--verify", "--quiet", "--telemetry-rate", str(case.rate_hz), "--out",
-               str(tmp / "out"), "--json", str(report_path)]
+               command, "--arm", *(["--verify"] if verify else ["--dry-run"]), "--quiet", "--telemetry-rate",
+               str(case.rate_hz), "--out", str(tmp / "out"), "--json", str(report_path)]
         started = time.monotonic()
         done = subprocess.run(cli, capture_output=True, text=True, env=env, cwd=ROOT, timeout=timeout_s, check=False)
         row["wall_s"] = time.monotonic() - started
@@ -235,12 +278,19 @@ def evaluate(case: Case, profile: dict[str, Any], report: dict[str, Any]) -> dic
     """Errors of the report's estimates against the truth."""
     primary = report["experiments"][report["primary_experiment"]]
     structure = report["model"]
-    true = truth(case, profile, primary["relay_amplitude"])
+    actuator = report.get("actuator")
+    in_force = mapped(actuator)
+    true = truth_force_units(case, profile) if in_force else truth(case, profile, primary["relay_amplitude"])
     v_amp = primary["amplitude"] * primary["frequency_rad_s"]
-    out: dict[str, Any] = {"model": structure, "truth": true}
+    out: dict[str, Any] = {"model": structure, "truth": true, "units": "force" if in_force else "command",
+                           "exponent": actuator.get("exponent") if actuator else None}
+    df, dfd = primary.get("estimates_paper") or primary["estimates"], primary["estimates"]
+    if in_force:
+        assert actuator is not None
+        df, dfd = _force_units(df, actuator, primary), _force_units(dfd, actuator, primary)
     candidates = {
-        "df": _structure_only(primary.get("estimates_paper") or primary["estimates"], structure),
-        "dfd": _structure_only(primary["estimates"], structure),
+        "df": _structure_only(df, structure),
+        "dfd": _structure_only(dfd, structure),
         "ref": report.get("identified_refined") or report["identified"],
     }
     if structure == "affine":
@@ -276,9 +326,10 @@ def matrix(args: argparse.Namespace) -> list[Case]:
         cases += [Case(p, a, 20.0, 1, 0.05, "on", 1) for p in PROFILES for a in ("yaw", "heave")]
         cases += [Case(p, "yaw", 10.0, 2, 0.15, "on", 1) for p in PROFILES]
         return cases
+    noise = [BUNDLED] if args.bundled_sensors else args.noise
+    latency = [0.0] if args.bundled_sensors else [v / 1000.0 for v in args.latency]
     return [Case(*c, latency_at=args.latency_at) for c in itertools.product(
-        args.profiles, args.axes, args.rates, args.noise, [v / 1000.0 for v in args.latency], args.thrusters,
-        range(1, args.seeds + 1))]
+        args.profiles, args.axes, args.rates, noise, latency, args.thrusters, range(1, args.seeds + 1))]
 
 
 def _pct(v: float) -> str:
@@ -327,23 +378,30 @@ def summary(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _units(row: dict[str, Any]) -> str:
+    p = row.get("exponent")
+    return f"{row['units']} (p {p:g})" if p is not None else str(row["units"])
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
     head = ("| profile | axis | Hz | noise | lat ms | thr | seed | model | α DF | α DF+τ | α refined | drag DF | "
-            "drag DF+τ | drag refined | τ fit ms | echo ms | periods | vehicle s | wall s | NISE | stop |")
+            "drag DF+τ | drag refined | units (p) | τ fit ms | echo ms | periods | vehicle s | wall s | NISE | stop |")
     lines = [head, "|" + "|".join("---" for _ in range(head.count("|") - 1)) + "|"]
     for r in rows:
         c: Case = r["case"]
-        noise = NOISE_LEVELS[c.noise]
-        noise_txt = f"{noise[0]:g}°" if c.axis == "yaw" else f"{100 * noise[1]:g} cm"
+        noise = NOISE_LEVELS.get(c.noise, (math.nan, math.nan))
+        noise_txt = "bundled" if c.noise == BUNDLED else (f"{noise[0]:g}°" if c.axis == "yaw" else
+                                                           f"{100 * noise[1]:g} cm")
         where = "" if c.latency_at == "sensor" else " up"
         lead = (f"| {c.profile} | {c.axis} | {c.rate_hz:g} | {noise_txt} | {1000 * c.latency_s:g}{where} | "
                 f"{c.thrusters} | {c.seed} |")
         if "error" in r:
-            lines.append(lead + f" error: {r['error']} |" + " |" * 13)
+            lines.append(lead + f" error: {r['error']} |" + " |" * 14)
             continue
         lines.append(
             lead + f" {r['model']} | {_pct(r['alpha_df'])} | {_pct(r['alpha_dfd'])} | {_pct(r['alpha_ref'])} | "
             f"{_abs_pct(r['drag_df'])} | {_abs_pct(r['drag_dfd'])} | {_abs_pct(r['drag_ref'])} | "
+            f"{_units(r)} | "
             f"{r['delay_ms']:.1f} | {_bracket(r.get('echo_ms'))} | {r['periods']:.1f} | {r['vehicle_s']:.1f} | "
             f"{r.get('wall_s', math.nan):.1f} | "
             f"{100 * r['nise']:.2f}% | {r['stops']} |"
@@ -396,14 +454,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--latency-at", choices=("sensor", "uplink"), default="sensor",
                    help="where the loop latency sits: sensor (measurement latency, default) or uplink (the RC "
                         "override acts later; the override echo measures it)")
+    p.add_argument("--bundled-sensors", action="store_true",
+                   help="noise and latency as the simulator profile has them ([sensors]), instead of --noise/--latency")
     p.add_argument("--thrusters", nargs="+", choices=("off", "on"), default=["off", "on"])
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--jobs", type=int, default=2, help="simulations run in parallel (2)")
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
     p.add_argument("--keep-runs", action="store_true", help="keep each run's folder in the temp dir")
+    p.add_argument("--no-verify", action="store_true",
+                   help="identification only: --dry-run instead of --verify (nothing written, no NISE)")
     args = p.parse_args(argv)
+    given = argv if argv is not None else sys.argv[1:]
     args.custom = any(a.startswith(("--profiles", "--axes", "--rates", "--noise", "--latency", "--thrusters",
-                                    "--seeds", "--latency-at")) for a in (argv if argv is not None else sys.argv[1:]))
+                                    "--seeds", "--latency-at", "--bundled-sensors")) for a in given)
     if args.preset == "full":
         args.custom = True
     cases = matrix(args)
@@ -411,7 +474,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = []
-        for row in pool.map(lambda c: run_case(c, keep=args.keep_runs), cases):
+        for row in pool.map(lambda c: run_case(c, keep=args.keep_runs, verify=not args.no_verify), cases):
             rows.append(row)
             print(f"  done {row['case'].label} ({len(rows)}/{len(cases)}, {time.monotonic() - started:.0f} s)",
                   file=sys.stderr, flush=True)

@@ -19,6 +19,7 @@ from selfosc_mav.enums import DelaySource, StopReason, Structure
 from selfosc_mav.errors import IdentificationError
 from selfosc_mav.experiment.plan import Envelope, ExperimentPlan
 from selfosc_mav.experiment.record import RunRecord
+from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.echo_delay import EchoDelay, echo_delay, switch_times
 from selfosc_mav.ident.estimators import Estimates, estimate_parameters
 from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
@@ -51,6 +52,8 @@ class AnalyzedExperiment:
     stop_reason: StopReason | None = None
     echo: EchoDelay | None = None
     """Command-path delay from the override echo in RC_CHANNELS (when the vehicle reported it)."""
+    declared_map: ThrusterMap | None = None
+    """The thruster curve the vehicle profile declares for this axis (None: none declared)."""
 
     @property
     def hysteresis(self) -> float:
@@ -61,6 +64,12 @@ class AnalyzedExperiment:
     def relay_amplitude(self) -> float:
         """The relay output C of the record [normalized command]."""
         return self.record.relay_amplitude
+
+    @property
+    def relay_levels(self) -> tuple[float, float]:
+        """The two relay outputs, offset ∓ C [normalized command]."""
+        r = self.record
+        return r.relay_offset - r.relay_amplitude, r.relay_offset + r.relay_amplitude
 
     def segment(self) -> RecordSegment:
         """The record as the refinement sees it (:func:`record_segment`)."""
@@ -169,6 +178,14 @@ def record_echo_delay(record: RunRecord) -> EchoDelay | None:
                       record.echo_pwm_us)
 
 
+def declared_map(profile_axis: AxisProfile) -> ThrusterMap | None:
+    """The profile's thruster curve as a :class:`ThrusterMap` (None when the profile declares none)."""
+    curve = profile_axis.thrusters
+    if curve is None:
+        return None
+    return ThrusterMap.from_pwm(curve.dead_band_us, curve.exponent, curve.reverse_ratio, curve.lag_s)
+
+
 def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Path | None = None,
                    extra_delay_s: float = 0.0, cycle: LimitCycle | None = None,
                    refine_fit: bool = True) -> AnalyzedExperiment:
@@ -229,5 +246,5 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
     return AnalyzedExperiment(
         record, record_path, cycle, estimates, delay, estimates_paper=paper, refined=fits,
         delay_sampling_s=sampling, delay_transport_s=transport, delay_transport_std_s=transport_std,
-        delay_source=source, echo=echo,
+        delay_source=source, echo=echo, declared_map=declared_map(profile_axis),
     )  # fmt: skip

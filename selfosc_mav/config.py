@@ -67,6 +67,22 @@ class RelayExperimentSpec(_Strict):
         return self
 
 
+class ThrusterCurve(_Strict):
+    """A thruster curve the vehicle's maker publishes (``[yaw.thrusters]``, ``[heave.thrusters]``): command u →
+    force f through a dead band about neutral, f ∝ u|u|^(p−1) past it, weaker in reverse, with a spin-up lag
+    (:class:`selfosc_mav.ident.actuator.ThrusterMap`). The identification expresses the plant in this curve's
+    force units (full forward command = 1) and checks the exponent against the experiments."""
+
+    dead_band_us: float = Field(default=0.0, ge=0, lt=200)
+    """ESC dead band about 1500 µs [µs]: no thrust for |pwm − 1500| at or below it (of the 400 µs half range)."""
+    exponent: float = Field(default=1.0, gt=0, le=4)
+    """p: thrust ∝ |u|^p past the dead band (1 linear, 2 quadratic)."""
+    reverse_ratio: float = Field(default=1.0, gt=0, le=2)
+    """Thrust in reverse relative to forward at the same |u|."""
+    lag_s: float = Field(default=0.0, ge=0, le=5)
+    """First-order spin-up lag of the thrust [s]."""
+
+
 class AxisProfile(_Strict):
     """What the companion knows about one axis of a vehicle."""
 
@@ -74,6 +90,8 @@ class AxisProfile(_Strict):
     full_scale: float | None = Field(default=None, gt=0, le=1e7)
     """Moment [N·m] (yaw) or force [N] (heave) at full command, if known."""
     experiments: list[RelayExperimentSpec] = Field(min_length=1, max_length=4)
+    thrusters: ThrusterCurve | None = None
+    """The thruster curve the maker publishes, if the profile declares one (None: measured, else linear)."""
     model_function: ModelFunctionKind = "bessel"
     omega0_rad_s: float = Field(gt=0, le=OMEGA0_MAX_RAD_S)
     settle_s: float = Field(default=2.0, ge=0, le=600)

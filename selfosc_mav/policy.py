@@ -5,12 +5,14 @@ ordered list of rules (:data:`RULES`), each taking the state the earlier ones le
 :class:`~selfosc_mav.results.Decision` with its reason:
 
 1. the primary experiment: X_m/x_a closest to 1.5 (paper §4.1);
-2. the paper's two-experiment structure rule (§4): the drag that changes less between the experiments;
-3. a structure the user set;
-4. the refined evidence: the output-error fits' residuals, or the affine model (15) when both of its drag
-   terms matter and are well determined;
-5. the input-gain rule: thrust per unit command growing with the command makes any drag compensation
-   over-cancel at large commands, so the linear model is used;
+2. the thruster map (:mod:`selfosc_mav.ident.map_fit`): the exponent measured from the relay amplitudes, the
+   profile's declared curve, or linear; with a non-linear map every experiment's estimates and fits are taken
+   into the map's force units (:mod:`selfosc_mav.ident.force_units`), where all experiments describe one plant,
+   and everything after this rule works in them;
+3. the paper's two-experiment structure rule (§4): the drag that changes less between the experiments;
+4. a structure the user set;
+5. the refined evidence: the output-error fits' residuals, or the affine model (15) when both of its drag
+   terms matter and are well determined (judged on the joint fit of all experiments, in force units);
 6. no quadratic drag found: a quadratic model cannot be designed for (eq. 12), so the linear one is used;
 7. the estimator: the refined estimates unless there is no refined fit;
 8. the evidence on the refined fit (:mod:`selfosc_mav.ident.fit_choice`): converged, determined, causal, not
@@ -29,10 +31,13 @@ import numpy as np
 
 from selfosc_mav.enums import DelaySource, Estimator, Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
+from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.estimators import Estimates
 from selfosc_mav.ident.fit_choice import FitRecord, choose_fit
+from selfosc_mav.ident.force_units import ForceUnitRecord
 from selfosc_mav.ident.input_gain import InputGain, input_gain
 from selfosc_mav.ident.limit_cycle import LimitCycle
+from selfosc_mav.ident.map_fit import Biases, choose_map
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
@@ -59,6 +64,15 @@ class AnalyzedRecord(FitRecord, Protocol):
     def delay_source(self) -> DelaySource: ...
     @property
     def hysteresis(self) -> float: ...
+    @property
+    def relay_levels(self) -> tuple[float, float]: ...
+
+
+class DeclaringRecord(AnalyzedRecord, Protocol):
+    """An analysed experiment that also carries the profile's declared thruster curve."""
+
+    @property
+    def declared_map(self) -> ThrusterMap | None: ...
 
 
 def fit_parameters(fit: RefinedFit) -> tuple[ModelParameters, ModelParameters]:
@@ -103,6 +117,8 @@ class _State:
     evidence: RefinedEvidence | None = None
     candidate: _Candidate | None = None
     identified: ModelParameters | None = None
+    actuator: ThrusterMap | None = None
+    declared: ThrusterMap | None = None
 
     @property
     def primary(self) -> AnalyzedRecord:
@@ -205,21 +221,23 @@ def _weigh_refined_evidence(s: _State) -> Decision:
     return Decision(rule=Rule.REFINED_EVIDENCE, outcome=s.structure, reason=note, note=note)
 
 
-def _input_gain_rule(s: _State) -> Decision:
+def _actuator(s: _State) -> Decision:
     gain = _input_gain(s.experiments)
-    if gain is None:
-        return Decision(rule=Rule.INPUT_GAIN, outcome=s.structure,
-                        reason="not measured (one experiment, or relay amplitudes too close)")
     s.model_choice.input_gain = gain
-    if not (gain.command_dependent and gain.exponent > 1.0 and s.structure is not Structure.LINEAR and s.auto):
-        return Decision(rule=Rule.INPUT_GAIN, outcome=s.structure,
-                        reason=f"thrust ∝ |u|^{gain.exponent:.2f}: no change")
-    note = (f"the thrust per unit command grows with the command (α̃ {gain.alphas[0]:.4g} at C "
-            f"{gain.amplitudes[0]:.3g}, {gain.alphas[1]:.4g} at C {gain.amplitudes[1]:.3g}: thrust ∝ "
-            f"|u|^{gain.exponent:.2f}): the {s.structure} model's drag compensation would over-cancel the drag at "
-            "large commands (negative damping), so the linear model is used")
-    s.structure = Structure.LINEAR
-    return Decision(rule=Rule.INPUT_GAIN, outcome=s.structure, reason=note, note=note)
+    thrusters, why = choose_map(gain, s.declared, _biases(s.experiments))
+    if thrusters.linear:
+        s.actuator = thrusters
+        return Decision(rule=Rule.ACTUATOR, outcome="linear", reason=why)
+    try:
+        s.experiments = [ForceUnitRecord(e, thrusters) for e in s.experiments]
+    except ValueError as exc:
+        s.actuator = None
+        note = f"thruster map not used ({exc}): the plant stays in command units"
+        return Decision(rule=Rule.ACTUATOR, outcome="not applied", reason=f"{why}; {note}", note=note)
+    s.actuator = thrusters
+    note = (f"thruster map {thrusters.source}: {why}; the plant is in its force units (full forward "
+            "command = 1)")
+    return Decision(rule=Rule.ACTUATOR, outcome=f"p {thrusters.exponent:.3g}", reason=note, note=note)
 
 
 def _no_quadratic_drag(s: _State) -> Decision:
@@ -266,13 +284,13 @@ def _negative_drag_clamp(s: _State) -> Decision:
 
 
 RULES: tuple[Callable[[_State], Decision], ...] = (
-    _primary_experiment, _paper_rule, _user_structure, _refined_evidence, _input_gain_rule, _no_quadratic_drag,
+    _primary_experiment, _actuator, _paper_rule, _user_structure, _refined_evidence, _no_quadratic_drag,
     _estimator, _refined_sanity, _negative_drag_clamp,
 )
 """The policy, in the order it is applied."""
 
 
-def identify(experiments: Sequence[AnalyzedRecord], structure: StructureRequest = "auto",
+def identify(experiments: Sequence[DeclaringRecord], structure: StructureRequest = "auto",
              estimator: Estimator = Estimator.REFINED) -> Identification:
     """Apply :data:`RULES` to ``experiments``: the structure (paper §4 and what follows it) and the estimates.
 
@@ -283,14 +301,18 @@ def identify(experiments: Sequence[AnalyzedRecord], structure: StructureRequest 
     if not experiments:
         raise ConfigError("no experiments to identify from")
     state = _State(experiments, structure, Estimator(estimator))
+    state.declared = next((e.declared_map for e in experiments if e.declared_map is not None), None)
     decisions = [rule(state) for rule in RULES]
     c, identified = state.candidate, state.identified
     assert c is not None and identified is not None
     refined, refined_std = fit_parameters(c.fit) if c.fit is not None else (None, None)
+    thrusters = state.actuator
+    if thrusters is not None and c.estimator is Estimator.REFINED and c.fit is not None and c.fit.lag_s > 0.0:
+        thrusters = thrusters.model_copy(update={"lag_s": c.fit.lag_s})  # the spin-up lag the fit found
     return Identification(
         primary_experiment=state.primary_index, structure=state.structure, model_choice=state.model_choice,
         estimator=c.estimator, identified=identified, identified_df=c.df, identified_refined=refined,
-        identified_refined_std=refined_std, decisions=decisions,
+        identified_refined_std=refined_std, decisions=decisions, actuator=thrusters,
     )  # fmt: skip
 
 
@@ -354,6 +376,18 @@ def refined_evidence(experiments: Sequence[AnalyzedRecord], primary_index: int,
                            primary=primary_index, affine_judged_on="joint" if joint_affine is not None else "primary")
 
 
+def _biases(experiments: Sequence[AnalyzedRecord]) -> Biases | None:
+    """The experiments' command-unit biases δ̃ for the reverse ratio (:func:`~selfosc_mav.ident.map_fit.choose_map`):
+    of the per-experiment affine refinements, as the α̃ of :func:`_input_gain`; None for a relay with an offset
+    (the ratio's formula is for symmetric relays) or without those fits."""
+    if len(experiments) < 2 or any(abs(sum(e.relay_levels)) > 1e-9 for e in experiments):
+        return None
+    if not all(Structure.AFFINE in e.refined for e in experiments):
+        return None
+    fits = [e.refined[Structure.AFFINE] for e in experiments]
+    return [e.relay_amplitude for e in experiments], [f.delta for f in fits], [f.std.delta for f in fits]
+
+
 def _input_gain(experiments: Sequence[AnalyzedRecord]) -> InputGain | None:
     """Command dependence of the thrust gain from the experiments' α̃ at their relay amplitudes.
 
@@ -364,6 +398,8 @@ def _input_gain(experiments: Sequence[AnalyzedRecord]) -> InputGain | None:
         return None
     if all(Structure.AFFINE in e.refined for e in experiments):
         alphas = [e.refined[Structure.AFFINE].alpha for e in experiments]
+        stds = [e.refined[Structure.AFFINE].std.alpha for e in experiments]
     else:
         alphas = [e.estimates.alpha for e in experiments]
-    return input_gain([e.relay_amplitude for e in experiments], alphas)
+        stds = [e.estimates.alpha_std for e in experiments]
+    return input_gain([e.relay_amplitude for e in experiments], alphas, stds)

@@ -43,8 +43,14 @@ def human_summary(report: TuneResult) -> str:
     ident = report.identified
     lines.append(
         f"  model: {report.model}; α {ident.alpha:.4g}, k_lin {ident.k_lin:.4g}, k_quad {ident.k_quad:.4g}, "
-        f"δ {ident.delta:.4g} (command units)"
+        f"δ {ident.delta:.4g} ({'force' if report.actuator is not None and not report.actuator.linear else 'command'} "
+        "units)"
     )
+    if report.actuator is not None and not report.actuator.linear:
+        a = report.actuator
+        lines.append(f"  thrusters ({a.source}): f = u|u|^{a.exponent - 1.0:.3g} past a dead band {a.dead_band:.3g}, "
+                     f"reverse {a.reverse_ratio:.3g}, lag {a.lag_s:.3g} s; the model is in force units "
+                     "(full forward command = 1)")
     if report.identified_physical is not None:
         p = report.identified_physical
         lines.append(f"  physical: α {p.alpha:.4g}, k_lin {p.k_lin:.4g}, k_quad {p.k_quad:.4g}, δ {p.delta:.4g}")

@@ -23,6 +23,7 @@ from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import DelaySource, Estimator, StopReason, Structure
+from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.echo_delay import EchoDelay
 from selfosc_mav.ident.fit_choice import Parameters
 from selfosc_mav.ident.input_gain import InputGain
@@ -126,10 +127,10 @@ class Rule(StrEnum):
     """The identification policy's rules, in the order they are applied (:mod:`selfosc_mav.policy`)."""
 
     PRIMARY_EXPERIMENT = "primary_experiment"
+    ACTUATOR = "actuator"
     PAPER_RULE = "paper_rule"
     USER_STRUCTURE = "user_structure"
     REFINED_EVIDENCE = "refined_evidence"
-    INPUT_GAIN = "input_gain"
     NO_QUADRATIC_DRAG = "no_quadratic_drag"
     ESTIMATOR = "estimator"
     REFINED_SANITY = "refined_sanity"
@@ -193,6 +194,30 @@ class Identification(_Result):
     identified_refined: ModelParameters | None = None
     identified_refined_std: ModelParameters | None = None
     decisions: list[Decision] = []
+    actuator: ThrusterMap | None = None
+    """The thruster map the plant is expressed through (:mod:`selfosc_mav.ident.map_fit`): when it is not linear,
+    ``identified`` and its siblings are in its force units (full forward command = 1), not in command units.
+    None: no map (command units, the paper's linear actuator)."""
+
+    @property
+    def physical_caveat(self) -> str | None:
+        """Why a full scale would not make the estimates physical (None: it would).
+
+        Force units times the full-command force are newtons (or N·m) when the map is linear or its shape is
+        known (declared by the profile, or a measured exponent that is one of the physical thrust laws). A
+        map that failed to apply leaves command units at the relay amplitude, which a full scale does not make
+        physical.
+        """
+        m = self.actuator
+        if m is None:
+            if any(d.rule == Rule.ACTUATOR and d.outcome == "not applied" for d in self.decisions):
+                return ("no physical units: the thruster map could not be applied, so the estimates are in "
+                        "command units at the relay amplitude")
+            return None
+        if m.linear or m.source == "profile" or m.exponent in (1.0, 2.0):
+            return None
+        return (f"no physical units: the thrust exponent p {m.exponent:.2f} is a two-amplitude measurement, "
+                "not a known curve; the full-command force it extrapolates to is uncertain")
 
     @property
     def notes(self) -> list[str]:
@@ -264,6 +289,8 @@ class TuneResult(_Result):
     identified_df_physical: ModelParameters | None = None
     identified_refined_physical: ModelParameters | None = None
     full_scale: float | None = None
+    actuator: ThrusterMap | None = None
+    """The thruster map of the identification (``Identification.actuator``): the force units of ``identified``."""
     design: IPDDesign
     design_physical: PhysicalGains | None = None
     dialect: str
@@ -299,9 +326,13 @@ class TuneResult(_Result):
             params_written=write.params_written, params_planned=write.planned, written=write.written,
             verified=write.verified, readback=write.readback, backup=write.backup,
             tuned_params_file=write.tuned_params_file, verification=verification,
-            notes=ident.notes + list(notes or []), decisions=ident.decisions,
+            notes=ident.notes + list(notes or []), decisions=ident.decisions, actuator=ident.actuator,
         )  # fmt: skip
-        if full_scale is not None:
+        caveat = ident.physical_caveat
+        if full_scale is not None and caveat is not None:
+            result.full_scale = full_scale
+            result.notes.append(caveat)
+        elif full_scale is not None:
             result.full_scale = full_scale
             result.identified_physical = ident.identified.scaled(full_scale)
             result.identified_df_physical = ident.identified_df.scaled(full_scale)

@@ -20,7 +20,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["LINEAR", "ThrusterMap"]
+__all__ = ["LINEAR", "PWM_HALF_RANGE_US", "ThrusterMap"]
+
+#: Half range of the thruster PWM about neutral [µs] (1100–1900 µs): a dead band in µs over this is ``dead_band``.
+PWM_HALF_RANGE_US = 400.0
 
 MapSource = Literal["identified", "profile", "assumed_linear"]
 
@@ -79,6 +82,36 @@ class ThrusterMap(BaseModel):
     def offset(self, amplitude: float) -> float:
         """(f(C) + f(−C)) / 2: the constant force a symmetric relay ±C adds through an asymmetric map."""
         return (self.force(amplitude) + self.force(-amplitude)) / 2.0
+
+    def two_level(self, low: float, high: float) -> tuple[float, float]:
+        """(K, m) with f(u) = m + K·u exactly at u ∈ {low, high}: a relay between two levels through the map.
+
+        A fit in command units of a record whose command takes only these two values, α̃ ẍ + k̃ ẋ + … + δ̃ = u,
+        is the force-unit plant α = K α̃, k = K k̃, δ = K δ̃ + m (:meth:`to_force_units`). With ``low = −C``,
+        ``high = C``: K = :meth:`equivalent_gain`, m = :meth:`offset`.
+        """
+        if not high > low:
+            raise ValueError(f"relay levels must satisfy low < high, got low {low!r}, high {high!r}")
+        gain = (self.force(high) - self.force(low)) / (high - low)
+        return gain, self.force(high) - gain * high
+
+    def to_force_units(self, alpha: float, k_lin: float, k_quad: float, delta: float, low: float,
+                       high: float) -> tuple[float, float, float, float]:
+        """α, k_x, k_xx, δ of a command-unit fit of a two-level relay record (levels ``low``, ``high``) in
+        this map's force units (:meth:`two_level`)."""
+        gain, offset = self.two_level(low, high)
+        if not gain > 0.0:
+            raise ValueError(f"the map gives no force difference between the relay levels {low:.3g} and "
+                             f"{high:.3g} (both inside the dead band {self.dead_band:.3g}?)")
+        return gain * alpha, gain * k_lin, gain * k_quad, gain * delta + offset
+
+    @classmethod
+    def from_pwm(cls, dead_band_us: float = 0.0, exponent: float = 1.0, reverse_ratio: float = 1.0,
+                 lag_s: float = 0.0, source: MapSource = "profile") -> ThrusterMap:
+        """A map from a thruster curve as datasheets give it: the dead band in µs about neutral (of
+        :data:`PWM_HALF_RANGE_US`)."""
+        return cls(dead_band=dead_band_us / PWM_HALF_RANGE_US, exponent=exponent, reverse_ratio=reverse_ratio,
+                   lag_s=lag_s, source=source)
 
 
 #: The paper's actuator: f = u.

@@ -10,12 +10,12 @@ identified α/K(C) must scale with K. Written as a power law K(C) ∝ C^(p−1) 
 
     p − 1 = ln(α̃₁/α̃₂) / ln(C₂/C₁).
 
-p ≈ 1 is a linear map, p ≈ 2 a quadratic one. Why it matters for the design: the nonlinear compensation of
-eq. (12) commands k̃_xx·|ẋ|ẋ to cancel the drag, in units valid at the relay amplitude. Where the real gain
-is larger than identified (large commands, for p > 1), that command over-cancels the drag: the loop gets
-negative damping and runs into a limit cycle (a BlueROV2 heave step with quadratic thrusters overshot a 1 m
-step to 2.8 m and oscillated: NISE 1700%). The linear I-PD has no such term; with it the same vehicle
-follows the model function to about 1% (benchmarks/accuracy.py).
+p ≈ 1 is a linear map, p ≈ 2 a quadratic one. Why it matters: a plant identified in command units at the
+relay amplitude is right only there; the nonlinear compensation of eq. (12) designed on it over-cancels the
+drag at larger commands, where the real gain is larger (a BlueROV2 heave step with quadratic thrusters
+overshot a 1 m step to 2.8 m and oscillated: NISE 1700%). The measured p therefore chooses the thruster map
+(:mod:`selfosc_mav.ident.map_fit`) through which the plant is expressed in force units
+(:mod:`selfosc_mav.ident.force_units`), the same at every command.
 """
 
 from __future__ import annotations
@@ -51,6 +51,8 @@ class InputGain(BaseModel):
     """The two relay amplitudes C compared (normalized command)."""
     alphas: tuple[float, float]
     """The identified α̃ (normalized) at those amplitudes."""
+    exponent_std: float | None = None
+    """Standard deviation of p from the α̃'s standard deviations (None: not given)."""
 
     @computed_field  # type: ignore[prop-decorator]
     @property
@@ -59,7 +61,8 @@ class InputGain(BaseModel):
         return abs(self.exponent - 1.0) > NONLINEAR_EXPONENT
 
 
-def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGain | None:
+def input_gain(amplitudes: Sequence[float], alphas: Sequence[float],
+               alpha_stds: Sequence[float] | None = None) -> InputGain | None:
     """Fit the exponent p from the experiments of widest amplitude spread (module docstring).
 
     Parameters
@@ -68,6 +71,8 @@ def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGai
         Relay amplitude C of each experiment (normalized command, > 0).
     alphas : sequence of float
         The α̃ identified from each experiment, in the same normalized units.
+    alpha_stds : sequence of float, optional
+        Their standard deviations: σ_p = √((σ₁/α̃₁)² + (σ₂/α̃₂)²) / ln(C₂/C₁) (first order).
 
     Returns
     -------
@@ -77,9 +82,12 @@ def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGai
     """
     if len(amplitudes) != len(alphas):
         raise ValueError(f"{len(amplitudes)} amplitudes but {len(alphas)} alphas")
+    stds = list(alpha_stds) if alpha_stds is not None else [math.nan] * len(alphas)
+    if len(stds) != len(alphas):
+        raise ValueError(f"{len(alphas)} alphas but {len(stds)} standard deviations")
     usable = [
-        (float(c), float(a))
-        for c, a in zip(amplitudes, alphas, strict=True)
+        (float(c), float(a), float(s))
+        for c, a, s in zip(amplitudes, alphas, stds, strict=True)
         if c > 0.0 and a > 0.0 and math.isfinite(c) and math.isfinite(a)
     ]
     if len(usable) < 2:
@@ -88,5 +96,8 @@ def input_gain(amplitudes: Sequence[float], alphas: Sequence[float]) -> InputGai
     high = max(usable, key=lambda e: e[0])
     if high[0] / low[0] < MIN_AMPLITUDE_RATIO:
         return None
-    exponent = 1.0 + math.log(low[1] / high[1]) / math.log(high[0] / low[0])
-    return InputGain(exponent=exponent, amplitudes=(low[0], high[0]), alphas=(low[1], high[1]))
+    spread = math.log(high[0] / low[0])
+    exponent = 1.0 + math.log(low[1] / high[1]) / spread
+    std = math.hypot(low[2] / low[1], high[2] / high[1]) / spread
+    return InputGain(exponent=exponent, amplitudes=(low[0], high[0]), alphas=(low[1], high[1]),
+                     exponent_std=std if math.isfinite(std) else None)

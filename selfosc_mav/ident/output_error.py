@@ -167,7 +167,8 @@ def fit_output_error(
     s2 = float(res @ res) / dof
     jac = jacobian(theta)
     try:
-        cov = np.linalg.pinv(jac.T @ jac) * s2
+        with np.errstate(over="ignore", invalid="ignore"):  # a blown-up column gives inf std, not a warning
+            cov = np.linalg.pinv(jac.T @ jac) * s2
     except np.linalg.LinAlgError:
         cov = np.full((theta.size, theta.size), np.nan)
     # internal → physical: d(exp θ) = exp θ · dθ (delta method)

@@ -20,10 +20,15 @@ from tests.unit.test_tune_pipeline import falcon_link
 COMPANION = Path(__file__).resolve().parents[2] / ".." / "shared" / "ardusub-sitl-traces" / "companion"
 YAW_RUNS = ("yaw_default_sr", "yaw_default_sr2", "yaw_w2_sr", "yaw_w3_sr", "yaw_w4_sr")
 HEAVE_RUNS = ("depth_default_mpx4", "depth_default_sr", "depth_w05_sr", "depth_w12_sr")
-# Truth of ArduPilot SITL's vectored submarine at the relay amplitudes of these runs: traces README
-# "Identification against the simulator's truth" (yaw at C = 0.3; heave at C = 0.25).
-YAW_TRUTH = {"alpha": 0.0174, "k_quad": 0.458}
-HEAVE_TRUTH = {"alpha": 0.408, "k_quad": 2.68}
+# Truth of ArduPilot SITL's vectored submarine (traces README "Yaw plant in MANUAL", "Heave plant in MANUAL"):
+# ψ̈ = 192·u|u| − 26.4·ψ̇|ψ̇|, z̈ = 9.81·u|u| + 0.06 − 6.57·ż|ż|, symmetric thrusters. In the force units of a
+# u|u| map (f(1) = 1): yaw α = 1/192, k_xx = 26.4/192; heave α = 1/9.81, k_xx = 6.57/9.81, δ = −0.06/9.81 (x up,
+# α ẍ + k_xx|ẋ|ẋ + δ = f: buoyancy lifts, δ < 0).
+YAW_FORCE_TRUTH = {"alpha": 1.0 / 192.0, "k_quad": 26.4 / 192.0}
+HEAVE_FORCE_TRUTH = {"alpha": 1.0 / 9.81, "k_quad": 6.57 / 9.81, "delta": -0.06 / 9.81}
+# The yaw runs have one relay amplitude (C = 0.3), so the map is the profile's T200 curve (reverse 0.8): its
+# force unit is the symmetric one times K_T200(C)/K_SITL(C) = 0.9C/C (ident/actuator.py equivalent_gain).
+YAW_TRUTH = {name: 0.9 * value for name, value in YAW_FORCE_TRUTH.items()}
 
 
 def _analysed(run: str) -> list[AnalyzedExperiment]:
@@ -67,19 +72,24 @@ def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth(
 
 
 @pytest.mark.timeout(300)
-def test_the_recorded_heave_runs_keep_the_describing_function_with_the_evidence_against_the_linear_fit() -> None:
-    # The input-gain rule (thrust ∝ |u|^1.9–2.0) makes every heave design linear; the linear refined fit needs a
-    # spurious 0.2–0.3 s lag (acausal delay) or is contradicted by the better-fitting nonlinear fit of the same
-    # record (α 0.31–0.36 against the linear fit's 0.18–0.20; truth 0.408): the DF is used, in every run.
+def test_the_recorded_heave_runs_identify_the_u_abs_u_map_and_the_quadratic_drag_in_force_units() -> None:
+    # Two relay amplitudes (0.4, 0.25) measure thrust ∝ |u|^1.9–2.2 (the profile's p 2) and, from the biases,
+    # a symmetric thruster (r 0.95–0.99: SITL's, not the T200's 0.8). In the map's force units the two
+    # experiments are one plant: the paper's rule, the residuals and the fit choice agree on quadratic drag in
+    # every run (before the map: a linear model with the DF, the linear fit's α −55 % off).
     outcomes = {}
     for run in HEAVE_RUNS:
         ident = identify(_analysed(run))
-        reason = _sanity(ident)
-        outcomes[run] = (ident.structure, ident.estimator)
-        assert "acausal" in reason or "nonlinear fit explains the record better" in reason, (run, reason)
-        assert ident.identified == ident.identified_df
-        assert ident.identified.alpha == pytest.approx(HEAVE_TRUTH["alpha"], rel=0.2)
-    assert set(outcomes.values()) == {(Structure.LINEAR, Estimator.DF)}, outcomes
+        outcomes[run] = ident.structure
+        assert ident.actuator is not None, run
+        assert (ident.actuator.exponent, ident.actuator.reverse_ratio) == (2.0, 1.0), (run, ident.actuator)
+        got = ident.identified
+        # the recorded limit cycles give α 12–20 % below the open-loop model's (α 0.081–0.089, k_xx 0.55–0.64,
+        # δ −0.0049 to −0.0064): what remains is the firmware plant's, not the map's (its t63 differs up and down)
+        assert got.alpha == pytest.approx(HEAVE_FORCE_TRUTH["alpha"], rel=0.25), (run, _sanity(ident))
+        assert got.k_quad == pytest.approx(HEAVE_FORCE_TRUTH["k_quad"], rel=0.2), (run, _sanity(ident))
+        assert got.delta == pytest.approx(HEAVE_FORCE_TRUTH["delta"], rel=0.25), (run, _sanity(ident))
+    assert set(outcomes.values()) == {Structure.NONLINEAR}, outcomes
 
 
 # -- synthetic failures: the refined fit is clearly wrong, the describing function is used --------------------

@@ -16,7 +16,7 @@ from selfosc_mav.results import Rule
 from selfosc_mav.tune import TuneOptions, tune
 from tests.unit.test_tune_pipeline import falcon_link
 
-ORDER = [Rule.PRIMARY_EXPERIMENT, Rule.PAPER_RULE, Rule.USER_STRUCTURE, Rule.REFINED_EVIDENCE, Rule.INPUT_GAIN,
+ORDER = [Rule.PRIMARY_EXPERIMENT, Rule.ACTUATOR, Rule.PAPER_RULE, Rule.USER_STRUCTURE, Rule.REFINED_EVIDENCE,
          Rule.NO_QUADRATIC_DRAG, Rule.ESTIMATOR, Rule.REFINED_SANITY, Rule.NEGATIVE_DRAG_CLAMP]
 
 

@@ -155,14 +155,15 @@ def test_affine_drag_is_judged_on_the_joint_fit_of_both_experiments() -> None:
     assert ident.k_quad == pytest.approx(k_quad, rel=0.05)
 
 
-def test_a_thrust_gain_growing_with_the_command_keeps_the_drag_compensation_out() -> None:
+def test_a_thrust_gain_growing_with_the_command_is_identified_as_the_thruster_map() -> None:
     """BlueROV2 heave inertia (params/sim/bluerov2_heavy.toml) with quadratic drag only, k_xx = 250/160, behind
     a symmetric quadratic thruster map f(u) = u|u|.
 
     For the relay's two-level signal ±C that map is exactly a gain K(C) = C (module docstring of
     selfosc_mav.ident.input_gain), so the experiment at C sees the plant (α, k_x, k_xx)/C. α̃ then scales as
-    1/C between the experiments: thrust ∝ |u|^2. The nonlinear compensation, valid at the relay amplitude
-    only, would over-cancel the drag at large commands, so the linear model is designed for.
+    1/C between the experiments: thrust ∝ |u|^2, as the profile declares (T200); the biases (none) show a
+    symmetric thruster, not the declared reverse ratio 0.8. In the map's force units both experiments are one
+    plant, the quadratic drag the paper's rule and the residuals find (selfosc_mav.ident.map_fit, force_units).
     """
     alpha, k_lin, k_quad = (13.5 + 18.69) / 160.0, 0.0, 250.0 / 160.0
     profile = load_profile("bluerov2_heavy")
@@ -178,14 +179,15 @@ def test_a_thrust_gain_growing_with_the_command_keeps_the_drag_compensation_out(
     assert gain_info is not None
     assert gain_info.exponent == pytest.approx(2.0, abs=0.1)  # analytic: K(C) = C
     assert gain_info.command_dependent is True
-    assert report.model == "linear" and design.k_nl == 0.0
-    assert report.model_choice.refined_evidence is not None
-    assert report.model_choice.refined_evidence.suggested == "nonlinear"  # what it would have been
-    assert any("grows with the command" in note for note in report.notes)
-    # the user can still ask for the compensation, and gets it
-    forced, forced_design, _ = identify_and_design(
-        "heave", profile, exps, TuneOptions(axis="heave", out_dir=Path("."), structure="nonlinear"), "ipd")
-    assert forced.model == "nonlinear" and forced_design.k_nl > 0.0
+    assert report.actuator is not None
+    assert report.actuator.exponent == 2.0 and report.actuator.reverse_ratio == 1.0
+    assert report.actuator.dead_band == pytest.approx(25.0 / 400.0)  # the profile's: the relay cannot see it
+    assert report.model == "nonlinear" and design.k_nl > 0.0
+    ident = report.identified  # force units: the plant itself
+    assert ident.alpha == pytest.approx(alpha, rel=0.03)
+    assert ident.k_quad == pytest.approx(k_quad, rel=0.05)
+    assert any("thruster map" in note for note in report.notes)
+    assert report.identified_physical is None  # the profile gives no full scale
 
 
 def test_a_forced_quadratic_structure_without_quadratic_drag_is_refused_by_name() -> None:

@@ -1,0 +1,178 @@
+"""Which thruster map the identified plant is expressed through: measured, declared by the profile, or linear.
+
+The relay experiments see the map f only at their two levels ±C, through K(C) = (f(C) − f(−C))/(2C) and the
+offset (f(C) + f(−C))/2 (:class:`~selfosc_mav.ident.actuator.ThrusterMap`). What they can tell:
+
+* the exponent p: α̃ ∝ 1/K(C) ∝ C^(1−p) between two relay amplitudes (:mod:`selfosc_mav.ident.input_gain`);
+* not the dead band d: past it f(C) = r·C^p whatever d is, so a relay whose amplitude clears the dead band
+  never sees it (d matters to a controller that commands small values, not to the identified plant);
+* the reverse ratio r only through the bias: it rescales K by (1 + r)/2 and adds an offset (1 − r)/2·C^p,
+  which one experiment cannot tell from a constant bias δ. Two amplitudes can, if δ is the same in both
+  (:func:`measure_reverse_ratio`): δ = K_i δ̃_i + m_i for both, one equation in r.
+
+So p and r are taken from the experiments where they measure them, d (and r where they cannot) from the
+vehicle profile's declared curve, else the documented defaults d = 0, r = 1. The force unit is the force at
+full forward command (f(1) = 1): with p extrapolated from C ≈ 0.3 to 1, an exponent error Δp scales α by
+C^(−Δp) (about 6 % per 0.05 at C = 0.3), so run-to-run stability needs a rule rather than the raw measured p
+(and likewise r, which scales α by (1 + r)/2):
+
+1. a declared curve the measurement agrees with (within :func:`exponent_tolerance`) is used as declared
+   (the datasheet's curve over the whole range beats a two-point extrapolation);
+2. without a declaration, a measured p within the tolerance of 1 (linear) or 2 (thrust ∝ u|u|, a propeller's
+   thrust ∝ n² at a speed ∝ command) is taken as that law;
+3. otherwise the measured p is used, and the disagreement is said (a declared curve the measurement
+   contradicts keeps only its dead band, and the measured p snaps to a law as in rule 2);
+4. a well-determined measured r (std below :data:`REVERSE_MAX_STD`) replaces the declared (or default) one
+   only if it agrees neither with it nor with a symmetric thruster (r = 1).
+
+Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from selfosc_mav.ident.actuator import ThrusterMap
+from selfosc_mav.ident.input_gain import MIN_AMPLITUDE_RATIO, InputGain
+
+__all__ = [
+    "EXPONENT_SIGMA", "EXPONENT_TOLERANCE", "LAWS", "REVERSE_MAX_STD", "REVERSE_TOLERANCE", "ReverseRatio",
+    "choose_map", "exponent_tolerance", "measure_reverse_ratio",
+]  # fmt: skip
+
+#: An exponent agrees with a law or a declaration within this many of its standard deviations ...
+EXPONENT_SIGMA = 3.0
+#: ... or within this absolute tolerance, whichever is larger: the spread of the measured p over the recorded
+#: firmware heave runs (1.9–2.0, traces README "Identification against the simulator's truth") and of the
+#: simulator's noisy BlueROV2 runs, with margin.
+EXPONENT_TOLERANCE = 0.25
+#: The physical thrust laws a measured exponent snaps to (rule 2): linear, and thrust ∝ u|u|.
+LAWS = (1.0, 2.0)
+#: A measured reverse ratio is used only if its standard deviation is below this (else the declared or default
+#: ratio stays) ...
+REVERSE_MAX_STD = 0.1
+#: ... and it agrees with the declared ratio, or with a symmetric thruster (1), within the larger of 3 σ and
+#: this (ArduPilot's SITL submarine is symmetric to 5 %, traces README "Yaw plant in MANUAL").
+REVERSE_TOLERANCE = 0.06
+
+
+@dataclass(frozen=True)
+class ReverseRatio:
+    """The reverse ratio r the experiments' biases imply, with its standard deviation."""
+
+    value: float
+    std: float
+
+
+def measure_reverse_ratio(amplitudes: Sequence[float], deltas: Sequence[float], delta_stds: Sequence[float],
+                          exponent: float) -> ReverseRatio | None:
+    """r from the biases δ̃ of two experiments at amplitudes C₁ ≠ C₂ (symmetric relays ±C), for exponent p.
+
+    With a_i = C_i^(p−1) δ̃_i and b_i = C_i^p the force-unit bias of each is δ = (a_i + b_i)/2 + r (a_i − b_i)/2
+    (K_i = C_i^(p−1)(1 + r)/2, m_i = C_i^p (1 − r)/2); equal biases give
+    r = ((a₂ + b₂) − (a₁ + b₁)) / ((a₁ − b₁) − (a₂ − b₂)). None when the amplitudes are too close (the
+    equation is then about r·0 = 0) or a value is not finite.
+    """
+    usable = [(c, d, s) for c, d, s in zip(amplitudes, deltas, delta_stds, strict=True)
+              if c > 0.0 and math.isfinite(c) and math.isfinite(d) and math.isfinite(s)]
+    if len(usable) < 2:
+        return None
+    (c1, d1, s1), (c2, d2, s2) = min(usable), max(usable)
+    if c2 / c1 < MIN_AMPLITUDE_RATIO:
+        return None
+    a1, a2 = c1 ** (exponent - 1.0) * d1, c2 ** (exponent - 1.0) * d2
+    b1, b2 = c1**exponent, c2**exponent
+    denominator = (a1 - b1) - (a2 - b2)
+    if abs(denominator) < 1e-12:
+        return None
+    r = ((a2 + b2) - (a1 + b1)) / denominator
+    # ∂r/∂a₁ = (−1 − r)/D, ∂r/∂a₂ = (1 + r)/D
+    std = abs(1.0 + r) / abs(denominator) * math.hypot(c1 ** (exponent - 1.0) * s1, c2 ** (exponent - 1.0) * s2)
+    return ReverseRatio(value=r, std=std)
+
+
+def _reverse(measured: ReverseRatio | None, declared: float | None) -> tuple[float, str]:
+    """The reverse ratio to use: the declared one (or 1) unless a well-determined measurement contradicts it."""
+    base = declared if declared is not None else 1.0
+    what = "declared" if declared is not None else "default"
+    if measured is None:
+        return base, f"reverse ratio {base:g} ({what}; not measured)"
+    if not measured.std < REVERSE_MAX_STD or not 0.2 < measured.value < 2.0:
+        return base, (f"reverse ratio {base:g} ({what}; the biases give {measured.value:.2f} ± "
+                      f"{measured.std:.2f}, too uncertain)")
+    tolerance = max(EXPONENT_SIGMA * measured.std, REVERSE_TOLERANCE)
+    for candidate, name in ((base, what), (1.0, "symmetric")):
+        if abs(measured.value - candidate) <= tolerance:
+            return candidate, (f"reverse ratio {candidate:g} ({name}; the biases of the two amplitudes give "
+                               f"{measured.value:.2f} ± {measured.std:.2f})")
+    return measured.value, (f"reverse ratio {measured.value:.2f} ± {measured.std:.2f} from the biases of the two "
+                            f"amplitudes (not the {what} {base:g})")
+
+
+def exponent_tolerance(gain: InputGain) -> float:
+    """How far the measured p may lie from a law or a declaration and still agree with it."""
+    std = gain.exponent_std if gain.exponent_std is not None and math.isfinite(gain.exponent_std) else 0.0
+    return max(EXPONENT_SIGMA * std, EXPONENT_TOLERANCE)
+
+
+def _measured(gain: InputGain) -> str:
+    std = f" ± {gain.exponent_std:.2f}" if gain.exponent_std is not None else ""
+    return (f"thrust ∝ |u|^{gain.exponent:.2f}{std} (α̃ {gain.alphas[0]:.4g} at C {gain.amplitudes[0]:.3g}, "
+            f"{gain.alphas[1]:.4g} at C {gain.amplitudes[1]:.3g})")
+
+
+Biases = tuple[Sequence[float], Sequence[float], Sequence[float]]
+"""Per experiment: relay amplitude C, command-unit bias δ̃ and its standard deviation."""
+
+
+def choose_map(gain: InputGain | None, declared: ThrusterMap | None,
+               biases: Biases | None = None) -> tuple[ThrusterMap, str]:
+    """The thruster map of the rules in the module docstring, and why (with the numbers).
+
+    Parameters
+    ----------
+    gain : InputGain or None
+        The exponent measured from two relay amplitudes (None: the experiments cannot tell).
+    declared : ThrusterMap or None
+        The curve the vehicle profile declares (None: none declared).
+    biases : (amplitudes, deltas, delta_stds), optional
+        The experiments' command-unit biases, for the reverse ratio (:func:`measure_reverse_ratio`).
+    """
+    chosen, why = _exponent(gain, declared)
+    if gain is None or biases is None:
+        return chosen, why
+    measured = measure_reverse_ratio(*biases, exponent=chosen.exponent)
+    r, r_why = _reverse(measured, declared.reverse_ratio if declared is not None else None)
+    if r != chosen.reverse_ratio:
+        chosen = chosen.model_copy(update={"reverse_ratio": r, "source": "identified"})
+    return chosen, f"{why}; {r_why}"
+
+
+def _exponent(gain: InputGain | None, declared: ThrusterMap | None) -> tuple[ThrusterMap, str]:
+    """Rules 1–3 of the module docstring."""
+    if gain is None:
+        if declared is not None:
+            return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band "
+                              f"{declared.dead_band:.3g}, reverse {declared.reverse_ratio:g}); the experiments "
+                              "cannot measure it (one relay amplitude)")
+        return ThrusterMap(), "assumed linear: the experiments cannot measure the map (one relay amplitude)"
+    tolerance = exponent_tolerance(gain)
+    measured = _measured(gain)
+    if declared is not None and abs(gain.exponent - declared.exponent) <= tolerance:
+        return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band {declared.dead_band:.3g}, "
+                          f"reverse {declared.reverse_ratio:g}): the experiments agree, {measured}")
+    base = ThrusterMap() if declared is None else declared
+    contradiction = "" if declared is None else f", not the profile's p {declared.exponent:g}"
+    dead_band = ("no dead band declared (0 assumed: the relay cannot see one)" if declared is None else
+                 "the profile's dead band is kept")
+    law = min(LAWS, key=lambda p: abs(gain.exponent - p))
+    if abs(gain.exponent - law) <= tolerance:
+        what = "linear" if law == 1.0 else "thrust ∝ u|u|"
+        return base.model_copy(update={"exponent": law, "source": "identified"}), (
+            f"{what} (p {law:g}): {measured}{contradiction}; {dead_band}")
+    exponent = min(max(gain.exponent, 0.2), 4.0)
+    return base.model_copy(update={"exponent": exponent, "source": "identified"}), (
+        f"{measured}{contradiction}, neither linear nor u|u| (beyond ±{tolerance:.2f}): p {exponent:.2f} is used; "
+        f"{dead_band}")
