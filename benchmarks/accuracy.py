@@ -219,7 +219,8 @@ def _structure_only(est: dict[str, float], structure: str) -> dict[str, float]:
 # -- one run --------------------------------------------------------------------------------------------------
 
 
-def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False, verify: bool = True) -> dict[str, Any]:
+def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False, verify: bool = True,
+             companion_profile: str | None = None) -> dict[str, Any]:
     """Start a simulator, run the CLI tune against it, return the measured row.
 
     The run's folder (records, report, plot) is removed afterwards unless ``keep`` or the run failed; a failed
@@ -247,7 +248,8 @@ def run_case(case: Case, timeout_s: float = 600.0, keep: bool = False, verify: b
         address = line.split("udp:", 1)[1]
         command = "tune-yaw" if case.axis == "yaw" else "tune-depth"
         report_path = tmp / "report.json"
-        cli = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{address}", "--profile", case.profile,
+        cli = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{address}", "--profile",
+               companion_profile or case.profile,
                command, "--arm", *(["--verify"] if verify else ["--dry-run"]), "--quiet", "--telemetry-rate",
                str(case.rate_hz), "--out", str(tmp / "out"), "--json", str(report_path)]
         started = time.monotonic()
@@ -427,6 +429,11 @@ def targets(rows: list[dict[str, Any]]) -> str:
                        for r in noisy)
         out.append(f"- 20 Hz + noise + 50 ms, refined within 5%: worst {100 * worst:.2f}% "
                    f"({'met' if worst <= 0.05 else 'NOT met'}); describing function worse in {df_worse}/{len(noisy)}")
+    mapped_rows = [r for r in ok if r["case"].thrusters == "on" and r.get("units") == "force"]
+    if mapped_rows:
+        worst = max(max(abs(r["alpha_ref"]), r["drag_ref"]) for r in mapped_rows)
+        out.append(f"- T200-like thrusters, α and drag in the thruster map's force units within 5%: worst "
+                   f"{100 * worst:.2f}% ({'met' if worst <= 0.05 else 'NOT met'}; {len(mapped_rows)} runs)")
     if ok:
         longest = max(r["periods"] for r in ok)
         out.append(f"- done within 8 periods after the first switch: longest {longest:.1f} "
@@ -461,6 +468,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=2, help="simulations run in parallel (2)")
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
     p.add_argument("--keep-runs", action="store_true", help="keep each run's folder in the temp dir")
+    p.add_argument("--companion-profile", default=None,
+                   help="the companion's vehicle profile (name or TOML path) instead of the simulated one's, e.g. "
+                        "one without the thruster curve, as a user would write it for an unknown vehicle")
     p.add_argument("--no-verify", action="store_true",
                    help="identification only: --dry-run instead of --verify (nothing written, no NISE)")
     args = p.parse_args(argv)
@@ -474,7 +484,8 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         rows = []
-        for row in pool.map(lambda c: run_case(c, keep=args.keep_runs, verify=not args.no_verify), cases):
+        for row in pool.map(lambda c: run_case(c, keep=args.keep_runs, verify=not args.no_verify,
+                                        companion_profile=args.companion_profile), cases):
             rows.append(row)
             print(f"  done {row['case'].label} ({len(rows)}/{len(cases)}, {time.monotonic() - started:.0f} s)",
                   file=sys.stderr, flush=True)
