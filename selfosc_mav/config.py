@@ -2,8 +2,9 @@
 
 A profile (``params/vehicles/<name>.toml``) gives the channel map, the full-scale moment/force if known (so
 reports can show physical units), the safety envelope, the parameter dialect to write, the default relay
-experiments and model function for each axis, and optionally the thrusters' published curve (``thrusters``). Human-facing files use degrees for headings (keys ending in
-``_deg``); everything is converted to radians on load. Unknown keys are errors that name the key and file.
+experiments and model function for each axis, and optionally the thrusters' published curve (``thrusters``).
+Human-facing files use degrees for headings (keys ending in ``_deg``); everything is converted to radians on
+load. Unknown keys are errors that name the key and file.
 
 Every number must be finite (TOML's ``inf`` and ``nan`` are refused) and inside the documented range of its
 key; the bounds are generous physical limits, there to refuse typos and nonsense before a vehicle moves.

@@ -35,9 +35,8 @@ from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.estimators import Estimates
 from selfosc_mav.ident.fit_choice import FitRecord, choose_fit
 from selfosc_mav.ident.force_units import ForceUnitRecord
-from selfosc_mav.ident.input_gain import InputGain, input_gain
 from selfosc_mav.ident.limit_cycle import LimitCycle
-from selfosc_mav.ident.map_fit import Biases, choose_map
+from selfosc_mav.ident.map_fit import choose_map, measure_exponent, measured_biases
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RefinedFit, refine
 from selfosc_mav.results import Decision, Identification, ModelChoiceReport, ModelParameters, RefinedEvidence, Rule
@@ -222,9 +221,9 @@ def _weigh_refined_evidence(s: _State) -> Decision:
 
 
 def _actuator(s: _State) -> Decision:
-    gain = _input_gain(s.experiments)
+    gain = measure_exponent(s.experiments)
     s.model_choice.input_gain = gain
-    thrusters, why = choose_map(gain, s.declared, _biases(s.experiments))
+    thrusters, why = choose_map(gain, s.declared, measured_biases(s.experiments))
     if thrusters.linear:
         s.actuator = thrusters
         return Decision(rule=Rule.ACTUATOR, outcome="linear", reason=why)
@@ -374,32 +373,3 @@ def refined_evidence(experiments: Sequence[AnalyzedRecord], primary_index: int,
                 suggested = Structure.AFFINE
     return RefinedEvidence(rms_residual=rms, rms_total=total, affine_drag_shares=shares, suggested=suggested,
                            primary=primary_index, affine_judged_on="joint" if joint_affine is not None else "primary")
-
-
-def _biases(experiments: Sequence[AnalyzedRecord]) -> Biases | None:
-    """The experiments' command-unit biases δ̃ for the reverse ratio (:func:`~selfosc_mav.ident.map_fit.choose_map`):
-    of the per-experiment affine refinements, as the α̃ of :func:`_input_gain`; None for a relay with an offset
-    (the ratio's formula is for symmetric relays) or without those fits."""
-    if len(experiments) < 2 or any(abs(sum(e.relay_levels)) > 1e-9 for e in experiments):
-        return None
-    if not all(Structure.AFFINE in e.refined for e in experiments):
-        return None
-    fits = [e.refined[Structure.AFFINE] for e in experiments]
-    return [e.relay_amplitude for e in experiments], [f.delta for f in fits], [f.std.delta for f in fits]
-
-
-def _input_gain(experiments: Sequence[AnalyzedRecord]) -> InputGain | None:
-    """Command dependence of the thrust gain from the experiments' α̃ at their relay amplitudes.
-
-    The per-experiment affine refinement is the α least biased by the drag structure (and by a thruster
-    lag, which the describing function reads as inertia); the describing function's α where it is missing.
-    """
-    if len(experiments) < 2:
-        return None
-    if all(Structure.AFFINE in e.refined for e in experiments):
-        alphas = [e.refined[Structure.AFFINE].alpha for e in experiments]
-        stds = [e.refined[Structure.AFFINE].std.alpha for e in experiments]
-    else:
-        alphas = [e.estimates.alpha for e in experiments]
-        stds = [e.estimates.alpha_std for e in experiments]
-    return input_gain([e.relay_amplitude for e in experiments], alphas, stds)

@@ -34,12 +34,24 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from selfosc_mav.enums import Structure
 from selfosc_mav.ident.actuator import ThrusterMap
-from selfosc_mav.ident.input_gain import MIN_AMPLITUDE_RATIO, InputGain
+from selfosc_mav.ident.force_units import MappedRecord
+from selfosc_mav.ident.input_gain import MIN_AMPLITUDE_RATIO, InputGain, input_gain
 
 __all__ = [
-    "EXPONENT_SIGMA", "EXPONENT_TOLERANCE", "LAWS", "REVERSE_MAX_STD", "REVERSE_TOLERANCE", "ReverseRatio",
-    "choose_map", "exponent_tolerance", "measure_reverse_ratio",
+    "EXPONENT_SIGMA",
+    "EXPONENT_TOLERANCE",
+    "LAWS",
+    "REVERSE_MAX_STD",
+    "REVERSE_TOLERANCE",
+    "Biases",
+    "ReverseRatio",
+    "choose_map",
+    "exponent_tolerance",
+    "measure_exponent",
+    "measure_reverse_ratio",
+    "measured_biases",
 ]  # fmt: skip
 
 #: An exponent agrees with a law or a declaration within this many of its standard deviations ...
@@ -56,6 +68,10 @@ REVERSE_MAX_STD = 0.1
 #: ... and it agrees with the declared ratio, or with a symmetric thruster (1), within the larger of 3 σ and
 #: this (ArduPilot's SITL submarine is symmetric to 5 %, traces README "Yaw plant in MANUAL").
 REVERSE_TOLERANCE = 0.06
+
+
+Biases = tuple[Sequence[float], Sequence[float], Sequence[float]]
+"""Per experiment: relay amplitude C, command-unit bias δ̃ and its standard deviation."""
 
 
 @dataclass(frozen=True)
@@ -93,6 +109,35 @@ def measure_reverse_ratio(amplitudes: Sequence[float], deltas: Sequence[float], 
     return ReverseRatio(value=r, std=std)
 
 
+def measure_exponent(experiments: Sequence[MappedRecord]) -> InputGain | None:
+    """The exponent p from the experiments' command-unit α̃ at their relay amplitudes (:func:`input_gain`).
+
+    The per-experiment affine refinement is the α least biased by the drag structure (and by a thruster
+    lag, which the describing function reads as inertia); the describing function's α where it is missing.
+    """
+    if len(experiments) < 2:
+        return None
+    if all(Structure.AFFINE in e.refined for e in experiments):
+        alphas = [e.refined[Structure.AFFINE].alpha for e in experiments]
+        stds = [e.refined[Structure.AFFINE].std.alpha for e in experiments]
+    else:
+        alphas = [e.estimates.alpha for e in experiments]
+        stds = [e.estimates.alpha_std for e in experiments]
+    return input_gain([e.relay_amplitude for e in experiments], alphas, stds)
+
+
+def measured_biases(experiments: Sequence[MappedRecord]) -> Biases | None:
+    """The experiments' command-unit biases δ̃ for the reverse ratio (:func:`measure_reverse_ratio`), of the
+    per-experiment affine refinements as in :func:`measure_exponent`; None for a relay with an offset (the
+    ratio's formula is for symmetric relays) or without those fits."""
+    if len(experiments) < 2 or any(abs(sum(e.relay_levels)) > 1e-9 for e in experiments):
+        return None
+    if not all(Structure.AFFINE in e.refined for e in experiments):
+        return None
+    fits = [e.refined[Structure.AFFINE] for e in experiments]
+    return [e.relay_amplitude for e in experiments], [f.delta for f in fits], [f.std.delta for f in fits]
+
+
 def _reverse(measured: ReverseRatio | None, declared: float | None) -> tuple[float, str]:
     """The reverse ratio to use: the declared one (or 1) unless a well-determined measurement contradicts it."""
     base = declared if declared is not None else 1.0
@@ -121,10 +166,6 @@ def _measured(gain: InputGain) -> str:
     std = f" ± {gain.exponent_std:.2f}" if gain.exponent_std is not None else ""
     return (f"thrust ∝ |u|^{gain.exponent:.2f}{std} (α̃ {gain.alphas[0]:.4g} at C {gain.amplitudes[0]:.3g}, "
             f"{gain.alphas[1]:.4g} at C {gain.amplitudes[1]:.3g})")
-
-
-Biases = tuple[Sequence[float], Sequence[float], Sequence[float]]
-"""Per experiment: relay amplitude C, command-unit bias δ̃ and its standard deviation."""
 
 
 def choose_map(gain: InputGain | None, declared: ThrusterMap | None,
