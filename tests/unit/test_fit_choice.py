@@ -66,6 +66,9 @@ def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth(
         assert got.k_quad == pytest.approx(YAW_TRUTH["k_quad"], rel=0.15), (run, _sanity(ident))
         assert got.k_lin == 0.0  # the DF's k_lin ≈ 0.3 does not exist in this plant
         assert "output error" in _sanity(ident)
+        # one relay amplitude: the profile's T200 curve, the same in every run
+        assert ident.actuator is not None and ident.actuator.source == "profile", run
+        assert (ident.actuator.exponent, ident.actuator.reverse_ratio) == (2.0, 0.8), run
     # yaw_default_sr's primary record is disturbed (relative residual 0.33, α −60 %): the other experiment's
     # fit, at the same relay amplitude, is used, and the decision says so
     assert "experiment 1's fit is used" in _sanity(yaw_runs["yaw_default_sr"])
