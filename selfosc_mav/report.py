@@ -48,8 +48,8 @@ def human_summary(report: TuneResult) -> str:
     )
     if report.actuator is not None and not report.actuator.linear:
         a = report.actuator
-        lines.append(f"  thrusters ({a.source}): f = u|u|^{a.exponent - 1.0:.3g} past a dead band {a.dead_band:.3g}, "
-                     f"reverse {a.reverse_ratio:.3g}, lag {a.lag_s:.3g} s; the model is in force units "
+        lines.append(f"  thrusters ({a.source}): f = sign(u)·|u|^{a.exponent:.3g} past a dead band {a.dead_band:.3g}, "
+                     f"reverse {a.reverse_ratio:.3g} of forward, lag {a.lag_s:.3g} s; the model is in force units "
                      "(full forward command = 1)")
     if report.identified_physical is not None:
         p = report.identified_physical

@@ -51,7 +51,7 @@ def test_a_known_map_makes_the_force_units_physical() -> None:
     assert report.identified_physical.alpha == pytest.approx(13.5 + 18.69, rel=0.03)  # kg: mass + added mass
     assert report.identified_physical.k_quad == pytest.approx(250.0, rel=0.05)  # N·s²/m²
     summary = human_summary(report)
-    assert "thrusters (identified): f = u|u|^1" in summary and "(force units)" in summary
+    assert "thrusters (identified): f = sign(u)·|u|^2 past" in summary and "(force units)" in summary
 
 
 def test_an_exponent_between_the_laws_gives_no_physical_values_and_says_why() -> None:
