@@ -68,6 +68,9 @@ REVERSE_MAX_STD = 0.1
 #: ... and it agrees with the declared ratio, or with a symmetric thruster (1), within the larger of 3 σ and
 #: this (ArduPilot's SITL submarine is symmetric to 5 %, traces README "Yaw plant in MANUAL").
 REVERSE_TOLERANCE = 0.06
+#: A measured ratio outside this range is not a thruster's (T200: 0.75–0.8; symmetric propellers 1) but a bias
+#: that changed between the experiments (a drifting current): the declared or default ratio stays.
+REVERSE_RANGE = (0.5, 1.5)
 
 
 Biases = tuple[Sequence[float], Sequence[float], Sequence[float]]
@@ -144,9 +147,9 @@ def _reverse(measured: ReverseRatio | None, declared: float | None) -> tuple[flo
     what = "declared" if declared is not None else "default"
     if measured is None:
         return base, f"reverse ratio {base:g} ({what}; not measured)"
-    if not measured.std < REVERSE_MAX_STD or not 0.2 < measured.value < 2.0:
+    if not measured.std < REVERSE_MAX_STD or not REVERSE_RANGE[0] < measured.value < REVERSE_RANGE[1]:
         return base, (f"reverse ratio {base:g} ({what}; the biases give {measured.value:.2f} ± "
-                      f"{measured.std:.2f}, too uncertain)")
+                      f"{measured.std:.2f}: too uncertain, or not a thruster's)")
     tolerance = max(EXPONENT_SIGMA * measured.std, REVERSE_TOLERANCE)
     for candidate, name in ((base, what), (1.0, "symmetric")):
         if abs(measured.value - candidate) <= tolerance:

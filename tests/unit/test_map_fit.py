@@ -191,3 +191,12 @@ def test_an_uncertain_reverse_ratio_leaves_the_declared_one() -> None:
     gain = _gain({c: ALPHA / c for c in (0.25, 0.4)})
     chosen, why = choose_map(gain, T200, (amplitudes, deltas, [0.05, 0.05]))
     assert chosen == T200 and "too uncertain" in why
+
+
+def test_a_reverse_ratio_no_thruster_has_is_a_changed_bias_and_leaves_the_default() -> None:
+    # a bias that changed between the experiments (a drifting current) reads as r far from any thruster's
+    amplitudes, deltas, stds = _biases(ThrusterMap(exponent=2.0), delta=-0.0061)
+    deltas[1] += 0.08  # r 1.98 (ident/map_fit.py measure_reverse_ratio)
+    gain = _gain({c: ALPHA / c for c in (0.25, 0.4)})
+    chosen, why = choose_map(gain, None, (amplitudes, deltas, stds))
+    assert chosen.reverse_ratio == 1.0 and "not a thruster's" in why
