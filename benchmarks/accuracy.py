@@ -395,7 +395,8 @@ def markdown(rows: list[dict[str, Any]]) -> str:
         noise_txt = "bundled" if c.noise == BUNDLED else (f"{noise[0]:g}°" if c.axis == "yaw" else
                                                            f"{100 * noise[1]:g} cm")
         where = "" if c.latency_at == "sensor" else " up"
-        lead = (f"| {c.profile} | {c.axis} | {c.rate_hz:g} | {noise_txt} | {1000 * c.latency_s:g}{where} | "
+        latency_txt = "bundled" if c.noise == BUNDLED else f"{1000 * c.latency_s:g}{where}"
+        lead = (f"| {c.profile} | {c.axis} | {c.rate_hz:g} | {noise_txt} | {latency_txt} | "
                 f"{c.thrusters} | {c.seed} |")
         if "error" in r:
             lines.append(lead + f" error: {r['error']} |" + " |" * 14)
