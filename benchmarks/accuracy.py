@@ -140,18 +140,22 @@ def thruster_map(thr: dict[str, Any], u: float) -> float:
     return f * float(thr.get("reverse_ratio", 1.0)) if f < 0.0 else f
 
 
-def truth(case: Case, profile: dict[str, Any], relay_amplitude: float) -> dict[str, float]:
-    """True α, k_lin, k_quad, δ in normalized command units at relay amplitude C (see module docstring)."""
+def _plant(case: Case, profile: dict[str, Any]) -> tuple[float, float, float, float, float]:
+    """α, k_lin, k_quad, δ and the full scale of the simulated axis, in SI units."""
     ax = profile[case.axis]
-    thr = ax.get("thrusters", {})
     if case.axis == "yaw":
         alpha = ax["inertia_kg_m2"] + ax.get("added_inertia_kg_m2", 0.0)
         k_lin, k_quad = ax.get("k_r_N_m_s_per_rad", 0.0), ax.get("k_rr_N_m_s2_per_rad2", 0.0)
-        delta, fs = ax.get("bias_N_m", 0.0), ax["full_scale_N_m"]
-    else:
-        alpha = ax["mass_kg"] + ax.get("added_mass_kg", 0.0)
-        k_lin, k_quad = ax.get("k_w_N_s_per_m", 0.0), ax.get("k_ww_N_s2_per_m2", 0.0)
-        delta, fs = ax.get("bias_N", 0.0), ax["full_scale_N"]
+        return alpha, k_lin, k_quad, ax.get("bias_N_m", 0.0), ax["full_scale_N_m"]
+    alpha = ax["mass_kg"] + ax.get("added_mass_kg", 0.0)
+    k_lin, k_quad = ax.get("k_w_N_s_per_m", 0.0), ax.get("k_ww_N_s2_per_m2", 0.0)
+    return alpha, k_lin, k_quad, ax.get("bias_N", 0.0), ax["full_scale_N"]
+
+
+def truth(case: Case, profile: dict[str, Any], relay_amplitude: float) -> dict[str, float]:
+    """True α, k_lin, k_quad, δ in normalized command units at relay amplitude C (see module docstring)."""
+    thr = profile[case.axis].get("thrusters", {})
+    alpha, k_lin, k_quad, delta, fs = _plant(case, profile)
     c = relay_amplitude
     gain = (thruster_map(thr, c) - thruster_map(thr, -c)) / (2.0 * c)
     offset = 0.5 * (thruster_map(thr, c) + thruster_map(thr, -c))
@@ -162,17 +166,9 @@ def truth(case: Case, profile: dict[str, Any], relay_amplitude: float) -> dict[s
 
 def truth_force_units(case: Case, profile: dict[str, Any]) -> dict[str, float]:
     """True α, k_lin, k_quad, δ in a thruster map's force units: the plant over the full-scale force."""
-    ax = profile[case.axis]
-    if case.axis == "yaw":
-        alpha = ax["inertia_kg_m2"] + ax.get("added_inertia_kg_m2", 0.0)
-        k_lin, k_quad = ax.get("k_r_N_m_s_per_rad", 0.0), ax.get("k_rr_N_m_s2_per_rad2", 0.0)
-        delta, fs = ax.get("bias_N_m", 0.0), ax["full_scale_N_m"]
-    else:
-        alpha = ax["mass_kg"] + ax.get("added_mass_kg", 0.0)
-        k_lin, k_quad = ax.get("k_w_N_s_per_m", 0.0), ax.get("k_ww_N_s2_per_m2", 0.0)
-        delta, fs = ax.get("bias_N", 0.0), ax["full_scale_N"]
+    alpha, k_lin, k_quad, delta, fs = _plant(case, profile)
     return {"alpha": alpha / fs, "k_lin": k_lin / fs, "k_quad": k_quad / fs, "delta": delta / fs,
-            "lag_s": float(ax.get("thrusters", {}).get("time_constant_s", 0.0))}
+            "lag_s": float(profile[case.axis].get("thrusters", {}).get("time_constant_s", 0.0))}
 
 
 def _force_units(est: dict[str, float], actuator: dict[str, Any], primary: dict[str, Any]) -> dict[str, float]:

@@ -32,10 +32,8 @@ import numpy as np
 from selfosc_mav.enums import DelaySource, Estimator, Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
 from selfosc_mav.ident.actuator import ThrusterMap
-from selfosc_mav.ident.estimators import Estimates
-from selfosc_mav.ident.fit_choice import FitRecord, choose_fit
-from selfosc_mav.ident.force_units import ForceUnitRecord
-from selfosc_mav.ident.limit_cycle import LimitCycle
+from selfosc_mav.ident.fit_choice import choose_fit
+from selfosc_mav.ident.force_units import ForceUnitRecord, MappedRecord
 from selfosc_mav.ident.map_fit import choose_map, measure_exponent, measured_biases
 from selfosc_mav.ident.model_select import ModelChoice, choose_model, choose_primary
 from selfosc_mav.ident.refine import RefinedFit, refine
@@ -49,22 +47,9 @@ StructureRequest = Structure | str
 """A structure the user asked for, or ``"auto"`` (the rules decide)."""
 
 
-class AnalyzedRecord(FitRecord, Protocol):
+class AnalyzedRecord(MappedRecord, Protocol):
     """What the policy reads of one analysed experiment (:class:`selfosc_mav.analysis.AnalyzedExperiment`):
-    what the fit choice reads (:class:`~selfosc_mav.ident.fit_choice.FitRecord`), and more."""
-
-    @property
-    def cycle(self) -> LimitCycle: ...
-    @property
-    def estimates(self) -> Estimates: ...
-    @property
-    def delay_transport_s(self) -> float: ...
-    @property
-    def delay_source(self) -> DelaySource: ...
-    @property
-    def hysteresis(self) -> float: ...
-    @property
-    def relay_levels(self) -> tuple[float, float]: ...
+    what the fit choice and the force-unit view read (:class:`~selfosc_mav.ident.force_units.MappedRecord`)."""
 
 
 class DeclaringRecord(AnalyzedRecord, Protocol):

@@ -25,25 +25,21 @@ import numpy as np
 from selfosc_mav.enums import DelaySource
 from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.estimators import Estimates
+from selfosc_mav.ident.fit_choice import FitRecord
 from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit
 
 __all__ = ["ForceUnitRecord", "MappedRecord", "estimates_in_force_units", "fit_in_force_units", "mapped_segment"]
 
 
-class MappedRecord(Protocol):
-    """What is read of an analysed experiment (:class:`selfosc_mav.analysis.AnalyzedExperiment`)."""
+class MappedRecord(FitRecord, Protocol):
+    """What is read of an analysed experiment (:class:`selfosc_mav.analysis.AnalyzedExperiment`): what the fit
+    choice reads, and the limit cycle, estimates, delays and relay levels."""
 
     @property
     def cycle(self) -> LimitCycle: ...
     @property
     def estimates(self) -> Estimates: ...
-    @property
-    def refined(self) -> Mapping[str, RefinedFit]: ...
-    @property
-    def delay_s(self) -> float: ...
-    @property
-    def delay_sampling_s(self) -> float: ...
     @property
     def delay_transport_s(self) -> float: ...
     @property
@@ -51,10 +47,7 @@ class MappedRecord(Protocol):
     @property
     def hysteresis(self) -> float: ...
     @property
-    def relay_amplitude(self) -> float: ...
-    @property
     def relay_levels(self) -> tuple[float, float]: ...
-    def segment(self) -> RecordSegment: ...
 
 
 def fit_in_force_units(fit: RefinedFit, gain: float, offset: float) -> RefinedFit:
