@@ -35,7 +35,6 @@ from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutErr
 from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
-from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
@@ -103,7 +102,7 @@ def design_for(identification: Identification, ax: AxisProfile, options: TuneOpt
     kind = options.model_function or ax.model_function
     omega0 = options.omega0_rad_s or ax.omega0_rad_s
     p, s = identification.identified, spec(options.axis)
-    actuator: ThrusterMap | None = getattr(identification, "actuator", None)  # helper "actuator"'s field (issue 13)
+    actuator = identification.actuator
     index = identification.primary_experiment
     primary = experiments[index] if 0 <= index < len(experiments) else None
     fit = primary.refined.get(identification.structure) if primary is not None and primary.refined else None
