@@ -1,0 +1,368 @@
+// selfosc-mav web page: status, tune, live view, result, history, restore. Plain JS, no build step, no CDN.
+// The API it speaks is README "Web page (selfosc-mav serve)"; every POST carries the page's token.
+"use strict";
+
+const TOKEN = document.querySelector('meta[name="selfosc-token"]').content;
+const TERMINAL = new Set(["done", "failed", "stopped"]);
+const STATUS_PERIOD_MS = 1000;
+const MAX_DETAIL_FETCHES = 25; // history rows whose files are listed
+
+const AXES = {
+  yaw: { name: "heading", scale: 180 / Math.PI, unit: "°" },
+  depth: { name: "depth", scale: 1, unit: " m" },
+};
+
+const state = {
+  status: null, // last /api/status, null while unreachable
+  run: null, // the run shown live: {id, axis, state, series: Map(experiment → {t, x, u}), source}
+  backups: [],
+  drawPending: false,
+};
+
+const $ = (id) => document.getElementById(id);
+
+function el(tag, attrs = {}, ...children) {
+  const node = document.createElement(tag);
+  for (const [key, value] of Object.entries(attrs)) {
+    if (key === "class") node.className = value;
+    else if (key.startsWith("on")) node.addEventListener(key.slice(2), value);
+    else node.setAttribute(key, value);
+  }
+  for (const child of children.flat()) {
+    if (child !== null && child !== undefined) node.append(child instanceof Node ? child : String(child));
+  }
+  return node;
+}
+
+function fmt(value, digits = 4) {
+  if (value === null || value === undefined || Number.isNaN(value)) return "—";
+  if (typeof value !== "number") return String(value);
+  if (value === 0) return "0";
+  const abs = Math.abs(value);
+  return abs >= 1e4 || abs < 1e-3 ? value.toExponential(digits - 1) : String(Number(value.toPrecision(digits)));
+}
+
+function axisValue(axis, si, digits = 3) {
+  const a = AXES[axis] || AXES.depth;
+  return si === null || si === undefined ? "—" : `${fmt(si * a.scale, digits)}${a.unit}`;
+}
+
+async function api(method, path, body) {
+  const init = { method, headers: {}, cache: "no-store" };
+  if (method !== "GET") {
+    init.headers["X-Selfosc-Token"] = TOKEN;
+    init.headers["Content-Type"] = "application/json";
+    init.body = JSON.stringify(body ?? {});
+  }
+  let response;
+  try {
+    response = await fetch(path, init);
+  } catch (err) {
+    return { ok: false, status: 0, data: { error: `service unreachable (${err.message})` } };
+  }
+  let data = null;
+  try {
+    data = await response.json();
+  } catch {
+    data = { error: `HTTP ${response.status} with no JSON body` };
+  }
+  return { ok: response.ok, status: response.status, data };
+}
+
+// -- status bar and the Start button ---------------------------------------------------------------------
+
+function chip(id, text, kind) {
+  const node = $(id);
+  node.textContent = text;
+  node.dataset.state = kind;
+}
+
+function renderStatus() {
+  const s = state.status;
+  if (!s) {
+    chip("st-link", "service unreachable", "bad");
+    updateStartButton();
+    return;
+  }
+  const link = s.link || {};
+  const vehicle = s.vehicle || {};
+  const age = link.last_heartbeat_age_s;
+  const linkText = link.connected
+    ? `link up${age !== null && age !== undefined ? ` (heartbeat ${fmt(age, 2)} s ago)` : ""}`
+    : "link DOWN";
+  chip("st-link", `${linkText} · reconnects ${link.reconnects ?? 0}`, link.connected ? "good" : "bad");
+  $("st-link").title = `MAVLink connection ${link.url || ""}`;
+  chip("st-armed", vehicle.armed ? "ARMED" : "disarmed", vehicle.armed ? "warn" : "neutral");
+  chip("st-mode", `mode ${vehicle.mode ?? "—"}`, "neutral");
+  chip("st-heading", `heading ${vehicle.heading_deg == null ? "—" : fmt(vehicle.heading_deg, 4) + "°"}`, "neutral");
+  chip("st-depth", `depth ${vehicle.depth_m == null ? "—" : fmt(vehicle.depth_m, 3) + " m"}`, "neutral");
+  const rates = Object.entries(vehicle.telemetry_hz || {}).map(([msg, hz]) => `${msg} ${fmt(hz, 4)} Hz`);
+  chip("st-rate", rates.length ? rates.join(" · ") : "telemetry —", rates.length ? "neutral" : "warn");
+  chip("st-dialect", `dialect ${vehicle.dialect ?? "—"}`, "neutral");
+  const gains = Object.entries(vehicle.gains || {}).map(([k, v]) => `${k} = ${fmt(v)}`);
+  $("st-dialect").title = gains.length ? `current gains:\n${gains.join("\n")}` : "parameter dialect";
+  updateStartButton();
+}
+
+function startBlockedReason() {
+  const s = state.status;
+  if (!s) return "the service does not answer";
+  if (s.run && !TERMINAL.has(s.run.state)) return `a run is going (run ${s.run.id}, ${s.run.state}): stop it or wait`;
+  if (state.run && !TERMINAL.has(state.run.state)) return `a run is going (run ${state.run.id})`;
+  if (!s.link || !s.link.connected) return "no vehicle: the MAVLink link is down";
+  if (s.vehicle && s.vehicle.armed === false && !$("opt-arm").checked) {
+    return "the vehicle is disarmed: arm it, or tick “Arm if disarmed”";
+  }
+  return "";
+}
+
+function updateStartButton() {
+  const reason = startBlockedReason();
+  $("start-button").disabled = reason !== "";
+  $("start-reason").textContent = reason ? `Start is off: ${reason}.` : "Ready.";
+}
+
+async function refreshStatus() {
+  const r = await api("GET", "/api/status");
+  state.status = r.ok ? r.data : null;
+  renderStatus();
+  const current = state.status && state.status.run;
+  if (current && !TERMINAL.has(current.state) && (!state.run || state.run.id !== current.id)) {
+    attach(current.id, current.axis); // a reload mid-run, or a run started from another browser
+  } else if (state.run && !TERMINAL.has(state.run.state) && state.status && !current) {
+    syncRun(state.run.id); // the run ended while the event stream was away
+  }
+}
+
+// -- starting and stopping -------------------------------------------------------------------------------
+
+function numberOption(id) {
+  const text = $(id).value.trim();
+  return text === "" ? undefined : Number(text);
+}
+
+function collectOptions() {
+  const options = {
+    dry_run: $("opt-dry-run").checked,
+    verify: $("opt-verify").checked,
+    arm: $("opt-arm").checked,
+    revert_on_fail: $("opt-revert-on-fail").checked,
+    force: $("opt-force").checked,
+    omega0: numberOption("opt-omega0"),
+    model_function: $("opt-model-function").value || undefined,
+    dialect: $("opt-dialect").value || undefined,
+    verify_step: numberOption("opt-verify-step"),
+    nise_threshold: numberOption("opt-nise-threshold"),
+  };
+  for (const key of Object.keys(options)) if (options[key] === undefined) delete options[key];
+  return options;
+}
+
+async function startRun(event) {
+  event.preventDefault();
+  const axis = document.querySelector('input[name="axis"]:checked').value;
+  const error = $("start-error");
+  error.hidden = true;
+  $("start-button").disabled = true;
+  const r = await api("POST", "/api/runs", { axis, options: collectOptions() });
+  if (r.status === 202 && r.data && r.data.id) {
+    attach(r.data.id, axis);
+  } else {
+    error.textContent = `Not started (HTTP ${r.status}): ${(r.data && r.data.error) || "no reason given"}`;
+    error.hidden = false;
+  }
+  refreshStatus();
+}
+
+async function stopRun() {
+  $("live-conn").textContent = "Stop asked: releasing the override…";
+  const r = await api("POST", "/api/runs/current/stop");
+  $("live-conn").textContent = r.ok
+    ? r.data.stopped ? "Stopped: the override is released." : "Nothing was running."
+    : `Stop failed (HTTP ${r.status}): ${r.data.error} — use the ground station or Ctrl-C.`;
+  if (state.run) syncRun(state.run.id);
+}
+
+// -- live view -------------------------------------------------------------------------------------------
+
+function attach(id, axis) {
+  if (state.run && state.run.source) state.run.source.close();
+  state.run = { id, axis: axis || "yaw", state: "starting", series: new Map(), source: null, retry: null };
+  $("live-panel").hidden = false;
+  $("result-panel").hidden = true;
+  $("live-id").textContent = id;
+  $("live-axis").textContent = AXES[state.run.axis] ? AXES[state.run.axis].name : state.run.axis;
+  $("live-log").replaceChildren();
+  for (const key of ["pg-phase", "pg-experiment", "pg-cycles", "pg-xm", "pg-period", "pg-left"]) $(key).textContent = "—";
+  setRunState("starting");
+  openStream(id);
+  syncRun(id);
+}
+
+function setRunState(runState) {
+  if (!state.run) return;
+  state.run.state = runState;
+  $("live-state").textContent = runState;
+  $("live-state").dataset.state = runState;
+  $("stop-button").hidden = TERMINAL.has(runState);
+  $("live-panel").dataset.running = TERMINAL.has(runState) ? "no" : "yes";
+  updateStartButton();
+}
+
+function openStream(id) {
+  const run = state.run;
+  const source = new EventSource(`/api/runs/${encodeURIComponent(id)}/events`);
+  run.source = source;
+  const mine = () => state.run === run && run.source === source;
+  source.addEventListener("open", () => {
+    if (!mine()) return;
+    $("live-conn").textContent = "";
+    syncRun(id); // the state may have moved on while the stream was away
+  });
+  source.addEventListener("error", () => {
+    if (!mine() || TERMINAL.has(run.state)) return;
+    $("live-conn").textContent = "Live stream lost — reconnecting (the run goes on on the vehicle)…";
+    if (source.readyState === EventSource.CLOSED) {
+      // The browser gave up (an HTTP error, not a dropped connection): try again ourselves.
+      clearTimeout(run.retry);
+      run.retry = setTimeout(() => { if (mine()) { syncRun(id); openStream(id); } }, 2000);
+    }
+  });
+  const on = (kind, handler) => source.addEventListener(kind, (ev) => {
+    if (!mine()) return;
+    let data;
+    try { data = JSON.parse(ev.data); } catch { return; }
+    handler(data);
+  });
+  on("sample", addSample);
+  on("progress", showProgress);
+  on("state", (d) => { setRunState(d.state); if (TERMINAL.has(d.state)) finish(id); });
+  on("log", (d) => addLog(d.level, d.message));
+  on("result", (d) => { if (d.report) renderResult({ id, axis: run.axis, state: run.state, report: d.report, files: [], notes: d.report.notes || [] }); });
+}
+
+function addSample(s) {
+  const run = state.run;
+  const key = s.experiment ?? 0;
+  if (!run.series.has(key)) run.series.set(key, { t: [], x: [], u: [] });
+  const series = run.series.get(key);
+  // A reconnected stream may replay what was already drawn: keep time increasing within an experiment.
+  if (series.t.length && s.t <= series.t[series.t.length - 1]) return;
+  series.t.push(s.t);
+  series.x.push(s.x);
+  series.u.push(s.u);
+  run.lastExperiment = key;
+  scheduleDraw();
+}
+
+function showProgress(p) {
+  const axis = state.run.axis;
+  $("pg-phase").textContent = p.phase ?? "—";
+  $("pg-experiment").textContent = p.experiment ?? "—";
+  $("pg-cycles").textContent = p.cycles ?? "—";
+  $("pg-xm").textContent = axisValue(axis, p.x_m);
+  $("pg-period").textContent = p.period_s == null ? "—" : `${fmt(p.period_s, 3)} s`;
+  $("pg-left").textContent = p.time_left_s == null ? "—" : `${fmt(p.time_left_s, 3)} s`;
+}
+
+function addLog(level, message) {
+  const list = $("live-log");
+  list.append(el("li", { class: `log-${level}` }, `${level}: ${message}`));
+  while (list.children.length > 200) list.firstChild.remove();
+  list.scrollTop = list.scrollHeight;
+}
+
+function scheduleDraw() {
+  if (state.drawPending) return;
+  state.drawPending = true;
+  requestAnimationFrame(() => {
+    state.drawPending = false;
+    const run = state.run;
+    if (!run) return;
+    const series = run.series.get(run.lastExperiment);
+    if (!series) return;
+    const a = AXES[run.axis] || AXES.depth;
+    drawPlot($("live-plot"), series.t, [
+      { y: series.x.map((v) => v * a.scale), color: "#0b63c5", label: `x [${a.unit.trim()}]`, side: "left" },
+      { y: series.u, color: "#d9480f", label: "relay u", side: "right", step: true },
+    ], `experiment ${run.lastExperiment}: t [s]`);
+  });
+}
+
+// Lines over time on a canvas: "left" series share an auto-scaled axis, "right" ones a fixed [-1.1, 1.1].
+function drawPlot(canvas, t, lines, xlabel) {
+  const ctx = canvas.getContext("2d");
+  const w = canvas.width, h = canvas.height, pad = { l: 56, r: 48, t: 12, b: 34 };
+  ctx.clearRect(0, 0, w, h);
+  ctx.fillStyle = "#fff";
+  ctx.fillRect(0, 0, w, h);
+  if (!t.length) return;
+  const t0 = t[0], t1 = Math.max(t[t.length - 1], t0 + 1e-6);
+  const left = lines.filter((l) => l.side !== "right").flatMap((l) => l.y).filter(Number.isFinite);
+  let lo = Math.min(...left), hi = Math.max(...left);
+  if (!Number.isFinite(lo)) { lo = -1; hi = 1; }
+  if (hi - lo < 1e-9) { lo -= 1; hi += 1; }
+  const margin = (hi - lo) * 0.08;
+  lo -= margin; hi += margin;
+  const X = (v) => pad.l + ((v - t0) / (t1 - t0)) * (w - pad.l - pad.r);
+  const Y = (v, side) => {
+    const [a, b] = side === "right" ? [-1.1, 1.1] : [lo, hi];
+    return h - pad.b - ((v - a) / (b - a)) * (h - pad.t - pad.b);
+  };
+  ctx.strokeStyle = "#ddd";
+  ctx.fillStyle = "#333";
+  ctx.font = "12px sans-serif";
+  ctx.lineWidth = 1;
+  for (let i = 0; i <= 4; i++) {
+    const v = lo + ((hi - lo) * i) / 4, y = Y(v, "left");
+    ctx.beginPath(); ctx.moveTo(pad.l, y); ctx.lineTo(w - pad.r, y); ctx.stroke();
+    ctx.fillText(fmt(v, 3), 4, y + 4);
+  }
+  for (let i = 0; i <= 5; i++) {
+    const v = t0 + ((t1 - t0) * i) / 5, x = X(v);
+    ctx.fillText(fmt(v, 3), x - 10, h - pad.b + 16);
+  }
+  if (lines.some((l) => l.side === "right")) {
+    for (const v of [-1, 0, 1]) ctx.fillText(String(v), w - pad.r + 8, Y(v, "right") + 4);
+  }
+  ctx.fillText(xlabel, w / 2 - 60, h - 4);
+  let legendX = pad.l + 8;
+  for (const line of lines) {
+    ctx.strokeStyle = line.color;
+    ctx.lineWidth = 1.6;
+    ctx.beginPath();
+    let prev = null;
+    line.y.forEach((v, i) => {
+      if (!Number.isFinite(v)) return;
+      const x = X(t[i]), y = Y(v, line.side);
+      if (prev === null) ctx.moveTo(x, y);
+      else if (line.step) { ctx.lineTo(x, prev); ctx.lineTo(x, y); } else ctx.lineTo(x, y);
+      prev = y;
+    });
+    ctx.stroke();
+    ctx.fillStyle = line.color;
+    ctx.fillText(line.label, legendX, pad.t + 12);
+    legendX += ctx.measureText(line.label).width + 24;
+  }
+}
+
+async function syncRun(id) {
+  const r = await api("GET", `/api/runs/${encodeURIComponent(id)}`);
+  if (!r.ok || !state.run || state.run.id !== id) return;
+  if (r.data.axis) state.run.axis = r.data.axis;
+  setRunState(r.data.state);
+  if (TERMINAL.has(r.data.state)) finish(id, r.data);
+}
+
+async function finish(id, detail) {
+  const run = state.run;
+  if (!run || run.id !== id || run.finished) return;
+  run.finished = true;
+  if (run.source) run.source.close();
+  clearTimeout(run.retry);
+  const data = detail || (await api("GET", `/api/runs/${encodeURIComponent(id)}`)).data;
+  if (data) renderResult(data);
+  $("live-conn").textContent = "";
+  refreshHistory();
+  refreshStatus();
+}
