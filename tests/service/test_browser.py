@@ -1,0 +1,95 @@
+"""End to end in a real browser: the simulator, `selfosc-mav serve` on it, and the page in headless Chromium.
+
+A pilot's session on the FALCON simulator (lock-step, 20× speed-up): the status bar shows the link; a dry-run
+depth tune shows its live progress and its result (nothing written); a depth tune with the verification step
+writes, verifies and shows the parameters before → new with the run's plot; its backup is restored through the
+confirmation dialog (Cancel first, which must restore nothing). Screenshots of every state:
+tests/artifacts/browser/test_pilot_session_on_the_simulator/ (tests/service/browser.py). The fast page-only
+variant against the contract stub: tests/service/test_browser_stub.py.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from sim.pytest_plugin import SimFactory
+from tests.service.browser import chromium_page, require_browser, restore_backup, start_tune, wait_progress, wait_result
+
+pytestmark = pytest.mark.integration
+SERVING = re.compile(r"serving on (http://\S+/)")
+SERVE_TIMEOUT_S = 30.0
+
+
+@pytest.fixture
+def service(selfosc_sim: SimFactory, tmp_path: Path) -> Iterator[str]:
+    """The simulator and `selfosc-mav serve --http 127.0.0.1:0` on it; yields the page's URL (from its log)."""
+    require_browser()  # skip before anything starts when there is no browser
+    sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=20, params_file=True)
+    log_path = tmp_path / "serve.log"
+    cmd = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{sim.address}", "--profile", "falcon",
+           "serve", "--http", "127.0.0.1:0", "--out", str(tmp_path / "runs")]
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + SERVE_TIMEOUT_S
+        while not (match := SERVING.search(log_path.read_text())):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"`{' '.join(cmd)}` gave no 'serving on' line (exit {proc.poll()}):\n"
+                            f"{log_path.read_text()}")
+            time.sleep(0.1)
+        print(f"service log: {log_path}")
+        yield match.group(1)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, signal.SIGKILL)
+                proc.wait()
+
+
+@pytest.mark.timeout(300)
+def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureRequest) -> None:
+    with chromium_page(service, request.node.name) as page:
+        page.wait("the link up", lambda: "link up" in page.text("st-link"), timeout_s=30)
+        page.wait("the depth shown", lambda: page.text("st-depth") != "depth —")
+        page.shot("idle")
+
+        dry = start_tune(page, "depth", dry_run=True, verify=False)
+        wait_progress(page, timeout_s=60)
+        assert not page.by_id("start-button").is_enabled() and "a run is going" in page.text("start-reason")
+        page.shot("dry-run-running")
+        verdict = wait_result(page, dry, timeout_s=120)
+        assert verdict.startswith("Dry run"), verdict
+        assert "Stable by condition" in page.text("result-stability")
+        page.shot("dry-run-result")
+
+        real = start_tune(page, "depth", dry_run=False, verify=True)
+        wait_progress(page, timeout_s=60)
+        page.shot("verify-run-running")
+        verdict = wait_result(page, real, timeout_s=150)
+        assert verdict.startswith(("New gains written", "The new gains missed")), verdict
+        params = page.text("result-params")
+        assert params.startswith("Parameters written (before → new)"), params
+        page.wait("the run's plot", lambda: int(page.by_id("result-png").get_attribute("naturalWidth") or 0) > 100)
+        assert "NISE" in page.text("result-verification")
+        page.shot("verify-run-result")
+        backup = re.search(r"Backup of the previous values: (\S+\.parm)", params)
+        assert backup, params
+        page.wait("downloads in the history", lambda: {"JSON", "PNG", "PARM"} <= {a.text for a in
+                                                                                 page.css("td.downloads a")})
+
+        message = restore_backup(page, backup.group(1))
+        assert message.startswith(f"Restored {backup.group(1)}"), message
+        page.shot("restored")
+        assert page.severe_console_errors() == []
