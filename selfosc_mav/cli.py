@@ -17,6 +17,7 @@ from typing import Any, NoReturn
 from selfosc_mav import __version__
 from selfosc_mav.cli_common import EXIT_OK, EXIT_USAGE, EXIT_VERDICT, add_connection_arguments
 from selfosc_mav.cli_options import DesignOptions
+from selfosc_mav.cli_serve import add_serve_command
 from selfosc_mav.cli_vehicle import add_vehicle_commands, run_handler
 
 Handler = Callable[[argparse.Namespace], int]
@@ -162,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     for add in _SUBCOMMANDS:
         add(sub)
     add_vehicle_commands(sub)
+    add_serve_command(sub)
     return parser
 
 

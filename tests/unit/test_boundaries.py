@@ -95,6 +95,10 @@ def _layer(group: str, *allowed: str, **kw: Any) -> Layer:
 # with no module is skipped; a module with no row fails test_every_module_has_a_row.
 LAYERS: list[Layer] = [
     Layer("cli", None),
+    # the web service (issue 14): an application beside the CLI, on the same pipeline; it takes the CLI's option
+    # bounds (cli_options) so the page and the command line accept the same values
+    _layer("service", "cli", "tune", "transaction", "restore", "backup", "analysis", "experiment", "link", "design",
+           "report", "results", "config", "files", "axes", "enums"),
     _layer("tune", "transaction", "policy", "analysis", "experiment", "link", "ident", "design", "report",
            "results", "config", "axes", "enums", "files", "paramfile", "backup", "writeback", "verify"),
     # the gain-writing transaction: backup -> write -> read back -> verify -> keep the better or revert

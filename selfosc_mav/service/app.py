@@ -1,0 +1,299 @@
+"""The web service's HTTP side: the page, the JSON API, the run events (server-sent events).
+
+:func:`create_app` builds the FastAPI app from a link factory and an out folder; ``selfosc-mav serve``
+(:mod:`selfosc_mav.cli_serve`) runs it with uvicorn. The API (every error is ``{"error": message}``):
+
+=====================================  =========================================================================
+``GET /``                              the page (``static/index.html``, ``{{CSRF_TOKEN}}`` replaced by the token)
+``GET /api/status``                    link, vehicle, current run
+``POST /api/runs``                     ``{"axis", "options"}`` → 202 ``{"id"}``; 409 a run is going, 422 bad
+                                       axis or options, 503 no vehicle heartbeat
+``GET /api/runs``                      every run in the out folder, newest first
+``GET /api/runs/{id}``                 state, report, files, notes, error
+``GET /api/runs/{id}/events``          ``text/event-stream``: replay of what was missed, then live
+``POST /api/runs/current/stop``        ``{"stopped": bool}`` (the Ctrl-C path; always 200)
+``GET /api/runs/{id}/files/{name}``    a file the run produced (404 for any other name)
+``GET /api/backups``                   the backups in the out folder
+``POST /api/restore``                  ``{"backup", "confirm": true}``; 400 no confirm / malformed, 404 unknown,
+                                       409 a run is going, 422 another vehicle / foreign file
+=====================================  =========================================================================
+
+Cross-site protection of every POST: the header ``X-Selfosc-Token`` must carry the per-process token the page
+was served with (another site's page cannot read it), and a request whose ``Origin`` is not this host or that a
+browser marks ``Sec-Fetch-Site: cross-site`` is refused (403).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote, urlsplit
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, StreamingResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from selfosc_mav.config import VehicleProfile
+from selfosc_mav.errors import ConfigError, LinkError, SelfOscError
+from selfosc_mav.service.events import EventLog, format_sse
+from selfosc_mav.service.history import backup_path, list_backups, list_runs, run_detail, run_file, run_files
+from selfosc_mav.service.options import RunRequest, describe_validation, parse_axis
+from selfosc_mav.service.restoring import RestoreRefused, check_file, restore_file
+from selfosc_mav.service.runs import TERMINAL, RunConflict, RunManager, VehicleNotReady
+from selfosc_mav.service.status import LinkFactory, LinkHolder
+
+__all__ = ["STATIC_DIR", "TOKEN_HEADER", "create_app"]
+
+STATIC_DIR = Path(__file__).parent / "static"
+TOKEN_HEADER = "X-Selfosc-Token"
+TOKEN_PLACEHOLDER = "{{CSRF_TOKEN}}"
+#: How long one wait for run events lasts before the stream checks the client is still there [s].
+EVENT_WAIT_S = 0.5
+#: A comment line this often keeps proxies from closing a quiet stream [s].
+KEEPALIVE_S = 15.0
+
+
+class ApiError(Exception):
+    """An HTTP error answered as ``{"error": message}``."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile, *, url: str = "",
+               token: str | None = None, read_gains: bool = True, static_dir: Path = STATIC_DIR) -> FastAPI:
+    """The service: holds the link of ``link_factory`` (connected and watched from startup to shutdown), runs
+    tunes of ``profile`` into ``out_dir``, serves the page of ``static_dir``. ``token`` (default: a fresh random
+    one) guards the POSTs."""
+    holder = LinkHolder(link_factory, url, gains=read_gains)
+    manager = RunManager(holder, out_dir, profile)
+    csrf = token or secrets.token_urlsafe(32)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        holder.start()
+        try:
+            yield
+        finally:
+            await asyncio.to_thread(manager.close)
+            await asyncio.to_thread(holder.close)
+
+    app = FastAPI(title="selfosc-mav", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.holder, app.state.manager, app.state.token, app.state.out_dir = holder, manager, csrf, out_dir
+
+    @app.exception_handler(ApiError)
+    async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
+        return JSONResponse({"error": exc.message}, status_code=exc.status)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return JSONResponse({"error": str(exc.detail)}, status_code=exc.status_code)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"error": str(exc.errors())}, status_code=422)
+
+    def check_post(request: Request) -> None:
+        given = request.headers.get(TOKEN_HEADER)
+        if not given or not secrets.compare_digest(given.encode(), csrf.encode()):
+            raise ApiError(403, f"missing or wrong {TOKEN_HEADER} header: reload the page")
+        origin = request.headers.get("origin")
+        host = request.headers.get("host")
+        if origin is not None and urlsplit(origin).netloc != host:
+            raise ApiError(403, f"cross-origin request from {origin!r} refused (this service is {host!r})")
+        if request.headers.get("sec-fetch-site") == "cross-site":
+            raise ApiError(403, "cross-site request refused (Sec-Fetch-Site: cross-site)")
+
+    async def json_body(request: Request) -> Any:
+        try:
+            return await request.json()
+        except ValueError as exc:
+            raise ApiError(400, f"the request body is not JSON: {exc}") from None
+
+    # -- the page ----------------------------------------------------------------------------------------------
+
+    @app.get("/", response_class=HTMLResponse)
+    def index() -> HTMLResponse:
+        page = static_dir / "index.html"
+        try:
+            text = page.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ApiError(500, f"the page {page} is missing: {exc.strerror}") from None
+        return HTMLResponse(text.replace(TOKEN_PLACEHOLDER, csrf), headers={"Cache-Control": "no-store"})
+
+    if static_dir.is_dir():
+        app.mount("/static", StaticFiles(directory=static_dir), name="static")
+
+    # -- status and runs -------------------------------------------------------------------------------------
+
+    @app.get("/api/status")
+    def status() -> dict[str, Any]:
+        run = manager.current
+        return {**holder.status(), "run": run.brief() if run is not None else None}
+
+    @app.post("/api/runs", status_code=202)
+    async def start_run(request: Request) -> dict[str, Any]:
+        check_post(request)
+        body = await json_body(request)
+        try:
+            req = RunRequest.model_validate(body)
+            axis = parse_axis(req.axis)
+        except ValidationError as exc:
+            raise ApiError(422, describe_validation(exc)) from None
+        except ConfigError as exc:
+            raise ApiError(422, str(exc)) from None
+        try:
+            run = await asyncio.to_thread(manager.start, axis, req.options)
+        except RunConflict as exc:
+            raise ApiError(409, str(exc)) from None
+        except VehicleNotReady as exc:
+            raise ApiError(503, str(exc)) from None
+        except ConfigError as exc:
+            raise ApiError(422, str(exc)) from None
+        return {"id": run.id}
+
+    @app.get("/api/runs")
+    def runs() -> list[dict[str, Any]]:
+        live = {}
+        current = manager.current
+        if current is not None:
+            live[current.id] = current.brief()
+        return list_runs(out_dir, live)
+
+    @app.post("/api/runs/current/stop")
+    def stop(request: Request) -> dict[str, bool]:
+        check_post(request)
+        return {"stopped": manager.stop()}
+
+    @app.get("/api/runs/{run_id}")
+    def run(run_id: str) -> dict[str, Any]:
+        live = manager.get(run_id)
+        files = [{"name": f.name, "kind": f.kind, "url": f"/api/runs/{quote(run_id)}/files/{quote(f.name)}"}
+                 for f in run_files(out_dir, run_id) or []]
+        if live is not None and live.state not in TERMINAL:
+            return {**live.brief(), "report": None, "files": files, "notes": live.notes, "error": None}
+        detail = run_detail(out_dir, run_id)
+        if detail is None:
+            raise ApiError(404, f"no run {run_id!r} in {out_dir}")
+        return {**detail, "files": files}
+
+    @app.get("/api/runs/{run_id}/events")
+    def events(run_id: str, request: Request) -> StreamingResponse:
+        live = manager.get(run_id)
+        if live is not None:
+            log = live.events
+        else:
+            detail = run_detail(out_dir, run_id)
+            if detail is None:
+                raise ApiError(404, f"no run {run_id!r} in {out_dir}")
+            log = _finished_log(detail)
+        cursor = _last_event_id(request)
+        return StreamingResponse(_stream(log, cursor, request), media_type="text/event-stream",
+                                 headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+    @app.get("/api/runs/{run_id}/files/{name}")
+    def download(run_id: str, name: str) -> FileResponse:
+        path = run_file(out_dir, run_id, name)
+        if path is None:
+            raise ApiError(404, f"run {run_id!r} has no file {name!r}")
+        media = "application/json" if name.endswith((".json", ".jsonl")) else None
+        if name.endswith(".parm"):
+            media = "text/plain"
+        return FileResponse(path, media_type=media, filename=name)
+
+    # -- backups -------------------------------------------------------------------------------------------
+
+    @app.get("/api/backups")
+    def backups() -> list[dict[str, Any]]:
+        return list_backups(out_dir)
+
+    @app.post("/api/restore")
+    async def restore(request: Request) -> dict[str, Any]:
+        check_post(request)
+        body = await json_body(request)
+        if not isinstance(body, dict) or not isinstance(body.get("backup"), str):
+            raise ApiError(400, "the body must be {\"backup\": NAME, \"confirm\": true}")
+        name = body["backup"]
+        unknown = sorted(set(body) - {"backup", "confirm"})
+        if unknown:
+            raise ApiError(400, f"unknown key(s) {', '.join(unknown)}: the body is {{\"backup\", \"confirm\"}}")
+        if body.get("confirm") is not True:
+            raise ApiError(400, f"restoring {name} writes parameters to the vehicle: confirm it with "
+                                "\"confirm\": true; nothing written")
+        path = backup_path(out_dir, name)
+        if path is None:
+            raise ApiError(404, f"no backup {name!r} in {out_dir}")
+        try:
+            check_file(path, name)
+        except RestoreRefused as exc:
+            raise ApiError(exc.status, str(exc)) from None
+        if manager.current is not None:
+            raise ApiError(409, f"run {manager.current.id} is going: restore after it ends; nothing written")
+        return await asyncio.to_thread(_restore, holder, path, name, out_dir)
+
+    return app
+
+
+def _restore(holder: LinkHolder, path: Path, name: str, out_dir: Path) -> dict[str, Any]:
+    try:
+        with holder.using(timeout_s=1.0) as link:
+            return restore_file(link, path, name, out_dir)
+    except TimeoutError as exc:
+        raise ApiError(409, f"{exc}; nothing written") from None
+    except RestoreRefused as exc:
+        raise ApiError(exc.status, str(exc)) from None
+    except ConfigError as exc:
+        raise ApiError(422, str(exc)) from None
+    except LinkError as exc:
+        raise ApiError(503, f"vehicle not ready: {exc}; nothing written") from None
+    except SelfOscError as exc:  # a write or the read-back failed: it put back what it changed
+        raise ApiError(502, f"restore of {name} failed: {exc}") from None
+
+
+def _last_event_id(request: Request) -> int:
+    """Where a reconnecting EventSource left off (its ``Last-Event-ID``), else 0: the whole replay."""
+    text = request.headers.get("last-event-id") or request.query_params.get("after") or "0"
+    try:
+        return max(int(text), 0)
+    except ValueError:
+        return 0
+
+
+def _finished_log(detail: dict[str, Any]) -> EventLog:
+    """The events a finished run of the history still has: its state and its result."""
+    log = EventLog()
+    log.publish("state", {"state": detail.get("state")})
+    log.publish("result", {"state": detail.get("state"), "report": detail.get("report"), "summary": None,
+                           "error": detail.get("error"), "exit": detail.get("exit"), "notes": detail.get("notes")})
+    log.close()
+    return log
+
+
+async def _stream(log: EventLog, cursor: int, request: Request) -> AsyncIterator[str]:
+    """The events after ``cursor`` as they come, until the run's log ends or the client goes (the run never
+    waits for a client: the log only keeps what was published)."""
+    quiet = 0.0
+    while True:
+        events, ended = await asyncio.to_thread(log.wait_after, cursor, EVENT_WAIT_S)
+        for event in events:
+            yield format_sse(event)
+        if events:
+            cursor = events[-1].id
+            quiet = 0.0
+        if ended:
+            return
+        if await request.is_disconnected():
+            return
+        quiet += EVENT_WAIT_S
+        if quiet >= KEEPALIVE_S:
+            quiet = 0.0
+            yield ": keep-alive\n\n"

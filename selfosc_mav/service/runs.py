@@ -1,0 +1,377 @@
+"""The service's runs: one at a time, in a worker thread, through the same :func:`selfosc_mav.tune.tune` as
+the command line.
+
+:meth:`RunManager.start` refuses a second run (:class:`RunConflict`) and a vehicle without a heartbeat
+(:class:`VehicleNotReady`), checks the options against the profile, and starts the worker. The worker holds the
+link (:meth:`LinkHolder.using`), wraps it in a :class:`~selfosc_mav.service.tap.RunLink` (the Stop, the sample
+tap) and calls ``tune`` with a progress callback and the ``on_experiment`` hook; everything it learns goes to
+the run's :class:`~selfosc_mav.service.events.EventLog` (``sample``, ``progress``, ``state``, ``log``,
+``result``). Nothing a reader of the events does can reach the worker. Each run writes into its own folder
+``<out>/<run id>/`` (records, report, plot, tuned file, backup, and ``run.json``, the state the history reads).
+
+States: ``starting`` (waiting for the link, the dialect) → ``running`` (the relay experiments) → ``writing``
+(identification, design, parameters) → ``verifying`` (the step of ``verify``) → ``done`` | ``failed`` |
+``stopped``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, cast
+
+from selfosc_mav.analysis import AnalyzedExperiment, experiment_plans
+from selfosc_mav.axes import Axis, spec
+from selfosc_mav.config import VehicleProfile
+from selfosc_mav.errors import ExperimentAbort, SelfOscError
+from selfosc_mav.experiment.plan import Progress
+from selfosc_mav.files import write_atomic
+from selfosc_mav.link.base import PWM_NEUTRAL_US, Sample, VehicleLink, pwm_to_command
+from selfosc_mav.report import human_summary
+from selfosc_mav.service.events import EventLog
+from selfosc_mav.service.options import RunOptions
+from selfosc_mav.service.status import LinkHolder
+from selfosc_mav.service.tap import RunLink, StopRequested
+from selfosc_mav.tune import TuneOptions, tune
+
+__all__ = ["RUN_FILE", "TERMINAL", "Run", "RunConflict", "RunManager", "VehicleNotReady", "load_report", "read_report",
+           "run_summary"]
+
+log = logging.getLogger(__name__)
+
+#: The run's own record in its folder: id, axis, state, times, outcome, options.
+RUN_FILE = "run.json"
+TERMINAL = frozenset({"done", "failed", "stopped"})
+#: Least wall time between two ``sample`` events [s] (at most 20 a second reach the page).
+SAMPLE_PERIOD_S = 0.05
+#: Least wall time between two ``progress`` events of the same phase and cycle count [s].
+PROGRESS_PERIOD_S = 0.2
+
+TuneFunction = Callable[..., Any]
+
+
+class RunConflict(SelfOscError):
+    """A run is going: a second one (or a restore) is refused (HTTP 409)."""
+
+
+class VehicleNotReady(SelfOscError):
+    """No vehicle heartbeat: nothing can be started (HTTP 503)."""
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+@dataclass
+class Run:
+    """One run of this service process (its folder and events; the history reads finished ones from disk)."""
+
+    id: str
+    axis: Axis
+    folder: Path
+    options: RunOptions
+    state: str = "starting"
+    started_utc: str = field(default_factory=_now)
+    finished_utc: str | None = None
+    exit: str | None = None
+    summary: str | None = None
+    error: str | None = None
+    notes: list[str] = field(default_factory=list)
+    report: dict[str, Any] | None = None
+    events: EventLog = field(default_factory=EventLog)
+    link: RunLink | None = None
+    stop_requested: bool = False
+
+    @property
+    def api_axis(self) -> str:
+        """The axis as the API names it ("yaw", "depth")."""
+        return spec(self.axis).cli_name
+
+    def brief(self) -> dict[str, Any]:
+        """The ``run`` of ``GET /api/status`` and one row of ``GET /api/runs``."""
+        return {"id": self.id, "axis": self.api_axis, "state": self.state, "started_utc": self.started_utc,
+                "finished_utc": self.finished_utc, "exit": self.exit, "summary": self.summary}
+
+    def record(self) -> dict[str, Any]:
+        """What ``run.json`` holds."""
+        return {**self.brief(), "error": self.error, "notes": self.notes,
+                "options": self.options.model_dump(mode="json")}
+
+
+def run_summary(report: Mapping[str, Any]) -> tuple[str, str]:
+    """The outcome of a finished tune in one word and one line, from its JSON report: (exit, summary)."""
+    params = report.get("params_written") or report.get("params_planned") or {}
+    gains = ", ".join(f"{k} {v:.4g}" for k, v in params.items())
+    stable = ((report.get("design") or {}).get("stability") or {}).get("stable")
+    verification = report.get("verification") or None
+    if verification is not None and not verification.get("passed"):
+        exit_ = "verification failed"
+    elif report.get("written"):
+        exit_ = "tuned"
+    elif any(str(n).startswith("dry run") for n in report.get("notes") or []):
+        exit_ = "dry run"
+    else:
+        exit_ = "not written"
+    line = f"{report.get('model')} model, design {'stable' if stable else 'UNSTABLE'}; {exit_}: {gains}"
+    if verification is not None and verification.get("nise") is not None:
+        line += f"; verification NISE {verification['nise']:.1%}"
+    return exit_, line
+
+
+class RunManager:
+    """Starts, watches and stops the runs (one at a time) on the held link."""
+
+    def __init__(self, holder: LinkHolder, out_dir: Path, profile: VehicleProfile,
+                 tune_fn: TuneFunction = tune) -> None:
+        self.holder = holder
+        self.out_dir = out_dir
+        self.profile = profile
+        self._tune = tune_fn
+        self._lock = threading.Lock()
+        self._current: Run | None = None
+        self._runs: dict[str, Run] = {}
+        self._thread: threading.Thread | None = None
+
+    @property
+    def current(self) -> Run | None:
+        """The run going now (None when idle)."""
+        with self._lock:
+            return self._current
+
+    def get(self, run_id: str) -> Run | None:
+        """A run of this process by id."""
+        with self._lock:
+            return self._runs.get(run_id)
+
+    def start(self, axis: Axis, options: RunOptions) -> Run:
+        """Start a run; RunConflict if one is going, VehicleNotReady without a heartbeat, ConfigError for
+        options the profile cannot take (the verification step's envelope)."""
+        tune_options = options.tune_options(axis, self.out_dir, self.profile)  # ConfigError before anything else
+        with self._lock:
+            if self._current is not None:
+                raise RunConflict(f"run {self._current.id} ({self._current.api_axis}) is {self._current.state}; "
+                                  "wait for it to end or stop it")
+            if self.holder.busy:
+                raise RunConflict("the vehicle link is busy (a restore or a gains read); try again in a moment")
+            if self.holder.link is None:
+                raise VehicleNotReady(f"vehicle not ready: no heartbeat on {self.holder.url} "
+                                      f"({self.holder.last_error or 'not connected yet'})")
+            run = self._new_run(axis, options)
+            self._current = run
+            self._runs[run.id] = run
+        tune_options = dataclasses.replace(tune_options, out_dir=run.folder)
+        self._save(run)
+        run.events.publish("state", {"state": run.state})
+        self._thread = threading.Thread(target=self._work, args=(run, tune_options), name=f"selfosc-run {run.id}",
+                                        daemon=True)
+        self._thread.start()
+        return run
+
+    def stop(self) -> bool:
+        """Ask the current run to stop at its next sample (the Ctrl-C path); False when no run is going."""
+        with self._lock:
+            run = self._current
+            if run is None or run.state in TERMINAL:
+                return False
+            run.stop_requested = True
+            if run.link is not None:
+                run.link.request_stop()
+        run.events.publish("log", {"level": "WARNING", "message": "stop requested from the web page"})
+        log.warning("run %s: stop requested from the web page", run.id)
+        return True
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the current run and wait for its worker (the service is shutting down)."""
+        self.stop()
+        thread = self._thread
+        if thread is not None:
+            thread.join(timeout=timeout_s)
+
+    # -- the worker ------------------------------------------------------------------------------------------
+
+    def _new_run(self, axis: Axis, options: RunOptions) -> Run:
+        base = f"{spec(axis).cli_name}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
+        run_id, n = base, 0
+        while (self.out_dir / run_id).exists() or run_id in self._runs:
+            n += 1
+            run_id = f"{base}-{n}"
+        folder = self.out_dir / run_id
+        folder.mkdir(parents=True)
+        return Run(id=run_id, axis=axis, folder=folder, options=options)
+
+    def _work(self, run: Run, options: TuneOptions) -> None:
+        feed = _Feed(self, run, options)
+        handler = _EventLogHandler(run.events, threading.get_ident())
+        logging.getLogger("selfosc_mav").addHandler(handler)
+        try:
+            with self.holder.using() as link:
+                tap = RunLink(link, feed.on_sample, feed.on_override)
+                with self._lock:
+                    run.link = tap
+                    stop_early = run.stop_requested
+                if stop_early:
+                    raise StopRequested("stopped from the web page before it began")
+                outcome = self._tune(cast(VehicleLink, tap), self.profile, options, progress=feed.on_progress,
+                                     on_experiment=feed.on_experiment)
+            self._finish(run, "done", text=human_summary(outcome.report))
+        except KeyboardInterrupt:  # StopRequested: the Ctrl-C path released the override, wrote nothing more
+            run.notes.append("stopped from the web page: RC override released, nothing more written")
+            self._finish(run, "stopped", exit_="stopped")
+        except ExperimentAbort as abort:
+            stopped = run.stop_requested and abort.reason == "interrupted"
+            released = ("RC override released" if abort.release_confirmed is not False else
+                        "RC override release NOT confirmed by the vehicle: check it now (send neutral or disarm)")
+            self._finish(run, "stopped" if stopped else "failed", exit_=f"aborted: {abort.reason}",
+                         error=f"experiment aborted ({abort.reason}): {abort}; {released}, no parameter written")
+        except (SelfOscError, OSError, TimeoutError) as exc:
+            self._finish(run, "failed", exit_="error", error=str(exc))
+        except Exception as exc:  # a bug must still end the run visibly
+            log.exception("run %s failed", run.id)
+            self._finish(run, "failed", exit_="error", error=f"internal error: {exc!r}")
+        finally:
+            logging.getLogger("selfosc_mav").removeHandler(handler)
+
+    def _finish(self, run: Run, state: str, *, exit_: str | None = None, error: str | None = None,
+                text: str | None = None) -> None:
+        report = load_report(run.folder)
+        run.report = report
+        run.error = error
+        if report is not None:
+            word, line = run_summary(report)
+            run.exit, run.summary = exit_ or word, line
+            run.notes = [*(report.get("notes") or []), *run.notes]
+        else:
+            run.exit, run.summary = exit_, error
+        run.finished_utc = _now()
+        self._set_state(run, state)
+        self._save(run)
+        run.events.publish("result", {"state": state, "report": run.report, "summary": text, "error": error,
+                                      "exit": run.exit, "notes": run.notes})
+        run.events.close()
+        with self._lock:
+            self._current = None
+        log.info("run %s %s%s", run.id, state, f": {error}" if error else "")
+
+    def _set_state(self, run: Run, state: str) -> None:
+        if run.state != state:
+            run.state = state
+            run.events.publish("state", {"state": state})
+
+    def _save(self, run: Run) -> None:
+        try:
+            write_atomic(run.folder / RUN_FILE, json.dumps(run.record(), indent=2))
+        except OSError as exc:
+            log.error("cannot save %s: %s", run.folder / RUN_FILE, exc)
+
+
+def read_report(path: Path) -> dict[str, Any] | None:
+    """A JSON report as saved (``TuneResult.model_dump``; None when it cannot be read)."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        log.warning("report %s unreadable: %s", path, exc)
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def load_report(folder: Path) -> dict[str, Any] | None:
+    """The report tune saved in a run's folder (the newest, should there be several), None if it saved none."""
+    paths = sorted(folder.glob("*.report.json"), key=lambda p: p.stat().st_mtime)
+    for path in reversed(paths):
+        report = read_report(path)
+        if report is not None:
+            return report
+    return None
+
+
+class _Feed:
+    """What the run's callbacks and the link tap turn into events (all on the worker thread)."""
+
+    def __init__(self, manager: RunManager, run: Run, options: TuneOptions) -> None:
+        self.manager = manager
+        self.run = run
+        self.options = options
+        plans = experiment_plans(manager.profile, run.axis, options.arm, options.telemetry_rate_hz)
+        self.experiments = len(plans)
+        self.channel = plans[0].channel if plans else spec(run.axis).default_channel
+        self.experiment: int | None = 1
+        self.u: float | None = None
+        self.t0: float | None = None
+        self._last_sample = 0.0
+        self._last_progress = 0.0
+        self._progress_key: tuple[str, int] | None = None
+
+    def on_sample(self, axis: Axis, sample: Sample) -> None:
+        run = self.run
+        self.manager.holder.note_sample(axis, sample)
+        if run.state == "writing":  # samples after the parameters are written: the verification step
+            self.manager._set_state(run, "verifying")
+        now = time.monotonic()
+        if now - self._last_sample < SAMPLE_PERIOD_S:
+            return
+        self._last_sample = now
+        if self.t0 is None:
+            self.t0 = sample.time_s
+        s = spec(axis)
+        x = s.to_display(sample.value) if axis == Axis.YAW else -sample.value  # heading [deg], depth [m, down]
+        run.events.publish("sample", {"t": sample.time_s - self.t0, "x": x, "u": self.u,
+                                      "experiment": self.experiment})
+
+    def on_override(self, channels: Mapping[int, int]) -> None:
+        pwm = channels.get(self.channel)
+        if pwm is not None:
+            self.u = None if pwm == 0 else pwm_to_command(pwm if pwm > 0 else PWM_NEUTRAL_US)
+
+    def on_progress(self, p: Progress) -> None:
+        run = self.run
+        if run.state == "starting":
+            self.manager._set_state(run, "running")
+        now = time.monotonic()
+        key = (p.phase, p.cycles)
+        if key == self._progress_key and now - self._last_progress < PROGRESS_PERIOD_S:
+            return
+        self._progress_key, self._last_progress = key, now
+        s = spec(run.axis)
+        run.events.publish("progress", {
+            "experiment": self.experiment, "experiments": self.experiments, "phase": p.phase, "cycles": p.cycles,
+            "x_m": s.to_display(p.amplitude) if p.amplitude is not None else None, "unit": s.display_unit,
+            "period_s": p.period_s, "time_left_s": p.time_left_s, "elapsed_s": p.elapsed_s,
+        })  # fmt: skip
+
+    def on_experiment(self, number: int, exp: AnalyzedExperiment) -> None:
+        run = self.run
+        s = spec(run.axis)
+        run.events.publish("log", {"level": "INFO", "message": (
+            f"experiment {number}: X_m {s.to_display(exp.cycle.amplitude):.4g}{s.display_unit}, "
+            f"ω {exp.cycle.omega_rad_s:.4g} rad/s, {exp.cycle.cycles_used} periods")})
+        self.u = None
+        if number >= self.experiments:
+            self.experiment = None
+            if not self.options.dry_run:
+                self.manager._set_state(run, "writing")
+        else:
+            self.experiment = number + 1
+
+
+class _EventLogHandler(logging.Handler):
+    """The worker's log records of INFO and above as ``log`` events of its run."""
+
+    def __init__(self, events: EventLog, thread_id: int) -> None:
+        super().__init__(logging.INFO)
+        self.events = events
+        self.thread_id = thread_id
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.thread != self.thread_id:
+            return
+        try:
+            self.events.publish("log", {"level": record.levelname, "message": record.getMessage()})
+        except Exception:  # never let the page's log break the run
+            self.handleError(record)

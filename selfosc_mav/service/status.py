@@ -1,0 +1,326 @@
+"""The vehicle link the service holds: connected once, watched, reconnected after a loss or a reboot, and the
+status the page shows.
+
+:class:`LinkHolder` runs one watch thread. It connects through the link factory (for ``serve``:
+:func:`selfosc_mav.cli_common.connect`, the CLI's own connection, whose GCS heartbeat keeps running while the
+link is open); checks the vehicle's heartbeat every :data:`POLL_S`; and when the heartbeat has been gone for
+the link's own timeout (``status()`` raises) or the vehicle time went back (a reboot), closes the link and
+connects again, counting ``reconnects`` — never while a run or a restore is using the link (they see the loss
+themselves and end by their own safe paths; the reconnect follows). After each connect, and after each run,
+it reads the dialect and the current gains once (:meth:`LinkHolder.refresh_gains`).
+
+The heading, depth and telemetry rates come from a subscription to the vehicle's messages when the link has
+one (:class:`~selfosc_mav.link.mavlink.MavlinkLink`); any link also shows the samples a run reads (the
+:class:`~selfosc_mav.service.tap.RunLink` tap feeds :meth:`LinkHolder.note_sample`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from selfosc_mav.axes import Axis
+from selfosc_mav.design.dialects import ARDUSUB_ALIASES, ipd_parameter_names
+from selfosc_mav.errors import LinkError, ParameterTimeoutError, SelfOscError
+from selfosc_mav.link.base import Sample, VehicleLink
+from selfosc_mav.transaction import resolve_dialect
+
+__all__ = ["LinkFactory", "LinkHolder", "gain_names"]
+
+log = logging.getLogger(__name__)
+
+LinkFactory = Callable[[], VehicleLink]
+
+#: How often the watch thread looks at the vehicle's heartbeat [s].
+POLL_S = 0.5
+#: Wait between two failed connection attempts [s].
+RECONNECT_WAIT_S = 2.0
+#: Window of the received-rate count [s of host time].
+RATE_WINDOW_S = 2.0
+#: The messages whose rates the status shows (the measurement messages, the echo, the heartbeat).
+WATCHED = ("ATTITUDE", "GLOBAL_POSITION_INT", "RC_CHANNELS", "HEARTBEAT")
+#: Vehicle time this far behind the newest seen [s] is a reboot (the link's own rule, link/connection.py).
+REBOOT_BACKSTEP_S = 5.0
+#: Bound of the dialect probe and of the gains read of the status [s] (the page waits for neither).
+GAINS_TIMEOUT_S = 5.0
+
+_ARDUSUB_YAW = ["ATC_ANG_YAW_P", "ATC_RAT_YAW_P", "ATC_RAT_YAW_I", "ATC_RAT_YAW_D", "ATC_RAT_YAW_IMAX"]
+_ARDUSUB_DEPTH = ["depth_pos_p", "depth_vel_p", "depth_acc_p", "depth_acc_i", "depth_acc_d", "depth_acc_imax"]
+
+
+def gain_names(dialect: str) -> list[str]:
+    """The heading and depth gains the status shows for a parameter dialect (both axes)."""
+    if dialect == "ipd":
+        return ipd_parameter_names(Axis.YAW) + ipd_parameter_names(Axis.HEAVE)
+    era = 0 if dialect == "ardusub-4.7" else 1  # ARDUSUB_ALIASES: (4.7 master name, 4.6 name)
+    return _ARDUSUB_YAW + [ARDUSUB_ALIASES[key][era] for key in _ARDUSUB_DEPTH]
+
+
+class LinkHolder:
+    """The one vehicle link of the service, kept connected (see the module docstring).
+
+    Parameters
+    ----------
+    factory : callable
+        Opens a link and waits for the vehicle (raises LinkError/LinkTimeoutError when none answers).
+    url : str
+        The connection string, for the status.
+    gains : bool
+        Whether to read the dialect and gains after connecting (tests of the API turn it off for speed).
+    """
+
+    def __init__(self, factory: LinkFactory, url: str, *, gains: bool = True) -> None:
+        self._factory = factory
+        self.url = url
+        self._read_gains = gains
+        self._lock = threading.Lock()
+        self._use = threading.Lock()
+        """Held by whoever drives the vehicle or its parameters: a run, a restore, the gains read."""
+        self._link: VehicleLink | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.reconnects = 0
+        self.last_error: str | None = None
+        self._lost = False
+        self._heartbeat_age: float | None = None
+        self._armed: bool | None = None
+        self._mode: int | None = None
+        self._heading_deg: float | None = None
+        self._depth_m: float | None = None
+        self._arrivals: dict[str, deque[float]] = {}
+        self._newest_vehicle_s: float | None = None
+        self._rebooted = False
+        self.dialect: str | None = None
+        self.gains: dict[str, float] = {}
+        self._gains_wanted = True
+
+    # -- lifecycle -----------------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start the watch thread (connects in the background)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._watch, name="selfosc-link-watch", daemon=True)
+            self._thread.start()
+
+    def close(self) -> None:
+        """Stop watching and close the link (its close releases any override left held)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        with self._lock:
+            link, self._link = self._link, None
+        if link is not None:
+            link.close()
+
+    def connect_now(self) -> None:
+        """Connect in the calling thread if not connected (tests, and ``serve`` before it starts listening)."""
+        with self._lock:
+            if self._link is not None:
+                return
+        self._connect()
+
+    # -- use by a run or a restore ---------------------------------------------------------------------------
+
+    @property
+    def link(self) -> VehicleLink | None:
+        """The link if the vehicle is there now (heartbeat fresh), else None."""
+        with self._lock:
+            return None if self._lost else self._link
+
+    @contextmanager
+    def using(self, timeout_s: float = GAINS_TIMEOUT_S + 5.0) -> Iterator[VehicleLink]:
+        """The link, held for driving the vehicle or its parameters (no reconnect, no gains read meanwhile).
+
+        Raises LinkError when the vehicle is not there, TimeoutError when the link stays busy.
+        """
+        if not self._use.acquire(timeout=timeout_s):
+            raise TimeoutError("the vehicle link is busy (a run, a restore or a gains read)")
+        try:
+            link = self.link
+            if link is None:
+                raise LinkError(f"no vehicle on {self.url}: {self.last_error or 'no heartbeat'}")
+            yield link
+        finally:
+            self._use.release()
+            self._gains_wanted = True
+
+    @property
+    def busy(self) -> bool:
+        return self._use.locked()
+
+    # -- what a run's samples tell -----------------------------------------------------------------------------
+
+    def note_sample(self, axis: Axis, sample: Sample) -> None:
+        """A sample a run read: the heading or depth of the status (any link, also one without subscriptions)."""
+        with self._lock:
+            if axis == Axis.YAW:
+                self._heading_deg = math.degrees(sample.value) % 360.0
+            else:
+                self._depth_m = -sample.value
+
+    # -- the status ----------------------------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """The ``link`` and ``vehicle`` parts of ``GET /api/status`` (None where unknown)."""
+        now = time.monotonic()
+        with self._lock:
+            connected = self._link is not None and not self._lost
+            rates = {m: round(self._rate(m, now), 1) for m in WATCHED if m in self._arrivals}
+            return {
+                "link": {"url": self.url, "connected": connected, "last_heartbeat_age_s": self._heartbeat_age,
+                         "reconnects": self.reconnects, "error": None if connected else self.last_error},
+                "vehicle": {"armed": self._armed if connected else None, "mode": self._mode if connected else None,
+                            "heading_deg": self._heading_deg, "depth_m": self._depth_m, "telemetry_hz": rates,
+                            "dialect": self.dialect, "gains": dict(self.gains)},
+            }  # fmt: skip
+
+    def _rate(self, message: str, now: float) -> float:
+        times = self._arrivals[message]
+        while times and times[0] < now - RATE_WINDOW_S:
+            times.popleft()
+        return len(times) / RATE_WINDOW_S
+
+    # -- the watch thread ------------------------------------------------------------------------------------
+
+    def _watch(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                link = self._link
+            if link is None:
+                if not self._connect():
+                    self._stop.wait(RECONNECT_WAIT_S)
+                continue
+            try:
+                with self._subscription(link) as messages:
+                    self._watch_link(link, messages)
+            except Exception:  # the watch must not die: log, reconnect
+                log.exception("link watch of %s failed; reconnecting", self.url)
+                self._drop_link()
+
+    def _connect(self) -> bool:
+        try:
+            link = self._factory()
+        except (SelfOscError, OSError) as exc:
+            with self._lock:
+                self.last_error = f"cannot connect to {self.url}: {exc}"
+            log.warning("%s", self.last_error)
+            return False
+        with self._lock:
+            self._link, self._lost, self.last_error = link, True, None
+            self._newest_vehicle_s, self._rebooted = None, False
+            self._arrivals = {}
+        self._gains_wanted = True
+        self._poll(link)  # the status has the heartbeat's state as soon as it says "connected"
+        log.info("connected to system %d via %s", link.identity.system_id, self.url)
+        return True
+
+    def _watch_link(self, link: VehicleLink, messages: queue.Queue[Any] | None) -> None:
+        next_poll = 0.0
+        while not self._stop.is_set():
+            if messages is not None:
+                self._drain(messages, timeout_s=0.1)
+            else:
+                self._stop.wait(0.1)
+            now = time.monotonic()
+            if now < next_poll:
+                continue
+            next_poll = now + POLL_S
+            self._poll(link)
+            with self._lock:
+                gone = self._lost or self._rebooted
+            if gone and self._use.acquire(blocking=False):
+                try:  # idle: a fresh link (a run or a restore holding it ends on its own first)
+                    why = "vehicle rebooted" if self._rebooted else "heartbeat lost"
+                    log.warning("%s on %s: reconnecting", why, self.url)
+                    self._drop_link(why)
+                    with self._lock:
+                        self.reconnects += 1
+                finally:
+                    self._use.release()
+                return
+            if self._gains_wanted and not gone and self._read_gains and self._use.acquire(blocking=False):
+                try:
+                    self._gains_wanted = False
+                    self.refresh_gains(link)
+                finally:
+                    self._use.release()
+
+    def _poll(self, link: VehicleLink) -> None:
+        try:
+            status = link.status()
+        except LinkError as exc:
+            with self._lock:
+                if not self._lost:
+                    log.warning("vehicle heartbeat lost on %s: %s", self.url, exc)
+                self._lost, self.last_error, self._heartbeat_age = True, str(exc), None
+            return
+        with self._lock:
+            self._lost = False
+            self._armed, self._mode, self._heartbeat_age = status.armed, status.custom_mode, status.heartbeat_age_s
+
+    def _drop_link(self, why: str | None = None) -> None:
+        with self._lock:
+            link, self._link = self._link, None
+            if why is not None:
+                self.last_error = why
+        if link is not None:
+            try:
+                link.close()
+            except Exception as exc:  # a dead socket: nothing more to release
+                log.warning("closing the link to %s: %s", self.url, exc)
+
+    @contextmanager
+    def _subscription(self, link: VehicleLink) -> Iterator[queue.Queue[Any] | None]:
+        transport = getattr(link, "transport", None)
+        subscribe = getattr(transport, "subscribe", None)
+        if subscribe is None:  # a link without message subscriptions (the test fake): samples of runs only
+            yield None
+            return
+        with subscribe(WATCHED) as messages:
+            yield messages
+
+    def _drain(self, messages: queue.Queue[Any], timeout_s: float) -> None:
+        try:
+            msg = messages.get(timeout=timeout_s)
+        except queue.Empty:
+            return
+        while True:
+            self._take(msg)
+            try:
+                msg = messages.get_nowait()
+            except queue.Empty:
+                return
+
+    def _take(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        now = time.monotonic()
+        with self._lock:
+            self._arrivals.setdefault(mtype, deque()).append(now)
+            t_ms = getattr(msg, "time_boot_ms", None)
+            if t_ms is not None:
+                t = float(t_ms) / 1000.0
+                if self._newest_vehicle_s is not None and t < self._newest_vehicle_s - REBOOT_BACKSTEP_S:
+                    self._rebooted = True
+                self._newest_vehicle_s = t if self._newest_vehicle_s is None else max(t, self._newest_vehicle_s)
+            if mtype == "ATTITUDE":
+                self._heading_deg = math.degrees(float(msg.yaw)) % 360.0
+            elif mtype == "GLOBAL_POSITION_INT":
+                self._depth_m = -float(msg.relative_alt) / 1000.0
+
+    def refresh_gains(self, link: VehicleLink) -> None:
+        """Read the parameter dialect and the gains of both axes (logged, never raised: the status shows None)."""
+        try:
+            dialect = resolve_dialect(link, "auto", GAINS_TIMEOUT_S)
+            reads = link.read_params(gain_names(dialect), timeout_s=GAINS_TIMEOUT_S)
+        except (SelfOscError, ParameterTimeoutError) as exc:
+            log.info("gains of the status not read: %s", exc)
+            return
+        with self._lock:
+            self.dialect, self.gains = dialect, dict(reads.values)

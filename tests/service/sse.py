@@ -1,0 +1,29 @@
+"""Reading a text/event-stream in tests (TestClient or httpx)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import httpx
+
+
+def read_events(client: httpx.Client, url: str, until: str = "result", limit: int = 100_000,
+                headers: dict[str, str] | None = None) -> list[tuple[str, dict[str, Any]]]:
+    """(event, data) of the stream at ``url`` up to and including the first ``until`` event (or its end)."""
+    events: list[tuple[str, dict[str, Any]]] = []
+    kind, data = "message", ""
+    with client.stream("GET", url, headers=headers) as response:
+        assert response.status_code == 200, response.read()
+        assert response.headers["content-type"].startswith("text/event-stream")
+        for line in response.iter_lines():
+            if line.startswith("event: "):
+                kind = line.removeprefix("event: ")
+            elif line.startswith("data: "):
+                data = line.removeprefix("data: ")
+            elif line == "" and data:
+                events.append((kind, json.loads(data)))
+                if kind == until or len(events) >= limit:
+                    break
+                kind, data = "message", ""
+    return events
