@@ -138,8 +138,10 @@ def start_tune(page: Page, axis: str, *, dry_run: bool, verify: bool, arm: bool 
     set_checkbox(page, "opt-verify", verify)
     set_checkbox(page, "opt-arm", arm)
     page.wait("Start enabled", lambda: page.by_id("start-button").is_enabled())
+    before = page.text("live-id") if page.visible("live-panel") else ""
     page.by_id("start-button").click()
-    page.wait("the live view", lambda: page.visible("live-panel") and page.text("live-id"))
+    page.wait("the live view of the new run", lambda: page.visible("live-panel") and page.text("live-id") not in
+              ("", before))
     return page.text("live-id")
 
 
@@ -157,8 +159,9 @@ def wait_result(page: Page, run_id: str, timeout_s: float) -> str:
 
 
 def restore_backup(page: Page, name: str | None = None) -> str:
-    """Restore… on a backup (the first, or ``name``), cancel once, then confirm; returns the page's message."""
-    selector = f'tr[data-backup="{name}"] button.restore' if name else "#backup-table button.restore"
+    """Restore… on a backup (the first, or the one whose name ends with ``name``), cancel once, then confirm;
+    returns the page's message."""
+    selector = f'tr[data-backup$="{name}"] button.restore' if name else "#backup-table button.restore"
     page.wait("a backup to restore", lambda: page.css(selector))
     page.css(selector)[0].click()
     page.wait("the confirmation dialog", lambda: page.visible("restore-dialog"))
@@ -167,6 +170,7 @@ def restore_backup(page: Page, name: str | None = None) -> str:
     assert "Restor" not in page.text("restore-message"), "Cancel must restore nothing"
     page.css(selector)[0].click()
     page.wait("the confirmation dialog", lambda: page.visible("restore-dialog"))
+    page.wait("the backup's values in the dialog", lambda: "_" in page.text("restore-params"))
     page.shot("restore-confirmation")
     page.by_id("restore-confirm").click()
     return str(page.wait("the restore outcome", lambda: (m := page.text("restore-message")) and "…" not in m and m))

@@ -52,6 +52,12 @@ def tiny_png(width: int = 64, height: int = 32) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b"")
 
 
+def backup_text() -> bytes:
+    """A backup as selfosc-mav writes one: a commented header, then NAME VALUE lines."""
+    return ("# selfosc-mav parameter backup\n# dialect: ipd\n"
+            + "".join(f"{k:<12} {v}\n" for k, v in OLD_GAINS.items())).encode()
+
+
 def now_utc() -> str:
     return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
@@ -80,21 +86,22 @@ class StubRun:
     def run(self) -> None:
         """Stream the oscillation; then the result (or ``stopped`` at once when asked)."""
         self.emit("state", {"state": "running"})
-        self.emit("log", {"level": "info", "message": f"{self.axis}: relay experiment 1 of 1"})
+        self.emit("log", {"level": "INFO", "message": f"{self.axis}: relay experiment 1 of 1"})
         t, dt, period = 0.0, 0.02, 1.6
         while t < self.run_s:
             if self.stop_asked.wait(dt / 2):
-                self.emit("log", {"level": "warning", "message": "stopped by the pilot: override released"})
+                self.emit("log", {"level": "WARNING", "message": "stopped by the pilot: override released"})
                 self.error = "stopped by the pilot"
                 self.finished_utc = now_utc()
                 self.emit("state", {"state": "stopped"})
                 return
-            x = 0.24 * math.sin(2 * math.pi * t / period)
+            x = 13.8 * math.sin(2 * math.pi * t / period)  # display units, as the service sends: degrees
             u = 0.5 if math.cos(2 * math.pi * t / period) > 0 else -0.5
             self.emit("sample", {"t": round(t, 3), "x": x, "u": u, "experiment": 1})
             if int(t / dt) % 10 == 0:
-                self.emit("progress", {"experiment": 1, "cycles": int(t / period), "x_m": 0.24 if t > period
-                                       else None, "period_s": period if t > period else None,
+                self.emit("progress", {"experiment": 1, "experiments": 1, "cycles": int(t / period),
+                                       "x_m": 13.8 if t > period else None, "unit": "°",
+                                       "period_s": period if t > period else None,
                                        "time_left_s": round(self.run_s - t, 2), "phase": "relay"})
             t += dt
         self.emit("state", {"state": "writing"})
@@ -106,7 +113,7 @@ class StubRun:
         self.report = report
         stem = f"yaw-{self.id}"
         self.files = {f"{stem}.json": json.dumps(report).encode(), f"{stem}.png": tiny_png(),
-                      BACKUP_NAME: "".join(f"{k},{v}\n" for k, v in OLD_GAINS.items()).encode()}
+                      BACKUP_NAME: backup_text()}
         self.finished_utc = now_utc()
         self.emit("result", {"report": report})
         self.emit("state", {"state": "done"})
@@ -134,7 +141,11 @@ class StubService:
     def __init__(self, run_s: float = 3.0) -> None:
         self.token = secrets.token_urlsafe(16)
         self.run_s = run_s
-        self.runs: list[StubRun] = []
+        # An earlier run whose backup is there to restore, named as the service names backups: "RUN/FILE"
+        earlier = StubRun("0000", "yaw", {}, 0.0)
+        earlier.state, earlier.finished_utc, earlier.error = "failed", now_utc(), "an earlier run (stub)"
+        earlier.files = {BACKUP_NAME: backup_text()}
+        self.runs: list[StubRun] = [earlier]
         self.restored: list[str] = []
         self.lock = threading.Lock()
 
@@ -163,7 +174,7 @@ class StubService:
         with self.lock:
             if self.current() is not None:
                 return 409, {"error": "a run is going: stop it or wait for it to end"}
-            run = StubRun(f"{len(self.runs) + 1:04d}", body["axis"], options, self.run_s)
+            run = StubRun(f"{len(self.runs):04d}", body["axis"], options, self.run_s)
             self.runs.append(run)
         threading.Thread(target=run.run, daemon=True).start()
         return 202, {"id": run.id}
@@ -172,7 +183,8 @@ class StubService:
         return next((r for r in self.runs if r.id == run_id), None)
 
     def backups(self) -> list[dict[str, Any]]:
-        return [{"name": BACKUP_NAME, "axis": "yaw", "created_utc": "2026-12-16T20:00:00Z", "params": OLD_GAINS}]
+        return [{"name": f"0000/{BACKUP_NAME}", "axis": "yaw", "created_utc": "2026-12-16T20:00:00Z",
+                 "params": len(OLD_GAINS), "dialect": "ipd", "made_for": "tune yaw"}]
 
 
 class Handler(BaseHTTPRequestHandler):

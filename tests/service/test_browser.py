@@ -90,6 +90,6 @@ def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureReq
                                                                                  page.css("td.downloads a")})
 
         message = restore_backup(page, backup.group(1))
-        assert message.startswith(f"Restored {backup.group(1)}"), message
+        assert message.startswith("Restored ") and backup.group(1) in message, message
         page.shot("restored")
         assert page.severe_console_errors() == []

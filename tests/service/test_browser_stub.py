@@ -38,7 +38,7 @@ def test_page_against_stub(stub: stub_api.StubServer, request: pytest.FixtureReq
 
         run_id = start_tune(page, "yaw", dry_run=True, verify=False)
         wait_progress(page)
-        # While it runs: Start is refused with the reason, Stop is there; X_m shown in degrees (0.24 rad)
+        # While it runs: Start is refused with the reason, Stop is there; X_m in the display unit the event names
         assert not page.by_id("start-button").is_enabled()
         assert "a run is going" in page.text("start-reason")
         assert page.by_id("stop-button").is_enabled() and "13.8°" in page.text("pg-xm")
@@ -49,7 +49,8 @@ def test_page_against_stub(stub: stub_api.StubServer, request: pytest.FixtureReq
         page.wait("Stop gone with the run", lambda: not page.visible("stop-button"))
         assert "linear model" in page.text("result-model")
         assert "Stable by condition (23)" in page.text("result-stability")
-        assert "IPD_YAW_KP" in page.text("result-params") and "0.5" in page.text("result-params")  # before → new
+        # before (from the run's backup file) → new (written) → read back
+        page.wait("the values before", lambda: "IPD_YAW_KP 0.5 0.7372 0.7372" in page.text("result-params"))
         page.wait("the run's plot", lambda: page.by_id("result-png").get_attribute("naturalWidth") == "64")
         page.shot("result")
         page.wait("downloads in the history", lambda: {a.text for a in page.css("td.downloads a")} >=
@@ -69,8 +70,8 @@ def test_page_against_stub(stub: stub_api.StubServer, request: pytest.FixtureReq
         page.shot("stopped")
 
         message = restore_backup(page)
-        assert message.startswith("Restored backup-falcon-yaw-"), message
-        assert stub.service.restored == [stub_api.BACKUP_NAME]  # one restore: the Cancel sent nothing
+        assert message.startswith("Restored 0000/backup-falcon-yaw-"), message
+        assert stub.service.restored == [f"0000/{stub_api.BACKUP_NAME}"]  # one restore: the Cancel sent nothing
         page.shot("restored")
         assert page.severe_console_errors() == []
 

@@ -28,7 +28,7 @@ function el(tag, attrs = {}, ...children) {
     else if (key.startsWith("on")) node.addEventListener(key.slice(2), value);
     else node.setAttribute(key, value);
   }
-  for (const child of children.flat()) {
+  for (const child of children.flat(Infinity)) {
     if (child !== null && child !== undefined) node.append(child instanceof Node ? child : String(child));
   }
   return node;
@@ -93,7 +93,7 @@ function renderStatus() {
   chip("st-link", `${linkText} · reconnects ${link.reconnects ?? 0}`, link.connected ? "good" : "bad");
   $("st-link").title = `MAVLink connection ${link.url || ""}`;
   chip("st-armed", vehicle.armed ? "ARMED" : "disarmed", vehicle.armed ? "warn" : "neutral");
-  chip("st-mode", `mode ${vehicle.mode ?? "—"}`, "neutral");
+  chip("st-mode", `mode ${modeName(vehicle.mode)}`, "neutral");
   chip("st-heading", `heading ${vehicle.heading_deg == null ? "—" : fmt(vehicle.heading_deg, 4) + "°"}`, "neutral");
   chip("st-depth", `depth ${vehicle.depth_m == null ? "—" : fmt(vehicle.depth_m, 3) + " m"}`, "neutral");
   const rates = Object.entries(vehicle.telemetry_hz || {}).map(([msg, hz]) => `${msg} ${fmt(hz, 4)} Hz`);
@@ -102,6 +102,15 @@ function renderStatus() {
   const gains = Object.entries(vehicle.gains || {}).map(([k, v]) => `${k} = ${fmt(v)}`);
   $("st-dialect").title = gains.length ? `current gains:\n${gains.join("\n")}` : "parameter dialect";
   updateStartButton();
+}
+
+// ArduSub's custom modes (ArduSub/mode.h), for a service that reports the number.
+const ARDUSUB_MODES = { 0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 7: "CIRCLE", 9: "SURFACE",
+  16: "POSHOLD", 19: "MANUAL", 20: "MOTOR_DETECT", 21: "SURFTRAK" };
+
+function modeName(mode) {
+  if (mode === null || mode === undefined) return "—";
+  return typeof mode === "number" ? ARDUSUB_MODES[mode] || String(mode) : String(mode);
 }
 
 function startBlockedReason() {
@@ -236,38 +245,51 @@ function openStream(id) {
   });
   on("sample", addSample);
   on("progress", showProgress);
-  on("state", (d) => { setRunState(d.state); if (TERMINAL.has(d.state)) finish(id); });
+  on("state", (d) => {
+    setRunState(d.state);
+    // The result event follows the final state; wait for it (its files are saved by then), or fetch anyway.
+    if (TERMINAL.has(d.state)) run.finishTimer = setTimeout(() => finish(id), 1500);
+  });
   on("log", (d) => addLog(d.level, d.message));
-  on("result", (d) => { if (d.report) renderResult({ id, axis: run.axis, state: run.state, report: d.report, files: [], notes: d.report.notes || [] }); });
+  on("result", (d) => {
+    run.result = { id, axis: run.axis, state: d.state || run.state, report: d.report || null, files: [],
+      notes: d.notes || (d.report && d.report.notes) || [], error: d.error || null };
+    renderResult(run.result);
+    finish(id);
+  });
 }
 
+// Samples and progress come in display units (heading in degrees, depth in metres, as the CLI's progress line);
+// experiment null marks the samples after the relay experiments (the verification step).
 function addSample(s) {
   const run = state.run;
-  const key = s.experiment ?? 0;
+  const key = s.experiment == null ? "verification" : s.experiment;
   if (!run.series.has(key)) run.series.set(key, { t: [], x: [], u: [] });
   const series = run.series.get(key);
   // A reconnected stream may replay what was already drawn: keep time increasing within an experiment.
   if (series.t.length && s.t <= series.t[series.t.length - 1]) return;
   series.t.push(s.t);
-  series.x.push(s.x);
-  series.u.push(s.u);
+  series.x.push(s.x == null ? NaN : s.x);
+  series.u.push(s.u == null ? NaN : s.u);
   run.lastExperiment = key;
   scheduleDraw();
 }
 
 function showProgress(p) {
-  const axis = state.run.axis;
+  const unit = p.unit ?? (AXES[state.run.axis] || AXES.depth).unit.trim();
   $("pg-phase").textContent = p.phase ?? "—";
-  $("pg-experiment").textContent = p.experiment ?? "—";
+  $("pg-experiment").textContent = p.experiment == null ? "—"
+    : p.experiments ? `${p.experiment} of ${p.experiments}` : String(p.experiment);
   $("pg-cycles").textContent = p.cycles ?? "—";
-  $("pg-xm").textContent = axisValue(axis, p.x_m);
+  $("pg-xm").textContent = p.x_m == null ? "—" : `${fmt(p.x_m, 3)}${unit === "m" ? " m" : unit}`;
   $("pg-period").textContent = p.period_s == null ? "—" : `${fmt(p.period_s, 3)} s`;
   $("pg-left").textContent = p.time_left_s == null ? "—" : `${fmt(p.time_left_s, 3)} s`;
 }
 
 function addLog(level, message) {
   const list = $("live-log");
-  list.append(el("li", { class: `log-${level}` }, `${level}: ${message}`));
+  const lower = String(level || "info").toLowerCase();
+  list.append(el("li", { class: `log-${lower}` }, `${lower}: ${message}`));
   while (list.children.length > 200) list.firstChild.remove();
   list.scrollTop = list.scrollHeight;
 }
@@ -282,10 +304,11 @@ function scheduleDraw() {
     const series = run.series.get(run.lastExperiment);
     if (!series) return;
     const a = AXES[run.axis] || AXES.depth;
+    const title = run.lastExperiment === "verification" ? "verification step" : `experiment ${run.lastExperiment}`;
     drawPlot($("live-plot"), series.t, [
-      { y: series.x.map((v) => v * a.scale), color: "#0b63c5", label: `x [${a.unit.trim()}]`, side: "left" },
-      { y: series.u, color: "#d9480f", label: "relay u", side: "right", step: true },
-    ], `experiment ${run.lastExperiment}: t [s]`);
+      { y: series.x, color: "#0b63c5", label: `${a.name} [${a.unit.trim()}]`, side: "left" },
+      { y: series.u, color: "#d9480f", label: "command u", side: "right", step: true },
+    ], `${title}: t [s]`);
   });
 }
 
@@ -351,17 +374,22 @@ async function syncRun(id) {
   if (!r.ok || !state.run || state.run.id !== id) return;
   if (r.data.axis) state.run.axis = r.data.axis;
   setRunState(r.data.state);
-  if (TERMINAL.has(r.data.state)) finish(id, r.data);
+  if (TERMINAL.has(r.data.state)) finish(id);
 }
 
-async function finish(id, detail) {
+// The run ended: stop listening, show the result with its files (the detail the service saved; the result
+// event's copy where the detail has no report yet), refresh the history.
+async function finish(id) {
   const run = state.run;
   if (!run || run.id !== id || run.finished) return;
   run.finished = true;
   if (run.source) run.source.close();
   clearTimeout(run.retry);
-  const data = detail || (await api("GET", `/api/runs/${encodeURIComponent(id)}`)).data;
-  if (data) renderResult(data);
+  clearTimeout(run.finishTimer);
+  const r = await api("GET", `/api/runs/${encodeURIComponent(id)}`);
+  const detail = r.ok ? r.data : null;
+  if (detail && (detail.report || !run.result)) renderResult(detail);
+  else if (run.result) renderResult({ ...run.result, files: (detail && detail.files) || [] });
   $("live-conn").textContent = "";
   refreshHistory();
   refreshStatus();

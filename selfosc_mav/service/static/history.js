@@ -42,19 +42,25 @@ async function showRun(id) {
 function renderBackups() {
   const rows = state.backups.map((b) => el("tr", { "data-backup": b.name },
     el("td", {}, el("code", {}, b.name)), el("td", {}, b.axis || "—"), el("td", {}, b.created_utc || "—"),
-    el("td", {}, Object.keys(b.params || {}).length),
+    el("td", {}, typeof b.params === "number" ? b.params : Object.keys(b.params || {}).length),
     el("td", {}, el("button", { type: "button", class: "small restore", onclick: () => askRestore(b) }, "Restore…"))));
   $("backup-table").tBodies[0].replaceChildren(...rows);
 }
 
-function askRestore(backup) {
+async function askRestore(backup) {
   const dialog = $("restore-dialog");
   $("restore-name").textContent = backup.name;
-  $("restore-params").tBodies[0].replaceChildren(...Object.entries(backup.params || {}).map(([k, v]) =>
-    el("tr", {}, el("td", {}, k), el("td", {}, fmt(v)))));
+  const facts = [backup.vehicle, backup.dialect && `dialect ${backup.dialect}`, backup.made_for].filter(Boolean);
+  $("restore-facts").textContent = facts.join(" · ");
+  const body = $("restore-params").tBodies[0];
+  body.replaceChildren(el("tr", {}, el("td", {}, "reading the backup…")));
   dialog.returnValue = "";
   dialog.onclose = () => { if (dialog.returnValue === "confirm") restore(backup.name); };
   dialog.showModal();
+  const values = await backupValues(backup.name, []);
+  const entries = Object.entries(values);
+  body.replaceChildren(...(entries.length ? entries.map(([k, v]) => el("tr", {}, el("td", {}, k), el("td", {}, fmt(v))))
+    : [el("tr", {}, el("td", {}, "(the values could not be read here; the service checks the file before writing)"))]));
 }
 
 async function restore(name) {

@@ -79,20 +79,58 @@ function designSection(r) {
     (d.notes || []).length ? el("ul", {}, d.notes.map((n) => el("li", {}, n))) : null);
 }
 
-function paramsSection(r) {
+// A parameter file's values: "NAME VALUE" or "NAME,VALUE" lines, "#" comments (selfosc-mav backups, .parm).
+function parseParm(text) {
+  const values = {};
+  for (const line of text.split(/\r?\n/)) {
+    const m = line.replace(/#.*/, "").trim().match(/^([A-Za-z0-9_]+)[\s,]+([-+0-9.eE]+)$/);
+    if (m) values[m[1]] = Number(m[2]);
+  }
+  return values;
+}
+
+// The URL of a backup: the run's file (GET /api/runs/{id}/files/{name}); a backup named "RUN/FILE" by the
+// backups list is the file FILE of run RUN.
+function backupUrl(name, files) {
+  const base = baseName(name);
+  const file = (files || []).find((f) => baseName(f.name) === base);
+  if (file) return file.url;
+  const parts = String(name).split("/");
+  return parts.length === 2 ? `/api/runs/${encodeURIComponent(parts[0])}/files/${encodeURIComponent(parts[1])}` : null;
+}
+
+async function backupValues(name, files) {
+  const listed = state.backups.find((b) => baseName(b.name) === baseName(name));
+  if (listed && listed.params && typeof listed.params === "object") return listed.params;
+  const url = backupUrl(name, files) || (listed ? backupUrl(listed.name, []) : null);
+  if (!url) return {};
+  try {
+    const response = await fetch(url, { cache: "no-store" });
+    return response.ok ? parseParm(await response.text()) : {};
+  } catch {
+    return {};
+  }
+}
+
+function paramsSection(r, files) {
   const planned = r.params_planned || {};
   const written = r.params_written || {};
   const names = [...new Set([...Object.keys(planned), ...Object.keys(written)])];
-  const backup = state.backups.find((b) => b.name === baseName(r.backup));
-  const old = (backup && backup.params) || {};
   const wasWritten = Object.keys(written).length > 0;
-  const rows = names.map((n) => [
-    n, n in old ? fmt(old[n]) : "—", fmt(n in written ? written[n] : planned[n]),
-    n in (r.readback || {}) ? fmt(r.readback[n]) : "—",
-  ]);
+  const before = new Map(names.map((n) => [n, el("td", { class: "before" }, "—")]));
+  const rows = names.map((n) => el("tr", {}, el("td", {}, n), before.get(n),
+    el("td", {}, fmt(n in written ? written[n] : planned[n])),
+    el("td", {}, n in (r.readback || {}) ? fmt(r.readback[n]) : "—")));
+  if (r.backup) {
+    backupValues(r.backup, files).then((old) => {
+      for (const [n, cell] of before) if (n in old) cell.textContent = fmt(old[n]);
+    });
+  }
   return el("section", { class: "result-block", id: "result-params" },
     el("h3", {}, wasWritten ? "Parameters written (before → new)" : "Parameters the design asks for (not written)"),
-    table(["parameter", "before", wasWritten ? "new" : "would be", "read back"], rows),
+    el("table", { class: "data" },
+      el("thead", {}, el("tr", {}, ["parameter", "before", wasWritten ? "new" : "would be", "read back"].map((h) => el("th", {}, h)))),
+      el("tbody", {}, rows)),
     r.backup ? el("p", {}, `Backup of the previous values: ${baseName(r.backup)} — Restore it from the table below to undo.`) : null);
 }
 
@@ -144,7 +182,7 @@ function renderResult(detail) {
   const axis = (r && r.axis) || detail.axis;
   const body = [];
   if (detail.error && detail.state !== "failed") body.push(el("p", { class: "error" }, detail.error));
-  if (r) body.push(modelSection(r, axis), designSection(r), paramsSection(r), verificationSection({ ...r, axis }, files));
+  if (r) body.push(modelSection(r, axis), designSection(r), paramsSection(r, files), verificationSection({ ...r, axis }, files));
   body.push(notesSection(detail), filesSection(files));
   $("result-body").replaceChildren(...body.filter(Boolean));
 }
