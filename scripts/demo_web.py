@@ -57,6 +57,7 @@ def main() -> int:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, end)
+    signal.signal(signal.SIGINT, end)  # also when started in the background, where SIGINT comes in ignored
     try:
         service, url = start_service(host_port, args.profile, args.out, args.http)
         print(f"\nopen {url} in a browser (service PID {service.pid}); Ctrl-C ends both\n", flush=True)
