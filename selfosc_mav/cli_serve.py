@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import logging
+import os
 import socket
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,14 @@ the results, every run of --out with its files, and restore of any backup.
 --http binds the loopback address by default; any other address (e.g. 0.0.0.0 on a BlueOS vehicle, for the
 pilot's laptop) needs --allow-remote: anyone who reaches the port can then tune the vehicle. Port 0 picks a
 free port; the line "serving on http://HOST:PORT/" gives it.
+
+Every POST (start, stop, restore) needs the header X-Selfosc-Token with the token the page carries (a fresh
+random one per process), so other web pages cannot drive the vehicle. A script that talks to the API without
+the page sets the token itself: SELFOSC_SERVE_TOKEN=... in the environment of the service.
 """
+
+#: Environment variable giving the service's token (default: a fresh random one per process).
+TOKEN_ENV = "SELFOSC_SERVE_TOKEN"
 
 
 class ServeOptions(GlobalOptions):
@@ -118,7 +126,8 @@ def _run_serve(args: argparse.Namespace) -> int:
     for handler in root.handlers:
         handler.setLevel(root.level)
     logging.getLogger("selfosc_mav").setLevel(min(logging.INFO, root.level))
-    app = create_app(lambda: connect(args), args.out, profile, url=args.connect)
+    token = os.environ.get(TOKEN_ENV) or None
+    app = create_app(lambda: connect(args), args.out, profile, url=args.connect, token=token)
     sock = _bind(host, port)
     shown = f"[{host}]" if ":" in host else host
     print(f"serving on http://{shown}:{sock.getsockname()[1]}/ (vehicle {args.connect}, profile {profile.name}, "

@@ -238,6 +238,8 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
             raise ApiError(exc.status, str(exc)) from None
         if manager.current is not None:
             raise ApiError(409, f"run {manager.current.id} is going: restore after it ends; nothing written")
+        if holder.user == "restore":
+            raise ApiError(409, "another restore is writing parameters; nothing written")
         return await asyncio.to_thread(_restore, holder, path, name, out_dir)
 
     return app
@@ -245,7 +247,7 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
 
 def _restore(holder: LinkHolder, path: Path, name: str, out_dir: Path) -> dict[str, Any]:
     try:
-        with holder.using(timeout_s=1.0) as link:
+        with holder.using("restore") as link:
             return restore_file(link, path, name, out_dir)
     except TimeoutError as exc:
         raise ApiError(409, f"{exc}; nothing written") from None

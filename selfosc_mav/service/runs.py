@@ -158,8 +158,8 @@ class RunManager:
             if self._current is not None:
                 raise RunConflict(f"run {self._current.id} ({self._current.api_axis}) is {self._current.state}; "
                                   "wait for it to end or stop it")
-            if self.holder.busy:
-                raise RunConflict("the vehicle link is busy (a restore or a gains read); try again in a moment")
+            if self.holder.user == "restore":
+                raise RunConflict("a restore is writing parameters: start the run after it ends")
             if self.holder.link is None:
                 raise VehicleNotReady(f"vehicle not ready: no heartbeat on {self.holder.url} "
                                       f"({self.holder.last_error or 'not connected yet'})")
@@ -211,7 +211,7 @@ class RunManager:
         handler = _EventLogHandler(run.events, threading.get_ident())
         logging.getLogger("selfosc_mav").addHandler(handler)
         try:
-            with self.holder.using() as link:
+            with self.holder.using("run") as link:
                 tap = RunLink(link, feed.on_sample, feed.on_override)
                 with self._lock:
                     run.link = tap

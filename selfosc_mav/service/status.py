@@ -50,6 +50,8 @@ WATCHED = ("ATTITUDE", "GLOBAL_POSITION_INT", "RC_CHANNELS", "HEARTBEAT")
 REBOOT_BACKSTEP_S = 5.0
 #: Bound of the dialect probe and of the gains read of the status [s] (the page waits for neither).
 GAINS_TIMEOUT_S = 5.0
+#: How long a run or a restore waits for the gains read to end [s] (three reads of GAINS_TIMEOUT_S at most).
+USE_WAIT_S = 4 * GAINS_TIMEOUT_S
 
 _ARDUSUB_YAW = ["ATC_ANG_YAW_P", "ATC_RAT_YAW_P", "ATC_RAT_YAW_I", "ATC_RAT_YAW_D", "ATC_RAT_YAW_IMAX"]
 _ARDUSUB_DEPTH = ["depth_pos_p", "depth_vel_p", "depth_acc_p", "depth_acc_i", "depth_acc_d", "depth_acc_imax"]
@@ -100,6 +102,8 @@ class LinkHolder:
         self.dialect: str | None = None
         self.gains: dict[str, float] = {}
         self._gains_wanted = True
+        self.user: str | None = None
+        """Who holds the link now: "run", "restore", "gains" or None."""
 
     # -- lifecycle -----------------------------------------------------------------------------------------
 
@@ -135,25 +139,24 @@ class LinkHolder:
             return None if self._lost else self._link
 
     @contextmanager
-    def using(self, timeout_s: float = GAINS_TIMEOUT_S + 5.0) -> Iterator[VehicleLink]:
-        """The link, held for driving the vehicle or its parameters (no reconnect, no gains read meanwhile).
+    def using(self, purpose: str, timeout_s: float = USE_WAIT_S) -> Iterator[VehicleLink]:
+        """The link, held for ``purpose`` ("run", "restore") of driving the vehicle or its parameters (no
+        reconnect, no gains read meanwhile); waits for a gains read to end.
 
         Raises LinkError when the vehicle is not there, TimeoutError when the link stays busy.
         """
         if not self._use.acquire(timeout=timeout_s):
-            raise TimeoutError("the vehicle link is busy (a run, a restore or a gains read)")
+            raise TimeoutError(f"the vehicle link is busy ({self.user or 'reading the gains'})")
+        self.user = purpose
         try:
             link = self.link
             if link is None:
                 raise LinkError(f"no vehicle on {self.url}: {self.last_error or 'no heartbeat'}")
             yield link
         finally:
+            self.user = None
             self._use.release()
             self._gains_wanted = True
-
-    @property
-    def busy(self) -> bool:
-        return self._use.locked()
 
     # -- what a run's samples tell -----------------------------------------------------------------------------
 
@@ -246,10 +249,12 @@ class LinkHolder:
                     self._use.release()
                 return
             if self._gains_wanted and not gone and self._read_gains and self._use.acquire(blocking=False):
+                self.user = "gains"
                 try:
                     self._gains_wanted = False
                     self.refresh_gains(link)
                 finally:
+                    self.user = None
                     self._use.release()
 
     def _poll(self, link: VehicleLink) -> None:
