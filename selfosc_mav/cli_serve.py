@@ -132,7 +132,8 @@ def _run_serve(args: argparse.Namespace) -> int:
     shown = f"[{host}]" if ":" in host else host
     print(f"serving on http://{shown}:{sock.getsockname()[1]}/ (vehicle {args.connect}, profile {profile.name}, "
           f"runs in {args.out})", flush=True)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+    # open event streams get 5 s to end on SIGTERM/Ctrl-C; then the shutdown stops a run by the Ctrl-C path
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on", timeout_graceful_shutdown=5))
     try:
         server.run(sockets=[sock])
     finally:

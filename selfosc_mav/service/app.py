@@ -46,7 +46,7 @@ from selfosc_mav.service.events import EventLog, format_sse
 from selfosc_mav.service.history import backup_path, list_backups, list_runs, run_detail, run_file, run_files
 from selfosc_mav.service.options import RunRequest, describe_validation, parse_axis
 from selfosc_mav.service.restoring import RestoreRefused, check_file, restore_file
-from selfosc_mav.service.runs import TERMINAL, RunConflict, RunManager, VehicleNotReady
+from selfosc_mav.service.runs import RunConflict, RunManager, VehicleNotReady
 from selfosc_mav.service.status import LinkFactory, LinkHolder
 
 __all__ = ["STATIC_DIR", "TOKEN_HEADER", "create_app"]
@@ -179,8 +179,8 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
         live = manager.get(run_id)
         files = [{"name": f.name, "kind": f.kind, "url": f"/api/runs/{quote(run_id)}/files/{quote(f.name)}"}
                  for f in run_files(out_dir, run_id) or []]
-        if live is not None and live.state not in TERMINAL:
-            return {**live.brief(), "report": None, "files": files, "notes": live.notes, "error": None}
+        if live is not None:  # this process's run: its memory is the newest word
+            return {**live.brief(), "report": live.report, "files": files, "notes": live.notes, "error": live.error}
         detail = run_detail(out_dir, run_id)
         if detail is None:
             raise ApiError(404, f"no run {run_id!r} in {out_dir}")

@@ -30,8 +30,9 @@ from typing import Any, cast
 from selfosc_mav.analysis import AnalyzedExperiment, experiment_plans
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.config import VehicleProfile
-from selfosc_mav.errors import ExperimentAbort, SelfOscError
+from selfosc_mav.errors import ConfigError, ExperimentAbort, SelfOscError
 from selfosc_mav.experiment.plan import Progress
+from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.files import write_atomic
 from selfosc_mav.link.base import PWM_NEUTRAL_US, Sample, VehicleLink, pwm_to_command
 from selfosc_mav.report import human_summary
@@ -222,7 +223,7 @@ class RunManager:
                                      on_experiment=feed.on_experiment)
             self._finish(run, "done", text=human_summary(outcome.report))
         except KeyboardInterrupt:  # StopRequested: the Ctrl-C path released the override, wrote nothing more
-            run.notes.append("stopped from the web page: RC override released, nothing more written")
+            run.notes.append(f"stopped from the web page: {_release_outcome(run.folder)}, nothing more written")
             self._finish(run, "stopped", exit_="stopped")
         except ExperimentAbort as abort:
             stopped = run.stop_requested and abort.reason == "interrupted"
@@ -250,8 +251,11 @@ class RunManager:
         else:
             run.exit, run.summary = exit_, error
         run.finished_utc = _now()
-        self._set_state(run, state)
-        self._save(run)
+        changed = run.state != state
+        run.state = state
+        self._save(run)  # on disk before anyone hears of the end (the page then asks for the run)
+        if changed:
+            run.events.publish("state", {"state": state})
         run.events.publish("result", {"state": state, "report": run.report, "summary": text, "error": error,
                                       "exit": run.exit, "notes": run.notes})
         run.events.close()
@@ -289,6 +293,21 @@ def load_report(folder: Path) -> dict[str, Any] | None:
         if report is not None:
             return report
     return None
+
+
+def _release_outcome(folder: Path) -> str:
+    """What the newest record of a run says of the override's release, in words."""
+    paths = sorted([*folder.glob("*.record.json"), *folder.glob("*.record.jsonl")], key=lambda p: p.stat().st_mtime)
+    if not paths:
+        return "no RC override was held"
+    try:
+        confirmed = RunRecord.load(paths[-1]).release_confirmed
+    except ConfigError as exc:
+        log.warning("%s", exc)
+        confirmed = None
+    if confirmed is False:
+        return "RC override release NOT confirmed by the vehicle: check it now (send neutral or disarm)"
+    return "RC override released" + (" (confirmed by the vehicle)" if confirmed else "")
 
 
 class _Feed:

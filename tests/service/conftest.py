@@ -39,9 +39,9 @@ class GatedLink(FakeLink):
         return super().next_sample(axis, timeout_s)
 
 
-def falcon_link(**kwargs: Any) -> GatedLink:
+def falcon_link(cls: type[GatedLink] = GatedLink, **kwargs: Any) -> GatedLink:
     # the true models of paper Tables 1 and 3 behind 600 N·m / 400 N full-scale commands (as tests/unit)
-    return GatedLink(
+    return cls(
         yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0),
         heave=FakePlant(alpha=130.0, k_lin=200.0, k_quad=20.0, delta=10.0, full_scale=400.0, x0=-5.0),
         sample_rate_hz=200.0, armed=True, **kwargs,
@@ -122,3 +122,21 @@ def service_factory(tmp_path: Path) -> Iterator[ServiceFactory]:
 @pytest.fixture
 def service(service_factory: ServiceFactory) -> Service:
     return service_factory()
+
+
+class PausingLink(GatedLink):
+    """A GatedLink that closes its gate at the fifth sample after a parameter was written (in the verification
+    step), once; ``paused`` tells when."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.paused = threading.Event()
+        self.after_writes = 0
+
+    def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
+        if self.param_writes and not self.paused.is_set():
+            self.after_writes += 1
+            if self.after_writes == 5:  # a few samples into the step
+                self.gate.clear()
+                self.paused.set()
+        return super().next_sample(axis, timeout_s)

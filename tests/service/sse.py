@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import Any
 
 import httpx
 
 
 def read_events(client: httpx.Client, url: str, until: str = "result", limit: int = 100_000,
-                headers: dict[str, str] | None = None) -> list[tuple[str, dict[str, Any]]]:
-    """(event, data) of the stream at ``url`` up to and including the first ``until`` event (or its end)."""
+                headers: dict[str, str] | None = None,
+                on_event: Callable[[str, dict[str, Any]], None] | None = None) -> list[tuple[str, dict[str, Any]]]:
+    """(event, data) of the stream at ``url`` up to and including the first ``until`` event (or its end);
+    ``on_event`` sees each as it arrives."""
     events: list[tuple[str, dict[str, Any]]] = []
     kind, data = "message", ""
     with client.stream("GET", url, headers=headers) as response:
@@ -23,6 +26,8 @@ def read_events(client: httpx.Client, url: str, until: str = "result", limit: in
                 data = line.removeprefix("data: ")
             elif line == "" and data:
                 events.append((kind, json.loads(data)))
+                if on_event is not None:
+                    on_event(*events[-1])
                 if kind == until or len(events) >= limit:
                     break
                 kind, data = "message", ""

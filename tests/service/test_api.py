@@ -8,10 +8,11 @@ import time
 from selfosc_mav.errors import LinkTimeoutError
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.service.app import TOKEN_HEADER
-from tests.service.conftest import HEADERS, TOKEN, GatedLink, Service, ServiceFactory, falcon_link
+from tests.service.conftest import HEADERS, TOKEN, GatedLink, PausingLink, Service, ServiceFactory, falcon_link
 from tests.service.sse import read_events
 
 TERMINAL = {"done", "failed", "stopped"}
+IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 
 
 def _run_folders(service: Service) -> list[str]:
@@ -209,3 +210,40 @@ def test_files_only_of_the_run(service: Service) -> None:
     assert service.client.get("/api/runs/nope/files/x.png").status_code == 404
     assert service.client.get("/api/runs/nope").status_code == 404
     assert service.client.get("/api/runs/nope/events").status_code == 404
+
+
+def test_stop_in_the_verification_step_puts_the_backup_back(service_factory: ServiceFactory) -> None:
+    links: list[GatedLink] = []
+
+    def factory() -> VehicleLink:
+        links.append(falcon_link(PausingLink))
+        return links[-1]
+
+    service = service_factory(factory=factory)
+    service.wait_connected()
+    link = links[0]
+    assert isinstance(link, PausingLink)
+    before = {n: link.read_param(n) for n in IPD_YAW}
+    options = {"verify": True, "revert_on_fail": True}
+    run_id = service.post("/api/runs", {"axis": "yaw", "options": options}).json()["id"]
+    assert link.paused.wait(60.0)
+    assert service.wait_state(run_id, {"verifying"}, timeout_s=10.0)["state"] == "verifying"
+    assert any(w.name == "IPD_YAW_KI" for w in link.param_writes)  # the new gains are on the vehicle
+    assert service.post("/api/runs/current/stop").json() == {"stopped": True}
+    link.gate.set()
+    run = service.wait_state(run_id, TERMINAL, timeout_s=30.0)
+    assert run["state"] == "stopped", run
+    assert "verification step interrupted" in run["notes"]
+    # the Ctrl-C path with --revert-on-fail: the values found before the first write are back
+    assert {n: link.read_param(n) for n in IPD_YAW} == before
+    assert run["report"] is not None and run["report"]["written"] is False
+    states = [d["state"] for k, d in read_events(service.client, f"/api/runs/{run_id}/events") if k == "state"]
+    assert states == ["starting", "running", "writing", "verifying", "stopped"]
+
+
+def test_a_reader_leaving_mid_run_does_not_touch_the_run(service: Service) -> None:
+    run_id = service.post("/api/runs", {"axis": "yaw", "options": {"dry_run": True}}).json()["id"]
+    first = read_events(service.client, f"/api/runs/{run_id}/events", until="sample", limit=5)
+    assert first  # the browser closes here, mid-run
+    run = service.wait_state(run_id, TERMINAL)
+    assert run["state"] == "done" and run["report"]["model"] == "linear"

@@ -114,3 +114,23 @@ def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFact
         selfosc_sim("--profile", "falcon", "--listen", f"127.0.0.1:{port}", speedup=5)  # back, same address
         status = wait_for(client, lambda s: bool(s["link"]["connected"]), 60.0)
         assert status["link"]["reconnects"] >= 1
+
+
+def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path: Path) -> None:
+    sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
+        wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
+        run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
+        stops: list[dict[str, Any]] = []
+
+        def stop_in_the_relay(kind: str, data: dict[str, Any]) -> None:
+            if kind == "progress" and data["phase"] == "relay" and data["cycles"] >= 1 and not stops:
+                stops.append(client.post("/api/runs/current/stop", headers=HEADERS).json())
+
+        result = read_events(client, f"/api/runs/{run_id}/events", on_event=stop_in_the_relay)[-1][1]
+        assert stops == [{"stopped": True}]
+        assert result["state"] == "stopped", result
+        assert any("RC override released (confirmed by the vehicle)" in n for n in result["notes"]), result["notes"]
+        assert client.get("/api/status").json()["run"] is None
+        assert client.post("/api/runs/current/stop", headers=HEADERS).json() == {"stopped": False}
