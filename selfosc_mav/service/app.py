@@ -46,7 +46,7 @@ from selfosc_mav.service.events import EventLog, format_sse
 from selfosc_mav.service.history import backup_path, list_backups, list_runs, run_detail, run_file, run_files
 from selfosc_mav.service.options import RunRequest, describe_validation, parse_axis
 from selfosc_mav.service.restoring import RestoreRefused, check_file, restore_file
-from selfosc_mav.service.runs import TERMINAL, RunConflict, RunManager, VehicleNotReady
+from selfosc_mav.service.runs import RunConflict, RunManager, VehicleNotReady
 from selfosc_mav.service.status import LinkFactory, LinkHolder
 
 __all__ = ["STATIC_DIR", "TOKEN_HEADER", "create_app"]
@@ -179,8 +179,8 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
         live = manager.get(run_id)
         files = [{"name": f.name, "kind": f.kind, "url": f"/api/runs/{quote(run_id)}/files/{quote(f.name)}"}
                  for f in run_files(out_dir, run_id) or []]
-        if live is not None and live.state not in TERMINAL:
-            return {**live.brief(), "report": None, "files": files, "notes": live.notes, "error": None}
+        if live is not None:  # this process's run: its memory is the newest word
+            return {**live.brief(), "report": live.report, "files": files, "notes": live.notes, "error": live.error}
         detail = run_detail(out_dir, run_id)
         if detail is None:
             raise ApiError(404, f"no run {run_id!r} in {out_dir}")
@@ -238,6 +238,8 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
             raise ApiError(exc.status, str(exc)) from None
         if manager.current is not None:
             raise ApiError(409, f"run {manager.current.id} is going: restore after it ends; nothing written")
+        if holder.user == "restore":
+            raise ApiError(409, "another restore is writing parameters; nothing written")
         return await asyncio.to_thread(_restore, holder, path, name, out_dir)
 
     return app
@@ -245,7 +247,7 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
 
 def _restore(holder: LinkHolder, path: Path, name: str, out_dir: Path) -> dict[str, Any]:
     try:
-        with holder.using(timeout_s=1.0) as link:
+        with holder.using("restore") as link:
             return restore_file(link, path, name, out_dir)
     except TimeoutError as exc:
         raise ApiError(409, f"{exc}; nothing written") from None
