@@ -147,6 +147,7 @@ class StubService:
         earlier.files = {BACKUP_NAME: backup_text()}
         self.runs: list[StubRun] = [earlier]
         self.restored: list[str] = []
+        self.connected = True  # False: the link is down (the page must refuse Start and say why)
         self.lock = threading.Lock()
 
     def current(self) -> StubRun | None:
@@ -154,8 +155,9 @@ class StubService:
 
     def status(self) -> dict[str, Any]:
         run = self.current()
-        return {"link": {"url": "udpout:127.0.0.1:14550", "connected": True, "last_heartbeat_age_s": 0.4,
-                         "reconnects": 0},
+        return {"link": {"url": "udpout:127.0.0.1:14550", "connected": self.connected,
+                         "last_heartbeat_age_s": 0.4 if self.connected else 12.0, "reconnects": 0 if self.connected
+                         else 1, "error": None if self.connected else "no heartbeat for 12 s"},
                 "vehicle": {"armed": True, "mode": "MANUAL", "heading_deg": 12.5, "depth_m": 5.02,
                             "telemetry_hz": {"ATTITUDE": 199.8, "GLOBAL_POSITION_INT": 49.9}, "dialect": "ipd",
                             "gains": OLD_GAINS},

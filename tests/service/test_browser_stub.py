@@ -77,8 +77,16 @@ def test_page_against_stub(stub: stub_api.StubServer, request: pytest.FixtureReq
 
 
 def test_refusals_are_shown(stub: stub_api.StubServer, request: pytest.FixtureRequest) -> None:
-    """A refused start shows the service's reason (here the 409 of a run started elsewhere)."""
+    """Start is off with the reason while the link is down; a refused start shows the service's reason (here
+    the 409 of a run started elsewhere), and the page then follows that run."""
     with chromium_page(stub.url, request.node.name) as page:
+        page.wait("Start enabled", lambda: page.by_id("start-button").is_enabled())
+        stub.service.connected = False
+        page.wait("Start off: link down", lambda: not page.by_id("start-button").is_enabled() and
+                  "link is down (no heartbeat for 12 s)" in page.text("start-reason"))
+        assert page.text("st-link").startswith("link DOWN") and "reconnects 1" in page.text("st-link")
+        page.shot("link-down")
+        stub.service.connected = True
         page.wait("Start enabled", lambda: page.by_id("start-button").is_enabled())
         stub.service.run_s = 30.0
         code, _ = stub.service.start({"axis": "yaw", "options": {}})  # another browser starts a run

@@ -118,7 +118,9 @@ function startBlockedReason() {
   if (!s) return "the service does not answer";
   if (s.run && !TERMINAL.has(s.run.state)) return `a run is going (run ${s.run.id}, ${s.run.state}): stop it or wait`;
   if (state.run && !TERMINAL.has(state.run.state)) return `a run is going (run ${state.run.id})`;
-  if (!s.link || !s.link.connected) return "no vehicle: the MAVLink link is down";
+  if (!s.link || !s.link.connected) {
+    return `no vehicle: the MAVLink link is down${s.link && s.link.error ? ` (${s.link.error})` : ""}`;
+  }
   if (s.vehicle && s.vehicle.armed === false && !$("opt-arm").checked) {
     return "the vehicle is disarmed: arm it, or tick “Arm if disarmed”";
   }
