@@ -174,8 +174,11 @@ async function startRun(event) {
   const axis = document.querySelector('input[name="axis"]:checked').value;
   const error = $("start-error");
   error.hidden = true;
+  const options = collectOptions();
+  if (options.force && !options.dry_run && !window.confirm(
+    "Force writes the design even if the stability check rejects it. Start anyway?")) return;
   $("start-button").disabled = true;
-  const r = await api("POST", "/api/runs", { axis, options: collectOptions() });
+  const r = await api("POST", "/api/runs", { axis, options });
   if (r.status === 202 && r.data && r.data.id) {
     attach(r.data.id, axis);
   } else {
