@@ -1,11 +1,11 @@
 """End to end in a real browser: the simulator, `selfosc-mav serve` on it, and the page in headless Chromium.
 
 A pilot's session on the FALCON simulator (lock-step, 20× speed-up): the status bar shows the link; a dry-run
-depth tune shows its live progress and its result (nothing written); a depth tune with the verification step
-writes, verifies and shows the parameters before → new with the run's plot; its backup is restored through the
-confirmation dialog (Cancel first, which must restore nothing). Screenshots of every state:
-tests/artifacts/browser/test_pilot_session_on_the_simulator/ (tests/service/browser.py). The fast page-only
-variant against the contract stub: tests/service/test_browser_stub.py.
+depth tune shows its live progress, survives a reload of the page and shows its result (nothing written); a
+depth tune with the verification step writes, verifies and shows the parameters before → new with the run's
+plot; its backup is restored through the confirmation dialog (Cancel first, which must restore nothing).
+Screenshots of every state: tests/artifacts/browser/test_pilot_session_on_the_simulator/ (tests/service/
+browser.py). The fast page-only variant against the contract stub: tests/service/test_browser_stub.py.
 """
 
 from __future__ import annotations
@@ -69,6 +69,9 @@ def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureReq
         wait_progress(page, timeout_s=60)
         assert not page.by_id("start-button").is_enabled() and "a run is going" in page.text("start-reason")
         page.shot("dry-run-running")
+        page.driver.refresh()  # a reload mid-run: the page finds the run again from /api/status, replay and all
+        page.wait("re-attached after the reload", lambda: page.visible("live-panel") and page.text("live-id") == dry)
+        wait_progress(page, timeout_s=60)
         verdict = wait_result(page, dry, timeout_s=120)
         assert verdict.startswith("Dry run"), verdict
         assert "Stable by condition" in page.text("result-stability")
