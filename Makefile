@@ -21,7 +21,8 @@ browser:
 	@if command -v chromium >/dev/null 2>&1 && command -v chromedriver >/dev/null 2>&1; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 		echo "installing chromium and chromium-driver (apt-get) for the browser tests"; \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; } \
+			|| echo "NOTE: apt-get could not install chromium / chromium-driver: the browser tests will skip."; \
 	else \
 		echo "NOTE: chromium / chromium-driver are missing and this is not root: the browser tests will skip."; \
 		echo "      Install them with: sudo apt-get install chromium chromium-driver"; \
