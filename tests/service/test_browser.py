@@ -10,12 +10,7 @@ browser.py). The fast page-only variant against the contract stub: tests/service
 
 from __future__ import annotations
 
-import os
 import re
-import signal
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -23,39 +18,21 @@ import pytest
 
 from sim.pytest_plugin import SimFactory
 from tests.service.browser import chromium_page, require_browser, restore_backup, start_tune, wait_progress, wait_result
+from tests.service.test_serve_sim import serve
 
 pytestmark = pytest.mark.integration
-SERVING = re.compile(r"serving on (http://\S+/)")
-SERVE_TIMEOUT_S = 30.0
 
 
 @pytest.fixture
 def service(selfosc_sim: SimFactory, tmp_path: Path) -> Iterator[str]:
-    """The simulator and `selfosc-mav serve --http 127.0.0.1:0` on it; yields the page's URL (from its log)."""
+    """The simulator and `selfosc-mav serve --http 127.0.0.1:0` on it (started and stopped by PID as in
+    tests/service/test_serve_sim.py); yields the page's URL, read from the service's "serving on" line."""
     require_browser()  # skip before anything starts when there is no browser
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=20, params_file=True)
-    log_path = tmp_path / "serve.log"
-    cmd = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{sim.address}", "--profile", "falcon",
-           "serve", "--http", "127.0.0.1:0", "--out", str(tmp_path / "runs")]
-    with log_path.open("w") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
-    try:
-        deadline = time.monotonic() + SERVE_TIMEOUT_S
-        while not (match := SERVING.search(log_path.read_text())):
-            if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail(f"`{' '.join(cmd)}` gave no 'serving on' line (exit {proc.poll()}):\n"
-                            f"{log_path.read_text()}")
-            time.sleep(0.1)
-        print(f"service log: {log_path}")
-        yield match.group(1)
-    finally:
-        if proc.poll() is None:
-            os.kill(proc.pid, signal.SIGTERM)
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.kill(proc.pid, signal.SIGKILL)
-                proc.wait()
+    log = tmp_path / "serve.log"
+    print(f"service log: {log}")
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", log) as url:
+        yield url
 
 
 @pytest.mark.timeout(300)
