@@ -239,7 +239,7 @@ function openStream(id) {
     if (source.readyState === EventSource.CLOSED) {
       // The browser gave up (an HTTP error, not a dropped connection): try again ourselves.
       clearTimeout(run.retry);
-      run.retry = setTimeout(() => { if (mine()) { syncRun(id); openStream(id); } }, 2000);
+      run.retry = setTimeout(() => { if (mine() && !run.finished) { syncRun(id); openStream(id); } }, 2000);
     }
   });
   const on = (kind, handler) => source.addEventListener(kind, (ev) => {
@@ -376,7 +376,16 @@ function drawPlot(canvas, t, lines, xlabel) {
 
 async function syncRun(id) {
   const r = await api("GET", `/api/runs/${encodeURIComponent(id)}`);
-  if (!r.ok || !state.run || state.run.id !== id) return;
+  if (!state.run || state.run.id !== id) return;
+  if (r.status === 404) { // the service no longer knows the run (another out folder, files removed): let go
+    state.run.finished = true;
+    if (state.run.source) state.run.source.close();
+    clearTimeout(state.run.retry);
+    setRunState("failed");
+    $("live-conn").textContent = `The service no longer knows run ${id}: ${r.data.error}`;
+    return;
+  }
+  if (!r.ok) return;
   if (r.data.axis) state.run.axis = r.data.axis;
   setRunState(r.data.state);
   if (TERMINAL.has(r.data.state)) finish(id);
