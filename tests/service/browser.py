@@ -80,6 +80,16 @@ class Page:
         shot = self.shot(f"timeout-{what.replace(' ', '-')[:40]}")
         pytest.fail(f"waited {timeout_s:g} s for {what} (last error: {last_error!r}); screenshot {shot}")
 
+    def inked(self, canvas_id: str, rgb: tuple[int, int, int], tolerance: int = 40) -> int:
+        """How many pixels of the canvas are near the colour ``rgb`` (a drawn line, not an empty plot)."""
+        script = """const [id, r, g, b, tol] = arguments; const c = document.getElementById(id);
+            const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data; let n = 0;
+            for (let i = 0; i < d.length; i += 4) {
+              if (Math.abs(d[i] - r) < tol && Math.abs(d[i + 1] - g) < tol && Math.abs(d[i + 2] - b) < tol) n++;
+            }
+            return n;"""
+        return int(self.driver.execute_script(script, canvas_id, *rgb, tolerance))
+
     def shot(self, name: str) -> Path:
         self.count += 1
         path = self.shots / f"{self.count:02d}-{name}.png"
@@ -145,10 +155,16 @@ def start_tune(page: Page, axis: str, *, dry_run: bool, verify: bool, arm: bool 
     return page.text("live-id")
 
 
+#: The colours of the live plot's lines (static/app.js): the measurement x and the relay command u.
+X_BLUE, U_ORANGE = (0x0B, 0x63, 0xC5), (0xD9, 0x48, 0x0F)
+
+
 def wait_progress(page: Page, timeout_s: float = 30.0) -> None:
-    """Until a cycle is counted and the oscillation amplitude is shown (the relay is oscillating)."""
+    """Until a cycle is counted, the oscillation amplitude is shown, and the live plot has both of its lines."""
     page.wait("relay cycles", lambda: page.text("pg-cycles") not in ("", "—", "0") and page.text("pg-xm") != "—",
               timeout_s)
+    page.wait("the live plot's x and u", lambda: page.inked("live-plot", X_BLUE) > 200
+              and page.inked("live-plot", U_ORANGE) > 200)
 
 
 def wait_result(page: Page, run_id: str, timeout_s: float) -> str:

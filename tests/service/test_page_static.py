@@ -26,7 +26,7 @@ def test_nothing_loads_from_another_host() -> None:
 def test_every_file_the_page_names_is_there() -> None:
     html = PAGE.read_text()
     named = re.findall(r"(?:src|href)=\"/static/([^\"]+)\"", html)
-    assert {"app.js", "result.js", "history.js", "style.css"} <= set(named)
+    assert {"plot.js", "app.js", "result.js", "history.js", "style.css"} <= set(named)
     for name in named:
         assert (STATIC / name).is_file(), f"index.html names /static/{name}, which is not in {STATIC}"
 
