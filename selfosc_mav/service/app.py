@@ -37,14 +37,13 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, StreamingResponse
 from fastapi.staticfiles import StaticFiles
-from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from selfosc_mav.config import VehicleProfile
 from selfosc_mav.errors import ConfigError, LinkError, SelfOscError
 from selfosc_mav.service.events import EventLog, format_sse
 from selfosc_mav.service.history import backup_path, list_backups, list_runs, run_detail, run_file, run_files
-from selfosc_mav.service.options import RunRequest, describe_validation, parse_axis
+from selfosc_mav.service.options import parse_request
 from selfosc_mav.service.restoring import RestoreRefused, check_file, restore_file
 from selfosc_mav.service.runs import RunConflict, RunManager, VehicleNotReady
 from selfosc_mav.service.status import LinkFactory, LinkHolder
@@ -145,14 +144,11 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
         check_post(request)
         body = await json_body(request)
         try:
-            req = RunRequest.model_validate(body)
-            axis = parse_axis(req.axis)
-        except ValidationError as exc:
-            raise ApiError(422, describe_validation(exc)) from None
+            axis, options = parse_request(body)
         except ConfigError as exc:
             raise ApiError(422, str(exc)) from None
         try:
-            run = await asyncio.to_thread(manager.start, axis, req.options)
+            run = await asyncio.to_thread(manager.start, axis, options)
         except RunConflict as exc:
             raise ApiError(409, str(exc)) from None
         except VehicleNotReady as exc:

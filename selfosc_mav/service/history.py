@@ -12,7 +12,6 @@ Backups are the ``*.parm`` files in the out folder and one level below, named by
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -60,15 +59,6 @@ def _mtime_utc(path: Path) -> str:
     return datetime.fromtimestamp(path.stat().st_mtime, UTC).isoformat(timespec="seconds")
 
 
-def _read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        log.warning("%s unreadable: %s", path, exc)
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def _cli_reports(out_dir: Path) -> dict[str, Path]:
     """The reports of command-line runs directly in ``out_dir``, by run id."""
     if not out_dir.is_dir():
@@ -93,7 +83,7 @@ def _cli_row(run_id: str, path: Path) -> dict[str, Any]:
 
 
 def _service_row(folder: Path) -> dict[str, Any] | None:
-    data = _read_json(folder / RUN_FILE)
+    data = read_report(folder / RUN_FILE)
     if data is None:
         return None
     row = {k: data.get(k) for k in ("id", "axis", "state", "started_utc", "finished_utc", "exit", "summary")}
@@ -161,7 +151,7 @@ def run_detail(out_dir: Path, run_id: str) -> dict[str, Any] | None:
         return None
     if folder is not None:
         row = _service_row(folder) or {"id": run_id}
-        data = _read_json(folder / RUN_FILE) or {}
+        data = read_report(folder / RUN_FILE) or {}
         reports = sorted(folder.glob(f"*{_REPORT}"))
         report = read_report(reports[-1]) if reports else None
         notes, error = data.get("notes") or [], data.get("error")

@@ -4,89 +4,101 @@
 (the CLI's :class:`~selfosc_mav.cli_options.TuneCommandOptions` minus what only a terminal has: ``--quiet``,
 ``--json``, ``--out``, the connection options), under the CLI's names (``dry_run``, ``omega0``,
 ``verify_step`` ...) and in the CLI's units (degrees, metres of depth, milliseconds, Hz); unknown keys are
-refused. :meth:`RunOptions.tune_options` turns them into the library's :class:`~selfosc_mav.tune.TuneOptions`
-exactly as the CLI does. ``tests/service/test_options.py`` keeps the two field lists the same.
+refused. The model is built from the CLI's own fields (one definition of every bound and default);
+:meth:`RunOptionsBase.tune_options` turns them into the library's :class:`~selfosc_mav.tune.TuneOptions`
+exactly as the CLI does (``tests/service/test_options.py`` holds the two to the same values).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, create_model
 
 from selfosc_mav.axes import Axis, spec
-from selfosc_mav.cli_options import EXTRA_DELAY_MAX_MS, NISE_THRESHOLD_MAX, check_verify_step
-from selfosc_mav.config import OMEGA0_MAX_RAD_S, TELEMETRY_RATE_MAX_HZ, TELEMETRY_RATE_MIN_HZ, VehicleProfile
-from selfosc_mav.enums import Estimator, Structure
+from selfosc_mav.cli_options import GlobalOptions, TuneCommandOptions, check_verify_step
+from selfosc_mav.config import VehicleProfile
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.tune import TuneOptions
 
-__all__ = ["AXIS_NAMES", "RunOptions", "RunRequest", "describe_validation", "parse_axis"]
+__all__ = ["AXIS_NAMES", "RUN_FIELDS", "RunOptions", "RunOptionsBase", "describe_validation", "parse_axis",
+           "parse_request"]
 
 #: The axis names the API takes ("depth" as in tune-depth, "heave" as the library calls it).
 AXIS_NAMES: dict[str, Axis] = {"yaw": Axis.YAW, "depth": Axis.HEAVE, "heave": Axis.HEAVE}
 
 
-class RunOptions(BaseModel):
-    """The options of one tune run (CLI names and units; None = the vehicle profile's default)."""
+#: What only a terminal has: the progress line, the extra JSON copy, the out folder (the service has its own).
+CLI_ONLY = frozenset({"quiet", "json_path", "out"})
+#: The tune commands' option fields the API takes (the connection options are the service's, not a run's).
+RUN_FIELDS = tuple(name for name in TuneCommandOptions.model_fields
+                   if name not in GlobalOptions.model_fields and name not in CLI_ONLY)
+
+
+class RunOptionsBase(BaseModel):
+    """The options of one tune run (CLI names and units; None = the vehicle profile's default): the fields are
+    those of :class:`~selfosc_mav.cli_options.TuneCommandOptions` (:data:`RunOptions`)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    dry_run: bool = False
-    force: bool = False
-    arm: bool = False
-    verify: bool = False
-    revert_on_fail: bool = False
-    verify_step: float | None = Field(default=None, gt=0, description="deg (yaw) or m (depth)")
-    nise_threshold: float = Field(default=0.05, gt=0, le=NISE_THRESHOLD_MAX, description="in (0, 10]")
-    dialect: Literal["auto", "ipd", "ardusub-4.6", "ardusub-4.7"] | None = None
-    model_function: Literal["bessel", "butterworth"] | None = None
-    omega0: float | None = Field(default=None, gt=0, le=OMEGA0_MAX_RAD_S, description="rad/s, at most 100")
-    structure: Structure | Literal["auto"] = "auto"
-    extra_delay_ms: float = Field(default=0.0, ge=0, le=EXTRA_DELAY_MAX_MS, description="ms, 0 to 2000")
-    estimator: Estimator = Estimator.REFINED
-    telemetry_rate: float | None = Field(default=None, ge=TELEMETRY_RATE_MIN_HZ, le=TELEMETRY_RATE_MAX_HZ,
-                                         description="Hz, 1 to 1000")
 
     def tune_options(self, axis: Axis, out_dir: Path, profile: VehicleProfile) -> TuneOptions:
         """The library's options for a run on ``axis`` into ``out_dir``, as ``tune-yaw``/``tune-depth`` builds
         them; the verification step is checked against the profile's envelope first (ConfigError)."""
-        check_verify_step(axis, self.verify_step, self.verify, profile)
-        s = spec(axis)
+        o = self.model_dump()
+        check_verify_step(axis, o["verify_step"], o["verify"], profile)
+        step = spec(axis).from_display(o["verify_step"]) if o["verify_step"] is not None else None
         return TuneOptions(
-            axis=axis, out_dir=out_dir, dry_run=self.dry_run, force=self.force, verify=self.verify,
-            revert_on_fail=self.revert_on_fail, arm=self.arm, dialect=self.dialect,
-            model_function=self.model_function, omega0_rad_s=self.omega0, structure=self.structure,
-            extra_delay_s=self.extra_delay_ms / 1000.0,
-            verify_step=s.from_display(self.verify_step) if self.verify_step is not None else None,
-            nise_threshold=self.nise_threshold, estimator=self.estimator, telemetry_rate_hz=self.telemetry_rate,
+            axis=axis, out_dir=out_dir, dry_run=o["dry_run"], force=o["force"], verify=o["verify"],
+            revert_on_fail=o["revert_on_fail"], arm=o["arm"], dialect=o["dialect"],
+            model_function=o["model_function"], omega0_rad_s=o["omega0"], structure=o["structure"],
+            extra_delay_s=o["extra_delay_ms"] / 1000.0, verify_step=step, nise_threshold=o["nise_threshold"],
+            estimator=o["estimator"], telemetry_rate_hz=o["telemetry_rate"],
         )  # fmt: skip
 
 
-class RunRequest(BaseModel):
-    """The body of ``POST /api/runs``."""
+#: The run options: the tune commands' fields, bounds and defaults themselves (one definition, the CLI's).
+_CLI_FIELDS = TuneCommandOptions.model_fields
+_FIELDS: dict[str, Any] = {name: (_CLI_FIELDS[name].annotation, _CLI_FIELDS[name]) for name in RUN_FIELDS}
+RunOptions: type[RunOptionsBase] = create_model("RunOptions", __base__=RunOptionsBase, **_FIELDS)
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    axis: str
-    options: RunOptions = RunOptions()
+#: The keys of the body of ``POST /api/runs``.
+REQUEST_KEYS = ("axis", "options")
 
 
-def parse_axis(name: str) -> Axis:
-    """The axis of an API name ("yaw", "depth"); ConfigError naming the value otherwise."""
+def parse_request(body: Any) -> tuple[Axis, RunOptionsBase]:
+    """The axis and options of a ``POST /api/runs`` body ``{"axis": "yaw"|"depth", "options": {...}}``.
+
+    Raises ConfigError naming the bad key or value (unknown keys, a bad axis, an option out of its bounds).
+    """
+    if not isinstance(body, dict):
+        raise ConfigError('the body must be {"axis": "yaw" or "depth", "options": {...}}')
+    unknown = [key for key in body if key not in REQUEST_KEYS]
+    if unknown:
+        raise ConfigError("; ".join(f"{key}: unknown option" for key in unknown))
+    axis = parse_axis(body.get("axis"))
+    options = body.get("options") or {}
+    if not isinstance(options, dict):
+        raise ConfigError(f"options {options!r}: must be an object of tune options")
     try:
+        return axis, RunOptions.model_validate(options)
+    except ValidationError as exc:
+        raise ConfigError(describe_validation(exc, "options.")) from None
+
+
+def parse_axis(name: Any) -> Axis:
+    """The axis of an API name ("yaw", "depth"); ConfigError naming the value otherwise."""
+    if isinstance(name, str) and name in AXIS_NAMES:
         return AXIS_NAMES[name]
-    except KeyError:
-        raise ConfigError(f"unknown axis {name!r}: use \"yaw\" or \"depth\"") from None
+    raise ConfigError(f"axis {name!r}: unknown axis, use \"yaw\" or \"depth\"")
 
 
-def describe_validation(exc: ValidationError) -> str:
+def describe_validation(exc: ValidationError, prefix: str = "") -> str:
     """One clause per bad value, naming it as the request spelled it: ``options.omega0 -1: must be greater
     than 0 (rad/s, at most 100)``; an unknown key: ``options.gain: unknown option``."""
     parts = []
     for err in exc.errors():
-        where = ".".join(str(p) for p in err["loc"]) or "body"
+        where = prefix + ".".join(str(p) for p in err["loc"])
         if err["type"] == "extra_forbidden":
             parts.append(f"{where}: unknown option")
             continue

@@ -37,7 +37,7 @@ from selfosc_mav.files import write_atomic
 from selfosc_mav.link.base import PWM_NEUTRAL_US, Sample, VehicleLink, pwm_to_command
 from selfosc_mav.report import human_summary
 from selfosc_mav.service.events import EventLog
-from selfosc_mav.service.options import RunOptions
+from selfosc_mav.service.options import RunOptionsBase
 from selfosc_mav.service.status import LinkHolder
 from selfosc_mav.service.tap import RunLink, StopRequested
 from selfosc_mav.tune import TuneOptions, tune
@@ -77,7 +77,7 @@ class Run:
     id: str
     axis: Axis
     folder: Path
-    options: RunOptions
+    options: RunOptionsBase
     state: str = "starting"
     started_utc: str = field(default_factory=_now)
     finished_utc: str | None = None
@@ -151,7 +151,7 @@ class RunManager:
         with self._lock:
             return self._runs.get(run_id)
 
-    def start(self, axis: Axis, options: RunOptions) -> Run:
+    def start(self, axis: Axis, options: RunOptionsBase) -> Run:
         """Start a run; RunConflict if one is going, VehicleNotReady without a heartbeat, ConfigError for
         options the profile cannot take (the verification step's envelope)."""
         tune_options = options.tune_options(axis, self.out_dir, self.profile)  # ConfigError before anything else
@@ -197,7 +197,7 @@ class RunManager:
 
     # -- the worker ------------------------------------------------------------------------------------------
 
-    def _new_run(self, axis: Axis, options: RunOptions) -> Run:
+    def _new_run(self, axis: Axis, options: RunOptionsBase) -> Run:
         base = f"{spec(axis).cli_name}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}"
         run_id, n = base, 0
         while (self.out_dir / run_id).exists() or run_id in self._runs:
@@ -276,11 +276,12 @@ class RunManager:
 
 
 def read_report(path: Path) -> dict[str, Any] | None:
-    """A JSON report as saved (``TuneResult.model_dump``; None when it cannot be read)."""
+    """A JSON report as saved (``TuneResult.model_dump``), or a ``run.json``: the object in a JSON file (None
+    when it cannot be read, logged)."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        log.warning("report %s unreadable: %s", path, exc)
+        log.warning("%s unreadable: %s", path, exc)
         return None
     return data if isinstance(data, dict) else None
 

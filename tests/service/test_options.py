@@ -12,10 +12,7 @@ from selfosc_mav.axes import Axis
 from selfosc_mav.cli_options import GlobalOptions, TuneCommandOptions
 from selfosc_mav.config import load_profile
 from selfosc_mav.errors import ConfigError
-from selfosc_mav.service.options import RunOptions, parse_axis
-
-#: What only a terminal has: the progress line, the extra JSON copy, the out folder (the service's own).
-CLI_ONLY = {"quiet", "json_path", "out"}
+from selfosc_mav.service.options import CLI_ONLY, RunOptions, parse_axis, parse_request
 
 
 def test_the_fields_are_the_tune_commands_fields() -> None:
@@ -55,3 +52,13 @@ def test_axis_names() -> None:
     assert parse_axis("yaw") == Axis.YAW and parse_axis("depth") == Axis.HEAVE
     with pytest.raises(ConfigError, match="'roll'"):
         parse_axis("roll")
+
+
+def test_request_bodies() -> None:
+    axis, options = parse_request({"axis": "depth", "options": {"dry_run": True}})
+    assert axis == "heave" and options.model_dump()["dry_run"] is True
+    for body, named in (([], "the body"), ({"axis": "yaw", "options": 3}, "options 3"),
+                        ({"axis": None}, "axis None"), ({"axis": "yaw", "x": 1}, "x: unknown option"),
+                        ({"axis": "yaw", "options": {"omega0": "fast"}}, "options.omega0 'fast'")):
+        with pytest.raises(ConfigError, match=named):
+            parse_request(body)

@@ -3,6 +3,7 @@ server-sent events to the result; the service survives the vehicle going away an
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import queue
@@ -50,9 +51,9 @@ def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[str]:
             yield match.group(1)
         finally:
             proc.terminate()
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 proc.wait(timeout=30.0)
-            except subprocess.TimeoutExpired:
+            if proc.poll() is None:
                 proc.kill()
                 proc.wait()
 
