@@ -20,23 +20,21 @@ import dataclasses
 import json
 import logging
 import threading
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, cast
 
-from selfosc_mav.analysis import AnalyzedExperiment, experiment_plans
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.config import VehicleProfile
 from selfosc_mav.errors import ConfigError, ExperimentAbort, SelfOscError
-from selfosc_mav.experiment.plan import Progress
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.files import write_atomic
-from selfosc_mav.link.base import PWM_NEUTRAL_US, Sample, VehicleLink, pwm_to_command
+from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.report import human_summary
 from selfosc_mav.service.events import EventLog
+from selfosc_mav.service.feed import EventLogHandler, RunFeed
 from selfosc_mav.service.options import RunOptionsBase
 from selfosc_mav.service.status import LinkHolder
 from selfosc_mav.service.tap import RunLink, StopRequested
@@ -50,10 +48,6 @@ log = logging.getLogger(__name__)
 #: The run's own record in its folder: id, axis, state, times, outcome, options.
 RUN_FILE = "run.json"
 TERMINAL = frozenset({"done", "failed", "stopped"})
-#: Least wall time between two ``sample`` events [s] (at most 20 a second reach the page).
-SAMPLE_PERIOD_S = 0.05
-#: Least wall time between two ``progress`` events of the same phase and cycle count [s].
-PROGRESS_PERIOD_S = 0.2
 
 TuneFunction = Callable[..., Any]
 
@@ -208,8 +202,8 @@ class RunManager:
         return Run(id=run_id, axis=axis, folder=folder, options=options)
 
     def _work(self, run: Run, options: TuneOptions) -> None:
-        feed = _Feed(self, run, options)
-        handler = _EventLogHandler(run.events, threading.get_ident())
+        feed = RunFeed(run, options, self.profile, self._set_state, self.holder.note_sample)
+        handler = EventLogHandler(run.events, threading.get_ident())
         logging.getLogger("selfosc_mav").addHandler(handler)
         try:
             with self.holder.using("run") as link:
@@ -309,89 +303,3 @@ def _release_outcome(folder: Path) -> str:
     if confirmed is False:
         return "RC override release NOT confirmed by the vehicle: check it now (send neutral or disarm)"
     return "RC override released" + (" (confirmed by the vehicle)" if confirmed else "")
-
-
-class _Feed:
-    """What the run's callbacks and the link tap turn into events (all on the worker thread)."""
-
-    def __init__(self, manager: RunManager, run: Run, options: TuneOptions) -> None:
-        self.manager = manager
-        self.run = run
-        self.options = options
-        plans = experiment_plans(manager.profile, run.axis, options.arm, options.telemetry_rate_hz)
-        self.experiments = len(plans)
-        self.channel = plans[0].channel if plans else spec(run.axis).default_channel
-        self.experiment: int | None = 1
-        self.u: float | None = None
-        self.t0: float | None = None
-        self._last_sample = 0.0
-        self._last_progress = 0.0
-        self._progress_key: tuple[str, int] | None = None
-
-    def on_sample(self, axis: Axis, sample: Sample) -> None:
-        run = self.run
-        self.manager.holder.note_sample(axis, sample)
-        if run.state == "writing":  # samples after the parameters are written: the verification step
-            self.manager._set_state(run, "verifying")
-        now = time.monotonic()
-        if now - self._last_sample < SAMPLE_PERIOD_S:
-            return
-        self._last_sample = now
-        if self.t0 is None:
-            self.t0 = sample.time_s
-        s = spec(axis)
-        x = s.to_display(sample.value) if axis == Axis.YAW else -sample.value  # heading [deg], depth [m, down]
-        run.events.publish("sample", {"t": sample.time_s - self.t0, "x": x, "u": self.u,
-                                      "experiment": self.experiment})
-
-    def on_override(self, channels: Mapping[int, int]) -> None:
-        pwm = channels.get(self.channel)
-        if pwm is not None:
-            self.u = None if pwm == 0 else pwm_to_command(pwm if pwm > 0 else PWM_NEUTRAL_US)
-
-    def on_progress(self, p: Progress) -> None:
-        run = self.run
-        if run.state == "starting":
-            self.manager._set_state(run, "running")
-        now = time.monotonic()
-        key = (p.phase, p.cycles)
-        if key == self._progress_key and now - self._last_progress < PROGRESS_PERIOD_S:
-            return
-        self._progress_key, self._last_progress = key, now
-        s = spec(run.axis)
-        run.events.publish("progress", {
-            "experiment": self.experiment, "experiments": self.experiments, "phase": p.phase, "cycles": p.cycles,
-            "x_m": s.to_display(p.amplitude) if p.amplitude is not None else None, "unit": s.display_unit,
-            "period_s": p.period_s, "time_left_s": p.time_left_s, "elapsed_s": p.elapsed_s,
-        })  # fmt: skip
-
-    def on_experiment(self, number: int, exp: AnalyzedExperiment) -> None:
-        run = self.run
-        s = spec(run.axis)
-        run.events.publish("log", {"level": "INFO", "message": (
-            f"experiment {number}: X_m {s.to_display(exp.cycle.amplitude):.4g}{s.display_unit}, "
-            f"ω {exp.cycle.omega_rad_s:.4g} rad/s, {exp.cycle.cycles_used} periods")})
-        self.u = None
-        if number >= self.experiments:
-            self.experiment = None
-            if not self.options.dry_run:
-                self.manager._set_state(run, "writing")
-        else:
-            self.experiment = number + 1
-
-
-class _EventLogHandler(logging.Handler):
-    """The worker's log records of INFO and above as ``log`` events of its run."""
-
-    def __init__(self, events: EventLog, thread_id: int) -> None:
-        super().__init__(logging.INFO)
-        self.events = events
-        self.thread_id = thread_id
-
-    def emit(self, record: logging.LogRecord) -> None:
-        if record.thread != self.thread_id:
-            return
-        try:
-            self.events.publish("log", {"level": record.levelname, "message": record.getMessage()})
-        except Exception:  # never let the page's log break the run
-            self.handleError(record)

@@ -1,0 +1,105 @@
+"""The held link's status: heading, depth and rates from the vehicle's messages; a reboot reconnects."""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import pytest
+
+from selfosc_mav.link.base import VehicleLink
+from selfosc_mav.service.status import LinkHolder, gain_names
+from tests.support.fake_link import FakeLink
+
+
+class Msg:
+    def __init__(self, mtype: str, **fields: Any) -> None:
+        self.mtype = mtype
+        self.__dict__.update(fields)
+
+    def get_type(self) -> str:
+        return self.mtype
+
+
+class Transport:
+    """What MavlinkLink.transport offers the status: a subscription to the vehicle's messages."""
+
+    def __init__(self) -> None:
+        self.messages: queue.Queue[Msg] = queue.Queue()
+
+    @contextmanager
+    def subscribe(self, types: Iterable[str]) -> Iterator[queue.Queue[Msg]]:
+        yield self.messages
+
+
+class SubscribedLink(FakeLink):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.transport = Transport()
+
+
+def wait(check: Any, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not check():
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+
+
+def test_heading_depth_rates_and_a_reboot() -> None:
+    links: list[SubscribedLink] = []
+
+    def factory() -> VehicleLink:
+        links.append(SubscribedLink(armed=True))
+        return links[-1]
+
+    holder = LinkHolder(factory, "fake:", gains=False)
+    holder.start()
+    try:
+        wait(lambda: holder.status()["link"]["connected"])
+        messages = links[0].transport.messages
+        for i in range(10):
+            messages.put(Msg("ATTITUDE", yaw=-math.pi / 2, time_boot_ms=100_000 + 10 * i))
+        messages.put(Msg("GLOBAL_POSITION_INT", relative_alt=-2500, time_boot_ms=100_100))  # mm, up positive
+        wait(lambda: holder.status()["vehicle"]["depth_m"] is not None)
+        vehicle = holder.status()["vehicle"]
+        assert vehicle["heading_deg"] == pytest.approx(270.0)
+        assert vehicle["depth_m"] == pytest.approx(2.5)
+        assert vehicle["telemetry_hz"]["ATTITUDE"] == pytest.approx(10 / 2.0)  # 10 in the 2 s window
+        assert holder.status()["link"]["reconnects"] == 0
+        messages.put(Msg("ATTITUDE", yaw=0.0, time_boot_ms=900))  # vehicle time went back: it rebooted
+        wait(lambda: holder.status()["link"]["reconnects"] == 1)
+        wait(lambda: holder.status()["link"]["connected"])
+        assert len(links) == 2 and links[0].link_dropped is False  # closed by us, not dropped
+    finally:
+        holder.close()
+
+
+def test_no_reconnect_while_a_run_holds_the_link() -> None:
+    links: list[FakeLink] = []
+
+    def factory() -> VehicleLink:
+        links.append(FakeLink(armed=True))
+        return links[-1]
+
+    holder = LinkHolder(factory, "fake:", gains=False)
+    holder.start()
+    try:
+        wait(lambda: holder.status()["link"]["connected"])
+        with holder.using("run"):
+            links[0].inject_link_drop()
+            wait(lambda: not holder.status()["link"]["connected"])
+            time.sleep(1.2)  # two polls
+            assert len(links) == 1 and holder.status()["link"]["reconnects"] == 0
+        wait(lambda: holder.status()["link"]["reconnects"] == 1)
+    finally:
+        holder.close()
+
+
+def test_gain_names_of_each_dialect() -> None:
+    assert gain_names("ipd")[:2] == ["IPD_YAW_KI", "IPD_YAW_KP"] and "IPD_Z_KD" in gain_names("ipd")
+    assert "PSC_D_ACC_P" in gain_names("ardusub-4.7") and "PSC_ACCZ_P" not in gain_names("ardusub-4.7")
+    assert "PSC_ACCZ_P" in gain_names("ardusub-4.6") and "ATC_RAT_YAW_P" in gain_names("ardusub-4.6")
