@@ -4,6 +4,7 @@ server-sent events to the result; the service survives the vehicle going away an
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import queue
@@ -14,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +29,16 @@ TOKEN = "integration-token"
 HEADERS = {"X-Selfosc-Token": TOKEN}
 
 
+@dataclass
+class Served:
+    url: str
+    proc: subprocess.Popen[str]
+
+
 @contextmanager
-def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[str]:
-    """The service as a user starts it (port 0); yields its base URL; stopped by PID (SIGTERM, as systemd/docker)."""
+def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
+    """The service as a user starts it (port 0); yields its URL and process; stopped by PID (SIGTERM, as
+    systemd and docker stop it)."""
     env = {**os.environ, "SELFOSC_SERVE_TOKEN": TOKEN}
     with log.open("w", encoding="utf-8") as err:
         proc = subprocess.Popen(
@@ -48,7 +57,7 @@ def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[str]:
                 pytest.fail(f"no 'serving on' line within 60 s; stderr: {log.read_text()}")
             match = re.search(r"serving on (http://\S+/)", line)
             assert match, line
-            yield match.group(1)
+            yield Served(match.group(1), proc)
         finally:
             proc.terminate()
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -70,8 +79,8 @@ def wait_for(client: httpx.Client, check: Callable[[dict[str, Any]], bool], time
 
 def test_a_dry_run_over_http_follows_table_2(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=20, params_file=True)
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
-            httpx.Client(base_url=url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
+            httpx.Client(base_url=served.url, timeout=30.0) as client:
         status = wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         assert status["vehicle"]["mode"] is not None
         refused = client.post("/api/runs", json={"axis": "yaw", "options": {"dry_run": True}})
@@ -105,8 +114,8 @@ def test_a_dry_run_over_http_follows_table_2(selfosc_sim: SimFactory, tmp_path: 
 def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", speedup=5)
     port = sim.port
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
-            httpx.Client(base_url=url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
+            httpx.Client(base_url=served.url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         sim.stop()  # the vehicle goes away (power cycle)
         wait_for(client, lambda s: not s["link"]["connected"], 30.0)
@@ -119,8 +128,8 @@ def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFact
 
 def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
-            httpx.Client(base_url=url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
+            httpx.Client(base_url=served.url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
         stops: list[dict[str, Any]] = []
@@ -135,3 +144,18 @@ def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path:
         assert any("RC override released (confirmed by the vehicle)" in n for n in result["notes"]), result["notes"]
         assert client.get("/api/status").json()["run"] is None
         assert client.post("/api/runs/current/stop", headers=HEADERS).json() == {"stopped": False}
+
+
+def test_sigterm_mid_run_stops_it_by_the_ctrl_c_path(selfosc_sim: SimFactory, tmp_path: Path) -> None:
+    sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
+    out = tmp_path / "runs"
+    with serve(f"udpout:{sim.address}", out, "falcon", tmp_path / "serve.log") as served, \
+            httpx.Client(base_url=served.url, timeout=30.0) as client:
+        wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
+        run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
+        read_events(client, f"/api/runs/{run_id}/events", until="sample")  # the relay runs
+        served.proc.terminate()  # docker stop / systemctl stop
+        assert served.proc.wait(timeout=60.0) == 130
+    record = json.loads((out / run_id / "run.json").read_text())
+    assert record["state"] == "stopped", record
+    assert any("confirmed by the vehicle" in n for n in record["notes"]), record["notes"]
