@@ -115,7 +115,7 @@ def _run_serve(args: argparse.Namespace) -> int:
 
     from selfosc_mav.cli_common import connect
     from selfosc_mav.config import load_profile
-    from selfosc_mav.service.app import create_app
+    from selfosc_mav.service.app import LOOPBACK_HOSTS, create_app
 
     require_connection(args)
     host, port = parse_http(args.http, args.allow_remote)
@@ -127,7 +127,9 @@ def _run_serve(args: argparse.Namespace) -> int:
         handler.setLevel(root.level)
     logging.getLogger("selfosc_mav").setLevel(min(logging.INFO, root.level))
     token = os.environ.get(TOKEN_ENV) or None
-    app = create_app(lambda: connect(args), args.out, profile, url=args.connect, token=token)
+    # on loopback only loopback names are answered (DNS rebinding); beyond it the vehicle's names are not known
+    hosts = None if args.allow_remote else LOOPBACK_HOSTS | {host}
+    app = create_app(lambda: connect(args), args.out, profile, url=args.connect, token=token, allowed_hosts=hosts)
     sock = _bind(host, port)
     shown = f"[{host}]" if ":" in host else host
     print(f"serving on http://{shown}:{sock.getsockname()[1]}/ (vehicle {args.connect}, profile {profile.name}, "

@@ -48,7 +48,7 @@ from selfosc_mav.service.restoring import RestoreRefused, check_file, restore_fi
 from selfosc_mav.service.runs import RunConflict, RunManager, VehicleNotReady
 from selfosc_mav.service.status import LinkFactory, LinkHolder
 
-__all__ = ["STATIC_DIR", "TOKEN_HEADER", "create_app"]
+__all__ = ["LOOPBACK_HOSTS", "STATIC_DIR", "TOKEN_HEADER", "create_app"]
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Selfosc-Token"
@@ -69,10 +69,13 @@ class ApiError(Exception):
 
 
 def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile, *, url: str = "",
-               token: str | None = None, read_gains: bool = True, static_dir: Path = STATIC_DIR) -> FastAPI:
+               token: str | None = None, read_gains: bool = True, static_dir: Path = STATIC_DIR,
+               allowed_hosts: frozenset[str] | None = None) -> FastAPI:
     """The service: holds the link of ``link_factory`` (connected and watched from startup to shutdown), runs
     tunes of ``profile`` into ``out_dir``, serves the page of ``static_dir``. ``token`` (default: a fresh random
-    one) guards the POSTs."""
+    one) guards the POSTs. ``allowed_hosts``: the host names a request's ``Host`` header may carry (None: any);
+    a service on loopback takes only loopback names, so a page of another site whose name was made to point at
+    127.0.0.1 (DNS rebinding) cannot read the token."""
     holder = LinkHolder(link_factory, url, gains=read_gains)
     manager = RunManager(holder, out_dir, profile)
     csrf = token or secrets.token_urlsafe(32)
@@ -88,6 +91,14 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
 
     app = FastAPI(title="selfosc-mav", lifespan=lifespan, docs_url=None, redoc_url=None, openapi_url=None)
     app.state.holder, app.state.manager, app.state.token, app.state.out_dir = holder, manager, csrf, out_dir
+
+    @app.middleware("http")
+    async def _host_check(request: Request, call_next: Any) -> Any:
+        host = _host_name(request.headers.get("host", ""))
+        if allowed_hosts is not None and host not in allowed_hosts:
+            return JSONResponse({"error": f"host {host!r} refused: this service answers to "
+                                          f"{', '.join(sorted(allowed_hosts))}"}, status_code=403)
+        return await call_next(request)
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -255,6 +266,17 @@ def _restore(holder: LinkHolder, path: Path, name: str, out_dir: Path) -> dict[s
         raise ApiError(503, f"vehicle not ready: {exc}; nothing written") from None
     except SelfOscError as exc:  # a write or the read-back failed: it put back what it changed
         raise ApiError(502, f"restore of {name} failed: {exc}") from None
+
+
+def _host_name(host: str) -> str:
+    """The name of a ``Host`` header, without the port (``[::1]:8088`` → ``::1``)."""
+    if host.startswith("["):
+        return host[1:].partition("]")[0]
+    return host.rpartition(":")[0] if host.count(":") == 1 else host
+
+
+#: The Host names of a service bound to loopback.
+LOOPBACK_HOSTS = frozenset({"localhost", "127.0.0.1", "::1"})
 
 
 def _last_event_id(request: Request) -> int:

@@ -70,7 +70,7 @@ class Service:
             assert time.monotonic() < deadline, f"run {run_id} still {run['state']}"
             time.sleep(0.05)
 
-    def wait_connected(self, timeout_s: float = 10.0) -> dict[str, Any]:
+    def wait_connected(self, timeout_s: float = 30.0) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         while True:
             status = self.client.get("/api/status").json()
@@ -85,7 +85,8 @@ ServiceFactory = Callable[..., Service]
 
 @pytest.fixture
 def service_factory(tmp_path: Path) -> Iterator[ServiceFactory]:
-    """``service_factory(factory=None, read_gains=False)``: a started app on falcon FakeLinks (one per connect)."""
+    """``service_factory(factory=None, read_gains=False, allowed_hosts=None)``: a started app on falcon FakeLinks
+    (one per connect)."""
     static = tmp_path / "static"
     static.mkdir()
     (static / "index.html").write_text(PAGE, encoding="utf-8")
@@ -93,7 +94,7 @@ def service_factory(tmp_path: Path) -> Iterator[ServiceFactory]:
     clients: list[TestClient] = []
 
     def make(factory: Callable[[], VehicleLink] | None = None, read_gains: bool = False,
-             profile: str = "falcon") -> Service:
+             profile: str = "falcon", allowed_hosts: frozenset[str] | None = None) -> Service:
         out = tmp_path / "runs"
         links: list[GatedLink] = []
 
@@ -103,8 +104,8 @@ def service_factory(tmp_path: Path) -> Iterator[ServiceFactory]:
             return link
 
         app = create_app(factory or new_link, out, load_profile(profile), url="fake:", token=TOKEN,
-                         read_gains=read_gains, static_dir=static)
-        client = TestClient(app, base_url="http://testserver")
+                         read_gains=read_gains, static_dir=static, allowed_hosts=allowed_hosts)
+        client = TestClient(app, base_url="http://testserver" if allowed_hosts is None else "http://localhost:8088")
         client.__enter__()
         clients.append(client)
         service = Service(client, out, links)

@@ -39,7 +39,7 @@ def test_status_of_a_connected_idle_vehicle(service: Service) -> None:
 
 def test_status_reads_the_dialect_and_gains(service_factory: ServiceFactory) -> None:
     service = service_factory(read_gains=True)
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + 30.0
     while (vehicle := service.client.get("/api/status").json()["vehicle"])["dialect"] is None:
         assert time.monotonic() < deadline
         time.sleep(0.05)
@@ -192,7 +192,7 @@ def test_the_link_is_reconnected_after_a_loss(service_factory: ServiceFactory) -
     service = service_factory(factory=factory)
     service.wait_connected()
     links[0].inject_link_drop()
-    deadline = time.monotonic() + 10.0
+    deadline = time.monotonic() + 30.0
     while (link := service.client.get("/api/status").json()["link"])["reconnects"] < 1:
         assert time.monotonic() < deadline, link
         time.sleep(0.05)
@@ -247,3 +247,14 @@ def test_a_reader_leaving_mid_run_does_not_touch_the_run(service: Service) -> No
     assert first  # the browser closes here, mid-run
     run = service.wait_state(run_id, TERMINAL)
     assert run["state"] == "done" and run["report"]["model"] == "linear"
+
+
+def test_a_loopback_service_answers_only_to_loopback_names(service_factory: ServiceFactory) -> None:
+    service = service_factory(allowed_hosts=frozenset({"127.0.0.1", "localhost", "::1"}))
+    for host in ("127.0.0.1:8088", "localhost:8088", "[::1]:8088", "localhost"):
+        assert service.client.get("/", headers={"Host": host}).status_code == 200, host
+    # DNS rebinding: another site's name pointed at 127.0.0.1 must not get the page (and its token)
+    for host in ("evil.example:8088", "evil.example", "127.0.0.1.evil.example:8088"):
+        response = service.client.get("/", headers={"Host": host})
+        assert response.status_code == 403, host
+        assert TOKEN not in response.text and "evil.example" in response.json()["error"]

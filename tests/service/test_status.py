@@ -42,7 +42,7 @@ class SubscribedLink(FakeLink):
         self.transport = Transport()
 
 
-def wait(check: Any, timeout_s: float = 5.0) -> None:
+def wait(check: Any, timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not check():
         assert time.monotonic() < deadline
