@@ -31,8 +31,8 @@ def service(selfosc_sim: SimFactory, tmp_path: Path) -> Iterator[str]:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=20, params_file=True)
     log = tmp_path / "serve.log"
     print(f"service log: {log}")
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", log) as url:
-        yield url
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", log) as served:
+        yield served.url
 
 
 @pytest.mark.timeout(300)
