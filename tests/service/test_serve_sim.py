@@ -36,9 +36,16 @@ class Served:
 
 
 @contextmanager
-def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
-    """The service as a user starts it (port 0); yields its URL and process; stopped by PID (SIGTERM, as
-    systemd and docker stop it)."""
+def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[str]:
+    """The service as a user starts it (port 0); yields its base URL; stopped by PID at the end (SIGTERM, as
+    systemd and docker stop it). Also used by tests/service/test_browser.py."""
+    with serve_process(connect, out, profile, log) as served:
+        yield served.url
+
+
+@contextmanager
+def serve_process(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
+    """:func:`serve`, yielding the process too."""
     env = {**os.environ, "SELFOSC_SERVE_TOKEN": TOKEN}
     with log.open("w", encoding="utf-8") as err:
         proc = subprocess.Popen(
@@ -79,8 +86,8 @@ def wait_for(client: httpx.Client, check: Callable[[dict[str, Any]], bool], time
 
 def test_a_dry_run_over_http_follows_table_2(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=20, params_file=True)
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
-            httpx.Client(base_url=served.url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
         status = wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         assert status["vehicle"]["mode"] is not None
         refused = client.post("/api/runs", json={"axis": "yaw", "options": {"dry_run": True}})
@@ -114,8 +121,8 @@ def test_a_dry_run_over_http_follows_table_2(selfosc_sim: SimFactory, tmp_path: 
 def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", speedup=5)
     port = sim.port
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
-            httpx.Client(base_url=served.url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         sim.stop()  # the vehicle goes away (power cycle)
         wait_for(client, lambda s: not s["link"]["connected"], 30.0)
@@ -128,8 +135,8 @@ def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFact
 
 def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
-            httpx.Client(base_url=served.url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
         stops: list[dict[str, Any]] = []
@@ -149,7 +156,7 @@ def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path:
 def test_sigterm_mid_run_stops_it_by_the_ctrl_c_path(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
     out = tmp_path / "runs"
-    with serve(f"udpout:{sim.address}", out, "falcon", tmp_path / "serve.log") as served, \
+    with serve_process(f"udpout:{sim.address}", out, "falcon", tmp_path / "serve.log") as served, \
             httpx.Client(base_url=served.url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
