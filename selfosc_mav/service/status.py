@@ -10,8 +10,10 @@ themselves and end by their own safe paths; the reconnect follows). After each c
 it reads the dialect and the current gains once (:meth:`LinkHolder.refresh_gains`).
 
 The heading, depth and telemetry rates come from a subscription to the vehicle's messages when the link has
-one (:class:`~selfosc_mav.link.mavlink.MavlinkLink`); any link also shows the samples a run reads (the
-:class:`~selfosc_mav.service.tap.RunLink` tap feeds :meth:`LinkHolder.note_sample`).
+one (:class:`~selfosc_mav.link.mavlink.MavlinkLink`), closed while a run holds the link (at hundreds of messages
+a second it would compete with the run's lock-step loop for the receive thread and the interpreter); during a
+run, and on any link, they come from the samples the run reads (the :class:`~selfosc_mav.service.tap.RunLink`
+tap feeds :meth:`LinkHolder.note_sample`).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from selfosc_mav.axes import Axis
+from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.dialects import ARDUSUB_ALIASES, ipd_parameter_names
 from selfosc_mav.errors import LinkError, ParameterTimeoutError, SelfOscError
 from selfosc_mav.link.base import Sample, VehicleLink
@@ -161,8 +163,10 @@ class LinkHolder:
     # -- what a run's samples tell -----------------------------------------------------------------------------
 
     def note_sample(self, axis: Axis, sample: Sample) -> None:
-        """A sample a run read: the heading or depth of the status (any link, also one without subscriptions)."""
+        """A sample a run read: the heading or depth of the status, and the rate of its message (any link, also
+        one without subscriptions; during a run the status's subscription is closed)."""
         with self._lock:
+            self._arrivals.setdefault(spec(axis).measurement_message, deque()).append(time.monotonic())
             if axis == Axis.YAW:
                 self._heading_deg = math.degrees(sample.value) % 360.0
             else:
@@ -201,8 +205,11 @@ class LinkHolder:
                     self._stop.wait(RECONNECT_WAIT_S)
                 continue
             try:
-                with self._subscription(link) as messages:
-                    self._watch_link(link, messages)
+                if self.user == "run":  # no subscription while a run streams: nothing to slow its loop down
+                    self._watch_link(link, None)
+                else:
+                    with self._subscription(link) as messages:
+                        self._watch_link(link, messages)
             except Exception:  # the watch must not die: log, reconnect
                 log.exception("link watch of %s failed; reconnecting", self.url)
                 self._drop_link()
@@ -225,8 +232,10 @@ class LinkHolder:
         return True
 
     def _watch_link(self, link: VehicleLink, messages: queue.Queue[Any] | None) -> None:
+        """Watch ``link`` until it is dropped, or a run starts or ends (the subscription changes then)."""
         next_poll = 0.0
-        while not self._stop.is_set():
+        for_run = self.user == "run"
+        while not self._stop.is_set() and (self.user == "run") == for_run:
             if messages is not None:
                 self._drain(messages, timeout_s=0.1)
             else:
