@@ -222,6 +222,9 @@ class LinkHolder:
                 self.last_error = f"cannot connect to {self.url}: {exc}"
             log.warning("%s", self.last_error)
             return False
+        if self._stop.is_set():  # the service closed while the vehicle was being found
+            link.close()
+            return False
         with self._lock:
             self._link, self._lost, self.last_error = link, True, None
             self._newest_vehicle_s, self._rebooted = None, False
