@@ -82,7 +82,8 @@ class Run:
     report: dict[str, Any] | None = None
     events: EventLog = field(default_factory=EventLog)
     link: RunLink | None = None
-    stop_requested: bool = False
+    stop_requested: str | None = None
+    """Who asked the run to stop ("the web page", "the service shutting down"); None: nobody."""
 
     @property
     def api_axis(self) -> str:
@@ -169,22 +170,22 @@ class RunManager:
         self._thread.start()
         return run
 
-    def stop(self) -> bool:
+    def stop(self, by: str = "the web page") -> bool:
         """Ask the current run to stop at its next sample (the Ctrl-C path); False when no run is going."""
         with self._lock:
             run = self._current
             if run is None or run.state in TERMINAL:
                 return False
-            run.stop_requested = True
+            run.stop_requested = by
             if run.link is not None:
                 run.link.request_stop()
-        run.events.publish("log", {"level": "WARNING", "message": "stop requested from the web page"})
-        log.warning("run %s: stop requested from the web page", run.id)
+        run.events.publish("log", {"level": "WARNING", "message": f"stop requested by {by}"})
+        log.warning("run %s: stop requested by %s", run.id, by)
         return True
 
     def close(self, timeout_s: float = 30.0) -> None:
         """Stop the current run and wait for its worker (the service is shutting down)."""
-        self.stop()
+        self.stop(by="the service shutting down")
         thread = self._thread
         if thread is not None:
             thread.join(timeout=timeout_s)
@@ -215,12 +216,16 @@ class RunManager:
                     raise StopRequested("stopped from the web page before it began")
                 outcome = self._tune(cast(VehicleLink, tap), self.profile, options, progress=feed.on_progress,
                                      on_experiment=feed.on_experiment)
+            if run.stop_requested is not None:  # asked while no sample was read (the parameter writes)
+                run.notes.append(f"the stop asked by {run.stop_requested} came when no sample was read any more "
+                                 "(the parameter writes): the run ended as it would have")
             self._finish(run, "done", text=human_summary(outcome.report))
         except KeyboardInterrupt:  # StopRequested: the Ctrl-C path released the override, wrote nothing more
-            run.notes.append(f"stopped from the web page: {_release_outcome(run.folder)}, nothing more written")
+            by = run.stop_requested or "an interrupt"
+            run.notes.append(f"stopped by {by}: {_release_outcome(run.folder)}, nothing more written")
             self._finish(run, "stopped", exit_="stopped")
         except ExperimentAbort as abort:
-            stopped = run.stop_requested and abort.reason == "interrupted"
+            stopped = run.stop_requested is not None and abort.reason == "interrupted"
             released = ("RC override released" if abort.release_confirmed is not False else
                         "RC override release NOT confirmed by the vehicle: check it now (send neutral or disarm)")
             self._finish(run, "stopped" if stopped else "failed", exit_=f"aborted: {abort.reason}",

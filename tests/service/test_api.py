@@ -114,7 +114,7 @@ def test_a_second_start_is_refused_and_stop_takes_the_ctrl_c_path(service: Servi
     assert run["state"] == "stopped", run
     assert link.held_overrides == {}  # the override was released
     assert link.was_released([4])
-    assert any("stopped from the web page" in n for n in run["notes"])
+    assert any(n.startswith("stopped by the web page: RC override released") for n in run["notes"]), run["notes"]
     record = next(f for f in run["files"] if f["kind"] in ("record", "journal"))
     text = service.client.get(record["url"]).text
     assert "interrupted" in text  # the record says how it ended (abort reason of the Ctrl-C path)
