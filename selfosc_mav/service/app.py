@@ -26,6 +26,7 @@ browser marks ``Sec-Fetch-Site: cross-site`` is refused (403).
 from __future__ import annotations
 
 import asyncio
+import logging
 import secrets
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -49,6 +50,8 @@ from selfosc_mav.service.runs import RunConflict, RunManager, VehicleNotReady
 from selfosc_mav.service.status import LinkFactory, LinkHolder
 
 __all__ = ["LOOPBACK_HOSTS", "STATIC_DIR", "TOKEN_HEADER", "create_app"]
+
+log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Selfosc-Token"
@@ -107,6 +110,11 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         return JSONResponse({"error": str(exc.detail)}, status_code=exc.status_code)
+
+    @app.exception_handler(Exception)
+    async def _internal_error(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("%s %s failed", request.method, request.url.path)
+        return JSONResponse({"error": f"internal error: {exc!r}"}, status_code=500)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:

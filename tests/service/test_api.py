@@ -258,3 +258,11 @@ def test_a_loopback_service_answers_only_to_loopback_names(service_factory: Serv
         response = service.client.get("/", headers={"Host": host})
         assert response.status_code == 403, host
         assert TOKEN not in response.text and "evil.example" in response.json()["error"]
+
+
+def test_errors_are_json_everywhere(service: Service) -> None:
+    for method, path, status in (("GET", "/api/nothing", 404), ("DELETE", "/api/runs", 405),
+                                 ("GET", "/api/runs/current/stop", 405)):
+        response = service.client.request(method, path)
+        assert response.status_code == status, (method, path)
+        assert isinstance(response.json()["error"], str)
