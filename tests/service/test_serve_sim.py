@@ -15,7 +15,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,23 +28,20 @@ TOKEN = "integration-token"
 HEADERS = {"X-Selfosc-Token": TOKEN}
 
 
-@dataclass
-class Served:
-    url: str
+class Served(str):
+    """The service's base URL (a str, as ``serve`` yielded first), with ``url`` and its process ``proc``."""
+
     proc: subprocess.Popen[str]
 
-
-@contextmanager
-def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[str]:
-    """The service as a user starts it (port 0); yields its base URL; stopped by PID at the end (SIGTERM, as
-    systemd and docker stop it). Also used by tests/service/test_browser.py."""
-    with serve_process(connect, out, profile, log) as served:
-        yield served.url
+    @property
+    def url(self) -> str:
+        return str(self)
 
 
 @contextmanager
-def serve_process(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
-    """:func:`serve`, yielding the process too."""
+def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
+    """The service as a user starts it (port 0); yields its URL (with the process); stopped by PID at the end
+    (SIGTERM, as systemd and docker stop it). Also used by tests/service/test_browser.py."""
     env = {**os.environ, "SELFOSC_SERVE_TOKEN": TOKEN}
     with log.open("w", encoding="utf-8") as err:
         proc = subprocess.Popen(
@@ -64,7 +60,9 @@ def serve_process(connect: str, out: Path, profile: str, log: Path) -> Iterator[
                 pytest.fail(f"no 'serving on' line within 60 s; stderr: {log.read_text()}")
             match = re.search(r"serving on (http://\S+/)", line)
             assert match, line
-            yield Served(match.group(1), proc)
+            served = Served(match.group(1))
+            served.proc = proc
+            yield served
         finally:
             proc.terminate()
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -156,7 +154,7 @@ def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path:
 def test_sigterm_mid_run_stops_it_by_the_ctrl_c_path(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
     out = tmp_path / "runs"
-    with serve_process(f"udpout:{sim.address}", out, "falcon", tmp_path / "serve.log") as served, \
+    with serve(f"udpout:{sim.address}", out, "falcon", tmp_path / "serve.log") as served, \
             httpx.Client(base_url=served.url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
