@@ -126,7 +126,9 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
             raise ApiError(403, f"missing or wrong {TOKEN_HEADER} header: reload the page")
         origin = request.headers.get("origin")
         host = request.headers.get("host")
-        if origin is not None and urlsplit(origin).netloc != host:
+        # behind a reverse proxy (BlueOS) the page's origin is the proxy's host, which it forwards
+        forwarded = (request.headers.get("x-forwarded-host") or "").split(",")[0].strip()
+        if origin is not None and urlsplit(origin).netloc not in (host, forwarded or host):
             raise ApiError(403, f"cross-origin request from {origin!r} refused (this service is {host!r})")
         if request.headers.get("sec-fetch-site") == "cross-site":
             raise ApiError(403, "cross-site request refused (Sec-Fetch-Site: cross-site)")

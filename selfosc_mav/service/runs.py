@@ -137,9 +137,10 @@ class RunManager:
 
     @property
     def current(self) -> Run | None:
-        """The run going now (None when idle)."""
+        """The run going now (None when idle, also while an ended run's last events go out)."""
         with self._lock:
-            return self._current
+            run = self._current
+            return run if run is not None and run.state not in TERMINAL else None
 
     def get(self, run_id: str) -> Run | None:
         """A run of this process by id."""
@@ -151,7 +152,7 @@ class RunManager:
         options the profile cannot take (the verification step's envelope)."""
         tune_options = options.tune_options(axis, self.out_dir, self.profile)  # ConfigError before anything else
         with self._lock:
-            if self._current is not None:
+            if self._current is not None and self._current.state not in TERMINAL:  # ended: only announcing it
                 raise RunConflict(f"run {self._current.id} ({self._current.api_axis}) is {self._current.state}; "
                                   "wait for it to end or stop it")
             if self.holder.user == "restore":
@@ -259,7 +260,8 @@ class RunManager:
                                       "exit": run.exit, "notes": run.notes})
         run.events.close()
         with self._lock:
-            self._current = None
+            if self._current is run:
+                self._current = None
         log.info("run %s %s%s", run.id, state, f": {error}" if error else "")
 
     def _set_state(self, run: Run, state: str) -> None:

@@ -167,6 +167,14 @@ def test_posts_need_the_token_and_the_same_origin(service: Service) -> None:
                                                            "Sec-Fetch-Site": "same-origin"})
     assert same_origin.status_code == 202, same_origin.text
     service.wait_state(same_origin.json()["id"], TERMINAL)
+    # behind a reverse proxy the page's origin is the host the proxy forwards
+    proxied = service.post("/api/runs", body, headers={**HEADERS, "Origin": "http://blueos.local",
+                                                       "X-Forwarded-Host": "blueos.local"})
+    assert proxied.status_code == 202, proxied.text
+    service.wait_state(proxied.json()["id"], TERMINAL)
+    spoofed = service.post("/api/runs", body, headers={**HEADERS, "Origin": "http://evil.example",
+                                                       "X-Forwarded-Host": "blueos.local"})
+    assert spoofed.status_code == 403
 
 
 def test_no_vehicle_is_503(service_factory: ServiceFactory) -> None:
