@@ -26,6 +26,7 @@ browser marks ``Sec-Fetch-Site: cross-site`` is refused (403).
 from __future__ import annotations
 
 import asyncio
+import logging
 import secrets
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -49,6 +50,8 @@ from selfosc_mav.service.runs import RunConflict, RunManager, VehicleNotReady
 from selfosc_mav.service.status import LinkFactory, LinkHolder
 
 __all__ = ["LOOPBACK_HOSTS", "STATIC_DIR", "TOKEN_HEADER", "create_app"]
+
+log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).parent / "static"
 TOKEN_HEADER = "X-Selfosc-Token"
@@ -108,6 +111,11 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         return JSONResponse({"error": str(exc.detail)}, status_code=exc.status_code)
 
+    @app.exception_handler(Exception)
+    async def _internal_error(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("%s %s failed", request.method, request.url.path)
+        return JSONResponse({"error": f"internal error: {exc!r}"}, status_code=500)
+
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
         return JSONResponse({"error": str(exc.errors())}, status_code=422)
@@ -118,7 +126,9 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
             raise ApiError(403, f"missing or wrong {TOKEN_HEADER} header: reload the page")
         origin = request.headers.get("origin")
         host = request.headers.get("host")
-        if origin is not None and urlsplit(origin).netloc != host:
+        # behind a reverse proxy (BlueOS) the page's origin is the proxy's host, which it forwards
+        forwarded = (request.headers.get("x-forwarded-host") or "").split(",")[0].strip()
+        if origin is not None and urlsplit(origin).netloc not in (host, forwarded or host):
             raise ApiError(403, f"cross-origin request from {origin!r} refused (this service is {host!r})")
         if request.headers.get("sec-fetch-site") == "cross-site":
             raise ApiError(403, "cross-site request refused (Sec-Fetch-Site: cross-site)")

@@ -114,7 +114,7 @@ def test_a_second_start_is_refused_and_stop_takes_the_ctrl_c_path(service: Servi
     assert run["state"] == "stopped", run
     assert link.held_overrides == {}  # the override was released
     assert link.was_released([4])
-    assert any("stopped from the web page" in n for n in run["notes"])
+    assert any(n.startswith("stopped by the web page: RC override released") for n in run["notes"]), run["notes"]
     record = next(f for f in run["files"] if f["kind"] in ("record", "journal"))
     text = service.client.get(record["url"]).text
     assert "interrupted" in text  # the record says how it ended (abort reason of the Ctrl-C path)
@@ -167,6 +167,14 @@ def test_posts_need_the_token_and_the_same_origin(service: Service) -> None:
                                                            "Sec-Fetch-Site": "same-origin"})
     assert same_origin.status_code == 202, same_origin.text
     service.wait_state(same_origin.json()["id"], TERMINAL)
+    # behind a reverse proxy the page's origin is the host the proxy forwards
+    proxied = service.post("/api/runs", body, headers={**HEADERS, "Origin": "http://blueos.local",
+                                                       "X-Forwarded-Host": "blueos.local"})
+    assert proxied.status_code == 202, proxied.text
+    service.wait_state(proxied.json()["id"], TERMINAL)
+    spoofed = service.post("/api/runs", body, headers={**HEADERS, "Origin": "http://evil.example",
+                                                       "X-Forwarded-Host": "blueos.local"})
+    assert spoofed.status_code == 403
 
 
 def test_no_vehicle_is_503(service_factory: ServiceFactory) -> None:
@@ -258,3 +266,11 @@ def test_a_loopback_service_answers_only_to_loopback_names(service_factory: Serv
         response = service.client.get("/", headers={"Host": host})
         assert response.status_code == 403, host
         assert TOKEN not in response.text and "evil.example" in response.json()["error"]
+
+
+def test_errors_are_json_everywhere(service: Service) -> None:
+    for method, path, status in (("GET", "/api/nothing", 404), ("DELETE", "/api/runs", 405),
+                                 ("GET", "/api/runs/current/stop", 405)):
+        response = service.client.request(method, path)
+        assert response.status_code == status, (method, path)
+        assert isinstance(response.json()["error"], str)

@@ -15,7 +15,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,16 +28,20 @@ TOKEN = "integration-token"
 HEADERS = {"X-Selfosc-Token": TOKEN}
 
 
-@dataclass
-class Served:
-    url: str
+class Served(str):
+    """The service's base URL (a str, as ``serve`` yielded first), with ``url`` and its process ``proc``."""
+
     proc: subprocess.Popen[str]
+
+    @property
+    def url(self) -> str:
+        return str(self)
 
 
 @contextmanager
 def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
-    """The service as a user starts it (port 0); yields its URL and process; stopped by PID (SIGTERM, as
-    systemd and docker stop it)."""
+    """The service as a user starts it (port 0); yields its URL (with the process); stopped by PID at the end
+    (SIGTERM, as systemd and docker stop it). Also used by tests/service/test_browser.py."""
     env = {**os.environ, "SELFOSC_SERVE_TOKEN": TOKEN}
     with log.open("w", encoding="utf-8") as err:
         proc = subprocess.Popen(
@@ -57,7 +60,9 @@ def serve(connect: str, out: Path, profile: str, log: Path) -> Iterator[Served]:
                 pytest.fail(f"no 'serving on' line within 60 s; stderr: {log.read_text()}")
             match = re.search(r"serving on (http://\S+/)", line)
             assert match, line
-            yield Served(match.group(1), proc)
+            served = Served(match.group(1))
+            served.proc = proc
+            yield served
         finally:
             proc.terminate()
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -79,8 +84,8 @@ def wait_for(client: httpx.Client, check: Callable[[dict[str, Any]], bool], time
 
 def test_a_dry_run_over_http_follows_table_2(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=20, params_file=True)
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
-            httpx.Client(base_url=served.url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
         status = wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         assert status["vehicle"]["mode"] is not None
         refused = client.post("/api/runs", json={"axis": "yaw", "options": {"dry_run": True}})
@@ -114,8 +119,8 @@ def test_a_dry_run_over_http_follows_table_2(selfosc_sim: SimFactory, tmp_path: 
 def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", speedup=5)
     port = sim.port
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
-            httpx.Client(base_url=served.url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         sim.stop()  # the vehicle goes away (power cycle)
         wait_for(client, lambda s: not s["link"]["connected"], 30.0)
@@ -128,8 +133,8 @@ def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFact
 
 def test_stop_mid_relay_releases_the_override(selfosc_sim: SimFactory, tmp_path: Path) -> None:
     sim = selfosc_sim("--profile", "falcon", lockstep=True, speedup=5, params_file=True)
-    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as served, \
-            httpx.Client(base_url=served.url, timeout=30.0) as client:
+    with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
+            httpx.Client(base_url=url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
         run_id = client.post("/api/runs", json={"axis": "yaw", "options": {"arm": True}}, headers=HEADERS).json()["id"]
         stops: list[dict[str, Any]] = []
