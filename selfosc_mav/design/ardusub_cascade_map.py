@@ -38,6 +38,12 @@ SEARCH_LOOP_HZ = 200.0
 SEARCH_SAMPLE_HZ = 50.0
 #: The telemetry rate the verification samples at [Hz] (the bundled profiles' ``telemetry_rate_hz``).
 VERIFY_SAMPLE_HZ = 100.0
+#: Floor of the heading angle gain ATC_ANG_YAW_P as a multiple of ω0 [1/s per rad/s]. The step the search
+#: minimises is followed mostly through the input shaping's rate feed-forward (ATC_INPUT_TC), which a load
+#: disturbance (a tether, a current) never passes through: only the angle loop brings the heading back, at about
+#: ATC_ANG_YAW_P rad/s. Unbounded, the search chose 0.05 on FALCON (a 20 s heading recovery behind a 1.2 %
+#: step NISE); held to at least half the model function's bandwidth the hold stays a hold.
+ANGLE_P_FLOOR_PER_OMEGA0 = 0.5
 
 
 @dataclass(frozen=True)
@@ -89,6 +95,7 @@ def choose_by_simulation(
     """
     settings = settings or FirmwareSettings()
     coarse = replace(settings, loop_hz=SEARCH_LOOP_HZ)
+    vars_ = tuple(_with_floor(v, mf) for v in vars_)
     evaluated = 0
 
     def cost(gains: list[Gains]) -> np.ndarray:
@@ -111,6 +118,13 @@ def choose_by_simulation(
     return SimulatedChoice(gains=candidates[pick], nise=float(fine[pick]), nise_start=float(fine[0]),
                            nise_defaults=float(fine[1]), step=float(steps[0]), window_s=window,
                            evaluated=evaluated)  # fmt: skip
+
+
+def _with_floor(var: SearchVar, mf: ModelFunction) -> SearchVar:
+    """``var`` with the heading angle gain held to :data:`ANGLE_P_FLOOR_PER_OMEGA0` · ω0 (never above its range)."""
+    if var.name != "ang_p":
+        return var
+    return replace(var, lo=min(max(var.lo, ANGLE_P_FLOOR_PER_OMEGA0 * mf.omega0_rad_s), var.hi))
 
 
 def _value(gains: Gains, var: SearchVar) -> float:

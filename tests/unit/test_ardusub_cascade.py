@@ -196,3 +196,15 @@ def test_an_unstable_set_costs_much_and_quietly() -> None:
     nise, _ = simulated_nise("yaw", sets, PlantModel(0.005, 0.0, 0.1), None, mf, duration_s=20.0)
     alone, _ = simulated_nise("yaw", sets[:1], PlantModel(0.005, 0.0, 0.1), None, mf, duration_s=20.0)
     assert nise[0] == pytest.approx(alone[0], rel=1e-12) and nise[1] > 100.0
+
+
+def test_the_heading_angle_gain_stays_a_hold() -> None:
+    # FALCON yaw as the golden ArduSub 4.7 dry run identifies it (tests/unit/golden/yaw-falcon-ardusub47-dry.json,
+    # linear drag, linear thrusters): on the step alone the search went to ATC_ANG_YAW_P 0.05, i.e. a heading
+    # that a load disturbance pushes away comes back at 0.05 rad/s per rad; the floor keeps it ≥ ω0/2
+    falcon = PlantModel(alpha=0.13285, k_lin=0.51325)
+    design = design_ipd(alpha=falcon.alpha, k_lin=falcon.k_lin, k_quad=0.0, delta=0.0, structure="linear",
+                        model_fn=model_function("bessel", 1.0))  # fmt: skip
+    m = ardusub_mapping("yaw", "ardusub-4.7", design, actuator=ThrusterMap())
+    assert m.gains.ang_p >= 0.5 * 1.0
+    assert m.nise_predicted < 0.10
