@@ -175,7 +175,7 @@ def tune(
     report is saved on every path.
     """
     axis, out = Axis(options.axis), options.out_dir
-    guard = step_guard(profile, axis)
+    guard = step_guard(profile, axis, options.telemetry_rate_hz)
     if options.verify_step is not None:
         check_step_fits(axis, options.verify_step, guard, source="--verify-step")
     out.mkdir(parents=True, exist_ok=True)

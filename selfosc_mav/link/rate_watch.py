@@ -257,6 +257,11 @@ class RateWatch:
         if self._open is not None:
             self._open.requests += 1
 
+    def restart(self) -> None:
+        """Samples were dropped on purpose (a backlog flushed): forget the last one, so that the spacing to the
+        next is not taken for the stream's (an open episode goes on)."""
+        self._times.clear()
+
     def close(self) -> list[RateEpisode]:
         """End the watch: an open episode is kept (``end_s`` None); returns every episode."""
         if self._open is not None and self.status != "lost":

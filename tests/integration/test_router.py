@@ -78,3 +78,26 @@ def test_tune_yaw_stops_cleanly_when_the_router_wins(start_sim: Callable[..., Si
     assert (stopped["outcome"], stopped["abort_reason"]) == ("aborted", "telemetry_rate")
     assert stopped["release_confirmed"] in (True, None)
     assert not list(tmp_path.glob("backup-*"))
+
+
+def test_verification_step_stops_in_the_hold_when_the_router_wins(start_sim: Callable[..., SimProcess],
+                                                                 observer: Callable[[str], Observer],
+                                                                 tmp_path: Path) -> None:
+    # the experiments run undisturbed; once the verification step sends its first heading target, a ground
+    # station sets 4 Hz again after every request of ours: the step stops with the cause named, the previous
+    # gains are put back (nothing half-written) and the vehicle is left in its own hold (ALT_HOLD)
+    sim = start_sim("falcon")
+    obs = observer(sim.address)
+    before = {n: obs.read_param(n) for n in IPD_YAW}
+    with StreamRateRouter(sim.address, period_s=2.0, start_on="SET_ATTITUDE_TARGET", fight=True) as router:
+        run = run_cli("--connect", f"udpout:{router.address}", "--profile", "falcon", "tune-yaw", "--arm",
+                      "--quiet", "--verify", "--out", str(tmp_path))
+    assert router.resets >= 2, run.stderr + run.stdout
+    assert run.code == 1, run.stderr + run.stdout
+    assert "verification step aborted (telemetry_rate)" in run.stderr, run.stderr
+    assert "MAVProxy: --streamrate -1" in run.stderr and "the previous gains were restored" in run.stderr
+    watch_rc(obs)
+    released(obs)
+    assert {n: obs.read_param(n) for n in IPD_YAW} == before  # (the reads also drop the buffered heartbeats)
+    assert obs.wait(lambda m: m.type != 6, "HEARTBEAT", 5.0).custom_mode == 2  # ALT_HOLD (ArduSub mode 2)
+    assert all(r["outcome"] == "complete" for r in records(tmp_path))  # the experiments were not touched

@@ -63,10 +63,13 @@ class StreamRateRouter:
     fight : bool
         After the first reset, reset again right after forwarding a client's MAV_CMD_SET_MESSAGE_INTERVAL (a
         ground station that wins: the companion cannot hold its rate).
+    start_on : str, optional
+        No reset until a client sends a message of this type (e.g. ``"SET_ATTITUDE_TARGET"``: the verification
+        step has begun); the first reset follows it at once, then every ``period_s``. ``first_s`` is ignored.
     """
 
     def __init__(self, upstream: str, period_s: float = 2.0, rate_hz: int = 4, *, first_s: float = 0.0,
-                 fight: bool = False, sysid: int = 255, compid: int = 230) -> None:
+                 fight: bool = False, start_on: str | None = None, sysid: int = 255, compid: int = 230) -> None:
         host, port = upstream.rsplit(":", 1)
         if host not in (LOOPBACK, "localhost"):
             raise ValueError(f"StreamRateRouter is for loopback only, got upstream {upstream!r}")
@@ -83,7 +86,8 @@ class StreamRateRouter:
         self._mav = mavlink2.MAVLink(_Sink(self._up, self._upstream), srcSystem=sysid, srcComponent=compid)
         self._clients: list[tuple[str, int]] = []
         self._target = (1, 1)
-        self._next_reset = time.monotonic() + first_s
+        self.start_on = start_on
+        self._next_reset = time.monotonic() + first_s if start_on is None else float("inf")
         self._next_heartbeat = time.monotonic()
         self.resets = 0
         self.forwarded = {"up": 0, "down": 0}
@@ -127,20 +131,29 @@ class StreamRateRouter:
                     if source not in self._clients:
                         self._clients.append(source)
                     self._send(self._up, data, self._upstream, "up")
-                    if self.fight and self.resets and self._asks_interval(data):
+                    if self.start_on is not None and self._holds(data, self.start_on):
+                        self.start_on = None
+                        self._next_reset = time.monotonic()
+                    elif self.fight and self.resets and self._asks_interval(data):
                         self.reset_now()
                 else:
                     for client in self._clients:
                         self._send(self._down, data, client, "down")
 
+    def _messages(self, data: bytes) -> list[object]:
+        try:
+            return list(self._parser.parse_buffer(data) or [])
+        except Exception:  # a datagram we cannot parse is forwarded, not judged
+            return []
+
+    def _holds(self, data: bytes, msg_type: str) -> bool:
+        """Whether a client's datagram holds a message of ``msg_type``."""
+        return any(m.get_type() == msg_type for m in self._messages(data))  # type: ignore[attr-defined]
+
     def _asks_interval(self, data: bytes) -> bool:
         """Whether a client's datagram holds a MAV_CMD_SET_MESSAGE_INTERVAL."""
-        try:
-            messages = self._parser.parse_buffer(data) or []
-        except Exception:  # a datagram we cannot parse is forwarded, not judged
-            return False
-        return any(m.get_type() == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
-                   for m in messages)
+        return any(m.get_type() == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL  # type: ignore[attr-defined]
+                   for m in self._messages(data))
 
     def _send(self, sock: socket.socket, data: bytes, to: tuple[str, int], direction: str) -> None:
         try:
