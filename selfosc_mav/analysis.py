@@ -231,3 +231,51 @@ def analyze_record(record: RunRecord, profile_axis: AxisProfile, record_path: Pa
         delay_sampling_s=sampling, delay_transport_s=transport, delay_transport_std_s=transport_std,
         delay_source=source, echo=echo,
     )  # fmt: skip
+
+
+# -- telemetry gaps (helper "runflow"; kept apart from the analysis above) --------------------------------------
+
+
+def clear_of_rate_episodes(record: RunRecord) -> tuple[RunRecord, str | None]:
+    """The record cut to its longest relay stretch clear of telemetry gaps, and a note saying what was cut.
+
+    A rate episode (:class:`~selfosc_mav.link.rate_watch.RateEpisode`: the measurement came too slowly, e.g. a
+    router resetting the stream rates) leaves cycles with few samples and a relay that switched late; those
+    cycles would bias the describing function (eqs. 3–6) and the fit. The stretches of the relay phase between
+    episodes (from an episode's last sample before the gap to the time its rate was back) are compared and
+    the longest kept: the samples after it are dropped, and the relay start moves to its first sample (the
+    samples before it remain as the command history the fit reads, :class:`RecordSegment`). The first, partial
+    cycle is then discarded by the limit-cycle analysis as usual. No episode in the relay phase: the record
+    itself and None.
+    """
+    i0 = record.relay_start_index
+    if record.relay_samples < 2:
+        return record, None
+    t_relay, t_end = record.time_s[i0], record.time_s[-1]
+    gaps = sorted((ep.start_s, ep.end_s if ep.end_s is not None else math.inf) for ep in record.rate_episodes
+                  if (ep.end_s is None or ep.end_s > t_relay) and ep.start_s < t_end)
+    if not gaps:
+        return record, None
+    stretches, begin = [], t_relay
+    for start, end in gaps:
+        if start > begin:
+            stretches.append((begin, start))
+        begin = max(begin, end)
+    if begin < t_end:
+        stretches.append((begin, t_end))
+    if not stretches:
+        return record, None  # gaps all along: nothing clear to keep (the analysis says whether it can go on)
+    a, b = max(stretches, key=lambda s: s[1] - s[0])
+    first = next(i for i in range(i0, len(record.time_s)) if record.time_s[i] >= a)
+    last = max(i for i in range(first, len(record.time_s)) if record.time_s[i] <= b)
+    cut = record.model_copy(deep=True)
+    for name in ("time_s", "value", "rate", "error", "command"):
+        setattr(cut, name, getattr(record, name)[: last + 1])
+    cut.relay_start_index = first
+    keep = [k for k, te in enumerate(record.echo_time_s) if te <= record.time_s[last]]
+    cut.echo_time_s = [record.echo_time_s[k] for k in keep]
+    cut.echo_pwm_us = [record.echo_pwm_us[k] for k in keep]
+    note = (f"{len(gaps)} telemetry gap(s) in the relay phase (rate episodes): the cycles overlapping them are "
+            f"left out of the identification, which uses the {b - a:.1f} s from t = {a - t_relay:.1f} s to "
+            f"{b - t_relay:.1f} s of the relay's {t_end - t_relay:.1f} s")
+    return cut, note

@@ -226,11 +226,10 @@ def _add_analyze(sub: Any) -> None:
 
 
 def _run_analyze(args: argparse.Namespace) -> int:
-    from selfosc_mav.analysis import analyze_record
     from selfosc_mav.config import load_profile
     from selfosc_mav.errors import IdentificationError
     from selfosc_mav.report import human_summary, save_report
-    from selfosc_mav.tune import TuneOptions, identify_and_design, planned_parameters
+    from selfosc_mav.tune import TuneOptions, analyze_experiment, identify_and_design, planned_parameters
 
     profile = load_profile(args.profile)
     records = [RunRecord.load(path) for path in args.records]
@@ -240,18 +239,21 @@ def _run_analyze(args: argparse.Namespace) -> int:
     axis = Axis(records[0].axis)
     ax = profile.for_axis(axis)
     analyzed = []
-    for record, path in zip(records, args.records, strict=True):
+    notes: list[str] = []
+    for number, (record, path) in enumerate(zip(records, args.records, strict=True), start=1):
         if record.outcome == "running":  # a journal (*.record.jsonl) of a run that was killed
             print(f"{path}: the run did not finish (killed?); analyzing the {record.relay_samples} relay samples "
                   "it recorded", file=sys.stderr)
         try:
-            analyzed.append(analyze_record(record, ax, path, args.extra_delay_ms / 1000.0))
+            analyzed.append(analyze_experiment(record, ax, path, args.extra_delay_ms / 1000.0,
+                                               f"experiment {number} ({path.name})", notes))
         except IdentificationError as exc:
             raise IdentificationError(f"record {path}: {exc}") from exc
     options = TuneOptions(axis=axis, out_dir=Path("."), model_function=args.model_function,
                           omega0_rad_s=args.omega0, structure=args.structure, estimator=args.estimator)
     report, design, _ = identify_and_design(axis, profile, analyzed, options, dialect="ipd")
     report.params_planned = planned_parameters(axis, "ipd", design)
+    report.notes.extend(notes)
     report.notes.append("offline analysis: nothing written")
     print(human_summary(report))
     if args.json is not None:

@@ -21,6 +21,7 @@ from typing import Literal
 from selfosc_mav.analysis import (
     AnalyzedExperiment,
     analyze_record,
+    clear_of_rate_episodes,
     experiment_plans,
 )
 from selfosc_mav.axes import Axis, spec
@@ -30,10 +31,17 @@ from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
 from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
-from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutError, UnstableDesignError
+from selfosc_mav.errors import (
+    ConfigError,
+    ExperimentAbort,
+    IdentificationError,
+    ParameterTimeoutError,
+    UnstableDesignError,
+)
 from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
+from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
@@ -42,8 +50,8 @@ from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, resolve
 from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
 
-__all__ = ["TuneOptions", "TuneOutcome", "design_for", "identify_and_design", "planned_parameters",
-           "planned_with_mapping", "tune"]  # fmt: skip
+__all__ = ["TuneOptions", "TuneOutcome", "analyze_experiment", "design_for", "identify_and_design",
+           "planned_parameters", "planned_with_mapping", "tune"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -137,10 +145,34 @@ def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign) -> tuple[d
     return dialect_parameters(axis, dialect, design)
 
 
+def analyze_experiment(record: RunRecord, ax: AxisProfile, record_path: Path | None, extra_delay_s: float,
+                       label: str, notes: list[str], cycle: LimitCycle | None = None) -> AnalyzedExperiment:
+    """One record analysed (:func:`~selfosc_mav.analysis.analyze_record`) without the cycles that overlap a
+    telemetry gap (:func:`~selfosc_mav.analysis.clear_of_rate_episodes`); the record's notes (rate episodes,
+    pilot watch, release) and what was cut go to ``notes``, each naming ``label`` (e.g. "experiment 2").
+    ``cycle``: the limit cycle the experiment found, used when nothing was cut.
+    """
+    notes.extend(f"{label}: {note}" for note in record.notes)
+    clear, cut = clear_of_rate_episodes(record)
+    if cut is not None:
+        try:
+            exp = analyze_record(clear, ax, record_path, extra_delay_s)
+        except IdentificationError as exc:
+            notes.append(f"{label}: {cut}; but that stretch holds no usable limit cycle ({exc}), so the whole "
+                         "record is used, gaps and all")
+        else:
+            notes.append(f"{label}: {cut}")
+            log.warning("%s: %s", label, cut)
+            return exp
+    return analyze_record(record, ax, record_path, extra_delay_s, cycle=cycle)
+
+
 def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOptions, stamp: str,
                      record_paths: list[Path], progress: ProgressCallback | None,
-                     on_experiment: Callable[[int, AnalyzedExperiment], None] | None) -> list[AnalyzedExperiment]:
-    """Each relay experiment of the profile, recorded to ``record_paths`` and analysed as it ends."""
+                     on_experiment: Callable[[int, AnalyzedExperiment], None] | None,
+                     notes: list[str]) -> list[AnalyzedExperiment]:
+    """Each relay experiment of the profile, recorded to ``record_paths`` and analysed as it ends (the records'
+    notes, each naming its experiment, go to ``notes``)."""
     axis, ax = Axis(options.axis), profile.for_axis(options.axis)
     analyzed: list[AnalyzedExperiment] = []
     for number, plan in enumerate(experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz), start=1):
@@ -152,7 +184,8 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
             # the vehicle may still apply the last relay command: nothing more is done to it, nothing written
             raise ExperimentAbort(AbortReason.RELEASE_UNCONFIRMED, f"experiment {number}: {result.record.message}",
                                   False)
-        exp = analyze_record(result.record, ax, record_path, options.extra_delay_s, cycle=result.limit_cycle)
+        exp = analyze_experiment(result.record, ax, record_path, options.extra_delay_s, f"experiment {number}",
+                                 notes, cycle=result.limit_cycle)
         exp.stop_reason = StopReason(result.stop_reason)
         analyzed.append(exp)
         if on_experiment is not None:
@@ -189,7 +222,7 @@ def tune(
         dialect = "ipd"  # a dry run writes nothing: show the native I-PD parameters
         notes.append(f"dialect not detected ({exc}): the dry run shows the ipd parameters")
     record_paths: list[Path] = []
-    experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment)
+    experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment, notes)
     started = datetime.now(UTC).isoformat(timespec="seconds")
     identification = _identify(experiments, options)
     design = design_for(identification, profile.for_axis(axis), options)

@@ -5,44 +5,20 @@ falls, and when it cannot be held it stops in the vehicle's hold, naming the cau
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
-from selfosc_mav.axes import Axis
+from selfosc_mav.analysis import clear_of_rate_episodes
+from selfosc_mav.config import load_profile
 from selfosc_mav.design.model_function import model_function
-from selfosc_mav.link.base import MODE_ALT_HOLD, Sample
+from selfosc_mav.experiment.record import RunRecord
+from selfosc_mav.link.base import MODE_ALT_HOLD
+from selfosc_mav.link.rate_watch import RateEpisode
+from selfosc_mav.tune import TuneOptions, tune
 from selfosc_mav.verify import StepGuard, VerificationAbort, verify_step_response
 from tests.support.fake_link import FakeLink, FakePlant
-
-#: MAVProxy's default --streamrate [Hz] (traces README "Companion through MAVProxy as a router").
-ROUTER_HZ = 4.0
-
-
-class RouterFake(FakeLink):
-    """A FakeLink behind a router that resets every stream to 4 Hz once at ``reset_at_s`` (vehicle time), as
-    REQUEST_DATA_STREAM(ALL) does on the firmware; with ``fight`` it resets again after each of our requests."""
-
-    def __init__(self, reset_at_s: float, fight: bool = False, **kwargs: object) -> None:
-        super().__init__(**kwargs)  # type: ignore[arg-type]
-        self.reset_at_s: float | None = reset_at_s
-        self.fight = fight
-        self.resets = 0
-
-    def next_sample(self, axis: Axis, timeout_s: float) -> Sample:
-        if self.reset_at_s is not None and self.time_s >= self.reset_at_s:
-            self.reset_at_s = None
-            self._reset()
-        return super().next_sample(axis, timeout_s)
-
-    def _reset(self) -> None:
-        for message in ("ATTITUDE", "GLOBAL_POSITION_INT", "RC_CHANNELS"):
-            self._rates[message] = ROUTER_HZ
-        self.resets += 1
-
-    def request_rate(self, message: str, rate_hz: float) -> None:
-        super().request_rate(message, rate_hz)
-        if self.fight and self.resets:
-            self._reset()
+from tests.support.fake_router import ROUTER_HZ, RouterFake
 
 
 def _step(link: FakeLink, notes: list[str]) -> float:
@@ -89,3 +65,43 @@ def test_without_a_rate_the_step_does_not_watch_it() -> None:
     verify_step_response(link, "yaw", model_function("bessel", 1.5), math.radians(30.0), 8.0, 0.05,
                          guard=StepGuard(channel=4))  # the default guard: no telemetry_rate_hz
     assert not [m for m, _, _ in link.rate_requests if m == "ATTITUDE"]
+
+
+def test_a_gap_in_the_relay_phase_is_left_out_of_the_identification_and_named_in_the_report(tmp_path: Path) -> None:
+    # FALCON yaw (paper Tables 1 and 3 behind 600 N·m) at 200 Hz; the router resets the rates to 4 Hz at 8 s of
+    # vehicle time: in the relay phase of the first experiment (settle 2 s + the rate check), asked again at once
+    link = RouterFake(reset_at_s=8.0, yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0),
+                      sample_rate_hz=200.0, armed=True)
+    outcome = tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path, dry_run=True))
+    notes = outcome.report.notes
+    relay_note = [n for n in notes if n.startswith("experiment 1: ATTITUDE came too slowly in the relay phase")]
+    cut_note = [n for n in notes if n.startswith("experiment 1: 1 telemetry gap(s) in the relay phase")]
+    assert relay_note and cut_note, notes
+    assert not any(n.startswith("experiment 2:") for n in notes)  # the second experiment ran undisturbed
+    record = RunRecord.load(outcome.records[0])
+    (episode,) = record.rate_episodes
+    used = outcome.report.experiments[0]
+    # the identification used only the stretch after the gap: shorter than the relay phase recorded
+    assert used.duration_s < record.relay_duration_s() - (episode.end_s or 0.0) + record.time_s[
+        record.relay_start_index] + 1e-6
+    # and still the paper's Table 2 within 3 % (FALCON yaw: α 78.97, k_x 298.48)
+    assert outcome.report.identified_df_physical is not None
+    assert outcome.report.identified_df_physical.alpha == pytest.approx(78.97, rel=0.03)
+
+
+def test_clear_of_rate_episodes_keeps_the_longest_clear_stretch() -> None:
+    t = [0.01 * i for i in range(1001)]  # 10 s at 100 Hz, relay from 1 s
+    record = RunRecord(axis="yaw", vehicle_system_id=1, hysteresis=0.1, relay_amplitude=0.5, setpoint=0.0,
+                       started_utc="2026-01-01T00:00:00+00:00", relay_start_index=100, time_s=t, value=[0.0] * 1001,
+                       rate=[0.0] * 1001, error=[0.0] * 1001, command=[0.0] * 1001,
+                       rate_episodes=[RateEpisode(message="ATTITUDE", start_s=3.0, end_s=4.0, rate_before_hz=100.0,
+                                                  lowest_hz=4.0, longest_gap_s=0.25, phase="relay"),
+                                      RateEpisode(message="ATTITUDE", start_s=8.0, end_s=8.5, rate_before_hz=100.0,
+                                                  lowest_hz=4.0, longest_gap_s=0.25, phase="relay")])
+    cut, note = clear_of_rate_episodes(record)
+    assert note is not None and "2 telemetry gap(s)" in note and "4.0 s from t = 3.0 s to 7.0 s" in note
+    assert cut.time_s[cut.relay_start_index] == pytest.approx(4.0) and cut.time_s[-1] == pytest.approx(8.0)
+    assert len(record.time_s) == 1001  # the record itself is untouched
+    settle_only = record.model_copy(update={"rate_episodes": [record.rate_episodes[0].model_copy(
+        update={"start_s": 0.2, "end_s": 0.5, "phase": "settle"})]})
+    assert clear_of_rate_episodes(settle_only) == (settle_only, None)
