@@ -27,6 +27,7 @@ from selfosc_mav.config import HeaveProfile, VehicleProfile
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError, SelfOscError
 from selfosc_mav.link.base import MODE_ALT_HOLD, PWM_NEUTRAL_US, Sample, VehicleLink, heartbeat_loss_s
+from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.link.rate_watch import RateWatch
 
 __all__ = ["ABORT_REASONS", "STEP_REFUSED", "GuardedStep", "StepGuard", "VerificationAbort", "check_step_fits",
@@ -140,8 +141,11 @@ def check_step_fits(axis: Axis, step: float, guard: StepGuard, depth_m: float | 
 class GuardedStep:
     """One guarded step: the checks made at every sample."""
 
-    def __init__(self, link: VehicleLink, axis: Axis, guard: StepGuard, timeout_s: float) -> None:
+    def __init__(self, link: VehicleLink, axis: Axis, guard: StepGuard, timeout_s: float,
+                 what: str = "verification step") -> None:
         self.link, self.axis, self.guard, self.timeout_s = link, axis, guard, timeout_s
+        self.what = what
+        """What is guarded, in the messages (e.g. "verification step", "depth approach")."""
         self.spec = spec(axis)
         self.moved = False
         self.step = 0.0
@@ -150,18 +154,34 @@ class GuardedStep:
         self.start_value: float | None = None
         self.checked_at_s: float | None = None
         self.rate: RateWatch | None = None
+        self.session: OverrideSession | None = None
+        """Holds the channel at neutral, answered at every checked sample (None: no override sent)."""
+        self.pending: Sample | None = None
 
     def abort(self, reason: AbortReason | str, message: str) -> VerificationAbort:
-        return VerificationAbort(reason, f"verification step aborted ({reason}): {message}", moved=self.moved)
+        return VerificationAbort(reason, f"{self.what} aborted ({reason}): {message}", moved=self.moved)
 
     def next(self) -> Sample:
+        """The next sample, checked; the previous one is answered first (:meth:`answer`)."""
+        self.answer()
         try:
             sample = self.link.next_sample(self.axis, self.timeout_s)
         except LinkError as exc:
             raise self.abort(AbortReason.LINK_LOST, f"telemetry lost ({exc})") from exc
         self.check(sample)
         self.check_rate(sample)
+        self.pending = sample
         return sample
+
+    def answer(self) -> None:
+        """Answer the last sample read with neutral on the held channel (one per sample, the lock-step rule).
+
+        Not at once when read: a target the caller sends for that sample goes out before the answer, so a
+        lock-step simulator (which waits for the answer) applies it at that very sample, every run alike.
+        """
+        if self.session is not None and self.pending is not None:
+            self.session.answer(self.pending, {self.guard.channel: PWM_NEUTRAL_US})
+        self.pending = None
 
     def watch_rate(self) -> None:
         """Ask for the measurement rate (a router may have reset it since the experiments) and watch it."""
@@ -188,13 +208,13 @@ class GuardedStep:
         if self.rate is not None and self.rate.check(sample.time_s) == "lost":
             raise self.abort(AbortReason.TELEMETRY_RATE, self.rate.lost_message())
 
-    def rate_notes(self, notes: list[str] | None) -> None:
+    def rate_notes(self, notes: list[str] | None, during: str = "the verification step") -> None:
         """Each rate episode of the step, in ``notes`` (the step's response has fewer samples there)."""
         if self.rate is None:
             return
         for ep in self.rate.close():
             back = "never came back" if ep.end_s is None else f"back after {ep.end_s - ep.start_s:.2f} s"
-            text = (f"{ep.message} came too slowly during the verification step: a {ep.longest_gap_s:.2f} s gap "
+            text = (f"{ep.message} came too slowly during {during}: a {ep.longest_gap_s:.2f} s gap "
                     f"({ep.lowest_hz:.1f} Hz, {ep.rate_before_hz:.0f} Hz before), {back} ({ep.requests} "
                     "request(s)); a router or ground station is probably resetting the stream rates")
             log.warning("%s", text)

@@ -92,6 +92,9 @@ class RunRecord(BaseModel):
     rate_episodes: list[RateEpisode] = Field(default_factory=list)
     """Stretches where the measurement message came too slowly (a router resetting stream rates, see
     :mod:`selfosc_mav.link.rate_watch`); empty in records from before the watch existed."""
+    approach_s: float | None = None
+    """Vehicle seconds the depth hold took to bring the vehicle to the setpoint before the experiment (None: no
+    approach was needed, or a record from before it existed; :mod:`selfosc_mav.experiment.approach`)."""
     notes: list[str] = Field(default_factory=list)
     """Warnings the operator must see (e.g. pilot input not watched, release not confirmed)."""
 

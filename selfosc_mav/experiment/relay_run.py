@@ -1,7 +1,7 @@
 """The relay (self-oscillation) experiment, top to bottom, with safety aborts.
 
-precheck → settle → relay → (steady | evidence | max cycles | time limit) → neutral → release → restore
-mode → save.
+precheck → (depth: to the setpoint in ALT_HOLD, :mod:`~selfosc_mav.experiment.approach`) → settle → relay →
+(steady | evidence | max cycles | time limit) → neutral → release → restore mode → save.
 
 Every sample of the measurement message is answered with one RC override (docs/contracts.md, lock-step
 rule), so against the lock-step simulator the loop delay is exactly one sample. Every sample is checked
@@ -26,6 +26,7 @@ from selfosc_mav.analysis import clear_of_rate_episodes
 from selfosc_mav.axes import spec
 from selfosc_mav.enums import AbortReason, StopReason
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
+from selfosc_mav.experiment.approach import start_at_setpoint
 from selfosc_mav.experiment.echo import EchoMonitor
 from selfosc_mav.experiment.guards import SampleGuard
 from selfosc_mav.experiment.plan import ExperimentPlan, ExperimentResult, Progress, ProgressCallback
@@ -83,6 +84,8 @@ class RelayExperiment:
         reason_aborted: str | None = None
         try:
             self._precheck(rec)
+            if start_at_setpoint(link, plan, rec.record):  # depth: to the setpoint in ALT_HOLD first (issue 13)
+                rec.journal("approach_s", "notes")
             with OverrideSession(link, [plan.channel]) as session:
                 self._session = session
                 self._settle(rec)

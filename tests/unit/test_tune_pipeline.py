@@ -350,7 +350,8 @@ def test_depth_step_refused_at_the_vehicles_depth(tmp_path: Path) -> None:
     with pytest.raises(VerificationAbort, match=r"step of 24 m down from 5\.\d\d m would reach 29\.\d\d m") as caught:
         tune(link, load_profile("falcon"), options)
     assert caught.value.reason == "step_refused" and not caught.value.moved
-    assert not any(kind == "depth_m" for _, kind, _ in link.targets)  # the target was never sent
+    # the step's target was never sent (the experiments' depth approach sent the 5 m setpoint, nothing deeper)
+    assert not any(kind == "depth_m" and value > 5.0 + 1e-9 for _, kind, value in link.targets)
     assert {n: link.read_param(n) for n in IPD_Z} == before
 
 
