@@ -14,10 +14,34 @@ from typing import Any
 from selfosc_mav.errors import ConfigError
 from selfosc_mav.link.signing import load_signing_key
 
+#: Exit codes (README "Exit status"; tune-yaw / tune-depth ``--help``).
 EXIT_OK = 0
+"""Done: tuned (gains written, read back, and verified when ``--verify`` asked for it), restored, designed."""
 EXIT_VERDICT = 1
+"""The command ran and failed: aborted (safety, pilot, link), an error (no answer, a write that did not read back),
+a verification step that stopped; for design and analyze also a design the stability check rejects."""
 EXIT_USAGE = 2
+"""Bad input: an option, a profile, a file (the message names the value and where it came from)."""
+EXIT_KEPT = 3
+"""tune: the new gains stay although they missed the NISE threshold, because they did better than the previous
+gains on the same step."""
+EXIT_UNCHANGED = 4
+"""tune: nothing changed on the vehicle: a dry run, a design the stability check rejects, or the previous gains
+put back after the verification (``--revert-on-fail``, or they did better on the same step)."""
 EXIT_INTERRUPTED = 130
+"""Ctrl-C or SIGTERM (the RC override released, nothing more written)."""
+
+#: The exit codes of tune-yaw / tune-depth, as their ``--help`` shows them.
+TUNE_EXIT_HELP = """\
+exit status:
+  0  tuned: gains written and read back (and with --verify, the step passed the NISE threshold)
+  1  aborted or failed: safety abort, pilot takeover, link or telemetry lost, no answer, verification step
+     stopped (the parameters are then as the message says)
+  2  bad input (option, profile, file)
+  3  new gains kept: short of the NISE threshold but better than the previous gains on the same step
+  4  nothing changed on the vehicle: dry run, design rejected by the stability check, or the previous gains
+     put back after the verification step (--revert-on-fail, or they did better)
+  130 interrupted (Ctrl-C or SIGTERM)"""
 
 CONNECT_HELP = """\
 pymavlink connection string of the vehicle, e.g.

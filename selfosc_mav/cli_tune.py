@@ -13,15 +13,19 @@ from typing import Any
 from selfosc_mav.axes import AXES, Axis, AxisSpec, spec
 from selfosc_mav.cli_common import (
     CONNECT_HELP,
+    EXIT_KEPT,
     EXIT_OK,
+    EXIT_UNCHANGED,
     EXIT_VERDICT,
+    TUNE_EXIT_HELP,
     add_profile_after_command,
     require_connection,
     signing_key,
     vehicle,
 )
 from selfosc_mav.cli_options import DEFAULT_VERIFY_STEP, AnalyzeOptions, TuneCommandOptions, check_verify_step
-from selfosc_mav.errors import ConfigError, ExperimentAbort
+from selfosc_mav.enums import Verdict
+from selfosc_mav.errors import ConfigError, ExperimentAbort, UnstableDesignError
 from selfosc_mav.experiment.plan import Progress
 from selfosc_mav.experiment.record import RunRecord
 
@@ -41,9 +45,6 @@ settle, relay on the error through RC override until the limit cycle is steady -
 -> model choice (paper section 4) -> I-PD design (eqs. 10-14) -> stability check (eqs. 18-28) -> backup of
 every parameter to be written -> write and read back -> optional closed-loop step (--verify).
 Ctrl-C or SIGTERM at any time releases the RC override and writes nothing more; records are kept.
-
-exit status: 0 tuned (or dry run done), 1 aborted / rejected / verification failed, 2 bad input,
-130 interrupted.
 """
 
 
@@ -61,7 +62,7 @@ def _add_tune(sub: Any, s: AxisSpec) -> None:
         help=f"identify and tune the {what} hold over MAVLink",
         description=f"Run relay experiments on the {axis} channel, identify the model, design and write the "
         f"{what}-hold I-PD gains.",
-        epilog=CONNECT_HELP + "\n\n" + _TUNE_EPILOG,
+        epilog=CONNECT_HELP + "\n\n" + _TUNE_EPILOG + "\n" + TUNE_EXIT_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("runs"), help="folder for records, report, plot, backup (runs/)")
@@ -178,6 +179,10 @@ def _run_tune(args: argparse.Namespace, axis: Axis) -> int:
               f"{axis} tuning, outputs in {args.out}", flush=True)
         try:
             outcome = tune(link, profile, options, progress=printer, on_experiment=on_experiment)
+        except UnstableDesignError as exc:  # a verdict, not a failure: nothing was written
+            printer.end()
+            print(f"selfosc-mav {s.command}: design rejected: {exc}", file=sys.stderr)
+            return EXIT_UNCHANGED
         except ExperimentAbort as abort:
             printer.end()
             print(f"experiment aborted ({abort.reason}): {abort}", file=sys.stderr)
@@ -196,9 +201,11 @@ def _run_tune(args: argparse.Namespace, axis: Axis) -> int:
     if args.json is not None:
         save_report(report, args.json)
         print(f"JSON report also at {args.json}")
-    if report.verification is not None and not report.verification.passed:
-        return EXIT_VERDICT
-    return EXIT_OK
+    return _TUNE_EXIT[outcome.verdict]
+
+
+#: The exit code of each verdict of a finished tune (README "Exit status").
+_TUNE_EXIT = {Verdict.TUNED: EXIT_OK, Verdict.KEPT_SHORT: EXIT_KEPT, Verdict.UNCHANGED: EXIT_UNCHANGED}
 
 
 # -- analyze ---------------------------------------------------------------------------------------------------

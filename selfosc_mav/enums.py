@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 
-__all__ = ["AbortReason", "DelaySource", "Estimator", "StopReason", "Structure"]
+__all__ = ["AbortReason", "DelaySource", "Estimator", "StopReason", "Structure", "Verdict"]
 
 
 class Structure(StrEnum):
@@ -58,3 +58,16 @@ class AbortReason(StrEnum):
     NO_ECHO = "no_echo"
     BAD_SAMPLE = "bad_sample"
     RELEASE_UNCONFIRMED = "release_unconfirmed"
+
+
+class Verdict(StrEnum):
+    """What a finished tune left on the vehicle (tune-yaw / tune-depth exit codes 0, 3, 4; README "Exit status")."""
+
+    TUNED = "tuned"
+    """The new gains are written and read back equal, and passed the verification step when it was asked for."""
+    KEPT_SHORT = "kept_short"
+    """The new gains missed the NISE threshold but followed the model function better than the previous gains on
+    the same step: they were kept."""
+    UNCHANGED = "unchanged"
+    """Nothing changed on the vehicle: a dry run, a design the stability check rejected, or the previous gains put
+    back (``--revert-on-fail``, or they did better on the same step)."""

@@ -30,7 +30,7 @@ from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
+from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure, Verdict
 from selfosc_mav.errors import (
     ConfigError,
     ExperimentAbort,
@@ -51,7 +51,7 @@ from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
 
 __all__ = ["TuneOptions", "TuneOutcome", "analyze_experiment", "design_for", "identify_and_design",
-           "planned_parameters", "planned_with_mapping", "tune"]  # fmt: skip
+           "planned_parameters", "planned_with_mapping", "tune", "verdict_of"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +97,19 @@ class TuneOutcome:
     report_path: Path
     plot_path: Path | None = None
     records: list[Path] = field(default_factory=list)
+    verdict: Verdict = Verdict.UNCHANGED
+    """What the tune left on the vehicle (:func:`verdict_of`); UNCHANGED until the new gains are written."""
+
+
+def verdict_of(report: TuneResult, dry_run: bool) -> Verdict:
+    """What a finished tune left on the vehicle: unchanged (dry run, nothing written, or the previous gains put
+    back), the new gains kept short of the threshold (better than the previous on the same step), or tuned."""
+    if dry_run or not report.written:
+        return Verdict.UNCHANGED
+    verification = report.verification
+    if verification is not None and not verification.passed:
+        return Verdict.KEPT_SHORT  # still written: the previous gains did worse on the same step
+    return Verdict.TUNED
 
 
 def design_for(identification: Identification, ax: AxisProfile, options: TuneOptions) -> Design:
@@ -265,6 +278,7 @@ def tune(
         return outcome
     finally:
         outcome.report = report()
+        outcome.verdict = verdict_of(outcome.report, options.dry_run)
         save_report(outcome.report, outcome.report_path)
         records = [RunRecord.load(path) for path in record_paths if path.exists()]
         outcome.plot_path = plot_report(outcome.report, records, out / f"{axis}-{stamp}.png")

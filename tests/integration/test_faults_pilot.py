@@ -215,4 +215,4 @@ def test_no_false_pilot_through_a_lossy_link(selfosc_sim: SimFactory, tmp_path: 
     # (telemetry_rate, exit 1): an honest abort, not a false pilot; at least one ran its relay to the end
     complete = [r for r in done if r["outcome"] == "complete"]
     assert complete and all(r["pilot_watch"] is True and len(r["echo_time_s"]) > 500 for r in complete), run.stderr
-    assert run.code in (0, 1), run.stdout + run.stderr
+    assert run.code in (4, 1), run.stdout + run.stderr  # a dry run done (4: nothing changed), or refused

@@ -197,7 +197,7 @@ def test_rejected_design_leaves_no_tuned_parameter_file(start_sim: Callable[...,
     # Condition (23) for FALCON yaw: 3.78 < 17.84 at ω0 = 1.5 rad/s, about 2.4 at 0.2 (paper §4.1): rejected.
     run = run_cli("--connect", f"udpout:{sim.address}", "--profile", str(one_experiment_profile(tmp_path)),
                   "tune-yaw", "--arm", "--quiet", "--omega0", "0.2", "--out", str(tmp_path), timeout_s=120)
-    assert run.code == 1, run.stdout + run.stderr
+    assert run.code == 4, run.stdout + run.stderr  # nothing changed on the vehicle (README "Exit status")
     assert "condition (23)" in run.stderr
     assert not list(tmp_path.glob("*.tuned.parm")) and not list(tmp_path.glob("backup-*"))
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())

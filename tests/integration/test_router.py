@@ -31,7 +31,7 @@ def test_tune_yaw_through_a_stream_rate_router(start_sim: Callable[..., SimProce
                       "--quiet", "--verify", "--out", str(tmp_path), "--json", str(report_path))
         resets = router.resets
     assert resets >= 2, "the router did not reset the rates during the run"
-    assert run.code in (0, 1), run.stderr + run.stdout
+    assert run.code in (0, 1, 3, 4), run.stderr + run.stdout  # tuned, stopped, kept short, or put back
     watch_rc(obs)
     released(obs)  # RC 4 back at neutral on the vehicle: the override is released
     saved = records(tmp_path)
@@ -42,7 +42,7 @@ def test_tune_yaw_through_a_stream_rate_router(start_sim: Callable[..., SimProce
     assert episodes, "no rate episode recorded although the router reset the rates"
     assert all(ep["message"] == "ATTITUDE" and ep["longest_gap_s"] > 0.1 for ep in episodes)
     after = {n: obs.read_param(n) for n in IPD_YAW}
-    if run.code == 0:
+    if run.code in (0, 3):
         report = json.loads(report_path.read_text())
         assert report["written"] and report["verified"]
         for name, value in report["params_written"].items():

@@ -25,7 +25,8 @@ def tune(sim: SimProcess, profile: str, command: str, out: Path, *extra: str) ->
     report_path = out / f"{command}.json"
     run = run_cli("--connect", f"udpout:{sim.address}", "--profile", profile, command, "--arm", "--quiet",
                   "--out", str(out), "--json", str(report_path), *extra)
-    assert run.code == 0, run.stderr + run.stdout
+    # exit 4 for a dry run: nothing changed on the vehicle (README "Exit status")
+    assert run.code == (4 if "--dry-run" in extra else 0), run.stderr + run.stdout
     report: dict[str, Any] = json.loads(report_path.read_text())
     return report
 
