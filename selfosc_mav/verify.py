@@ -16,6 +16,7 @@ from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError
 from selfosc_mav.link.base import MODE_ALT_HOLD, VehicleLink
+from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.results import Verification
 from selfosc_mav.verify_guard import (
     ABORT_REASONS,
@@ -98,66 +99,73 @@ def verify_step_response(
     except (CommandRejectedError, LinkError) as exc:
         log.warning("RC_CHANNELS not available (%s): pilot stick input is not watched", exc)
     link.channel_echoes(g.channel)  # drop the backlog; what counts is reported from the step's start on
-    try:
-        link.set_mode(MODE_ALT_HOLD)
-    except CommandRejectedError as exc:
-        raise run.abort(AbortReason.MODE_CHANGED, f"the vehicle refused ALT_HOLD ({exc})") from exc
-    except LinkError as exc:
-        raise run.abort(AbortReason.LINK_LOST, f"no answer to the ALT_HOLD request ({exc})") from exc
-    restore_mode = True
-    if not s.wrapped:
-        try:
-            link.request_depth_frame(DEPTH_FRAME_RATE_HZ)
-        except LinkError as exc:
-            log.warning("LOCAL_POSITION_NED not requested (%s): the depth target stays home-relative", exc)
     signed_step = step * s.measured_per_step
     times: list[float] = []
     response: list[float] = []
+    restore_mode = False
     try:
-        run.watch_rate()
-        link.flush_samples(axis)
-        first = run.next()
-        sample = first
-        while sample.time_s - first.time_s < settle_s:
-            sample = run.next()
-        x0 = sample.value
-        if not s.wrapped:  # a depth target must fit the envelope from where the vehicle is
+        # neutral on the stepped channel, answered at every sample: no pilot input to the hold, and against the
+        # lock-step simulator what keeps its vehicle time in step with our samples, from before the mode change
+        # on (the step is then the same from run to run); released (confirmed) before the mode is put back
+        with OverrideSession(link, [g.channel]) as session:
+            run.session = session
+            session.neutral()  # held from now: ALT_HOLD is entered at a sample of ours, not at a wall-clock time
             try:
-                check_step_fits(axis, step, g, depth_m=-x0)
-            except ConfigError as exc:
-                raise run.abort(STEP_REFUSED, f"{exc}; the step was not sent") from exc
-        if run.echoes_seen == 0:
-            message = (f"no RC_CHANNELS report of RC {g.channel} arrived while settling: pilot stick input on it "
-                       "is not watched during the step (mode changes and disarming still are)")
-            log.warning(message)
-            if notes is not None:
-                notes.append(message)
-        offset = link.depth_offset_m() if not s.wrapped else None
-        if offset is not None and notes is not None:
-            notes.append("depth target sent relative to the EKF origin (ArduSub ALT_HOLD's frame): relative_alt + "
-                         f"LOCAL_POSITION_NED.z = {offset:+.3f} m")
-        target = s.wrap(x0 + signed_step)
+                link.set_mode(MODE_ALT_HOLD)
+            except CommandRejectedError as exc:
+                raise run.abort(AbortReason.MODE_CHANGED, f"the vehicle refused ALT_HOLD ({exc})") from exc
+            except LinkError as exc:
+                raise run.abort(AbortReason.LINK_LOST, f"no answer to the ALT_HOLD request ({exc})") from exc
+            restore_mode = True
+            if not s.wrapped:
+                try:
+                    link.request_depth_frame(DEPTH_FRAME_RATE_HZ)
+                except LinkError as exc:
+                    log.warning("LOCAL_POSITION_NED not requested (%s): the depth target stays home-relative", exc)
+            run.watch_rate()
+            link.flush_samples(axis)
+            first = run.next()
+            sample = first
+            while sample.time_s - first.time_s < settle_s:
+                sample = run.next()
+            x0 = sample.value
+            if not s.wrapped:  # a depth target must fit the envelope from where the vehicle is
+                try:
+                    check_step_fits(axis, step, g, depth_m=-x0)
+                except ConfigError as exc:
+                    raise run.abort(STEP_REFUSED, f"{exc}; the step was not sent") from exc
+            if run.echoes_seen == 0:
+                message = (f"no RC_CHANNELS report of RC {g.channel} arrived while settling: pilot stick input on it "
+                           "is not watched during the step (mode changes and disarming still are)")
+                log.warning(message)
+                if notes is not None:
+                    notes.append(message)
+            offset = link.depth_offset_m() if not s.wrapped else None
+            if offset is not None and notes is not None:
+                notes.append("depth target sent relative to the EKF origin (ArduSub ALT_HOLD's frame): relative_alt + "
+                             f"LOCAL_POSITION_NED.z = {offset:+.3f} m")
+            target = s.wrap(x0 + signed_step)
 
-        def send_target() -> None:
-            _send_target(link, axis, target)
+            def send_target() -> None:
+                _send_target(link, axis, target)
 
-        for _ in range(TARGET_COPIES):  # no ACK exists: a lost target would start the step a second late
-            send_target()
-        run.moved, run.step = True, step
-        # The step starts now, in vehicle time: not at the last sample we handled, which lags behind when the
-        # telemetry outruns us (a simulator faster than real time); the first fresh sample is "now".
-        link.flush_samples(axis)
-        run.flushed()
-        sample = run.next()
-        t0 = last_sent = sample.time_s
-        while sample.time_s - t0 < duration_s:
-            sample = run.next()
-            moved = s.difference(sample.value, x0)
-            times.append(sample.time_s - t0)
-            response.append(moved / signed_step)
-            if sample.time_s - last_sent >= TARGET_RESEND_S:  # ArduSub drops an attitude target after 5 s
+            for _ in range(TARGET_COPIES):  # no ACK exists: a lost target would start the step a second late
                 send_target()
-                last_sent = sample.time_s
+            run.moved, run.step = True, step
+            # The step starts now, in vehicle time: not at the last sample we handled, which lags behind when the
+            # telemetry outruns us (a simulator faster than real time); the first fresh sample is "now".
+            link.flush_samples(axis)
+            run.flushed()
+            sample = run.next()
+            t0 = last_sent = sample.time_s
+            while sample.time_s - t0 < duration_s:
+                sample = run.next()
+                moved = s.difference(sample.value, x0)
+                times.append(sample.time_s - t0)
+                response.append(moved / signed_step)
+                if sample.time_s - last_sent >= TARGET_RESEND_S:  # ArduSub drops an attitude target after 5 s
+                    send_target()
+                    last_sent = sample.time_s
     except VerificationAbort as abort:
         if abort.reason in (AbortReason.PILOT, AbortReason.MODE_CHANGED, AbortReason.DISARMED,
                             AbortReason.LINK_LOST):

@@ -7,13 +7,14 @@ ground station resetting the stream rates: the rate is watched and asked for aga
 when the vehicle leaves its envelope. A depth step whose target would leave the envelope is refused before it
 is sent (:func:`check_step_fits`).
 
-What the override echo shows here: during the step we send no RC override, so RC_CHANNELS reports the
-channel as the vehicle has it without us — neutral (1500 µs: ArduSub's boot override, our release's
-neutral) or 0 (no receiver), unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override
-inside ArduSub; an RC receiver reports its stick) or the channel latched a non-neutral value (ArduSub keeps
-the last override when no receiver was ever seen). Each of these drives the vehicle in ALT_HOLD (a
-deflected stick passes through as thrust), so a non-neutral echo on the stepped axis's channel, before or
-during the step, stops it as ``pilot``.
+What the override echo shows here: during the step we hold the stepped channel at neutral (1500 µs, "no stick"
+to the hold; one override per sample, which is also what keeps a lock-step simulator in step with us), so
+RC_CHANNELS reports neutral, unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override inside
+ArduSub, and the latest override wins until our next one; an RC receiver reports its stick) or the channel
+latched a non-neutral value. Each of these drives the vehicle in ALT_HOLD (a deflected stick passes through as
+thrust), so a non-neutral echo on the stepped axis's channel, before or during the step, stops it as ``pilot``;
+the echo is asked for at the telemetry rate (:func:`step_guard`), so a pilot's input between two of our
+overrides is seen, as in the relay experiment. A mode change or a disarm always stops it.
 """
 
 from __future__ import annotations
@@ -97,9 +98,11 @@ def step_guard(profile: VehicleProfile, axis: Axis, telemetry_rate_hz: float | N
     """The :class:`StepGuard` of ``axis`` from the vehicle profile's envelope and link settings (the telemetry
     rate watched: ``telemetry_rate_hz``, else the profile's)."""
     ax, link = profile.for_axis(axis), profile.link
-    guard = StepGuard(channel=ax.channel, link_timeout_s=link.link_timeout_s,
-                      telemetry_rate_hz=telemetry_rate_hz or link.telemetry_rate_hz,
-                      min_rate_fraction=link.min_rate_fraction)
+    rate = telemetry_rate_hz or link.telemetry_rate_hz
+    # the echo at the telemetry rate: while the step holds the channel at neutral a pilot's stick shows only
+    # between two of our overrides, as in the relay experiment (README "The pilot comes first")
+    guard = StepGuard(channel=ax.channel, link_timeout_s=link.link_timeout_s, telemetry_rate_hz=rate,
+                      min_rate_fraction=link.min_rate_fraction, echo_rate_hz=max(ECHO_RATE_HZ, rate))
     if isinstance(ax, HeaveProfile):
         return replace(guard, min_depth_m=ax.min_depth_m, max_depth_m=ax.max_depth_m)
     return replace(guard, max_excursion_rad=ax.max_excursion_rad)
