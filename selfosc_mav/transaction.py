@@ -316,11 +316,15 @@ class GainTransaction:
             explicit_step = plan.explicit_step
             if explicit_step is None:
                 explicit_step = not math.isclose(step, spec(plan.axis).default_verify_step_si, rel_tol=1e-9)
-            step = self._step_within_clamp(step, explicit_step)
+            step = self._step_within_clamp(step, explicit_step, with_previous=not plan.revert_on_fail)
         return replace(plan, step=step, duration_s=duration)
 
-    def _step_within_clamp(self, step: float, explicit: bool) -> float:
-        """``step`` [m down], or the largest that fits CLAMP_SHARE of the firmware's clamp (ArduSub dialects)."""
+    def _step_within_clamp(self, step: float, explicit: bool, with_previous: bool = True) -> float:
+        """``step`` [m down], or the largest that fits CLAMP_SHARE of the firmware's clamp (ArduSub dialects).
+
+        ``with_previous``: the same step may then be given to the previous gains (the comparison of
+        :meth:`_keep_the_better_gains`), so it must fit the clamp of both P gains, the new one read back and the
+        previous one from the backup: both runs then see the same, uncut step."""
         p_name = next((name for name in POS_P_NAMES if name in self.planned), None)
         if p_name is None:
             return step  # the I-PD dialect: no ArduSub position controller, no clamp
@@ -331,18 +335,24 @@ class GainTransaction:
                               f"{step:g} m verification step is kept")
             return step
         values = reads.values
-        pos_p = values[p_name]  # read back after the write: the new gains' P
         # the step goes down: AC_PosControl limits a downward error with the down speed (0 = PILOT_SPEED_UP,
         # ArduSub get_pilot_speed_dn)
         speed = (values["PILOT_SPEED_DN"] or values["PILOT_SPEED_UP"]) / 100.0
         accel = values["PILOT_ACCEL_Z"] / 100.0
+        gains = {"": values[p_name]}  # read back after the write: the new gains' P
+        previous = self._backup.get(p_name)
+        if with_previous and previous is not None and previous != values[p_name]:
+            gains = {" (new)": values[p_name], " (previous)": previous}
+        # the larger P has the smaller clamp: the step that fits it fits both
+        which, pos_p = min(gains.items(), key=lambda kv: position_error_clamp_m(kv[1], speed, accel))
         clamp = position_error_clamp_m(pos_p, speed, accel)
         fits = CLAMP_SHARE * clamp
         if clamp <= 0.0 or step <= fits + CLAMP_TOLERANCE_M:
             return step
+        both = " (the same step is given to both gain sets)" if len(gains) > 1 else ""
         text = (f"the {step:g} m depth step exceeds {CLAMP_SHARE:.0%} of ArduSub's position-error clamp "
-                f"v²/(2a) + a/(2P²) = {clamp:.3f} m (v = {speed:g} m/s, a = {accel:g} m/s², {p_name} = {pos_p:g}; "
-                f"AC_PosControl would cut it short): the step is {fits:.3f} m")
+                f"v²/(2a) + a/(2P²) = {clamp:.3f} m (v = {speed:g} m/s, a = {accel:g} m/s², {p_name} = "
+                f"{pos_p:g}{which}; AC_PosControl would cut it short): the step is {fits:.3f} m{both}")
         if explicit:
             log.warning("--verify-step: %s", text)
         self.notes.append(text)

@@ -105,3 +105,29 @@ def test_unreadable_limits_keep_the_step_with_a_note() -> None:
 def test_yaw_is_not_clamped() -> None:
     tx = _transaction(FIRMWARE, {"ATC_ANG_YAW_P": 6.0})
     assert tx.plan_step(_plan("yaw", math.radians(30.0))).step == pytest.approx(math.radians(30.0))
+
+
+def _with_backup(tx: GainTransaction, backup: dict[str, float]) -> GainTransaction:
+    tx._backup = backup  # what back_up() read from the vehicle before the write
+    return tx
+
+
+def test_the_comparison_step_fits_the_previous_gains_clamp_too() -> None:
+    # new P 1.74 (clamp 1.33 m, a 1 m step fits), previous P 4 (clamp 1 + 2/32 = 1.0625 m): the previous gains
+    # would see a 1 m step cut short, so both get 0.9 · 1.0625 = 0.956 m (issue 12 notes: "Comparison step on
+    # previous gains sized with new P only")
+    tx = _with_backup(_transaction({**FIRMWARE, "PSC_POSZ_P": 1.74}, {"PSC_POSZ_P": 1.74}), {"PSC_POSZ_P": 4.0})
+    plan = tx.plan_step(_plan("heave", 1.0))
+    assert plan.step == pytest.approx(0.9 * (1.0 + 2.0 / 32.0))
+    assert any("PSC_POSZ_P = 4 (previous)" in n and "given to both gain sets" in n for n in tx.notes), tx.notes
+    # the new gains' clamp is the smaller one: it sizes the step, as before
+    tx = _with_backup(_transaction({**FIRMWARE, "PSC_POSZ_P": 4.0}, {"PSC_POSZ_P": 4.0}), {"PSC_POSZ_P": 1.74})
+    assert tx.plan_step(_plan("heave", 1.0)).step == pytest.approx(0.9 * (1.0 + 2.0 / 32.0))
+    assert any("PSC_POSZ_P = 4 (new)" in n for n in tx.notes), tx.notes
+
+
+def test_without_a_comparison_only_the_new_gains_size_the_step() -> None:
+    # --revert-on-fail: the previous gains are never stepped, so their clamp does not matter
+    tx = _with_backup(_transaction({**FIRMWARE, "PSC_POSZ_P": 1.74}, {"PSC_POSZ_P": 1.74}), {"PSC_POSZ_P": 4.0})
+    assert tx.plan_step(_plan("heave", 1.0, revert_on_fail=True)).step == 1.0
+    assert tx.notes == []
