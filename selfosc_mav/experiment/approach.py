@@ -97,7 +97,8 @@ def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str])
     # a vehicle outside the envelope may come in (as the relay's DepthEnvelope allows), not go further out
     guard = StepGuard(channel=plan.channel, min_depth_m=min(env.min_depth_m, start - APPROACH_MARGIN_M),
                       max_depth_m=max(env.max_depth_m, start + APPROACH_MARGIN_M), link_timeout_s=plan.link_timeout_s,
-                      telemetry_rate_hz=plan.telemetry_rate_hz, min_rate_fraction=plan.min_rate_fraction)
+                      telemetry_rate_hz=plan.telemetry_rate_hz, min_rate_fraction=plan.min_rate_fraction,
+                      echo_rate_hz=plan.echo_rate_asked_hz)  # as the experiment asked it (re-asked with the rate)
     run = GuardedStep(link, plan.axis, guard, plan.link_timeout_s, what="depth approach")
     timeout = approach_timeout_s(target - start, plan.max_duration_s)
     log.info("depth approach: from %.2f m to the setpoint %.2f m in ALT_HOLD (at most %.0f s)", start, target,
