@@ -22,7 +22,6 @@ import math
 from datetime import UTC, datetime
 from pathlib import Path
 
-from selfosc_mav.analysis import clear_of_rate_episodes
 from selfosc_mav.axes import spec
 from selfosc_mav.enums import AbortReason, StopReason
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
@@ -305,14 +304,12 @@ class RelayExperiment:
             rec.journal("rate_episodes", "notes")
 
     def _analyze(self, record: RunRecord, min_cycles: int | None = None) -> LimitCycle | None:
-        # cycles across a telemetry gap are no evidence: the stop rules judge what the identification will use
-        clear, _ = clear_of_rate_episodes(record)
-        i0 = clear.relay_start_index
+        i0 = record.relay_start_index
         try:
             return analyze_limit_cycle(
-                clear.time_s[i0:],
-                clear.error[i0:],
-                clear.command[i0:],
+                record.time_s[i0:],
+                record.error[i0:],
+                record.command[i0:],
                 settings=self._plan.relay,
                 discard_cycles=self._plan.discard_cycles,
                 min_cycles=min_cycles or self._plan.min_cycles,

@@ -68,9 +68,10 @@ def test_without_a_rate_the_step_does_not_watch_it() -> None:
 
 
 def test_a_gap_in_the_relay_phase_is_left_out_of_the_identification_and_named_in_the_report(tmp_path: Path) -> None:
-    # FALCON yaw (paper Tables 1 and 3 behind 600 N·m) at 200 Hz; the router resets the rates to 4 Hz at 8 s of
-    # vehicle time: in the relay phase of the first experiment (settle 2 s + the rate check), asked again at once
-    link = RouterFake(reset_at_s=8.0, yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0),
+    # FALCON yaw (paper Tables 1 and 3 behind 600 N·m) at 200 Hz; the router resets the rates to 4 Hz at 3.4 s of
+    # vehicle time: early in the relay phase of the first experiment (after the 1 s rate check and the 2 s
+    # settle), asked again at once; the clear stretch after it holds enough cycles for the identification
+    link = RouterFake(reset_at_s=3.4, yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0),
                       sample_rate_hz=200.0, armed=True)
     outcome = tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path, dry_run=True))
     notes = outcome.report.notes
