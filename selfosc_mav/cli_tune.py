@@ -13,8 +13,11 @@ from typing import Any
 from selfosc_mav.axes import AXES, Axis, AxisSpec, spec
 from selfosc_mav.cli_common import (
     CONNECT_HELP,
+    EXIT_KEPT,
     EXIT_OK,
+    EXIT_UNCHANGED,
     EXIT_VERDICT,
+    TUNE_EXIT_HELP,
     add_profile_after_command,
     require_connection,
     signing_key,
@@ -27,7 +30,8 @@ from selfosc_mav.cli_options import (
     check_verify_step,
     omega0_arg,
 )
-from selfosc_mav.errors import ConfigError, ExperimentAbort
+from selfosc_mav.enums import Verdict
+from selfosc_mav.errors import ConfigError, ExperimentAbort, UnstableDesignError
 from selfosc_mav.experiment.plan import Progress
 from selfosc_mav.experiment.record import RunRecord
 
@@ -47,9 +51,6 @@ settle, relay on the error through RC override until the limit cycle is steady -
 -> model choice (paper section 4) -> I-PD design (eqs. 10-14) -> stability check (eqs. 18-28) -> backup of
 every parameter to be written -> write and read back -> optional closed-loop step (--verify).
 Ctrl-C or SIGTERM at any time releases the RC override and writes nothing more; records are kept.
-
-exit status: 0 tuned (or dry run done), 1 aborted / rejected / verification failed, 2 bad input,
-130 interrupted.
 """
 
 
@@ -67,7 +68,7 @@ def _add_tune(sub: Any, s: AxisSpec) -> None:
         help=f"identify and tune the {what} hold over MAVLink",
         description=f"Run relay experiments on the {axis} channel, identify the model, design and write the "
         f"{what}-hold I-PD gains.",
-        epilog=CONNECT_HELP + "\n\n" + _TUNE_EPILOG,
+        epilog=CONNECT_HELP + "\n\n" + _TUNE_EPILOG + "\n" + TUNE_EXIT_HELP,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", type=Path, default=Path("runs"), help="folder for records, report, plot, backup (runs/)")
@@ -186,6 +187,10 @@ def _run_tune(args: argparse.Namespace, axis: Axis) -> int:
               f"{axis} tuning, outputs in {args.out}", flush=True)
         try:
             outcome = tune(link, profile, options, progress=printer, on_experiment=on_experiment)
+        except UnstableDesignError as exc:  # a verdict, not a failure: nothing was written
+            printer.end()
+            print(f"selfosc-mav {s.command}: design rejected: {exc}", file=sys.stderr)
+            return EXIT_UNCHANGED
         except ExperimentAbort as abort:
             printer.end()
             print(f"experiment aborted ({abort.reason}): {abort}", file=sys.stderr)
@@ -204,9 +209,11 @@ def _run_tune(args: argparse.Namespace, axis: Axis) -> int:
     if args.json is not None:
         save_report(report, args.json)
         print(f"JSON report also at {args.json}")
-    if report.verification is not None and not report.verification.passed:
-        return EXIT_VERDICT
-    return EXIT_OK
+    return _TUNE_EXIT[outcome.verdict]
+
+
+#: The exit code of each verdict of a finished tune (README "Exit status").
+_TUNE_EXIT = {Verdict.TUNED: EXIT_OK, Verdict.KEPT_SHORT: EXIT_KEPT, Verdict.UNCHANGED: EXIT_UNCHANGED}
 
 
 # -- analyze ---------------------------------------------------------------------------------------------------
@@ -235,11 +242,10 @@ def _add_analyze(sub: Any) -> None:
 
 
 def _run_analyze(args: argparse.Namespace) -> int:
-    from selfosc_mav.analysis import analyze_record
     from selfosc_mav.config import load_profile
     from selfosc_mav.errors import IdentificationError
     from selfosc_mav.report import human_summary, save_report
-    from selfosc_mav.tune import TuneOptions, identify_and_design, planned_parameters
+    from selfosc_mav.tune import TuneOptions, analyze_experiment, identify_and_design, planned_parameters
 
     profile = load_profile(args.profile)
     records = [RunRecord.load(path) for path in args.records]
@@ -249,18 +255,21 @@ def _run_analyze(args: argparse.Namespace) -> int:
     axis = Axis(records[0].axis)
     ax = profile.for_axis(axis)
     analyzed = []
-    for record, path in zip(records, args.records, strict=True):
+    notes: list[str] = []
+    for number, (record, path) in enumerate(zip(records, args.records, strict=True), start=1):
         if record.outcome == "running":  # a journal (*.record.jsonl) of a run that was killed
             print(f"{path}: the run did not finish (killed?); analyzing the {record.relay_samples} relay samples "
                   "it recorded", file=sys.stderr)
         try:
-            analyzed.append(analyze_record(record, ax, path, args.extra_delay_ms / 1000.0))
+            analyzed.append(analyze_experiment(record, ax, path, args.extra_delay_ms / 1000.0,
+                                               f"experiment {number} ({path.name})", notes))
         except IdentificationError as exc:
             raise IdentificationError(f"record {path}: {exc}") from exc
     options = TuneOptions(axis=axis, out_dir=Path("."), model_function=args.model_function,
                           omega0_rad_s=args.omega0, structure=args.structure, estimator=args.estimator)
     report, design, _ = identify_and_design(axis, profile, analyzed, options, dialect="ipd")
     report.params_planned = planned_parameters(axis, "ipd", design)
+    report.notes.extend(notes)
     report.notes.append("offline analysis: nothing written")
     print(human_summary(report))
     if args.json is not None:

@@ -21,6 +21,7 @@ from typing import Literal
 from selfosc_mav.analysis import (
     AnalyzedExperiment,
     analyze_record,
+    clear_of_rate_episodes,
     experiment_plans,
 )
 from selfosc_mav.axes import Axis, spec
@@ -30,11 +31,18 @@ from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
 from selfosc_mav.design.omega0 import advise_hysteresis, choose_omega0, loop_delay_s
-from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure
-from selfosc_mav.errors import ConfigError, ExperimentAbort, ParameterTimeoutError, UnstableDesignError
+from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure, Verdict
+from selfosc_mav.errors import (
+    ConfigError,
+    ExperimentAbort,
+    IdentificationError,
+    ParameterTimeoutError,
+    UnstableDesignError,
+)
 from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
+from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
@@ -43,8 +51,8 @@ from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, drop_ab
 from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
 
-__all__ = ["TuneOptions", "TuneOutcome", "design_for", "identify_and_design", "planned_parameters",
-           "planned_with_mapping", "tune"]  # fmt: skip
+__all__ = ["TuneOptions", "TuneOutcome", "analyze_experiment", "design_for", "identify_and_design",
+           "planned_parameters", "planned_with_mapping", "tune", "verdict_of"]  # fmt: skip
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +98,19 @@ class TuneOutcome:
     report_path: Path
     plot_path: Path | None = None
     records: list[Path] = field(default_factory=list)
+    verdict: Verdict = Verdict.UNCHANGED
+    """What the tune left on the vehicle (:func:`verdict_of`); UNCHANGED until the new gains are written."""
+
+
+def verdict_of(report: TuneResult, dry_run: bool) -> Verdict:
+    """What a finished tune left on the vehicle: unchanged (dry run, nothing written, or the previous gains put
+    back), the new gains kept short of the threshold (better than the previous on the same step), or tuned."""
+    if dry_run or not report.written:
+        return Verdict.UNCHANGED
+    verification = report.verification
+    if verification is not None and not verification.passed:
+        return Verdict.KEPT_SHORT  # still written: the previous gains did worse on the same step
+    return Verdict.TUNED
 
 
 def design_for(identification: Identification, ax: AxisProfile, options: TuneOptions,
@@ -163,10 +184,34 @@ def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign) -> tuple[d
     return dialect_parameters(axis, dialect, design)
 
 
+def analyze_experiment(record: RunRecord, ax: AxisProfile, record_path: Path | None, extra_delay_s: float,
+                       label: str, notes: list[str], cycle: LimitCycle | None = None) -> AnalyzedExperiment:
+    """One record analysed (:func:`~selfosc_mav.analysis.analyze_record`) without the cycles that overlap a
+    telemetry gap (:func:`~selfosc_mav.analysis.clear_of_rate_episodes`); the record's notes (rate episodes,
+    pilot watch, release) and what was cut go to ``notes``, each naming ``label`` (e.g. "experiment 2").
+    ``cycle``: the limit cycle the experiment found, used when nothing was cut.
+    """
+    notes.extend(f"{label}: {note}" for note in record.notes)
+    clear, cut = clear_of_rate_episodes(record)
+    if cut is not None:
+        try:
+            exp = analyze_record(clear, ax, record_path, extra_delay_s)
+        except IdentificationError as exc:
+            notes.append(f"{label}: {cut}; but that stretch holds no usable limit cycle ({exc}), so the whole "
+                         "record is used, gaps and all")
+        else:
+            notes.append(f"{label}: {cut}")
+            log.warning("%s: %s", label, cut)
+            return exp
+    return analyze_record(record, ax, record_path, extra_delay_s, cycle=cycle)
+
+
 def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOptions, stamp: str,
                      record_paths: list[Path], progress: ProgressCallback | None,
-                     on_experiment: Callable[[int, AnalyzedExperiment], None] | None) -> list[AnalyzedExperiment]:
-    """Each relay experiment of the profile, recorded to ``record_paths`` and analysed as it ends."""
+                     on_experiment: Callable[[int, AnalyzedExperiment], None] | None,
+                     notes: list[str]) -> list[AnalyzedExperiment]:
+    """Each relay experiment of the profile, recorded to ``record_paths`` and analysed as it ends (the records'
+    notes, each naming its experiment, go to ``notes``)."""
     axis, ax = Axis(options.axis), profile.for_axis(options.axis)
     analyzed: list[AnalyzedExperiment] = []
     for number, plan in enumerate(experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz), start=1):
@@ -178,7 +223,8 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
             # the vehicle may still apply the last relay command: nothing more is done to it, nothing written
             raise ExperimentAbort(AbortReason.RELEASE_UNCONFIRMED, f"experiment {number}: {result.record.message}",
                                   False)
-        exp = analyze_record(result.record, ax, record_path, options.extra_delay_s, cycle=result.limit_cycle)
+        exp = analyze_experiment(result.record, ax, record_path, options.extra_delay_s, f"experiment {number}",
+                                 notes, cycle=result.limit_cycle)
         exp.stop_reason = StopReason(result.stop_reason)
         analyzed.append(exp)
         if on_experiment is not None:
@@ -201,7 +247,7 @@ def tune(
     report is saved on every path.
     """
     axis, out = Axis(options.axis), options.out_dir
-    guard = step_guard(profile, axis)
+    guard = step_guard(profile, axis, options.telemetry_rate_hz)
     if options.verify_step is not None:
         check_step_fits(axis, options.verify_step, guard, source="--verify-step")
     out.mkdir(parents=True, exist_ok=True)
@@ -215,7 +261,7 @@ def tune(
         dialect = "ipd"  # a dry run writes nothing: show the native I-PD parameters
         notes.append(f"dialect not detected ({exc}): the dry run shows the ipd parameters")
     record_paths: list[Path] = []
-    experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment)
+    experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment, notes)
     started = datetime.now(UTC).isoformat(timespec="seconds")
     identification = _identify(experiments, options)
     design = design_for(identification, profile.for_axis(axis), options, [e.summary() for e in experiments])
@@ -261,6 +307,7 @@ def tune(
         return outcome
     finally:
         outcome.report = report()
+        outcome.verdict = verdict_of(outcome.report, options.dry_run)
         save_report(outcome.report, outcome.report_path)
         records = [RunRecord.load(path) for path in record_paths if path.exists()]
         outcome.plot_path = plot_report(outcome.report, records, out / f"{axis}-{stamp}.png")
