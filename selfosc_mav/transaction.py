@@ -205,6 +205,11 @@ class StepPlan:
     explicit_step: bool | None = None
     """``step`` is the user's ``--verify-step`` (cut to the clamp with a warning); None: the user's unless it is
     the axis's default step."""
+    start: Callable[[list[str]], None] | None = None
+    """Takes the vehicle to where the step should start (depth: the profile's setpoint, in the vehicle's hold),
+    its notes appended to the list; called just before the step, under the step's rollback rules. Between the
+    experiments and the step the vehicle was released at neutral while the design and the writes ran: a buoyant
+    one has drifted up meanwhile (the SITL vehicle rises 0.1 m/s) and may be out of the envelope."""
 
 
 class GainTransaction:
@@ -315,6 +320,8 @@ class GainTransaction:
                                         notes=self.notes)
 
         try:
+            if plan.start is not None:
+                plan.start(self.notes)
             self.verification = verification = run_step(None)
         except KeyboardInterrupt:
             self.notes.append("verification step interrupted")

@@ -39,11 +39,12 @@ from selfosc_mav.errors import (
     ParameterTimeoutError,
     UnstableDesignError,
 )
+from selfosc_mav.experiment.approach import approach_setpoint
 from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.ident.limit_cycle import LimitCycle
-from selfosc_mav.link.base import VehicleLink
+from selfosc_mav.link.base import MODE_MANUAL, VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
 from selfosc_mav.results import Design, ExperimentSummary, Identification, TuneResult
@@ -232,6 +233,22 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
     return analyzed
 
 
+def _step_start(link: VehicleLink, profile: VehicleProfile, options: TuneOptions) -> Callable[[list[str]], None] | None:
+    """Depth: the verification step starts at the profile's setpoint, reached in ALT_HOLD as before the relay
+    (:func:`~selfosc_mav.experiment.approach.approach_setpoint`, on the new gains), then MANUAL as the
+    experiments leave the vehicle. None for yaw (a heading step starts wherever the vehicle points)."""
+    axis = Axis(options.axis)
+    if spec(axis).wrapped:
+        return None
+    plan = experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz)[0]
+
+    def start(notes: list[str]) -> None:
+        if approach_setpoint(link, plan, notes) is not None:
+            link.set_mode(MODE_MANUAL)
+
+    return start
+
+
 def tune(
     link: VehicleLink,
     profile: VehicleProfile,
@@ -303,6 +320,7 @@ def tune(
                 step=options.verify_step or spec(axis).default_verify_step_si,
                 duration_s=options.verify_duration_s or 12.0 / design.model_function.omega0_rad_s,
                 nise_threshold=options.nise_threshold, guard=guard, revert_on_fail=options.revert_on_fail,
+                start=_step_start(link, profile, options),
             ))  # fmt: skip
         return outcome
     finally:
