@@ -96,16 +96,20 @@ def parse_axis(name: Any) -> Axis:
 def describe_validation(exc: ValidationError, prefix: str = "") -> str:
     """One clause per bad value, naming it as the request spelled it: ``options.omega0 -1: must be greater
     than 0 (rad/s, at most 100)``; an unknown key: ``options.gain: unknown option``."""
-    parts = []
+    clauses: dict[str, tuple[list[str], str]] = {}  # "options.omega0 'fast'" → (complaints, hint)
     for err in exc.errors():
-        where = prefix + ".".join(str(p) for p in err["loc"])
+        loc = [str(p) for p in err["loc"]]
         if err["type"] == "extra_forbidden":
-            parts.append(f"{where}: unknown option")
+            clauses[f"{prefix}{'.'.join(loc)}: unknown option"] = ([], "")
             continue
+        # a union field (omega0: a number or "auto") adds each member's name to loc: the request spells the
+        # field names alone, and the members' complaints become one clause ("must be a number or 'auto'")
+        names = [p for p in loc if p in RunOptions.model_fields or p in ("options", "axis")]
         value = err.get("input")
-        shown = f" {value!r}" if not isinstance(value, dict) else ""
-        msg = str(err["msg"]).replace("Input should be", "must be")
-        field = RunOptions.model_fields.get(str(err["loc"][-1])) if err["loc"] else None
+        key = prefix + ".".join(names or loc) + (f" {value!r}" if not isinstance(value, dict) else "")
+        field = RunOptions.model_fields.get(names[-1]) if names else None
         hint = f" ({field.description})" if field is not None and field.description else ""
-        parts.append(f"{where}{shown}: {msg}{hint}")
-    return "; ".join(parts)
+        msgs, _ = clauses.setdefault(key, ([], hint))
+        msg = str(err["msg"]).replace("Input should be", "must be")
+        msgs.append(msg if not msgs else msg.removeprefix("must be "))
+    return "; ".join(f"{key}: {' or '.join(msgs)}{hint}" if msgs else key for key, (msgs, hint) in clauses.items())

@@ -110,8 +110,12 @@ LAYERS: list[Layer] = [
     # a view: of the results, and of the records for the plot; never link, tune or the transaction
     _layer("report", "results", "experiment", "files", "axes", "enums"),
     _layer("results", "ident", "design", "axes", "enums"),
-    _layer("verify", "experiment", "link", "ident", "design", "results", "config", "files", "axes", "enums"),
-    _layer("experiment", "link", "ident", "axes", "enums", "files", "config"),
+    _layer("verify", "verify_guard", "experiment", "link", "ident", "design", "results", "config", "files", "axes",
+           "enums"),
+    # the guarded closed-loop step (pilot, mode, heartbeat, rate, envelope) the verification step and the depth
+    # approach before an experiment share
+    _layer("verify_guard", "link", "config", "axes", "enums"),
+    _layer("experiment", "verify_guard", "link", "ident", "axes", "enums", "files", "config"),
     _layer("backup", "link", "design", "results", "files", "paramfile", "writeback", "axes", "enums"),
     _layer("restore", "link", "design", "backup", "writeback", "files", "paramfile", "axes", "enums"),
     _layer("writeback", "link", "results", "files", "paramfile", "axes", "enums"),
