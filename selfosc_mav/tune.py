@@ -243,7 +243,7 @@ def _step_start(link: VehicleLink, profile: VehicleProfile, options: TuneOptions
     plan = experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz)[0]
 
     def start(notes: list[str]) -> None:
-        if approach_setpoint(link, plan, notes) is not None:
+        if approach_setpoint(link, plan, notes, then="the verification step starts from there") is not None:
             link.set_mode(MODE_MANUAL)
 
     return start

@@ -73,10 +73,12 @@ def approach_timeout_s(distance_m: float, max_duration_s: float) -> float:
     return min(APPROACH_BASE_S + abs(distance_m) / APPROACH_MIN_SPEED_M_S, max_duration_s)
 
 
-def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str]) -> Approach | None:
+def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str],
+                      then: str = "the relay starts from there") -> Approach | None:  # fmt: skip
     """Take a heave experiment's vehicle to its setpoint depth in ALT_HOLD (module docstring).
 
     None when there is nothing to do: a yaw plan, no setpoint depth, or the vehicle already there and still.
+    ``then``: what starts from where the vehicle is when it does not get there (for the note).
     Leaves the vehicle in ALT_HOLD (the caller switches to MANUAL). Raises ExperimentAbort (the reasons of
     the verification step's guards) when the pilot takes over, the link or its rate is lost, or the vehicle
     leaves the envelope.
@@ -131,9 +133,9 @@ def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str])
                 still_since = (still_since if still_since is not None else sample.time_s) if close else None
                 elapsed = sample.time_s - t0
                 if still_since is not None and sample.time_s - still_since >= APPROACH_STILL_S:
-                    return _done(notes, Approach(start, target, elapsed, True))
+                    return _done(notes, Approach(start, target, elapsed, True), then)
                 if elapsed >= timeout:
-                    return _done(notes, Approach(start, target, elapsed, False))
+                    return _done(notes, Approach(start, target, elapsed, False), then)
                 sample = run.next()
     except VerificationAbort as abort:  # the guards' words, as the experiment's abort (nothing was written)
         raise ExperimentAbort(str(abort.reason), str(abort)) from abort
@@ -158,8 +160,8 @@ def start_at_setpoint(link: VehicleLink, plan: ExperimentPlan, record: RunRecord
     return True
 
 
-def _done(notes: list[str], approach: Approach) -> Approach:
+def _done(notes: list[str], approach: Approach, then: str) -> Approach:
     text = approach.note()
     (log.info if approach.reached else log.warning)("%s", text)
-    notes.append(text if approach.reached else f"{text}: the relay starts from there")
+    notes.append(text if approach.reached else f"{text}: {then}")
     return approach
