@@ -103,9 +103,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         metavar="N_M",
-        help="slowly varying current: yaw moment amplitude [N·m]",
+        help="slowly varying current: yaw moment amplitude [N·m] (profile [current] yaw_amplitude_N_m)",
     )
-    ap.add_argument("--current-period", type=float, default=None, metavar="S", help="current period [s]")
+    ap.add_argument(
+        "--current-heave-amplitude",
+        type=float,
+        default=None,
+        metavar="N",
+        help="slowly varying current: heave force amplitude [N] (profile [current] heave_amplitude_N)",
+    )
+    ap.add_argument("--current-period", type=float, default=None, metavar="S", help="current period [s] (both axes)")
     ap.add_argument(
         "--params-file",
         type=Path,
@@ -205,7 +212,11 @@ def main(argv: list[str] | None = None) -> int:
         current = profile.current.model_copy(
             update={
                 k: v
-                for k, v in (("yaw_amplitude_N_m", args.current_amplitude), ("period_s", args.current_period))
+                for k, v in (
+                    ("yaw_amplitude_N_m", args.current_amplitude),
+                    ("heave_amplitude_N", args.current_heave_amplitude),
+                    ("period_s", args.current_period),
+                )
                 if v is not None
             }
         )

@@ -219,6 +219,9 @@ class Plant:
         self.current_amp = cur.yaw_amplitude_N_m
         self.current_omega = TWO_PI / cur.period_s
         self.current_phase = self.rng.uniform(0.0, TWO_PI) if cur.yaw_amplitude_N_m > 0.0 else 0.0
+        # drawn after the yaw phase and only with a heave current: runs without one keep their random sequence
+        self.current_heave_amp = cur.heave_amplitude_N
+        self.current_heave_phase = self.rng.uniform(0.0, TWO_PI) if cur.heave_amplitude_N > 0.0 else 0.0
         sens = profile.sensors
         self.heading_noise = math.radians(sens.heading_noise_deg)
         self.depth_noise = sens.depth_noise_m
@@ -242,12 +245,19 @@ class Plant:
             return self.yaw.bias
         return self.yaw.bias + self.current_amp * math.sin(self.current_omega * t + self.current_phase)
 
+    def heave_bias(self, t: float) -> float:
+        """δ_z(t) [N]: weight − buoyancy plus the slowly varying current's heave force, if any."""
+        if self.current_heave_amp == 0.0:
+            return self.heave.bias
+        return self.heave.bias + self.current_heave_amp * math.sin(self.current_omega * t + self.current_heave_phase)
+
     def step(self, u_yaw: float, u_heave: float) -> None:
         """Advance one step with normalized commands held (u > 0: yaw right / up)."""
         dt = self.dt_s
         delta_yaw = self.yaw_bias(self.time_s + 0.5 * dt)
         self.psi, self.r, self.f_yaw = self.yaw.step(self.psi, self.r, self.f_yaw, u_yaw, delta_yaw, dt)
-        z, w, self.f_heave = self.heave.step(self.z, self.w, self.f_heave, u_heave, self.heave.bias, dt)
+        delta_heave = self.heave_bias(self.time_s + 0.5 * dt)
+        z, w, self.f_heave = self.heave.step(self.z, self.w, self.f_heave, u_heave, delta_heave, dt)
         if z > 0.0:
             z = 0.0
             w = min(w, 0.0)

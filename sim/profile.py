@@ -115,9 +115,15 @@ class SensorProfile(_Strict):
 
 
 class CurrentProfile(_Strict):
-    """Slowly varying current as an extra yaw moment: δ_ψ(t) = bias + amplitude·sin(2πt/period + φ)."""
+    """Slowly varying current as an extra yaw moment and heave force, off by default (amplitudes 0).
+
+    δ_ψ(t) = bias_N_m + yaw_amplitude_N_m·sin(2πt/period_s + φ_ψ) and
+    δ_z(t) = bias_N + heave_amplitude_N·sin(2πt/period_s + φ_z); the phases φ are drawn from ``--seed``
+    (each only when its amplitude is > 0, so a profile without a current keeps its noise sequence).
+    """
 
     yaw_amplitude_N_m: float = Field(0.0, ge=0.0)
+    heave_amplitude_N: float = Field(0.0, ge=0.0)
     period_s: float = Field(120.0, gt=0.0)
 
 
