@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from selfosc_mav.errors import ConfigError
+from selfosc_mav.ident.drift import CycleSeries, DriftState, DriftVerdict, NoiseLevel, assess_drift, cycle_delta
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.ident.steady import is_steady
 
@@ -32,11 +33,17 @@ class LimitCycleTracker:
         Relative spread allowed.
     discard_cycles : int
         Leading full cycles never counted as steady.
+    extend_while_drifting : bool
+        Make :attr:`hold_stop` True while the cycle is not stationary (:attr:`drift`), so the experiment
+        goes on (up to its time limit) instead of stopping on a steady-looking but drifting cycle.
+    drift_window : int
+        Most recent analysed cycles the drift test looks at.
     """
 
     def __init__(
-        self, settings: RelaySettings, min_cycles: int = 3, steady_tol: float = 0.05, discard_cycles: int = 1
-    ) -> None:
+        self, settings: RelaySettings, min_cycles: int = 3, steady_tol: float = 0.05, discard_cycles: int = 1,
+        *, extend_while_drifting: bool = False, drift_window: int = 8,
+    ) -> None:  # fmt: skip
         if min_cycles < 2:
             raise ConfigError(f"min_cycles must be >= 2, got {min_cycles!r}")
         self.settings = settings
@@ -52,6 +59,23 @@ class LimitCycleTracker:
         self._phase_extremes: list[float] = []  # signed extreme of each finished phase
         self._periods: list[float] = []
         self._amplitudes: list[float] = []
+        # per cycle, for the drift test (ident.drift): half-periods, centre, end time
+        self.extend_while_drifting = extend_while_drifting
+        self.drift_window = drift_window
+        self._t_high: list[float] = []
+        self._t_low: list[float] = []
+        self._centres: list[float] = []
+        self._ends: list[float] = []
+        self._drift: DriftVerdict | None = None
+        self._ever_drifted = False
+        # measurement noise: each sample against the line through its neighbours (ident.drift.measurement_noise,
+        # as running sums: mean square instead of the median, cheap at every sample)
+        self._before: tuple[float, float] | None = None
+        self._noise_sq = 0.0
+        self._noise_n = 0
+        self._t_first: float | None = None
+        self._last_t = 0.0
+        self._samples = 0
 
     @property
     def switch_count(self) -> int:
@@ -80,8 +104,46 @@ class LimitCycleTracker:
             return False
         return is_steady(self._periods, self._amplitudes, self.min_cycles, self.steady_tol)
 
+    @property
+    def noise(self) -> NoiseLevel:
+        """Measurement noise σ of the error and mean sample interval seen so far (for the drift test)."""
+        std = math.sqrt(self._noise_sq / self._noise_n) if self._noise_n else 0.0
+        span = self._last_t - self._t_first if self._t_first is not None else 0.0
+        return NoiseLevel(std, span / (self._samples - 1) if self._samples > 1 else 0.0)
+
+    def series(self) -> CycleSeries:
+        """Per-cycle δ (eq. 6), centre, amplitude and period of the cycles after the discarded ones."""
+        k = self.discard_cycles
+        return CycleSeries(
+            times_s=tuple(end - 0.5 * p for end, p in zip(self._ends[k:], self._periods[k:], strict=True)),
+            delta=tuple(
+                cycle_delta(self.settings, h, lo) for h, lo in zip(self._t_high[k:], self._t_low[k:], strict=True)
+            ),
+            centre=tuple(self._centres[k:]), amplitude=tuple(self._amplitudes[k:]), period_s=tuple(self._periods[k:]),
+        )  # fmt: skip
+
+    @property
+    def drift(self) -> DriftVerdict | None:
+        """The drift test over the last ``drift_window`` analysed cycles, as of the last closed cycle."""
+        return self._drift
+
+    @property
+    def ever_drifted(self) -> bool:
+        """Whether the drift test found the cycle not stationary at any closed cycle so far."""
+        return self._ever_drifted
+
+    @property
+    def hold_stop(self) -> bool:
+        """True while the experiment should go on because the cycle drifts (``extend_while_drifting``)."""
+        return self.extend_while_drifting and self._drift is not None and self._drift.state == DriftState.DRIFTING
+
+    def drift_note(self, what: str = "the limit cycle") -> str | None:
+        """The warning for the record when the cycle was still drifting at the last closed cycle (else None)."""
+        return self._drift.note(what) if self._drift is not None else None
+
     def add(self, t: float, e: float, u: float) -> bool:
         """Add one sample (time [s], error, relay output); returns True if the relay switched at it."""
+        self._watch_noise(t, e)
         dev = u - self.settings.offset
         half = 0.5 * self.settings.amplitude
         state = 1 if dev >= half else (-1 if dev <= -half else 0)
@@ -120,3 +182,25 @@ class LimitCycleTracker:
             peak_low = self._phase_extremes[-1]
             self._periods.append(self._switch_times[-1] - self._switch_times[-3])
             self._amplitudes.append(0.5 * (peak_high - peak_low))
+            self._t_high.append(self._switch_times[-2] - self._switch_times[-3])
+            self._t_low.append(self._switch_times[-1] - self._switch_times[-2])
+            self._centres.append(0.5 * (peak_high + peak_low))
+            self._ends.append(self._switch_times[-1])
+            self._drift = assess_drift(self.series(), self.settings, self.noise, window=self.drift_window)
+            self._ever_drifted = self._ever_drifted or self._drift.state == DriftState.DRIFTING
+
+    def _watch_noise(self, t: float, e: float) -> None:
+        """Running mean square of e_k against the line through e_{k−1}, e_{k+1} (white-noise variance σ²)."""
+        if self._t_first is None:
+            self._t_first = t
+        self._last_t = t
+        self._samples += 1
+        if self._before is not None and self._prev is not None:
+            (t0, e0), (t1, e1) = self._before, self._prev
+            if t1 > t0 and t > t1:
+                w0 = (t - t1) / (t - t0)
+                w2 = (t1 - t0) / (t - t0)
+                r = e1 - (w0 * e0 + w2 * e)
+                self._noise_sq += r * r / (1.0 + w0 * w0 + w2 * w2)
+                self._noise_n += 1
+        self._before = self._prev

@@ -1,0 +1,206 @@
+"""Drift benchmark (issue 13): the full tune against the simulator with a slowly varying current.
+
+Each case starts the bundled simulator (lock-step, speed-up 20, the profile's own thrusters, noise and
+latency) with a sinusoidal current on the tuned axis, δ(t) = δ + A·sin(2πt/T + φ) (sim/README.md "Current"),
+whose amplitude A is a fraction of the relay's force (``--fraction`` 0.3 = 30 % of fs·(f(C) − f(−C))/2 at the
+profile's largest relay amplitude C), runs ``selfosc-mav tune-yaw``/``tune-depth`` against it and compares the
+report's identified α and drag curve with the simulator's truth (:func:`benchmarks.accuracy.truth`, in
+normalized command units; drag as the RMS curve error over one oscillation, :func:`benchmarks.accuracy.drag_error`).
+
+"with" runs the companion of this checkout; ``--compare-root PATH`` also runs the companion of another
+checkout (e.g. ``/work/main``, without the drift handling) against the same simulator, seed and current, for
+the "without" columns. The simulator is always this checkout's (older ones have no heave current).
+
+Columns: α and drag errors of ``identified`` (what the design uses); τ the fitted transport delay (the
+simulator has none beyond the profile's latency); stop = the relay experiments' stop reasons; s = vehicle
+seconds of relay; warn = whether a record or the report carries a drift warning.
+
+Usage::
+
+    python3 benchmarks/drift.py                                   # falcon + bluerov2_heavy, yaw + heave, 2 seeds
+    python3 benchmarks/drift.py --compare-root /work/main --seeds 3
+    python3 benchmarks/drift.py --profiles falcon --axes yaw --seeds 1 --fraction 0.3 --period 45
+
+Never part of the test run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accuracy import Case, _dump_toml, drag_error, thruster_map, truth
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILES = ("falcon", "bluerov2_heavy")
+DRIFT_WORDS = ("not stationary", "drift")
+
+
+@dataclass(frozen=True)
+class DriftCase:
+    profile: str
+    axis: str
+    seed: int
+    fraction: float
+    period_s: float
+
+    @property
+    def label(self) -> str:
+        return f"{self.profile}-{self.axis}-A{100 * self.fraction:g}%-T{self.period_s:g}s-s{self.seed}"
+
+
+def relay_amplitude(profile: str, axis: str) -> float:
+    """The largest relay amplitude C of the companion's vehicle profile for ``axis`` (normalized command)."""
+    data = tomllib.loads((ROOT / "params" / "vehicles" / f"{profile}.toml").read_text())
+    ax = data[axis]
+    return max(float(e["amplitude"]) if "amplitude" in e else float(e["amplitude_physical"]) / ax["full_scale"]
+               for e in ax["experiments"])  # fmt: skip
+
+
+def current_amplitude(sim: dict[str, Any], axis: str, c: float, fraction: float) -> float:
+    """``fraction`` of the relay's force at amplitude C: fs·(f(C) − f(−C))/2 [N·m or N]."""
+    ax = sim[axis]
+    fs = ax["full_scale_N_m"] if axis == "yaw" else ax["full_scale_N"]
+    thr = ax.get("thrusters", {})
+    return fraction * fs * 0.5 * (thruster_map(thr, c) - thruster_map(thr, -c))
+
+
+def _warned(out_dir: Path, report: dict[str, Any]) -> bool:
+    texts = [str(n) for n in report.get("notes", [])]
+    for rec in out_dir.glob("*.record.json"):
+        texts += [str(n) for n in json.loads(rec.read_text()).get("notes", [])]
+    return any(w in t.lower() for t in texts for w in DRIFT_WORDS)
+
+
+def run(case: DriftCase, code_root: Path, timeout_s: float = 900.0) -> dict[str, Any]:
+    """One simulator (this checkout) with the current, one tune by the companion in ``code_root``."""
+    tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-drift-{case.label}-"))
+    sim_data = tomllib.loads((ROOT / "params" / "sim" / f"{case.profile}.toml").read_text())
+    amp = current_amplitude(sim_data, case.axis, relay_amplitude(case.profile, case.axis), case.fraction)
+    profile_path = tmp / "sim.toml"
+    profile_path.write_text(_dump_toml(sim_data) + "\n")
+    option = "--current-amplitude" if case.axis == "yaw" else "--current-heave-amplitude"
+    sim_env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "sim", "--profile", str(profile_path), "--listen", "127.0.0.1:0", "--lockstep",
+         "--speedup", "20", "--seed", str(case.seed), "--params-file", str(tmp / "sim.parm"), option, str(amp),
+         "--current-period", str(case.period_s)],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=sim_env, cwd=ROOT,
+    )  # fmt: skip
+    row: dict[str, Any] = {"case": case, "root": str(code_root), "current": amp}
+    try:
+        assert sim.stdout is not None
+        ready = sim.stdout.readline().strip()
+        if not ready.startswith("READY udp:"):
+            row["error"] = f"simulator did not start: {ready!r}"
+            return row
+        report_path = tmp / "report.json"
+        command = "tune-yaw" if case.axis == "yaw" else "tune-depth"
+        cli_env = {**os.environ, "PYTHONPATH": str(code_root)}
+        started = time.monotonic()
+        done = subprocess.run(
+            [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{ready.split('udp:', 1)[1]}", "--profile",
+             case.profile, command, "--arm", "--quiet", "--out", str(tmp / "out"), "--json", str(report_path)],
+            capture_output=True, text=True, env=cli_env, cwd=code_root, timeout=timeout_s, check=False,
+        )  # fmt: skip
+        row["wall_s"] = time.monotonic() - started
+        if not report_path.exists():
+            row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]}"
+            return row
+        report = json.loads(report_path.read_text())
+        primary = report["experiments"][report["primary_experiment"]]
+        true = truth(Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed), sim_data, primary["relay_amplitude"])
+        est = report["identified"]
+        row["alpha"] = est["alpha"] / true["alpha"] - 1.0
+        row["drag"] = drag_error(est, true, primary["amplitude"] * primary["frequency_rad_s"])
+        row["delay_ms"] = 1000.0 * (primary.get("delay_transport_s") or 0.0)
+        row["stops"] = ",".join(str(e.get("stop_reason")) for e in report["experiments"])
+        row["vehicle_s"] = sum(e["duration_s"] for e in report["experiments"])
+        row["warned"] = _warned(tmp / "out", report)
+        row["estimator"] = report.get("estimator")
+        return row
+    except subprocess.TimeoutExpired:
+        row["error"] = "timeout"
+        return row
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+        if "error" in row:
+            row["error"] += f" (files in {tmp})"
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _pct(v: float | None) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{100 * v:+.1f}%"
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    head = "| case | code | α | drag | τ ms | stops | vehicle s | warned | estimator |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        c: DriftCase = r["case"]
+        code = "this" if Path(r["root"]) == ROOT else Path(r["root"]).name
+        if "error" in r:
+            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | |")
+            continue
+        lines.append(
+            f"| {c.label} | {code} | {_pct(r['alpha'])} | {100 * r['drag']:.1f}% | {r['delay_ms']:.0f} | "
+            f"{r['stops']} | {r['vehicle_s']:.1f} | {'yes' if r['warned'] else 'no'} | {r['estimator']} |"
+        )
+    ours = [r for r in rows if "error" not in r and Path(r["root"]) == ROOT]
+    if ours:
+        worst = max(abs(r["alpha"]) for r in ours)
+        unwarned_bad = [r for r in ours if abs(r["alpha"]) > 0.10 and not r["warned"]]
+        lines.append("")
+        lines.append(
+            f"Target (α within 10 %, or a warning): worst |α| {100 * worst:.1f}% over {len(ours)} runs; "
+            f"{len(unwarned_bad)} run(s) beyond 10 % without a warning ({'met' if not unwarned_bad else 'NOT met'})"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
+    p.add_argument("--profiles", nargs="+", choices=PROFILES, default=list(PROFILES))
+    p.add_argument("--axes", nargs="+", choices=("yaw", "heave"), default=["yaw", "heave"])
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--fraction", type=float, default=0.3, help="current amplitude / relay force (0.3)")
+    p.add_argument("--period", type=float, default=45.0, help="current period [s] (45)")
+    p.add_argument("--compare-root", type=Path, default=None, help="another checkout run as 'without'")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
+    args = p.parse_args(argv)
+    roots = [ROOT] + ([args.compare_root.resolve()] if args.compare_root else [])
+    cases = [DriftCase(prof, axis, seed, args.fraction, args.period)
+             for prof in args.profiles for axis in args.axes for seed in range(1, args.seeds + 1)]  # fmt: skip
+    jobs = [(case, root) for case in cases for root in roots]
+    print(f"{len(jobs)} runs, {args.jobs} in parallel", file=sys.stderr, flush=True)
+    started = time.monotonic()
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        rows = list(pool.map(lambda j: run(*j), jobs))
+    print(table(rows))
+    print(f"\n{len(jobs)} runs in {time.monotonic() - started:.0f} s wall")
+    if args.json is not None:
+        args.json.write_text(json.dumps([{**r, "case": r["case"].__dict__} for r in rows], indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
