@@ -3,7 +3,7 @@
 Each case starts the bundled simulator (lock-step, speed-up 20, the profile's own thrusters, noise and
 latency) with a sinusoidal current on the tuned axis, δ(t) = δ + A·sin(2πt/T + φ) (sim/README.md "Current"),
 whose amplitude A is a fraction of the relay's force (``--fraction`` 0.3 = 30 % of fs·(f(C) − f(−C))/2 at the
-profile's largest relay amplitude C), runs ``selfosc-mav tune-yaw``/``tune-depth`` against it and compares the
+profile's smallest relay amplitude C), runs ``selfosc-mav tune-yaw``/``tune-depth`` against it and compares the
 report's identified α and drag curve with the simulator's truth (:func:`benchmarks.accuracy.truth`, in
 normalized command units; drag as the RMS curve error over one oscillation, :func:`benchmarks.accuracy.drag_error`).
 
@@ -63,10 +63,14 @@ class DriftCase:
 
 
 def relay_amplitude(profile: str, axis: str) -> float:
-    """The largest relay amplitude C of the companion's vehicle profile for ``axis`` (normalized command)."""
+    """The smallest relay amplitude C of the companion's vehicle profile for ``axis`` (normalized command).
+
+    The smallest: the current is then at most ``fraction`` of every experiment's relay (FALCON heave's 100 N
+    and 200 N experiments get 30 N at 30 %).
+    """
     data = tomllib.loads((ROOT / "params" / "vehicles" / f"{profile}.toml").read_text())
     ax = data[axis]
-    return max(float(e["amplitude"]) if "amplitude" in e else float(e["amplitude_physical"]) / ax["full_scale"]
+    return min(float(e["amplitude"]) if "amplitude" in e else float(e["amplitude_physical"]) / ax["full_scale"]
                for e in ax["experiments"])  # fmt: skip
 
 

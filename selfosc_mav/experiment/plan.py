@@ -55,6 +55,11 @@ class ExperimentPlan:
     evidence_rel_std: float = 0.01
     max_cycles: int | None = None
     """Stop after this many analysed cycles (beyond the discarded ones) whatever the evidence; None: no cap."""
+    extend_while_drifting: bool = True
+    """While the limit cycle is not stationary (:mod:`selfosc_mav.ident.drift`: the per-cycle δ of eq. 6 moves
+    smoothly beyond tolerance and noise, as under a drifting current) no stop rule but the time limit applies:
+    the experiment goes on, up to ``max_duration_s``, so the refinement's varying bias has the record it needs;
+    if it never becomes stationary the record carries a warning note. False: stop as if stationary."""
     echo_rate_hz: float | None = None
     """RC_CHANNELS rate asked for, to record the override echo (command-path delay) and watch for pilot input;
     None: ``telemetry_rate_hz``; 0: do not ask (record none, and run without the pilot watch, warned)."""

@@ -193,7 +193,8 @@ class RelayExperiment:
         plan, record = self._plan, rec.record
         axis = spec(plan.axis)
         relay = HysteresisRelay(plan.relay)
-        tracker = LimitCycleTracker(plan.relay, plan.min_cycles, plan.steady_tol, plan.discard_cycles)
+        tracker = LimitCycleTracker(plan.relay, plan.min_cycles, plan.steady_tol, plan.discard_cycles,
+                                    extend_while_drifting=plan.extend_while_drifting)  # fmt: skip
         setpoint = record.setpoint
         start: float | None = None
         if self._rate is not None:
@@ -223,7 +224,8 @@ class RelayExperiment:
                 )
             )
             # The tracker's cheap test says when a full analysis is worth running; the analysis decides.
-            if switched:
+            # A drifting cycle (issue 13) holds every stop but the time limit.
+            if switched and not tracker.hold_stop:
                 if tracker.steady:
                     cycle = self._analyze(record)
                     if cycle is not None and cycle.steady:
@@ -247,6 +249,10 @@ class RelayExperiment:
                 log.warning(
                     "time limit reached before the limit cycle was steady; using %d cycles", limit_cycle.cycles_used
                 )
+                drift_note = tracker.drift_note(f"the {plan.axis} limit cycle")
+                if drift_note is not None:  # issue 13: it never became stationary
+                    log.warning("%s", drift_note)
+                    record.notes.append(drift_note)
                 return limit_cycle, StopReason.TIME_LIMIT
 
     # -- helpers --------------------------------------------------------------------------------------

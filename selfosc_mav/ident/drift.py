@@ -6,9 +6,11 @@ almost unchanged, so the steady-state test (:func:`~selfosc_mav.ident.steady.is_
 moves the balance of the half-periods instead: eq. (6), δ_i = offset + C·(T_H,i − T_L,i)/(T_H,i + T_L,i), read
 cycle by cycle, follows the bias; the centre of the swing (peak_high + peak_low)/2 moves with it.
 
-Test: over the cycles looked at, a quantity has drifted when its range (max − min), or its linear trend over
-the span, exceeds both a tolerance that matters (a fraction of the relay amplitude C for δ, of X_m for the
-centre, a relative spread for amplitude and period) and what the measured noise explains. The noise model is
+Test: over the cycles looked at, δ has drifted when a smooth curve in time (a line through four cycles, a
+parabola through more) explains most of its variance (R² ≥ :data:`R2_MIN`: a drift is smooth, an irregular
+cycle is not) and that curve's range exceeds both a tolerance that matters (a fraction of the relay amplitude
+C) and what the measured noise explains. The centre, the amplitude and the period are reported with it (range
+or relative spread beyond their tolerance and noise), as what else moved. The noise model is
 first order: measurement noise σ_e and the sampling interval Δt jitter each switch time by
 σ_t² = (σ_e/|ė|)² + Δt²/12, with |ė| = ω·√(X_m² − x_a²) the error's slope at the threshold (sine
 approximation); then σ(δ_i) = C·√6·σ_t/T (T_H − T_L = t₁ − 2t₂ + t₃), σ(T_i) = √2·σ_t, and a centre or
@@ -36,6 +38,7 @@ if TYPE_CHECKING:  # limit_cycle imports the tracker, which imports this module
     from selfosc_mav.ident.limit_cycle import LimitCycle
 
 __all__ = [
+    "DRIFT_NOTE_MARK",
     "CycleSeries",
     "DriftState",
     "DriftTolerances",
@@ -44,6 +47,7 @@ __all__ = [
     "assess_cycle",
     "assess_drift",
     "cycle_delta",
+    "is_drift_note",
     "measurement_noise",
     "series_of",
 ]
@@ -53,8 +57,19 @@ MIN_CYCLES = 4
 #: A range beyond this many per-cycle noise standard deviations is not noise (the range of 8 normal draws is
 #: below 5.4 σ with 99.9 % probability).
 K_RANGE = 6.0
-#: A trend is significant beyond this many of its standard errors.
-K_TREND = 5.0
+#: Least share of the per-cycle δ's variance a line or parabola in time must explain for a drift: a slow
+#: disturbance moves δ smoothly; the ArduSub SITL records of ../shared/ardusub-sitl-traces/companion, whose
+#: cycles scatter by up to 36 % of C without any current, stay below 0.4.
+R2_MIN = 0.6
+
+
+#: The words every drift note carries (:meth:`DriftVerdict.note`), for finding it among a record's notes.
+DRIFT_NOTE_MARK = "was not stationary"
+
+
+def is_drift_note(text: str) -> bool:
+    """Whether a note (a record's or a report's) is the drift warning of :meth:`DriftVerdict.note`."""
+    return DRIFT_NOTE_MARK in text
 
 
 class DriftState(StrEnum):
@@ -103,7 +118,7 @@ class DriftVerdict:
 
     Ranges are max − min over the cycles; ``delta_trend`` is the least-squares slope times the span (the
     change a straight line explains); the ``*_noise`` values are the per-cycle standard deviations the noise
-    model expects (module docstring). ``reasons`` names every quantity that drifted.
+    model expects (module docstring). ``reasons`` names the drift of δ and what else moved with it.
     """
 
     state: DriftState
@@ -129,7 +144,7 @@ class DriftVerdict:
         if self.state != DriftState.DRIFTING:
             return None
         return (
-            f"{what} was not stationary over {self.cycles} cycles ({self.span_s:.0f} s): "
+            f"{what} {DRIFT_NOTE_MARK} over {self.cycles} cycles ({self.span_s:.0f} s): "
             f"{'; '.join(self.reasons)}. A slowly varying disturbance (a current) was acting: α and the drag "
             "from the describing function are biased; the refinement models a varying δ(t) when the evidence "
             "supports it. Repeat the experiment in calmer water, or with a larger relay amplitude"
@@ -173,16 +188,20 @@ def measurement_noise(time_s: ArrayLike, values: ArrayLike) -> NoiseLevel:
     return NoiseLevel(std=sigma, sample_interval_s=float(np.mean(np.diff(t))))
 
 
-def _trend(times: np.ndarray, values: np.ndarray, sigma: float) -> tuple[float, float]:
-    """(slope × span, slope / its standard error with per-point σ); the z-value is inf for σ = 0."""
+def _trend(times: np.ndarray, values: np.ndarray) -> float:
+    """Least-squares slope × span (the change a straight line explains)."""
     dt = times - times.mean()
     sxx = float(dt @ dt)
-    if sxx <= 0.0:
-        return 0.0, 0.0
-    slope = float(dt @ (values - values.mean())) / sxx
-    span = float(times[-1] - times[0])
-    se = sigma / math.sqrt(sxx)
-    return slope * span, (abs(slope) / se if se > 0.0 else math.inf)
+    return float(dt @ (values - values.mean())) / sxx * float(times[-1] - times[0]) if sxx > 0.0 else 0.0
+
+
+def _smooth(times: np.ndarray, values: np.ndarray) -> tuple[float, float]:
+    """(range, R²) of the least-squares line (4 points) or parabola (5 and more) through the values."""
+    dt = times - times.mean()
+    fitted = np.polyval(np.polyfit(dt, values, 2 if values.size >= 5 else 1), dt)
+    ss_tot = float(np.sum((values - values.mean()) ** 2))
+    r2 = 1.0 - float(np.sum((values - fitted) ** 2)) / ss_tot if ss_tot > 0.0 else 0.0
+    return float(np.ptp(fitted)), r2
 
 
 def _rel_spread(values: np.ndarray) -> float:
@@ -237,24 +256,26 @@ def assess_drift(
     sigma_peak = math.sqrt(noise.std**2 / 2.0 + (slope * dt) ** 2 / 12.0) + x_m * (omega * dt) ** 2 / 8.0
     sigma_period = math.sqrt(2.0) * sigma_t
 
-    reasons: list[str] = []
     d_range = float(np.ptp(delta))
-    d_trend, d_z = _trend(times, delta, sigma_delta)
-    d_tol = tolerances.delta_fraction * c
-    if (d_range > d_tol and d_range > K_RANGE * sigma_delta) or (abs(d_trend) > d_tol and d_z > K_TREND):
+    d_trend = _trend(times, delta)
+    d_smooth, d_r2 = _smooth(times, delta)
+    reasons: list[str] = []
+    # the verdict rests on δ: a drifting current moves it first; an irregular (rough) series is not a drift
+    if d_smooth > tolerances.delta_fraction * c and d_smooth > K_RANGE * sigma_delta and d_r2 >= R2_MIN:
         reasons.append(
-            f"the bias δ of eq. (6) moved by {100 * d_range / c:.0f} % of the relay amplitude "
-            f"(trend {100 * d_trend / c:+.0f} %, noise explains {100 * K_RANGE * sigma_delta / c:.1f} %)"
+            f"the bias δ of eq. (6) moved by {100 * d_smooth / c:.0f} % of the relay amplitude, smoothly "
+            f"(R² {d_r2:.2f}; trend {100 * d_trend / c:+.0f} %; noise explains {100 * K_RANGE * sigma_delta / c:.1f} %)"
         )
     c_range = float(np.ptp(centre))
-    if c_range > tolerances.centre_fraction * x_m and c_range > K_RANGE * sigma_peak:
-        reasons.append(f"the centre of the swing moved by {100 * c_range / x_m:.0f} % of the amplitude")
     a_spread = _rel_spread(amp)
-    if a_spread > tolerances.amplitude_rel and a_spread * x_m > K_RANGE * sigma_peak:
-        reasons.append(f"the amplitude varied by {100 * a_spread:.0f} %")
     p_spread = _rel_spread(period)
-    if p_spread > tolerances.period_rel and p_spread * t_mean > K_RANGE * sigma_period:
-        reasons.append(f"the period varied by {100 * p_spread:.0f} %")
+    if reasons:  # what else moved with it, for the note
+        if c_range > tolerances.centre_fraction * x_m and c_range > K_RANGE * sigma_peak:
+            reasons.append(f"the centre of the swing moved by {100 * c_range / x_m:.0f} % of the amplitude")
+        if a_spread > tolerances.amplitude_rel and a_spread * x_m > K_RANGE * sigma_peak:
+            reasons.append(f"the amplitude varied by {100 * a_spread:.0f} %")
+        if p_spread > tolerances.period_rel and p_spread * t_mean > K_RANGE * sigma_period:
+            reasons.append(f"the period varied by {100 * p_spread:.0f} %")
     return DriftVerdict(
         state=DriftState.DRIFTING if reasons else DriftState.STATIONARY,
         cycles=n, relay_amplitude=c, delta_range=d_range, delta_trend=d_trend, delta_noise=sigma_delta,

@@ -6,12 +6,16 @@ switches), moved by the transport delay τ. Between breakpoints the state is int
 at most ``step_fraction`` of the oscillation period), and the position at the sample times is obtained by
 cubic Hermite interpolation of (x, ẋ) at the integration nodes (vectorized), so a fit costs a few hundred
 thousand floating-point operations per simulation whatever the sample rate. An optional first-order actuator
-lag T_a ḟ = u(t − τ) − f sits between the delayed command and the plant.
+lag T_a ḟ = u(t − τ) − f sits between the delayed command and the plant. An optional slowly varying bias
+δ(t) = δ₀ + b(t) (:class:`~selfosc_mav.ident.segment.BiasKnots`) is held over chunks of
+:data:`BIAS_CHUNK_STEPS` integration steps at its value mid-chunk (midpoint rule: it varies over many periods,
+a chunk is a tenth of one).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,6 +26,9 @@ from selfosc_mav.ident.segment import PreparedSegment, RecordSegment, oscillatio
 __all__ = ["hermite", "simulate_nodes", "simulate_response"]
 
 FloatArray = NDArray[np.float64]
+
+#: Integration steps over which a varying bias is held constant (at most a tenth of a period at 1/50 steps).
+BIAS_CHUNK_STEPS = 5
 
 
 def lagged_start(p: PreparedSegment, shifted: FloatArray, k: int, t_start: float, lag: float) -> float:
@@ -39,12 +46,13 @@ def lagged_start(p: PreparedSegment, shifted: FloatArray, k: int, t_start: float
 
 def simulate_nodes(
     p: PreparedSegment, alpha: float, k_lin: float, k_quad: float, delta: float, delay: float, x0: float, v0: float,
-    h_max: float, lag: float = 0.0,
+    h_max: float, lag: float = 0.0, bias: Callable[[float], float] | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
     """Integration nodes (times, x, ẋ) covering p.t[0]..p.t[-1], with nodes at every delayed breakpoint.
 
     With ``lag`` T_a > 0 the delayed command passes through T_a ḟ = u(t − τ) − f before the plant; between
     breakpoints u is constant, so f is the exact exponential and enters the RK4 stages as a known forcing.
+    With ``bias`` b(t) the offset is δ + b(t), held over chunks of :data:`BIAS_CHUNK_STEPS` steps.
     """
     t_start, t_end = float(p.t[0]), float(p.t[-1])
     shifted = p.change_t + delay
@@ -67,12 +75,32 @@ def simulate_nodes(
         n = max(1, math.ceil(span / h_max))
         h = span / n
         uj = forces[j]
-        seg_x, seg_v, f = plant.trajectory(xs[-1], vs[-1], uj, span, n, lag_s=lag, lag_output=f)
+        if bias is None:
+            seg_x, seg_v, f = plant.trajectory(xs[-1], vs[-1], uj, span, n, lag_s=lag, lag_output=f)
+        else:
+            seg_x, seg_v, f = _biased_span(plant, bias, a, h, n, xs[-1], vs[-1], uj, lag, f)
         ts += [a + i * h for i in range(1, n)]
         ts.append(b)  # exact breakpoint, no accumulated rounding
         xs += seg_x
         vs += seg_v
     return np.asarray(ts), np.asarray(xs), np.asarray(vs)
+
+
+def _biased_span(
+    plant: PlantModel, bias: Callable[[float], float], a: float, h: float, n: int, x: float, v: float, u: float,
+    lag: float, f: float,
+) -> tuple[list[float], list[float], float]:  # fmt: skip
+    """n steps of h from time a with the command u held and the offset δ + b(t) held per chunk (same nodes)."""
+    xs: list[float] = []
+    vs: list[float] = []
+    for s0 in range(0, n, BIAS_CHUNK_STEPS):
+        m = min(BIAS_CHUNK_STEPS, n - s0)
+        chunk = PlantModel(plant.alpha, plant.k_lin, plant.k_quad, plant.delta + bias(a + (s0 + 0.5 * m) * h))
+        cx, cv, f = chunk.trajectory(x, v, u, m * h, m, lag_s=lag, lag_output=f)
+        xs += cx
+        vs += cv
+        x, v = cx[-1], cv[-1]
+    return xs, vs, f
 
 
 def hermite(nodes_t: FloatArray, nodes_x: FloatArray, nodes_v: FloatArray, t: FloatArray) -> FloatArray:

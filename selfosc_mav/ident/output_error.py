@@ -74,6 +74,15 @@ def fit_output_error(
         names += [f"x0[{i}]", f"v0[{i}]"]
         theta0 += [p.x0, p.v0]
         scale += [amp, max(vel, abs(p.v0))]
+    # a slowly varying bias (PreparedSegment.bias_knots, ident.bias): its coefficients come after all initial
+    # states, so those keep their places; each record's own columns are bias_cols[i]
+    bias_cols: list[list[int]] = []
+    for i, p in enumerate(prepared):
+        k = p.bias_knots.count if p.bias_knots is not None else 0
+        bias_cols.append(list(range(len(names), len(names) + k)))
+        names += [f"bias[{i}][{j}]" for j in range(1, k + 1)]
+        theta0 += list(p.bias_knots.start) if p.bias_knots is not None and p.bias_knots.start else [0.0] * k
+        scale += [max(abs(start["delta"]), 0.1 * u_amp)] * k
     index = {n: i for i, n in enumerate(names)}
     tau_col = index.get("delay_s", -1)
     n_samples = sum(p.t.size for p in prepared)
@@ -97,9 +106,11 @@ def fit_output_error(
         a, kl, kq, d, tau, lag = unpack(theta)
         x0 = float(theta[n_plant + 2 * i])
         v0 = float(theta[n_plant + 2 * i + 1])
+        knots = p.bias_knots
+        bias = knots.function([float(theta[c]) for c in bias_cols[i]]) if knots is not None else None
         with np.errstate(all="ignore"):
             try:
-                nt, nx, nv = simulate_nodes(p, a, kl, kq, d, tau, x0, v0, h_max, max(lag, 0.0))
+                nt, nx, nv = simulate_nodes(p, a, kl, kq, d, tau, x0, v0, h_max, max(lag, 0.0), bias)
             except (OverflowError, ZeroDivisionError):
                 return np.full(p.t.size, big)
             out = hermite(nt, nx, nv, p.t) - p.y
@@ -118,7 +129,7 @@ def fit_output_error(
             rows = slice(int(offsets[i]), int(offsets[i + 1]))
             base = simulate(i, theta)
             evaluations += 1
-            for col in [*range(n_plant), n_plant + 2 * i, n_plant + 2 * i + 1]:
+            for col in [*range(n_plant), n_plant + 2 * i, n_plant + 2 * i + 1, *bias_cols[i]]:
                 if col == tau_col:
                     # Central differences on a coarse step: moving the delayed breakpoints moves the whole
                     # integration grid, whose (tiny) interpolation error would swamp a fine forward step.

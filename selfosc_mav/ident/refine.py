@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import partial
 from typing import Any, Literal
 
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
+from selfosc_mav.ident.bias import BiasMode, fit_with_varying_bias
 from selfosc_mav.ident.forward_model import simulate_response
 from selfosc_mav.ident.output_error import fit_output_error
 from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
@@ -85,6 +87,7 @@ def refine(
     lag: LagMode = "auto",
     lag_s: float = 0.0,
     known_delay_s: float | None = None,
+    bias: BiasMode = "auto",
 ) -> RefinedFit:
     """Fit α, the drag, δ, τ (and T_a) and the initial state(s) to recorded relay data by output-error least squares.
 
@@ -124,6 +127,10 @@ def refine(
     known_delay_s : float, optional
         With ``"auto"``, the delay known to be in the loop (default ``delay_s``): the lag fit is tried only if
         the pure-delay fit's τ exceeds it, and starts from τ = this and T_a = the excess.
+    bias : {"auto", "off", "on"}
+        A slowly varying δ(t) (:mod:`selfosc_mav.ident.bias`): ``"auto"`` tries it only on a record whose
+        per-cycle δ drifts and keeps it only by evidence (a stationary record gets the constant-δ fit
+        unchanged); ``"off"``: constant δ; ``"on"``: tried without the drift gate.
 
     Returns
     -------
@@ -183,7 +190,11 @@ def refine(
             start = {n: best.value(n) for n in PARAMETER_NAMES}
             if not fit_delay:
                 start["delay_s"] = delay_s
-    return _fit_lag_mode(prepared, structure, start, *common)
+    fit = _fit_lag_mode(prepared, structure, start, *common)
+    # issue 13: a varying bias, with the lag and delay as this fit chose them (ident.bias)
+    varying = partial(fit_output_error, structure=structure, fit_delay=fit_delay, tau_max=tau_max, period=period,
+                      h_max=h_max, max_evaluations=max_evaluations, fit_lag=fit.fitted_lag)  # fmt: skip
+    return fit_with_varying_bias(prepared, fit, lambda pp, st: varying(pp, start=st), bias, start)
 
 
 def _fit_lag_mode(

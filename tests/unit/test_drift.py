@@ -61,18 +61,27 @@ def test_drifting_series_a_45_s_current() -> None:
     assert note is not None and note.startswith("the yaw limit cycle was not stationary over 8 cycles")
 
 
-def test_spread_the_noise_explains_is_not_a_drift() -> None:
-    # Alternating δ ± 0.02 (8 % of C in range, beyond the 5 % tolerance) with measurement noise large enough
-    # that switch-time jitter explains it: σ_t = σ_e/(ω √(X² − x_a²)) with σ_e = 0.02, ω = 2π/4, X = 0.3,
-    # x_a = 0.1 → σ_t ≈ 45 ms, σ_δ = C √6 σ_t / T ≈ 0.0139; 6 σ_δ ≈ 0.083 > 0.04 (and no trend).
-    wobble = [0.1 + (0.02 if i % 2 else -0.02) for i in range(8)]
-    verdict = assess_drift(_series(wobble), RELAY, NoiseLevel(0.02, 0.01))
+def test_a_drift_the_noise_explains_is_not_a_drift() -> None:
+    # A smooth ramp of δ over 8 % of C (beyond the 5 % tolerance) with measurement noise large enough that
+    # switch-time jitter explains it: σ_t = σ_e/(ω √(X² − x_a²)) with σ_e = 0.02, ω = 2π/4, X = 0.3,
+    # x_a = 0.1 → σ_t ≈ 45 ms, σ_δ = C √6 σ_t / T ≈ 0.0139; 6 σ_δ ≈ 0.083 > 0.04.
+    ramp = [0.1 + 0.04 * i / 7 for i in range(8)]
+    verdict = assess_drift(_series(ramp), RELAY, NoiseLevel(0.02, 0.01))
     sigma_t = math.sqrt((0.02 / (2 * math.pi / PERIOD * math.sqrt(0.3**2 - 0.1**2))) ** 2 + 0.01**2 / 12)
     assert_allclose(verdict.delta_noise, RELAY.amplitude * math.sqrt(6) * sigma_t / PERIOD)
     assert verdict.delta_range > 0.05 * RELAY.amplitude and verdict.delta_range < K_RANGE * verdict.delta_noise
     assert verdict.state == DriftState.STATIONARY
-    # the same wobble without noise is beyond what noise explains
-    assert assess_drift(_series(wobble), RELAY, NoiseLevel(0.0, 0.01)).state == DriftState.DRIFTING
+    # the same ramp without noise is beyond what noise explains
+    assert assess_drift(_series(ramp), RELAY, NoiseLevel(0.0, 0.01)).state == DriftState.DRIFTING
+
+
+def test_an_irregular_cycle_is_not_a_drift() -> None:
+    # δ alternating ± 0.04 (16 % of C), noise-free: large, but no line or parabola explains it (R² = 0 by
+    # a line fits alternating values badly): scatter, not a slow disturbance (the firmware records' case, R2_MIN)
+    wobble = [0.1 + (0.04 if i % 2 else -0.04) for i in range(8)]
+    verdict = assess_drift(_series(wobble), RELAY, NoiseLevel(0.0, 0.01))
+    assert verdict.delta_range == pytest.approx(0.08)
+    assert verdict.state == DriftState.STATIONARY
 
 
 def test_small_changes_are_below_the_tolerance_whatever_the_noise() -> None:
@@ -81,9 +90,13 @@ def test_small_changes_are_below_the_tolerance_whatever_the_noise() -> None:
     assert verdict.state == DriftState.STATIONARY
 
 
-def test_a_moving_centre_is_a_drift() -> None:
-    verdict = assess_drift(_series([0.1] * 6, centre=[0.01 * i for i in range(6)]), RELAY, NoiseLevel(0.001, 0.01))
-    assert verdict.state == DriftState.DRIFTING and "centre" in verdict.reasons[0]
+def test_what_moved_with_the_bias_is_named() -> None:
+    # a moving centre alone is no verdict (δ carries it); with δ drifting, the note names the centre too
+    centre = [0.01 * i for i in range(6)]
+    assert assess_drift(_series([0.1] * 6, centre=centre), RELAY, NoiseLevel(0.001, 0.01)).stationary
+    verdict = assess_drift(_series([0.1 + 0.02 * i for i in range(6)], centre=centre), RELAY, NoiseLevel(0.001, 0.01))
+    assert verdict.state == DriftState.DRIFTING
+    assert "bias δ" in verdict.reasons[0] and "centre" in verdict.reasons[1]
 
 
 def test_too_few_cycles_and_window() -> None:

@@ -1,0 +1,195 @@
+"""A slowly varying bias δ(t) in the output-error refinement, tried only on a drifting record, kept by evidence.
+
+A current that drifts over tens of seconds makes the constant δ of eqs. (1), (2), (15) wrong for most of the
+record: the open-loop simulation then walks away from the measurement between switches, and the fit trades
+α, the drag and the delay against the drift (issue 13: α −5 to −34 %, a delay of 30–260 ms that is not
+there). Here the bias is δ(t) = δ₀ + a piecewise-linear function on knots (:class:`BiasKnots`, δ₀ the mean),
+at spacings of the whole record (a linear trend) and of 4, 2 and 1 oscillation periods. Hats on knots one
+period apart have no content at the oscillation's frequency and its harmonics (their spectrum is a sinc²
+with zeros at k/T), so the bias takes the slow part of the record and leaves the limit cycle to the plant.
+
+The rule (:func:`fit_with_varying_bias`):
+
+1. Gate: the per-cycle δ of eq. (6), read from the recorded command's switches, drifts beyond tolerance and
+   noise (:func:`selfosc_mav.ident.drift.assess_drift`). A stationary record keeps today's constant-δ fit,
+   bit for bit, at no cost.
+2. Evidence: each spacing, coarse to fine, is fitted (lag and delay as the constant fit chose) and replaces
+   the best so far only if its F statistic ΔSSR/Δp / (SSR/dof) ≥ :data:`BIAS_MIN_F` *and* it lowers the sum
+   of squared residuals by at least :data:`BIAS_MIN_GAIN` (the samples are correlated, so the F statistic
+   alone overstates the evidence).
+
+Pure.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from typing import Literal
+
+import numpy as np
+
+from selfosc_mav.errors import ConfigError, IdentificationError
+from selfosc_mav.ident.drift import CycleSeries, DriftState, DriftVerdict, assess_drift, measurement_noise
+from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
+from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, oscillation_period
+
+__all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "command_cycles", "command_drift", "fit_with_varying_bias",
+           "knots_for"]
+
+log = logging.getLogger(__name__)
+
+BiasMode = Literal["auto", "off", "on"]
+#: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
+#: still decides).
+BIAS_MODES: tuple[BiasMode, ...] = ("auto", "off", "on")
+#: Knot spacings tried, in oscillation periods, coarse to fine (None: one interval over the record, a cubic).
+#: One: cubic B-splines four periods apart follow a current of period ≥ ~10 oscillation periods to < 1 % of
+#: its amplitude ((ωh)⁴/384 for a sinusoid) and have no content at the oscillation's harmonics; each spacing
+#: costs a fit of the record with K + 2 more parameters.
+KNOT_PERIODS: tuple[float | None, ...] = (4.0,)
+#: Least F statistic for a finer bias to replace the best so far (25 ≈ 5 σ, as LAG_MIN_F).
+BIAS_MIN_F = 25.0
+#: Least relative drop of the sum of squared residuals for a finer bias to replace the best so far.
+BIAS_MIN_GAIN = 0.2
+#: A constant fit with a relative residual above this is no start for the varying-bias fits.
+POOR_FIT = 0.1
+
+FitFunction = Callable[[list[PreparedSegment], dict[str, float]], RefinedFit]
+
+
+def knots_for(p: PreparedSegment, spacing_s: float | None, cycles: CycleSeries | None = None) -> BiasKnots:
+    """Equal knot intervals over the fitted samples, as close to ``spacing_s`` as fits (None: one interval).
+
+    With ``cycles`` (per-cycle δ of eq. 6) the coefficients start at their least-squares fit to δ_i − mean.
+    """
+    t0, t1 = float(p.t[0]), float(p.t[-1])
+    k = 1 if spacing_s is None else max(1, round((t1 - t0) / spacing_s))
+    knots = BiasKnots(t0, t1, k)
+    if cycles is None or len(cycles.delta) < knots.count:
+        return knots
+    d = np.asarray(cycles.delta) - float(np.mean(cycles.delta))
+    a = knots.basis(np.asarray(cycles.times_s))
+    coeffs = np.linalg.lstsq(a, d, rcond=None)[0]
+    return BiasKnots(t0, t1, k, tuple(float(c) for c in coeffs))
+
+
+def command_cycles(p: PreparedSegment) -> tuple[CycleSeries, RelaySettings]:
+    """Per-cycle δ (eq. 6) from the command's switches and x's peaks, and the relay the command shows.
+
+    The relay's two levels are the command's extremes (C half their difference, the offset their mean); a
+    cycle is a high phase and the low phase after it; the first cycle (start-up transient) is left out.
+    Switch times are the samples the command changed at: the noise model's sampling term covers their jitter.
+    """
+    hi, lo = (float(np.max(p.change_u)), float(np.min(p.change_u))) if p.change_u.size else (0.0, 0.0)
+    # x_a is not in a prepared record; it only enters the noise model's slope (floored at 0.1 X_m there)
+    settings = RelaySettings(hysteresis=1e-12, amplitude=max(0.5 * (hi - lo), 1e-12), offset=0.5 * (hi + lo))
+    levels = np.where(p.change_u >= settings.offset + 0.5 * settings.amplitude, 1,
+                      np.where(p.change_u <= settings.offset - 0.5 * settings.amplitude, -1, 0))  # fmt: skip
+    sw_t = p.change_t[levels != 0]
+    sw_s = levels[levels != 0]
+    rows = []
+    for i in range(len(sw_t) - 2):
+        if sw_s[i] != 1 or sw_s[i + 1] != -1 or sw_s[i + 2] != 1 or sw_t[i] < p.t[0]:
+            continue
+        a, b, c = (int(np.searchsorted(p.t, v)) for v in (sw_t[i], sw_t[i + 1], sw_t[i + 2]))
+        if b - a < 2 or c - b < 2:
+            continue
+        # x = −error rises while the command is high: its peak in the low phase, its trough in the high one
+        peak, trough = float(np.max(p.y[b:c])), float(np.min(p.y[a:b]))
+        t_high, t_low = float(sw_t[i + 1] - sw_t[i]), float(sw_t[i + 2] - sw_t[i + 1])
+        rows.append((0.5 * (sw_t[i] + sw_t[i + 2]), settings.offset + settings.amplitude * (t_high - t_low)
+                     / (t_high + t_low), 0.5 * (peak + trough), 0.5 * (peak - trough), t_high + t_low))  # fmt: skip
+    cols = list(zip(*rows[1:], strict=True)) if len(rows) > 1 else [(), (), (), (), ()]
+    return CycleSeries(*(tuple(float(v) for v in col) for col in cols)), settings
+
+
+def command_drift(p: PreparedSegment) -> DriftVerdict:
+    """The drift test (:func:`~selfosc_mav.ident.drift.assess_drift`) on a prepared record's cycles."""
+    series, settings = command_cycles(p)
+    return assess_drift(series, settings, measurement_noise(p.t, p.y))
+
+
+def _ssr(fit: RefinedFit) -> float:
+    return fit.rms_residual**2 * fit.samples
+
+
+def _params(fit: RefinedFit) -> int:
+    return len(fit.covariance) if fit.covariance is not None else 0
+
+
+def fit_with_varying_bias(
+    prepared: Sequence[PreparedSegment], constant: RefinedFit, fit: FitFunction, mode: BiasMode = "auto",
+    start: dict[str, float] | None = None,
+) -> RefinedFit:  # fmt: skip
+    """The constant-δ fit, or a fit with a varying δ(t) where the record drifts and the evidence says so.
+
+    Parameters
+    ----------
+    prepared : sequence of PreparedSegment
+        The records as the constant fit saw them.
+    constant : RefinedFit
+        The constant-δ fit of the same structure (its values start the others).
+    fit : callable
+        ``fit(prepared_with_knots, start)`` → RefinedFit: the least-squares problem with the lag and delay
+        settings of the constant fit (:func:`selfosc_mav.ident.output_error.fit_output_error`, partially applied).
+    mode : {"auto", "off", "on"}
+        :data:`BIAS_MODES`.
+    start : dict, optional
+        The constant fit's own start values (the describing function's): the first varying-bias fit starts
+        there instead when the constant fit is poor (relative residual above :data:`POOR_FIT`), as it is on a
+        strongly drifting record.
+
+    Returns
+    -------
+    RefinedFit
+        ``constant`` itself unless a varying bias was kept; then its δ is the mean bias δ₀ and its message
+        names the knots and the evidence.
+    """
+    if mode not in BIAS_MODES:
+        raise ConfigError(f"bias mode must be one of {BIAS_MODES}, got {mode!r}")
+    if mode == "off" or not prepared:
+        return constant
+    if mode == "auto":
+        verdicts = [command_drift(p) for p in prepared]
+        if not any(v.state == DriftState.DRIFTING for v in verdicts):
+            return constant
+        log.info("record drifts (%s): trying a varying bias", "; ".join(r for v in verdicts for r in v.reasons))
+    period = oscillation_period(list(prepared))
+    fallback = {n: constant.value(n) for n in PARAMETER_NAMES}
+    if start is not None and constant.relative_residual > POOR_FIT:
+        fallback = {**fallback, **{n: start[n] for n in ("alpha", "k_lin", "k_quad", "delta") if n in start}}
+    best, best_label = constant, "constant"
+    tried: set[tuple[int, ...]] = set()
+    evaluations = constant.evaluations
+    cycles = [command_cycles(p)[0] for p in prepared]
+    for spacing in KNOT_PERIODS:
+        knotted = [replace(p, bias_knots=knots_for(p, None if spacing is None else spacing * period, c))
+                   for p, c in zip(prepared, cycles, strict=True)]  # fmt: skip
+        counts = tuple(p.bias_knots.count for p in knotted if p.bias_knots is not None)
+        if counts in tried:
+            continue
+        tried.add(counts)
+        good = best is not constant and best.relative_residual <= POOR_FIT
+        begin = {n: best.value(n) for n in PARAMETER_NAMES} if good else fallback
+        try:
+            candidate = fit(knotted, begin)
+        except IdentificationError as exc:
+            log.info("varying-bias fit (%s knots) failed: %s", counts, exc)
+            continue
+        evaluations += candidate.evaluations
+        extra = _params(candidate) - _params(best)
+        dof = max(candidate.samples - _params(candidate), 1)
+        ssr_best, ssr_new = _ssr(best), _ssr(candidate)
+        f_stat = (ssr_best - ssr_new) / max(extra, 1) / max(ssr_new / dof, 1e-300)
+        if not math.isfinite(f_stat) or f_stat < BIAS_MIN_F or ssr_new > (1.0 - BIAS_MIN_GAIN) * ssr_best:
+            continue
+        label = "trend" if spacing is None else f"knots every {spacing:g} periods"
+        best, best_label = candidate, f"{label} ({'+'.join(map(str, counts))} coefficients, F = {f_stat:.0f})"
+    if best is constant:
+        return constant
+    return best.model_copy(update={"message": f"{best.message}; varying bias: {best_label}",
+                                   "evaluations": evaluations})  # fmt: skip

@@ -1,0 +1,77 @@
+"""The varying bias of the output-error refinement (ident/bias.py, segment.BiasKnots, forward_model)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from selfosc_mav.errors import ConfigError
+from selfosc_mav.ident.bias import command_cycles, command_drift, fit_with_varying_bias, knots_for
+from selfosc_mav.ident.drift import DriftState
+from selfosc_mav.ident.forward_model import simulate_nodes
+from selfosc_mav.ident.refine import RecordSegment
+from selfosc_mav.ident.relay import RelaySettings
+from selfosc_mav.ident.segment import BiasKnots, prepare_segment
+from tests.support.relay_loop import sampled_relay_loop
+
+# FALCON yaw (paper Table 1) normalized by its 600 N·m full scale; relay x_a = 10°, C = 0.5 (Table 2).
+FALCON_YAW = (80.0 / 600.0, 300.0 / 600.0, 10.0 / 600.0, 0.02)
+RELAY = RelaySettings(hysteresis=math.radians(10.0), amplitude=0.5)
+
+
+def test_bias_knots_keep_the_mean_and_interpolate_the_basis() -> None:
+    knots = BiasKnots(0.0, 30.0, 4)
+    assert knots.count == 6
+    t = np.linspace(0.0, 30.0, 3001)
+    basis = knots.basis(t)
+    # B_j − w_j has zero mean over [t0, t1]: δ0 stays the mean bias (trapezoid rule on a fine grid)
+    assert_allclose(np.trapezoid(basis, t, axis=0) / 30.0, 0.0, atol=1e-4)
+    coeffs = [0.1, -0.2, 0.05, 0.3, -0.1, 0.2]
+    f = knots.function(coeffs)
+    # the hot-loop function is the basis combination (table of 16 points per interval, linear between)
+    assert_allclose([f(v) for v in t], basis @ coeffs, atol=2e-3)
+    assert f(-5.0) == f(0.0) and f(40.0) == f(30.0)  # constant beyond the ends
+
+
+def test_a_zero_bias_function_changes_nothing() -> None:
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=10.0)
+    p = prepare_segment(RecordSegment(t, y, u, i0))
+    args = (p, *FALCON_YAW, 0.0, p.x0, p.v0, 0.03)
+    plain = simulate_nodes(*args)
+    zero = simulate_nodes(*args, 0.0, lambda _t: 0.0)
+    for a, b in zip(plain, zero, strict=True):
+        assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+def test_a_stationary_record_keeps_the_constant_fit_untouched() -> None:
+    # per-cycle δ (eq. 6) from the command's switches: the constant 0.02 within the sampling's resolution
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=20.0, noise=0.001)
+    p = prepare_segment(RecordSegment(t, y, u, i0))
+    series, settings = command_cycles(p)
+    assert settings.amplitude == pytest.approx(0.5, abs=0.003) and len(series.delta) >= 6
+    assert_allclose(series.delta, 0.02, atol=0.02)
+    assert command_drift(p).state == DriftState.STATIONARY
+    sentinel = object()
+
+    def never(*_args: object) -> object:
+        raise AssertionError("a stationary record must not be refitted")
+
+    assert fit_with_varying_bias([p], sentinel, never) is sentinel  # type: ignore[arg-type]
+    assert fit_with_varying_bias([p], sentinel, never, "off") is sentinel  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="bias mode"):
+        fit_with_varying_bias([p], sentinel, never, "sometimes")  # type: ignore[arg-type]
+
+
+def test_knots_start_from_the_per_cycle_bias() -> None:
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=20.0)
+    p = prepare_segment(RecordSegment(t, y, u, i0))
+    series, _ = command_cycles(p)
+    knots = knots_for(p, 8.0, series)
+    assert knots.intervals == round((p.t[-1] - p.t[0]) / 8.0) and len(knots.start) == knots.count
+    # a constant per-cycle δ (scattered by the 50 Hz sampling) starts a bias curve near zero
+    f = knots.function(knots.start)
+    assert max(abs(f(v)) for v in np.linspace(p.t[0], p.t[-1], 200)) < 0.02
+    assert knots_for(p, None).intervals == 1
