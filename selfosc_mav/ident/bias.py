@@ -23,7 +23,6 @@ Pure.
 
 from __future__ import annotations
 
-import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -39,8 +38,6 @@ from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, oscillation_pe
 
 __all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "command_cycles", "command_drift", "fit_with_varying_bias",
            "knots_for"]
-
-log = logging.getLogger(__name__)
 
 BiasMode = Literal["auto", "off", "on"]
 #: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
@@ -157,7 +154,6 @@ def fit_with_varying_bias(
         verdicts = [command_drift(p) for p in prepared]
         if not any(v.state == DriftState.DRIFTING for v in verdicts):
             return constant
-        log.info("record drifts (%s): trying a varying bias", "; ".join(r for v in verdicts for r in v.reasons))
     period = oscillation_period(list(prepared))
     fallback = {n: constant.value(n) for n in PARAMETER_NAMES}
     if start is not None and constant.relative_residual > POOR_FIT:
@@ -177,8 +173,7 @@ def fit_with_varying_bias(
         begin = {n: best.value(n) for n in PARAMETER_NAMES} if good else fallback
         try:
             candidate = fit(knotted, begin)
-        except IdentificationError as exc:
-            log.info("varying-bias fit (%s knots) failed: %s", counts, exc)
+        except IdentificationError:  # a failed candidate is no evidence: the best so far stands
             continue
         evaluations += candidate.evaluations
         extra = _params(candidate) - _params(best)
