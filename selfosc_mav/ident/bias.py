@@ -104,10 +104,25 @@ def command_cycles(p: PreparedSegment) -> tuple[CycleSeries, RelaySettings]:
     return CycleSeries(*(tuple(float(v) for v in col) for col in cols)), settings
 
 
+#: Cycles per window of the drift test on a record (as the live tracker's ``drift_window``): a record longer
+#: than a current's period is no smooth curve as a whole, but every window of it is.
+DRIFT_WINDOW = 8
+
+
 def command_drift(p: PreparedSegment) -> DriftVerdict:
-    """The drift test (:func:`~selfosc_mav.ident.drift.assess_drift`) on a prepared record's cycles."""
+    """The drift test (:func:`~selfosc_mav.ident.drift.assess_drift`) on windows of a prepared record's cycles:
+    the first drifting window's verdict, else the last window's."""
     series, settings = command_cycles(p)
-    return assess_drift(series, settings, measurement_noise(p.t, p.y))
+    noise = measurement_noise(p.t, p.y)
+    n = len(series.delta)
+    verdict = assess_drift(series, settings, noise, window=DRIFT_WINDOW)
+    for end in range(min(n, DRIFT_WINDOW), n, 2):
+        head = CycleSeries(*(values[:end] for values in (series.times_s, series.delta, series.centre,
+                                                         series.amplitude, series.period_s)))  # fmt: skip
+        early = assess_drift(head, settings, noise, window=DRIFT_WINDOW)
+        if early.state == DriftState.DRIFTING:
+            return early
+    return verdict
 
 
 def _ssr(fit: RefinedFit) -> float:

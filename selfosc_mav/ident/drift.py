@@ -52,8 +52,9 @@ __all__ = [
     "series_of",
 ]
 
-#: Fewest cycles a verdict is given on (a trend of three points is not a trend).
-MIN_CYCLES = 4
+#: Fewest cycles a verdict is given on. Three (the evidence rule may stop after three analysed cycles) are
+#: judged strictly: δ monotonic over them and moved by twice the tolerance; four and more by a smooth curve.
+MIN_CYCLES = 3
 #: A range beyond this many per-cycle noise standard deviations is not noise (the range of 8 normal draws is
 #: below 5.4 σ with 99.9 % probability).
 K_RANGE = 6.0
@@ -259,9 +260,13 @@ def assess_drift(
     d_range = float(np.ptp(delta))
     d_trend = _trend(times, delta)
     d_smooth, d_r2 = _smooth(times, delta)
+    d_tol = tolerances.delta_fraction * c
+    if n == 3:  # no curve through three points means anything: monotonic and twice the tolerance
+        steps = np.diff(delta)
+        d_smooth, d_r2, d_tol = d_range, (1.0 if bool(np.all(steps > 0) or np.all(steps < 0)) else 0.0), 2 * d_tol
     reasons: list[str] = []
     # the verdict rests on δ: a drifting current moves it first; an irregular (rough) series is not a drift
-    if d_smooth > tolerances.delta_fraction * c and d_smooth > K_RANGE * sigma_delta and d_r2 >= R2_MIN:
+    if d_smooth > d_tol and d_smooth > K_RANGE * sigma_delta and d_r2 >= R2_MIN:
         reasons.append(
             f"the bias δ of eq. (6) moved by {100 * d_smooth / c:.0f} % of the relay amplitude, smoothly "
             f"(R² {d_r2:.2f}; trend {100 * d_trend / c:+.0f} %; noise explains {100 * K_RANGE * sigma_delta / c:.1f} %)"

@@ -100,7 +100,11 @@ def test_what_moved_with_the_bias_is_named() -> None:
 
 
 def test_too_few_cycles_and_window() -> None:
-    assert assess_drift(_series([0.1, 0.2, 0.3]), RELAY).state == DriftState.TOO_FEW_CYCLES
+    assert assess_drift(_series([0.1, 0.2]), RELAY).state == DriftState.TOO_FEW_CYCLES
+    # three cycles: monotonic and beyond twice the tolerance (10 % of C) drift; not monotonic do not
+    assert assess_drift(_series([0.1, 0.14, 0.18]), RELAY).state == DriftState.DRIFTING
+    assert assess_drift(_series([0.1, 0.18, 0.14]), RELAY).state == DriftState.STATIONARY
+    assert assess_drift(_series([0.1, 0.11, 0.12]), RELAY).state == DriftState.STATIONARY
     # an early drift outside the window is not looked at
     series = _series([0.0, 0.1, 0.2, 0.3] + [0.3] * 5)
     assert assess_drift(series, RELAY).state == DriftState.DRIFTING
