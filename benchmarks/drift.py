@@ -36,7 +36,9 @@ import sys
 import tempfile
 import time
 import tomllib
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,7 +91,22 @@ def _warned(out_dir: Path, report: dict[str, Any]) -> bool:
     return any(w in t.lower() for t in texts for w in DRIFT_WORDS)
 
 
-def run(case: DriftCase, code_root: Path, timeout_s: float = 900.0) -> dict[str, Any]:
+@contextmanager
+def _simulator(command: list[str]) -> Iterator[str | None]:
+    """A simulator subprocess of this checkout for the ``with`` block: its UDP address, None if it did not start."""
+    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT)  # fmt: skip
+    try:
+        ready = sim.stdout.readline().strip() if sim.stdout is not None else ""
+        yield ready.split("udp:", 1)[1] if ready.startswith("READY udp:") else None
+    finally:
+        sim.terminate()
+        with suppress(subprocess.TimeoutExpired):
+            sim.wait(timeout=5)
+        sim.kill()  # a no-op once it has exited
+
+
+def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str, Any]:
     """One simulator (this checkout) with the current, one tune by the companion in ``code_root``."""
     tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-drift-{case.label}-"))
     sim_data = tomllib.loads((ROOT / "params" / "sim" / f"{case.profile}.toml").read_text())
@@ -97,58 +114,46 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 900.0) -> dict[str,
     profile_path = tmp / "sim.toml"
     profile_path.write_text(_dump_toml(sim_data) + "\n")
     option = "--current-amplitude" if case.axis == "yaw" else "--current-heave-amplitude"
-    sim_env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    sim = subprocess.Popen(
-        [sys.executable, "-m", "sim", "--profile", str(profile_path), "--listen", "127.0.0.1:0", "--lockstep",
-         "--speedup", "20", "--seed", str(case.seed), "--params-file", str(tmp / "sim.parm"), option, str(amp),
-         "--current-period", str(case.period_s)],
-        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=sim_env, cwd=ROOT,
-    )  # fmt: skip
     row: dict[str, Any] = {"case": case, "root": str(code_root), "current": amp}
-    try:
-        assert sim.stdout is not None
-        ready = sim.stdout.readline().strip()
-        if not ready.startswith("READY udp:"):
-            row["error"] = f"simulator did not start: {ready!r}"
+    sim_cmd = [sys.executable, "-m", "sim", "--profile", str(profile_path), "--listen", "127.0.0.1:0", "--lockstep",
+               "--speedup", "20", "--seed", str(case.seed), "--params-file", str(tmp / "sim.parm"), option, str(amp),
+               "--current-period", str(case.period_s)]  # fmt: skip
+    with _simulator(sim_cmd) as address:
+        if address is None:
+            row["error"] = f"simulator did not start (files in {tmp})"
             return row
         report_path = tmp / "report.json"
         command = "tune-yaw" if case.axis == "yaw" else "tune-depth"
-        cli_env = {**os.environ, "PYTHONPATH": str(code_root)}
         started = time.monotonic()
-        done = subprocess.run(
-            [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{ready.split('udp:', 1)[1]}", "--profile",
-             case.profile, command, "--arm", "--quiet", "--out", str(tmp / "out"), "--json", str(report_path)],
-            capture_output=True, text=True, env=cli_env, cwd=code_root, timeout=timeout_s, check=False,
-        )  # fmt: skip
-        row["wall_s"] = time.monotonic() - started
-        if not report_path.exists():
-            row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]}"
-            return row
-        report = json.loads(report_path.read_text())
-        primary = report["experiments"][report["primary_experiment"]]
-        true = truth(Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed), sim_data, primary["relay_amplitude"])
-        est = report["identified"]
-        row["alpha"] = est["alpha"] / true["alpha"] - 1.0
-        row["drag"] = drag_error(est, true, primary["amplitude"] * primary["frequency_rad_s"])
-        row["delay_ms"] = 1000.0 * (primary.get("delay_transport_s") or 0.0)
-        row["stops"] = ",".join(str(e.get("stop_reason")) for e in report["experiments"])
-        row["vehicle_s"] = sum(e["duration_s"] for e in report["experiments"])
-        row["warned"] = _warned(tmp / "out", report)
-        row["estimator"] = report.get("estimator")
-        return row
-    except subprocess.TimeoutExpired:
-        row["error"] = "timeout"
-        return row
-    finally:
-        sim.terminate()
         try:
-            sim.wait(timeout=5)
+            done = subprocess.run(
+                [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{address}", "--profile", case.profile,
+                 command, "--arm", "--quiet", "--out", str(tmp / "out"), "--json", str(report_path)],
+                capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(code_root)}, cwd=code_root,
+                timeout=timeout_s, check=False,
+            )  # fmt: skip
         except subprocess.TimeoutExpired:
-            sim.kill()
-        if "error" in row:
-            row["error"] += f" (files in {tmp})"
-        else:
-            shutil.rmtree(tmp, ignore_errors=True)
+            row["error"] = f"timeout after {timeout_s:.0f} s (files in {tmp})"
+            return row
+        row["wall_s"] = time.monotonic() - started
+    if not report_path.exists():
+        row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]} (files in {tmp})"
+        return row
+    report = json.loads(report_path.read_text())
+    primary = report["experiments"][report["primary_experiment"]]
+    true = truth(Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed), sim_data, primary["relay_amplitude"])
+    est = report["identified"]
+    row.update(
+        alpha=est["alpha"] / true["alpha"] - 1.0,
+        drag=drag_error(est, true, primary["amplitude"] * primary["frequency_rad_s"]),
+        delay_ms=1000.0 * (primary.get("delay_transport_s") or 0.0),
+        stops=",".join(str(e.get("stop_reason")) for e in report["experiments"]),
+        vehicle_s=sum(e["duration_s"] for e in report["experiments"]),
+        warned=_warned(tmp / "out", report),
+        estimator=report.get("estimator"),
+    )
+    shutil.rmtree(tmp, ignore_errors=True)
+    return row
 
 
 def _pct(v: float | None) -> str:
