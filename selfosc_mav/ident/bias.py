@@ -29,15 +29,17 @@ from dataclasses import replace
 from typing import Literal
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from selfosc_mav.errors import ConfigError, IdentificationError
 from selfosc_mav.ident.drift import CycleSeries, DriftState, DriftVerdict, assess_drift, measurement_noise
+from selfosc_mav.ident.forward_model import hermite, simulate_nodes
 from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
 from selfosc_mav.ident.relay import RelaySettings
-from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, oscillation_period
+from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, RecordSegment, oscillation_period, prepare_segment
 
-__all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "command_cycles", "command_drift", "fit_with_varying_bias",
-           "knots_for"]
+__all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "command_cycles", "command_drift", "drifting_output_error",
+           "fit_with_varying_bias", "knots_for"]
 
 BiasMode = Literal["auto", "off", "on"]
 #: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
@@ -203,3 +205,33 @@ def fit_with_varying_bias(
         return constant
     return best.model_copy(update={"message": f"{best.message}; varying bias: {best_label}",
                                    "evaluations": evaluations})  # fmt: skip
+
+
+def drifting_output_error(segment: RecordSegment, alpha: float, k_lin: float, k_quad: float, delta: float,
+                          delay_s: float, lag_s: float = 0.0) -> float | None:  # fmt: skip
+    """RMS output error of fixed α and drag with the initial state *and* the whole bias δ(t) fitted (δ₀ from
+    ``delta`` on).
+
+    For comparing two parameter sets on equal terms on a drifting record (the refined fit against the
+    describing function, :mod:`selfosc_mav.ident.fit_choice`): with a constant δ both are swamped by the
+    drift. None when the record does not drift (:func:`command_drift`): the caller's constant-δ error holds.
+    """
+    p = prepare_segment(segment)
+    if command_drift(p).state != DriftState.DRIFTING:
+        return None
+    period = oscillation_period([p])
+    knots = knots_for(p, KNOT_PERIODS[0] * period if KNOT_PERIODS[0] is not None else None, command_cycles(p)[0])
+    h_max = max(period / 50.0, 1e-4)
+    big = 1e3 * max(float(np.ptp(p.y)), 1e-9)
+
+    def residual(theta: np.ndarray) -> np.ndarray:
+        bias = knots.function([float(c) for c in theta[3:]])
+        with np.errstate(all="ignore"):
+            nt, nx, nv = simulate_nodes(p, alpha, k_lin, k_quad, float(theta[2]), delay_s, float(theta[0]),
+                                        float(theta[1]), h_max, max(lag_s, 0.0), bias)  # fmt: skip
+            r = hermite(nt, nx, nv, p.t) - p.y
+        return np.where(np.isfinite(r), np.clip(r, -big, big), big)
+
+    start = [p.x0, p.v0, delta, *(knots.start or (0.0,) * knots.count)]
+    result = least_squares(residual, start, max_nfev=100, x_scale="jac")
+    return float(np.sqrt(np.mean(np.square(result.fun))))

@@ -75,3 +75,37 @@ def test_knots_start_from_the_per_cycle_bias() -> None:
     f = knots.function(knots.start)
     assert max(abs(f(v)) for v in np.linspace(p.t[0], p.t[-1], 200)) < 0.02
     assert knots_for(p, None).intervals == 1
+
+
+def _drifting_loop(seconds: float) -> RecordSegment:
+    """FALCON yaw under a current of 30 % of C, period 45 s: a 50 Hz sampled relay, 1 ms Euler-free RK4 substeps."""
+    from selfosc_mav.ident.plant import PlantModel
+    from selfosc_mav.ident.relay import HysteresisRelay
+
+    relay = HysteresisRelay(RELAY)
+    x = v = u = 0.0
+    ts, ys, us = [], [], []
+    for k in range(1, round(seconds * 50.0)):
+        t = k / 50.0
+        u = round(400 * relay.update(-x)) / 400 if t >= 0.5 else 0.0
+        ts.append(t)
+        ys.append(x)
+        us.append(u)
+        for j in range(20):
+            d = 0.15 * math.sin(2 * math.pi * (t + (j + 0.5) / 1000.0) / 45.0 + 1.0)
+            xs, vs, _ = PlantModel(*FALCON_YAW[:3], d).trajectory(x, v, u, 1e-3, 1)
+            x, v = xs[-1], vs[-1]
+    return RecordSegment(ts, ys, us, next(i for i, t in enumerate(ts) if t >= 0.5))
+
+
+def test_output_error_on_equal_terms_under_a_drift() -> None:
+    from selfosc_mav.ident.bias import drifting_output_error
+
+    segment = _drifting_loop(25.0)
+    a, kl, kq, _ = FALCON_YAW
+    true = drifting_output_error(segment, a, kl, kq, 0.0, 0.0)
+    wrong = drifting_output_error(segment, 0.7 * a, kl, kq, 0.0, 0.0)
+    assert true is not None and wrong is not None
+    assert true < 0.2 * wrong  # the truth reproduces the drifting record once the bias is fitted too
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=20.0)
+    assert drifting_output_error(RecordSegment(t, y, u, i0), a, kl, kq, 0.02, 0.0) is None  # stationary
