@@ -36,6 +36,7 @@ from scipy.optimize import least_squares
 
 from selfosc_mav.enums import Estimator, Structure
 from selfosc_mav.errors import IdentificationError
+from selfosc_mav.ident.bias import drifting_output_error
 from selfosc_mav.ident.forward_model import simulate_response
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit
 from selfosc_mav.ident.segment import prepare_segment
@@ -127,6 +128,11 @@ def output_error(segment: RecordSegment, p: Parameters, delay_s: float, lag_s: f
 
     if p.alpha <= 0.0:
         raise IdentificationError(f"α {p.alpha:.4g} ≤ 0 cannot be simulated")
+    # on a drifting record both candidates are swamped by the drift under a constant δ: compare them with δ(t)
+    # fitted too (None on a stationary record, where the constant-δ error below holds)
+    drifting = drifting_output_error(segment, p.alpha, p.k_lin, p.k_quad, p.delta, delay_s, lag_s)
+    if drifting is not None:
+        return drifting
     result = least_squares(residual, [prepared.x0, prepared.v0], max_nfev=60, x_scale="jac")
     return float(np.sqrt(np.mean(np.square(result.fun))))
 
