@@ -348,7 +348,8 @@ def test_depth_step_refused_at_the_vehicles_depth(tmp_path: Path) -> None:
     # 24 m fits the envelope from 1 m (25 <= 29.5) but not from the ~5-6 m the experiments and the approach to the
     # setpoint before the step leave the vehicle at (the fake has no depth hold: the approach ends on its time bound).
     options = TuneOptions(axis="heave", out_dir=tmp_path, verify=True, verify_step=24.0)
-    with pytest.raises(VerificationAbort, match=r"step of 24 m down from [56]\.\d\d m would reach 29\.\d\d m|step of 24 m down from 6\.\d\d m would reach 30\.\d\d m") as caught:
+    refused = r"step of 24 m down from (5\.\d\d m would reach 29|6\.\d\d m would reach 30)\.\d\d m"
+    with pytest.raises(VerificationAbort, match=refused) as caught:
         tune(link, load_profile("falcon"), options)
     assert caught.value.reason == "step_refused" and not caught.value.moved
     # the step's target was never sent (the experiments' depth approach sent the 5 m setpoint, nothing deeper)
