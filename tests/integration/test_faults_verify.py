@@ -88,7 +88,10 @@ def entries(modes: list[int], mode: int) -> int:
 def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., SimProcess],
                                                        observer: Callable[[str], Observer], tmp_path: Path,
                                                        pilot: str) -> None:
-    sim = start_sim("falcon")
+    # a lock-step window paces vehicle time by --speedup even while the companion answers every frame (the
+    # verification step holds a neutral override for the lock-step, verify.py): strict lock-step would run the
+    # step as fast as the replies come, over before the pilot below acts
+    sim = start_sim("falcon", "--lockstep-window", "16")
     obs = observer(sim.address)
     before = {n: obs.read_param(n) for n in IPD_YAW}
     # ω0 0.5 rad/s: a 24 s (vehicle time) step, 1.2 s of wall time at --speedup 20, for the pilot to act in

@@ -115,9 +115,10 @@ def test_a_second_start_is_refused_and_stop_takes_the_ctrl_c_path(service: Servi
     assert link.held_overrides == {}  # the override was released
     assert link.was_released([4])
     assert any(n.startswith("stopped by the web page: RC override released") for n in run["notes"]), run["notes"]
-    record = next(f for f in run["files"] if f["kind"] in ("record", "journal"))
-    text = service.client.get(record["url"]).text
-    assert "interrupted" in text  # the record says how it ended (abort reason of the Ctrl-C path)
+    # the record of the experiment the Stop ended says how (abort reason of the Ctrl-C path); an earlier
+    # experiment may have finished within the 0.3 s above
+    texts = [service.client.get(f["url"]).text for f in run["files"] if f["kind"] in ("record", "journal")]
+    assert any("interrupted" in text for text in texts), texts
     assert service.post("/api/runs/current/stop").json() == {"stopped": False}
 
 
