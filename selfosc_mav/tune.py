@@ -27,6 +27,7 @@ from selfosc_mav.analysis import (
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.config import AxisProfile, Dialect, ModelFunctionKind, VehicleProfile
 from selfosc_mav.design.ardusub import ArduSubMapping
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings
 from selfosc_mav.design.dialects import dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
@@ -177,12 +178,13 @@ def planned_parameters(axis: Axis, dialect: str, design: IPDDesign) -> dict[str,
     return planned_with_mapping(axis, dialect, design)[0]
 
 
-def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign) -> tuple[dict[str, float],
-                                                                               ArduSubMapping | None]:
-    """Parameters for ``dialect`` and, for the ArduSub dialects, the cascade mapping (poles, zeros, NISE)."""
+def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign, loop_delay_s: float = 0.0
+                         ) -> tuple[dict[str, float], ArduSubMapping | None]:  # fmt: skip
+    """Parameters for ``dialect`` and, for the ArduSub dialects, the cascade mapping (poles, zeros, NISE);
+    ``loop_delay_s``: the transport delay the relay experiment measured, simulated inside the cascade's loop."""
     if dialect not in DIALECTS:
         raise ConfigError(f"unknown dialect {dialect!r}; use one of {', '.join(DIALECTS)}")
-    return dialect_parameters(axis, dialect, design)
+    return dialect_parameters(axis, dialect, design, settings=FirmwareSettings(loop_delay_s=max(loop_delay_s, 0.0)))
 
 
 def analyze_experiment(record: RunRecord, ax: AxisProfile, record_path: Path | None, extra_delay_s: float,
@@ -282,7 +284,8 @@ def tune(
     started = datetime.now(UTC).isoformat(timespec="seconds")
     identification = _identify(experiments, options)
     design = design_for(identification, profile.for_axis(axis), options, [e.summary() for e in experiments])
-    planned, mapping = planned_with_mapping(axis, dialect, design.ipd)
+    primary = experiments[identification.primary_experiment]
+    planned, mapping = planned_with_mapping(axis, dialect, design.ipd, primary.delay_transport_s)
     if mapping is not None:
         notes.extend(mapping.notes)
     if not options.dry_run:  # issue 13: an older vehicle without the thruster-map parameters gets the gains only

@@ -93,6 +93,10 @@ class FirmwareSettings:
     """AC_PosControl POSCONTROL_THROTTLE_CUTOFF_FREQ_HZ: the motors' throttle low-pass in the depth hold [Hz]."""
     throttle_hover: float = 0.5
     """MOT_THST_HOVER, forced to 0.5 in ArduSub."""
+    loop_delay_s: float = 0.0
+    """Transport delay inside the hold's loop [s]: measurement latency and the thrusters' command path (the relay
+    experiment's fitted transport delay). Zero on the recorded SITL vehicle; a BlueROV2 profile with 20 ms of
+    sensor latency put the gains the search chose at ω0 2.4 from a predicted 6 % to a measured 45 % without it."""
 
     @classmethod
     def from_params(cls, params: Mapping[str, float]) -> FirmwareSettings:

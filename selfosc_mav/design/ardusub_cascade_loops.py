@@ -31,6 +31,7 @@ Units: 4.7 (metre) gains; the acceleration PID outputs throttle (0..1), u = 2·t
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -121,13 +122,19 @@ class _Vehicle:
     f = 0), drifting at the speed where drag balances δ (a buoyant vehicle rises), at height/heading 0.
     """
 
-    def __init__(self, plant: PlantModel, actuator: ThrusterMap, n: int) -> None:
+    def __init__(self, plant: PlantModel, actuator: ThrusterMap, n: int, delay_steps: int = 0) -> None:
         self.plant, self.actuator = plant, actuator
         self.x = np.zeros(n)
         self.v = np.full(n, drift_speed(plant))
         self.f = np.zeros(n)
+        # the loop's transport delay as a command delay of whole loop periods (the same loop: the delay's place in
+        # it only shifts the step by the delay), from rest at the neutral command
+        self.pending: deque[FloatArray] = deque(np.zeros(n) for _ in range(delay_steps))
 
     def advance(self, u: FloatArray, dt: float) -> None:
+        if self.pending:
+            self.pending.append(u)
+            u = self.pending.popleft()
         force = _force(self.actuator, u)
         # copies: the integrator's ``x += …`` would otherwise change the arrays the loops still hold
         xs, vs, f = self.plant.trajectory(cast(Any, self.x.copy()), cast(Any, self.v.copy()), cast(Any, force), dt, 1,
@@ -154,7 +161,7 @@ class _Loop:
         self.g, self.s = g, settings
         self.n = next(iter(g.values())).size
         self.dt = 1.0 / settings.loop_hz
-        self.vehicle = _Vehicle(plant, actuator, self.n)
+        self.vehicle = _Vehicle(plant, actuator, self.n, round(settings.loop_delay_s * settings.loop_hz))
         self.u = np.zeros(self.n)  # engaged on the released (neutral) command: bumpless from u = 0
 
     @property

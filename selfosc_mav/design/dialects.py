@@ -13,6 +13,7 @@ from typing import Protocol
 
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.ardusub import ArduSubMapping, map_design
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings
 from selfosc_mav.design.ardusub_gains import Era
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.ident.actuator import ThrusterMap
@@ -116,29 +117,32 @@ def without_compensation(axis: Axis | str, params: dict[str, float]) -> tuple[di
     return kept, note
 
 
-def ardusub_mapping(axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None,
-                    plant: PlantModel | None = None) -> ArduSubMapping:  # fmt: skip
+def ardusub_mapping(
+    axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None,
+    plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
+) -> ArduSubMapping:  # fmt: skip
     """The ArduSub cascade for ``design`` in the era of ``dialect`` (``ardusub-4.6`` or ``ardusub-4.7``); with the
     identified thruster map or plant, chosen on the simulated firmware cascade (:func:`map_design`)."""
-    return map_design(axis, design, ARDUSUB_DIALECTS[dialect], actuator=actuator, plant=plant)
+    return map_design(axis, design, ARDUSUB_DIALECTS[dialect], actuator=actuator, plant=plant, settings=settings)
 
 
 def dialect_parameters(
     axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None,
-    plant: PlantModel | None = None,
+    plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
 ) -> tuple[dict[str, float], ArduSubMapping | None]:  # fmt: skip
     """Parameter values of any dialect, with the ArduSub mapping (None for ``ipd``).
 
     ``actuator``: the thruster map (None: the design's own, if any). The ``ipd`` dialect compensates it in the
     hold; the ArduSub dialects, whose cascade maps thrust to PWM linearly, choose their gains on the simulated
     firmware cascade around ``plant`` (the identified plant in the map's force units) and the map
-    (:func:`selfosc_mav.design.ardusub.map_design`). A plant is only passed with its map: a plant identified
-    through a non-linear map means nothing without it.
+    (:func:`selfosc_mav.design.ardusub.map_design`), with ``settings`` (the loop's delay among them). A plant is
+    only passed with its map: a plant identified through a non-linear map means nothing without it.
 
     Raises KeyError for an unknown dialect (the caller names it).
     """
     if dialect == "ipd":
         return ipd_parameters(axis, design, actuator), None
     mapped = actuator if actuator is not None else design.actuator
-    mapping = ardusub_mapping(axis, dialect, design, actuator=mapped, plant=plant if mapped is not None else None)
+    mapping = ardusub_mapping(axis, dialect, design, actuator=mapped, plant=plant if mapped is not None else None,
+                              settings=settings)  # fmt: skip
     return {k: float(v) for k, v in mapping.params.items()}, mapping

@@ -208,3 +208,16 @@ def test_the_heading_angle_gain_stays_a_hold() -> None:
     m = ardusub_mapping("yaw", "ardusub-4.7", design, actuator=ThrusterMap())
     assert m.gains.ang_p >= 0.5 * 1.0
     assert m.nise_predicted < 0.10
+
+
+def test_the_loops_transport_delay_is_simulated() -> None:
+    # the gains the search chose at ω0 2.4 on the BlueROV2 plant without a delay (rate P 1.7): 20 ms of sensor
+    # latency, as the bundled profile has, turned a predicted 6 % into a measured 45 %; a delay of whole loop periods
+    # must cost a high-gain loop and leave the zero-delay prediction as it was
+    hot = YawGains(3.87, 1.71, 0.082, 0.0054, 1.0, 0.5)
+    mf = model_function("bessel", 2.4)
+    base, _ = simulated_nise("yaw", [hot], SITL_YAW, SITL_MAP, mf)
+    same, _ = simulated_nise("yaw", [hot], SITL_YAW, SITL_MAP, mf, settings=FirmwareSettings(loop_delay_s=0.0))
+    late, _ = simulated_nise("yaw", [hot], SITL_YAW, SITL_MAP, mf, settings=FirmwareSettings(loop_delay_s=0.05))
+    assert float(same[0]) == pytest.approx(float(base[0]))
+    assert float(late[0]) > float(base[0]) + 0.01
