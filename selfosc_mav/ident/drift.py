@@ -23,7 +23,6 @@ Pure: no I/O, no clock. Units: δ in command units, centre and amplitude in the 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import TYPE_CHECKING
@@ -44,7 +43,6 @@ __all__ = [
     "DriftTolerances",
     "DriftVerdict",
     "NoiseLevel",
-    "assess_cycle",
     "assess_drift",
     "cycle_delta",
     "is_drift_note",
@@ -289,13 +287,3 @@ def assess_drift(
     )  # fmt: skip
 
 
-def assess_cycle(
-    cycle: LimitCycle,
-    settings: RelaySettings,
-    time_s: Sequence[float] | None = None,
-    error: Sequence[float] | None = None,
-    tolerances: DriftTolerances = DriftTolerances(),
-) -> DriftVerdict:
-    """:func:`assess_drift` of a measured limit cycle; the noise measured in the record (time_s, error) if given."""
-    noise = measurement_noise(time_s, error) if time_s is not None and error is not None else NoiseLevel()
-    return assess_drift(series_of(cycle, settings), settings, noise, tolerances)

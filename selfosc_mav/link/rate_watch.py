@@ -159,10 +159,6 @@ class RateWatch:
         spacing = float(np.median(np.diff(np.asarray(self._times))))
         return 1.0 / spacing if spacing > 0 else math.nan
 
-    @property
-    def open_episode(self) -> RateEpisode | None:
-        return self._open
-
     # ------------------------------------------------------------------ feeding
     def check(self, sample_time_s: float) -> RateStatus:
         """Take the vehicle time [s] of the next sample; re-request if slow; return (and keep) the status."""

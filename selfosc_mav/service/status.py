@@ -125,13 +125,6 @@ class LinkHolder:
         if link is not None:
             link.close()
 
-    def connect_now(self) -> None:
-        """Connect in the calling thread if not connected (tests, and ``serve`` before it starts listening)."""
-        with self._lock:
-            if self._link is not None:
-                return
-        self._connect()
-
     # -- use by a run or a restore ---------------------------------------------------------------------------
 
     @property
