@@ -22,6 +22,7 @@ from pathlib import Path
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.backup import backup_parameters, read_backup
 from selfosc_mav.config import Dialect
+from selfosc_mav.design.ardusub_cascade_loops import inv_sqrt_controller
 from selfosc_mav.design.dialects import DIALECT_PROBES, compensation_parameter_names, without_compensation
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
@@ -83,27 +84,13 @@ def verification_window_s(omega0_rad_s: float) -> float:
     return max(WINDOW_PER_OMEGA0 / omega0_rad_s, MIN_WINDOW_S)
 
 
-def inv_sqrt_controller(output: float, p: float, d_max: float) -> float:
-    """The error at which ArduPilot's square-root controller asks for ``output`` (AP_Math control.cpp
-    ``inv_sqrt_controller``): output/p in its linear part, d_max/(2p²) + output²/(2 d_max) beyond it."""
-    if d_max > 0.0 and p == 0.0:
-        return output * output / (2.0 * d_max)
-    if d_max <= 0.0 and p != 0.0:
-        return output / p
-    if d_max <= 0.0 and p == 0.0:
-        return 0.0
-    if abs(output) < d_max / p:
-        return output / p
-    return d_max / (2.0 * p * p) + output * output / (2.0 * d_max)
-
-
 def position_error_clamp_m(pos_p: float, speed_m_s: float, accel_m_s2: float) -> float:
     """The largest Z position error [m] AC_PosControl lets its P stage see: a target further from the vehicle is
     moved to that distance (AC_P_1D ``update_all``; limits from ``set_limits`` = inv_sqrt_controller of the
     pilot speed [m/s] with the pilot acceleration [m/s²]: ArduSub's ALT_HOLD init sets the U correction
     speed and acceleration from −get_pilot_speed_dn(), PILOT_SPEED_UP and PILOT_ACCEL_Z).
     1.11 m at the defaults (P 3, 2 m/s, 2 m/s²), as the firmware's ±2 m steps showed (traces README)."""
-    return inv_sqrt_controller(speed_m_s, pos_p, accel_m_s2)
+    return float(inv_sqrt_controller(speed_m_s, pos_p, accel_m_s2))
 
 
 def resolve_dialect(link: VehicleLink, requested: Dialect, probe_timeout_s: float = DIALECT_TIMEOUT_S) -> str:

@@ -67,11 +67,19 @@ class SqrtController:
         return np.copysign(out, error)
 
 
-def inv_sqrt_controller(output: FloatArray, p: FloatArray, limit: float) -> FloatArray:
-    """AP_Math ``inv_sqrt_controller``: the error for which sqrt_controller gives ``output`` (limit > 0, p > 0)."""
-    linear = np.abs(output) < limit / p
-    beyond = np.sign(output) * (limit / (2.0 * p * p) + output * output / (2.0 * limit))
-    return np.asarray(np.where(linear, output / p, beyond), dtype=np.float64)
+def inv_sqrt_controller(output: FloatArray | float, p: FloatArray | float, limit: float) -> FloatArray:
+    """AP_Math ``inv_sqrt_controller`` (control.cpp), elementwise: the error for which sqrt_controller gives
+    ``output``: output/p in its linear part, ±(limit/(2p²) + output²/(2 limit)) beyond it; with its edge cases
+    (p = 0: output²/(2 limit); limit ≤ 0: output/p, or 0 when p = 0 too)."""
+    out, gain = np.asarray(output, dtype=np.float64), np.asarray(p, dtype=np.float64)
+    nonzero = gain != 0.0
+    safe = np.where(nonzero, gain, 1.0)
+    if limit <= 0.0:
+        return np.asarray(np.where(nonzero, out / safe, 0.0), dtype=np.float64)
+    linear = nonzero & (np.abs(out) < limit / safe)
+    beyond = np.where(nonzero, np.sign(out) * (limit / (2.0 * safe * safe) + out * out / (2.0 * limit)),
+                      out * out / (2.0 * limit))  # fmt: skip
+    return np.asarray(np.where(linear, out / safe, beyond), dtype=np.float64)
 
 
 def low_pass(cutoff_hz: float, dt: float) -> float:
