@@ -1,8 +1,11 @@
 """Golden reports: the JSON report and the human summary of fixed FakeLink runs, pinned.
 
 The FakeLink runs in lock-step and is deterministic, so the same run gives the same report: a change of the
-report's keys or values (beyond ~1e-9 relative) is a change of behaviour, not of layout. Volatile values (the
-start time, the output folder, the time stamp in file names) are normalised before the comparison; the order
+report's keys or values (beyond 1e-6 relative or 1e-9 absolute) is a change of behaviour, not of layout.
+Not tighter: the output-error fits are iterative (least_squares, stopping at xtol = ftol = 1e-10) and their last
+digits follow the CPU's BLAS kernels: on an AMD EPYC host a FALCON heave fit's delay came out 2.7e-8 relative off
+the golden made on another machine, and a drag term that is nearly zero (k_x 1.7e-5) 2.2e-11 absolute. Volatile
+values (the start time, the output folder, the time stamp in file names) are normalised before the comparison; the order
 of an object's keys is not compared (JSON objects are unordered).
 Regenerate with ``SELFOSC_REGEN_GOLDEN=1 pytest tests/unit/test_report_golden.py`` only for an intended change
 (and say in README.md what changed).
@@ -29,6 +32,8 @@ from tests.unit.test_tune_pipeline import falcon_link
 GOLDEN = Path(__file__).parent / "golden"
 REGENERATE = os.environ.get("SELFOSC_REGEN_GOLDEN") == "1"
 _STAMP = re.compile(r"\d{8}T\d{6}Z")
+GOLDEN_REL_TOL = 1e-6  # iterative fits' last digits vary with the CPU (module docstring)
+GOLDEN_ABS_TOL = 1e-9  # the same for a fitted term that is nearly zero
 
 
 def _normalise_text(text: str, out: Path) -> str:
@@ -53,7 +58,8 @@ def _assert_same(actual: Any, expected: Any, where: str = "report") -> None:
         for i, (a, e) in enumerate(zip(actual, expected, strict=True)):
             _assert_same(a, e, f"{where}[{i}]")
     elif isinstance(expected, float) and not isinstance(actual, bool) and isinstance(actual, int | float):
-        assert math.isclose(actual, expected, rel_tol=1e-9, abs_tol=1e-12), f"{where}: {actual!r} != {expected!r}"
+        same = math.isclose(actual, expected, rel_tol=GOLDEN_REL_TOL, abs_tol=GOLDEN_ABS_TOL)
+        assert same, f"{where}: {actual!r} != {expected!r}"
     else:
         assert actual == expected and type(actual) is type(expected), f"{where}: {actual!r} != {expected!r}"
 
