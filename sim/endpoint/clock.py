@@ -38,6 +38,16 @@ class LockstepReplies:
         self.outstanding: deque[float] = deque()  # wall times of unanswered frames (lock-step window)
         self._clock_wall = 0.0  # wall time of the lock-step GCS's last override
         self.reply_received = False
+        self.in_flight = False
+        """An override (not a release) is held back by ``--command-latency-s``: received, not applied yet."""
+
+    def engaged(self) -> bool:
+        """Lock-step holds vehicle time: an override is active, or one was received and is still held back by
+        the uplink delay. Waiting only from when it applies would let vehicle time run free for the whole
+        delay after the GCS's first override (at --speedup 20, 0.1 s of vehicle time in 5 ms of wall time):
+        those frames became a backlog the GCS answered late, every relay decision a backlog's worth after its
+        sample (the override echo's lower bound read 0.101 to 0.19 s against a 0.1 s uplink)."""
+        return self.rc.override_active() or self.in_flight
 
     def reset(self) -> None:
         """Lock-step ended (no override active): no frame is waited for, the next GCS to override leads."""
@@ -48,7 +58,7 @@ class LockstepReplies:
         """In lock-step with an override active, the sender of this datagram is not the clock peer: its pilot
         input waits for the next physics step (unless the clock peer went quiet, then the sender takes over)."""
         addr = self.state.sender
-        if not (self.state.opt.lockstep and self.rc.override_active()) or self.clock_peer in (None, addr):
+        if not (self.state.opt.lockstep and self.engaged()) or self.clock_peer in (None, addr):
             return False
         if time.monotonic() - self._clock_wall > CLOCK_SILENT_S:  # the lock-step GCS went quiet: hand over
             self.clock_peer = addr
@@ -58,7 +68,7 @@ class LockstepReplies:
     def reply(self) -> None:
         """An override or MANUAL_CONTROL of the lock-step GCS: it answers the frame waited for (strict) or the
         oldest unanswered frame (window)."""
-        if self.clock_peer is None or not self.rc.override_active():
+        if self.clock_peer is None or not self.engaged():
             self.clock_peer = self.state.sender
         self._clock_wall = time.monotonic()
         self.reply_received = True
@@ -153,7 +163,7 @@ class Clock:
                     continue
                 self.paused = False
                 self.reanchor()
-            if self.state.opt.lockstep and self.rc.override_active():
+            if self.state.opt.lockstep and self.lockstep.engaged():
                 self._lockstep_active = True
                 if self.state.opt.lockstep_window > 1 and self.telemetry.frame_interval_us > 0:
                     self._windowed_lockstep(now, speed)
@@ -178,9 +188,9 @@ class Clock:
             while self.state.t_us + self.state.dt_us <= target_us and n < 64:
                 self._step()
                 n += 1
-                if self.state.opt.lockstep and self.rc.override_active():
+                if self.state.opt.lockstep and self.lockstep.engaged():
                     break
-            if n == 64 or (self.state.opt.lockstep and self.rc.override_active()):
+            if n == 64 or (self.state.opt.lockstep and self.lockstep.engaged()):
                 continue
             # sleep until the next step is due (or a packet arrives)
             wait = (self.state.t_us + self.state.dt_us - self.veh_anchor_us) / speed - (
@@ -201,7 +211,7 @@ class Clock:
         """Strict lock-step: step to the next frame, emit it, then wait for the GCS's reply (if an override is
         active)."""
         self._step_to_frame()
-        if self.rc.override_active():
+        if self.lockstep.engaged():
             self.awaiting_reply = True
             self.lockstep.reply_received = False
             self.frame_wall = time.monotonic()
@@ -227,7 +237,7 @@ class Clock:
         window_open = len(self.lockstep.outstanding) < self.state.opt.lockstep_window
         if window_open and self.telemetry.next_frame_us <= target_us + self.state.dt_us // 2:
             self._step_to_frame()
-            if self.rc.override_active():
+            if self.lockstep.engaged():
                 self.lockstep.outstanding.append(time.monotonic())
             return
         waits = [0.05]

@@ -38,6 +38,7 @@ class RcInput:
             self._pending_overrides.append((self.state.t_us + round(latency_s * 1e6), msg))
             # a GCS that released its channels sends no more replies: lock-step must not wait for them
             self.release_pending = all(getattr(msg, f"chan{ch}_raw", 0) in (0, 65535) for ch in range(1, 9))
+            self.lockstep.in_flight = not self.release_pending and not self._overrides_ignored()
             return
         self._apply_override(msg)
 
@@ -94,6 +95,7 @@ class RcInput:
             self._apply_override(self._pending_overrides.popleft()[1])
         if not self._pending_overrides:
             self.release_pending = False
+            self.lockstep.in_flight = False
 
     def _overrides_ignored(self) -> bool:
         """RC_OVERRIDE_TIME 0 or RC_OPTIONS bit 1: the vehicle ignores MAVLink overrides."""

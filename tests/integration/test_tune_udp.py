@@ -129,10 +129,6 @@ def test_dry_run_writes_nothing(start_sim: Callable[..., SimProcess], observer: 
     assert not list(tmp_path.glob("backup-*"))
 
 
-# -m slow since issue 13's merge: 1 run in 4-5 read the echo's lower bound one millisecond late (0.101 s against the
-# 0.1 s uplink), alone too, which no earlier main did; the cause (vehicle time passing between a frame and its
-# reply?) is not found, and the bound stays as it is (the issue 13 note)
-@pytest.mark.slow
 def test_uplink_delay_is_measured_by_the_override_echo_and_the_fit(start_sim: Callable[..., SimProcess],
                                                                     tmp_path: Path) -> None:
     """A 100 ms uplink (--command-latency-s 0.1): the RC_CHANNELS echo brackets it, the output-error fit finds
