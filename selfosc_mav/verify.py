@@ -8,6 +8,7 @@ envelope); a depth step whose target would leave the envelope is refused before 
 from __future__ import annotations
 
 import logging
+from contextlib import ExitStack
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from selfosc_mav.axes import Axis, spec, wrap_pi
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import CommandRejectedError, ConfigError, LinkError
-from selfosc_mav.link.base import MODE_ALT_HOLD, VehicleLink
+from selfosc_mav.link.base import MODE_ALT_HOLD, LockstepProbe, VehicleLink
 from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.results import Verification
 from selfosc_mav.verify_guard import (
@@ -29,7 +30,7 @@ from selfosc_mav.verify_guard import (
 )
 
 __all__ = ["ABORT_REASONS", "STEP_REFUSED", "StepGuard", "VerificationAbort", "check_step_fits", "default_step",
-           "step_guard", "verify_step_response"]
+           "holds_neutral", "step_guard", "verify_step_response"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,26 @@ TARGET_RESEND_S = 1.0
 TARGET_COPIES = 3
 #: LOCAL_POSITION_NED rate asked for during a depth step, to know ArduSub's home-vs-origin offset [Hz].
 DEPTH_FRAME_RATE_HZ = 10.0
+
+
+def holds_neutral(link: VehicleLink) -> bool:
+    """Whether the verification step holds a neutral RC override on its channel: only against the lock-step
+    simulator (the link says so from AUTOPILOT_VERSION, :class:`~selfosc_mav.link.base.LockstepProbe`).
+
+    On a vehicle our override would take the channel from the pilot: ArduSub's RC_CHANNELS_OVERRIDE and a
+    joystick's MANUAL_CONTROL (joystick.cpp transform_manual_control_to_rc_override) write the same override
+    slots (RC_Channels::set_override), the latest writer winning, so a joystick's stick would act only between
+    two of our 200 Hz neutrals; and an RC receiver's stick does not act at all, nor show in RC_CHANNELS (which
+    reports the override), so the pilot watch could not see it. Without our override the hold sees "no
+    stick", as the step needs, and RC_CHANNELS reports whatever the pilot gives (README "The pilot comes first").
+    """
+    if not isinstance(link, LockstepProbe):
+        return False
+    try:
+        return link.lockstep_simulator()
+    except LinkError as exc:
+        log.info("could not ask whether the vehicle is a lock-step simulator (%s): no override held", exc)
+        return False
 
 
 def default_step(axis: Axis) -> float:
@@ -103,13 +124,16 @@ def verify_step_response(
     times: list[float] = []
     response: list[float] = []
     restore_mode = False
+    hold = holds_neutral(link)
     try:
-        # neutral on the stepped channel, answered at every sample: no pilot input to the hold, and against the
-        # lock-step simulator what keeps its vehicle time in step with our samples, from before the mode change
-        # on (the step is then the same from run to run); released (confirmed) before the mode is put back
-        with OverrideSession(link, [g.channel]) as session:
-            run.session = session
-            session.neutral()  # held from now: ALT_HOLD is entered at a sample of ours, not at a wall-clock time
+        with ExitStack() as held:
+            if hold:
+                # the lock-step simulator: neutral on the stepped channel, answered at every sample, keeps its
+                # vehicle time in step with our samples from before the mode change on (the step is then the
+                # same from run to run); released (confirmed) before the mode is put back
+                session = held.enter_context(OverrideSession(link, [g.channel]))
+                run.session = session
+                session.neutral()  # held from now: ALT_HOLD is entered at a sample of ours, not at wall time
             try:
                 link.set_mode(MODE_ALT_HOLD)
             except CommandRejectedError as exc:

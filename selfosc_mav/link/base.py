@@ -258,5 +258,16 @@ class ParameterAccess(Protocol):
 
 
 @runtime_checkable
+class LockstepProbe(Protocol):
+    """Optional role: can the link tell a lock-step simulator from a vehicle (docs/contracts.md, "Lock-step")?
+
+    A link without it is taken for a vehicle."""
+
+    def lockstep_simulator(self, timeout_s: float = 1.5) -> bool:
+        """True only when the vehicle advertised itself as the bundled simulator in lock-step."""
+        ...
+
+
+@runtime_checkable
 class VehicleLink(VehicleStatusSource, VehicleCommands, TelemetrySource, OverrideChannel, ParameterAccess, Protocol):
     """What the experiment and the tuning pipeline need from a vehicle: every role at once."""

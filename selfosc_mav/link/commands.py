@@ -30,6 +30,9 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 CMD_DO_SET_MODE = mavlink2.MAV_CMD_DO_SET_MODE  # 176
 CMD_ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM  # 400
 CMD_SET_MESSAGE_INTERVAL = mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
+#: What the bundled simulator advertises in AUTOPILOT_VERSION under --lockstep (docs/contracts.md, "Lock-step").
+SIM_UID = 0x5E1F05C
+LOCKSTEP_MARKER = b"lockstep"
 #: ArduPilot answers SET_MODE with a COMMAND_ACK whose command field is the message id 11.
 SET_MODE_ACK_COMMAND = mavlink2.MAVLINK_MSG_ID_SET_MODE
 RESULT_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
@@ -84,6 +87,7 @@ class VehicleCommander:
         self._depth_queue: queue.Queue[Any] | None = None
         self._depth_subscription = ExitStack()
         self._offset_logged: float | None = None
+        self._lockstep: bool | None = None
         transport.on_tick(self._drain_depth_frame)
 
     def _boot_ms(self) -> int:
@@ -93,6 +97,39 @@ class VehicleCommander:
     def request_heartbeat(self) -> None:
         """MAV_CMD_REQUEST_MESSAGE(HEARTBEAT), fire and forget: a fresh HEARTBEAT confirms a state change."""
         self._transport.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, [mavlink2.MAVLINK_MSG_ID_HEARTBEAT])
+
+    def lockstep_simulator(self, timeout_s: float = 1.5) -> bool:
+        """Whether the vehicle is the bundled simulator in lock-step (its vehicle time waits for our overrides).
+
+        Asked once per link with MAV_CMD_REQUEST_MESSAGE(AUTOPILOT_VERSION), re-sent every 0.5 s until
+        ``timeout_s``: the simulator answers with uid :data:`SIM_UID` and flight_custom_version
+        :data:`LOCKSTEP_MARKER` (docs/contracts.md). A firmware puts its git hash there; no answer is "no".
+        """
+        if self._lockstep is not None:
+            return self._lockstep
+        found = False
+        deadline = time.monotonic() + timeout_s
+        with self._transport.subscribe({"AUTOPILOT_VERSION"}) as q:
+            next_send = time.monotonic()
+            while True:
+                now = time.monotonic()
+                if now >= deadline:
+                    log.info("no AUTOPILOT_VERSION within %g s: taken for a vehicle, not a lock-step simulator",
+                             timeout_s)
+                    break
+                if now >= next_send:
+                    self._transport.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                                                 [mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION])
+                    next_send = now + 0.5
+                msg = get_before(q, min(deadline, next_send))
+                if msg is None:
+                    continue
+                custom = bytes(bytearray(msg.flight_custom_version))[:len(LOCKSTEP_MARKER)]
+                found = int(msg.uid) == SIM_UID and custom == LOCKSTEP_MARKER
+                break
+        self._lockstep = found
+        log.info("the vehicle %s a lock-step simulator (AUTOPILOT_VERSION)", "is" if found else "is not")
+        return found
 
     def run_command(
         self,

@@ -266,6 +266,10 @@ class MavlinkLink:
         """See :meth:`VehicleCommander.depth_offset_m`."""
         return self.commands.depth_offset_m()
 
+    def lockstep_simulator(self, timeout_s: float = 1.5) -> bool:
+        """See :meth:`VehicleCommander.lockstep_simulator`."""
+        return self.commands.lockstep_simulator(timeout_s)
+
     # ---------------------------------------------------------------- TelemetrySource
     def request_rate(self, message: str, rate_hz: float, timeout_s: float = 3.0) -> None:
         """See :meth:`TelemetryStreams.request_rate`."""

@@ -69,6 +69,10 @@ DATA_STREAMS[0] = tuple(g for gs in DATA_STREAMS.values() for g in gs)
 # Vectored frame factors (§4.2): motor → (yaw, throttle, forward, lateral); roll/pitch not simulated.
 VECTORED = ((1, 0, -1, 1), (-1, 0, -1, -1), (-1, 0, 1, 1), (1, 0, 1, -1), (0, -1, 0, 0), (0, -1, 0, 0))
 
+#: AUTOPILOT_VERSION.uid of this simulator, and its flight_custom_version under --lockstep (contracts.md).
+SIM_UID = 0x5E1F05C
+LOCKSTEP_MARKER = b"lockstep"
+
 FLIGHT_SW_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # "4.5.7 official"
 FLIGHT_SW_VERSION_47 = (4 << 24) | (7 << 16) | (0 << 8) | 0  # "4.7.0-dev"
 
@@ -240,7 +244,11 @@ class Telemetry:
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
             )
             version = FLIGHT_SW_VERSION_47 if state.opt.firmware == "4.7" else FLIGHT_SW_VERSION
-            mav.autopilot_version_send(caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5E1F05C)
+            # uid 0x5E1F05C says "selfosc-sim"; flight_custom_version "lockstep" says vehicle time waits for the
+            # GCS's overrides (contracts.md, "Lock-step"), so the companion holds one where it would not on a
+            # vehicle (the verification step's neutral: selfosc_mav/verify.py)
+            custom = list(LOCKSTEP_MARKER) if state.opt.lockstep else [0] * 8
+            mav.autopilot_version_send(caps, version, 0, 0, 0, custom, [0] * 8, [0] * 8, 0, 0, SIM_UID)
         elif msg_id == MSG_HOME_POSITION:
             # x, y, z: home in the local (origin) frame, NED: home is origin_offset_m above the origin
             mav.home_position_send(

@@ -290,6 +290,7 @@ class FakeLink:
         seed: int = 0,
         identity: VehicleIdentity | None = None,
         rc_channels: bool = True,
+        lockstep: bool = True,
     ) -> None:
         if sample_rate_hz <= 0:
             raise ConfigError(f"sample_rate_hz must be > 0, got {sample_rate_hz}")
@@ -303,6 +304,9 @@ class FakeLink:
         self.substeps = substeps
         self.channel_map: dict[Axis, int] = dict(channel_map or {a: s.default_channel for a, s in AXES.items()})
         self.has_position = has_position
+        self.lockstep = lockstep
+        """What :meth:`lockstep_simulator` answers: True, the FakeLink steps with our samples like the lock-step
+        simulator; False plays a vehicle (the verification step then holds no override)."""
         self._identity = identity or VehicleIdentity(system_id=1, component_id=1, mav_type=12, autopilot=3)
         self._lock = threading.RLock()
         self._rng = random.Random(seed)
@@ -656,6 +660,9 @@ class FakeLink:
 
     def request_depth_frame(self, rate_hz: float = 10.0, timeout_s: float = 2.0) -> bool:
         return False  # one depth frame only: home and origin coincide
+
+    def lockstep_simulator(self, timeout_s: float = 1.5) -> bool:
+        return self.lockstep
 
     def depth_offset_m(self) -> float | None:
         return None
