@@ -7,9 +7,9 @@ ground station resetting the stream rates: the rate is watched and asked for aga
 when the vehicle leaves its envelope. A depth step whose target would leave the envelope is refused before it
 is sent (:func:`check_step_fits`).
 
-What the override echo shows here: during the step we hold the stepped channel at neutral (1500 µs, "no stick"
-to the hold; one override per sample, which is also what keeps a lock-step simulator in step with us), so
-RC_CHANNELS reports neutral, unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override inside
+What the override echo shows here: against the lock-step simulator we hold the stepped channel at neutral during
+the step (1500 µs, "no stick" to the hold; one override per sample, which keeps its vehicle time in step with
+us; on a vehicle we hold none, :func:`selfosc_mav.verify.holds_neutral`), so RC_CHANNELS reports neutral, unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override inside
 ArduSub, and the latest override wins until our next one; an RC receiver reports its stick) or the channel
 latched a non-neutral value. Each of these drives the vehicle in ALT_HOLD (a deflected stick passes through as
 thrust), so a non-neutral echo on the stepped axis's channel, before or during the step, stops it as ``pilot``;
