@@ -23,6 +23,7 @@ from tests.integration.conftest import ROOT, Observer, run_cli
 from tests.support.lossy_proxy import LossyProxy
 from tests.support.param_droppers import ParamValueDropper
 from tests.support.peers import PeerParam, ScriptedVehicle, default_params
+from tests.support.pilot_trigger import PilotAtVehicleTime
 
 IPD_YAW = ["IPD_YAW_KI", "IPD_YAW_KP", "IPD_YAW_KD", "IPD_YAW_KNL", "IPD_YAW_RLIM", "IPD_YAW_FF"]
 MODE_ALT_HOLD, MODE_MANUAL = 2, 19
@@ -50,26 +51,22 @@ def tune_cmd(address: str, profile: Path, out: Path, *extra: str, command: str =
             command, "--arm", "--quiet", "--out", str(out), *extra]
 
 
-def heartbeat_modes(obs: Observer, proc: subprocess.Popen[str], act: Callable[[], None], act_after_s: float,
-                    timeout_s: float = 120.0) -> list[int]:
-    """Every HEARTBEAT custom_mode the observer sees until ``proc`` exits; ``act()`` (the pilot) runs
-    ``act_after_s`` wall seconds after the first ALT_HOLD heartbeat."""
+def heartbeat_modes(obs: Observer, proc: subprocess.Popen[str], timeout_s: float = 100.0) -> list[int]:
+    """Every HEARTBEAT custom_mode the observer sees until ``proc`` exits (bounded: ``timeout_s``, inside pytest's
+    150 s, so a companion that hangs fails here with what it printed, not with pytest's timeout)."""
     modes: list[int] = []
-    acted = False
-    alt_hold_at: float | None = None
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    while proc.poll() is None:
+        if time.monotonic() >= deadline:
+            proc.kill()
+            _, stderr = proc.communicate(timeout=10)
+            raise AssertionError(f"the companion did not end within {timeout_s:g} s; it said:\n{stderr}")
         msg = obs.recv("HEARTBEAT", 0.05)
         if msg is not None and msg.get_srcSystem() == 1:
             modes.append(int(msg.custom_mode))
-            if alt_hold_at is None and msg.custom_mode == MODE_ALT_HOLD:
-                alt_hold_at = time.monotonic()
-        if not acted and alt_hold_at is not None and time.monotonic() - alt_hold_at >= act_after_s:
-            act()
-            acted = True
-        if proc.poll() is not None and acted:
-            break
-    assert acted, "the verification step (ALT_HOLD) never began"
+    while (msg := obs.conn.recv_match(type="HEARTBEAT", blocking=False)) is not None:  # what is still buffered
+        if msg.get_srcSystem() == 1:
+            modes.append(int(msg.custom_mode))
     return modes
 
 
@@ -82,39 +79,44 @@ def entries(modes: list[int], mode: int) -> int:
     return sum(1 for prev, cur in zip([-1, *modes], modes, strict=False) if cur == mode and prev != mode)
 
 
-# disarming is the same guard as a mode change over UDP (both come in the HEARTBEAT) and is covered on the
-# FakeLink in tests/unit/test_tune_pipeline.py: over UDP it runs with -m slow. So does the mode change: since the
-# verification step runs in lock-step with the companion's neutral override (verify.py), its 26 s of vehicle time
-# pass in about a wall second, and a pilot acting "0.3 s after ALT_HOLD" lands after the step or, acting at once,
-# before the companion's ALT_HOLD request is confirmed (which then wins). Under load it once ran past the 120 s
-# timeout with a lock-step window instead (not explained; the FakeLink test is the one that decides).
-@pytest.mark.parametrize("pilot", [pytest.param("manual", marks=pytest.mark.slow),
-                                   pytest.param("disarm", marks=pytest.mark.slow), "stick"])
+# The pilot acts 4 s of vehicle time after the companion asks for ALT_HOLD (2 s of settling, then the 8 s step of
+# ω0 1.5 rad/s), at a frame of the lock-stepped step, whatever the host's speed (tests/support/pilot_trigger.py):
+# a pilot on the wall clock landed after the step (it passes in about a wall second) or before the companion's
+# ALT_HOLD request was confirmed.
+# Disarming is the same guard as a mode change (both come in the HEARTBEAT) and is covered on the FakeLink in
+# tests/unit/test_tune_pipeline.py: over UDP it stays with -m slow (a whole tune each, about 20 s).
+@pytest.mark.timeout(150)  # heartbeat_modes gives up at 100 s with what the companion said
+@pytest.mark.parametrize("pilot", ["manual", pytest.param("disarm", marks=pytest.mark.slow), "stick"])
 def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., SimProcess],
                                                        observer: Callable[[str], Observer], tmp_path: Path,
                                                        pilot: str) -> None:
     sim = start_sim("falcon")
     obs = observer(sim.address)
     before = {n: obs.read_param(n) for n in IPD_YAW}
-    # ω0 0.5 rad/s: a 24 s (vehicle time) step, 1.2 s of wall time at --speedup 20, for the pilot to act in
-    joystick = Observer(sim.address, sysid=255)
-    proc = subprocess.Popen(tune_cmd(sim.address, one_experiment_profile(tmp_path), tmp_path, "--verify",
-                                     "--omega0", "0.5"),
+    # the pilot's own ground station: 254 for a mode change or a disarm, a joystick on the GCS id (255, as
+    # QGroundControl) for the stick
+    hand = Observer(sim.address, sysid=255 if pilot == "stick" else 254)
+    if pilot == "manual":
+        act: Callable[[], None] = lambda: hand.set_mode(MODE_MANUAL)  # noqa: E731
+    elif pilot == "disarm":
+        act = lambda: hand.conn.mav.command_long_send(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)  # noqa: E731
+    else:
+        # MANUAL_CONTROL r = 500 is RC 4 = 1600 µs in ArduSub (1500 + 0.4·g·r, g = 0.5; reference §3.3), which the
+        # RC_CHANNELS echo shows; sent three times, as a joystick repeats
+        act = lambda: [hand.conn.mav.manual_control_send(1, 0, 0, 500, 500, 0) for _ in range(3)]  # noqa: E731
+    trigger = PilotAtVehicleTime(MODE_ALT_HOLD, 4.0, act)
+    proxy = LossyProxy(sim.address, drop_filter=trigger)
+    proc = subprocess.Popen(tune_cmd(proxy.address, one_experiment_profile(tmp_path), tmp_path, "--verify"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
-        if pilot == "manual":
-            act: Callable[[], None] = lambda: obs.set_mode(MODE_MANUAL)  # noqa: E731
-        elif pilot == "disarm":
-            act = lambda: obs.conn.mav.command_long_send(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)  # noqa: E731
-        else:
-            # A joystick on the GCS id (255, as QGroundControl): MANUAL_CONTROL r = 500 is RC 4 = 1600 µs in
-            # ArduSub (1500 + 0.4·g·r, g = 0.5; reference §3.3), which the RC_CHANNELS echo shows.
-            act = lambda: [joystick.conn.mav.manual_control_send(1, 0, 0, 500, 500, 0) for _ in range(3)]  # noqa: E731
-        modes = heartbeat_modes(obs, proc, act, act_after_s=0.3)  # 6 s of vehicle time: 4 s into the step
-        _, stderr = proc.communicate(timeout=60)
+        modes = heartbeat_modes(obs, proc)
+        _, stderr = proc.communicate(timeout=30)
     finally:
         proc.kill()
-        joystick.close()
+        proxy.close()
+        hand.close()
+    assert trigger.requested_ms is not None, stderr  # the verification step began (ALT_HOLD asked for)
+    assert trigger.acted_ms is not None, stderr  # the pilot acted inside it
     assert proc.returncode == 1, stderr
     reason = {"manual": "mode_changed", "disarm": "disarmed", "stick": "pilot"}[pilot]
     assert f"({reason})" in stderr and "verification step" in stderr, stderr
@@ -123,6 +125,8 @@ def test_pilot_takes_over_during_the_verification_step(start_sim: Callable[..., 
     if pilot == "stick":
         assert "RC 4 reads 1600 µs" in stderr
         assert modes[-1] == MODE_ALT_HOLD  # the pilot flies in ALT_HOLD: no mode change over theirs
+    elif pilot == "manual":
+        assert modes[-1] == MODE_MANUAL  # theirs stays: no ALT_HOLD over it
     assert params_now(obs, IPD_YAW) == before  # the unverified gains were put back
     report = json.loads(next(tmp_path.glob("yaw-*.report.json")).read_text())
     assert report["written"] is False and report["verification"] is None
