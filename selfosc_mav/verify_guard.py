@@ -9,8 +9,9 @@ is sent (:func:`check_step_fits`).
 
 What the override echo shows here: against the lock-step simulator we hold the stepped channel at neutral during
 the step (1500 µs, "no stick" to the hold; one override per sample, which keeps its vehicle time in step with
-us; on a vehicle we hold none, :func:`selfosc_mav.verify.holds_neutral`), so RC_CHANNELS reports neutral, unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override inside
-ArduSub, and the latest override wins until our next one; an RC receiver reports its stick) or the channel
+us; on a vehicle we hold none, :func:`selfosc_mav.verify.holds_neutral`), so RC_CHANNELS reports neutral,
+unless a pilot moves a stick (a joystick's MANUAL_CONTROL becomes an override inside ArduSub, and the latest
+override wins until our next one; an RC receiver reports its stick when nothing overrides it) or the channel
 latched a non-neutral value. Each of these drives the vehicle in ALT_HOLD (a deflected stick passes through as
 thrust), so a non-neutral echo on the stepped axis's channel, before or during the step, stops it as ``pilot``;
 the echo is asked for at the telemetry rate (:func:`step_guard`), so a pilot's input between two of our

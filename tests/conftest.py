@@ -38,8 +38,44 @@ def starts_the_simulator(item: pytest.Item) -> bool:
     return bool(used & SIM_FIXTURES)
 
 
+#: The default per-test budget (pyproject.toml [tool.pytest.ini_options] timeout); a test that declares a larger
+#: one is known to be long.
+DEFAULT_TIMEOUT_S = 120.0
+
+
+def declared_timeout_s(item: pytest.Item) -> float:
+    """The test's own ``@pytest.mark.timeout(S)`` (the closest one), else the default budget."""
+    mark = item.get_closest_marker("timeout")
+    if mark is not None and mark.args and isinstance(mark.args[0], (int, float)):
+        return float(mark.args[0])
+    return DEFAULT_TIMEOUT_S
+
+
+def long_modules_first(items: list[pytest.Item]) -> None:
+    """Reorder ``items`` in place: whole modules holding a test that declares a budget beyond the default first
+    (longest first), every other module after them, each in collection order.
+
+    With ``-n 3`` (pytest-xdist's load scheduling hands out tests in this order) one such test, started late,
+    was the suite's tail: the recorded-run fit tests alone take minutes on a loaded 2-core machine, so started
+    last they ran on one worker while the others idled. Modules stay whole so a module-scoped fixture is still
+    built once; the order is the same on every worker (xdist requires it)."""
+    longest: dict[str, float] = {}
+    for item in items:
+        module = item.nodeid.split("::", 1)[0]
+        longest[module] = max(longest.get(module, 0.0), declared_timeout_s(item))
+    first_seen = {m: i for i, m in enumerate(dict.fromkeys(item.nodeid.split("::", 1)[0] for item in items))}
+
+    def key(item: pytest.Item) -> tuple[float, int]:
+        module = item.nodeid.split("::", 1)[0]
+        budget = longest[module]
+        return (-budget if budget > DEFAULT_TIMEOUT_S else 0.0, first_seen[module])
+
+    items.sort(key=key)  # stable: collection order within a module
+
+
 @pytest.hookimpl(tryfirst=True)  # before -m deselects by marker
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         if starts_the_simulator(item):
             item.add_marker(pytest.mark.integration)
+    long_modules_first(items)
