@@ -108,22 +108,20 @@ def test_lockstep_waits_from_the_first_override_under_an_uplink_delay(
     """contracts.md: lock-step runs while an override was *received* within RC_OVERRIDE_TIME. Under
     --command-latency-s it is applied 0.1 s later; vehicle time must not run free in between (at --speedup 20
     those 20 frames came in 5 ms of wall time and became a backlog the GCS answered late: the override echo
-    then read the uplink 5-90 ms long, test_tune_udp's echo test)."""
-    sim = start_sim("--lockstep", "--command-latency-s", "0.1", "--lockstep-fallback", "2", "--speedup", "20")
+    then read the uplink 5-90 ms long, test_tune_udp's echo test). --start-paused: vehicle time stands still
+    until the override arrives, so what follows it is counted exactly, however loaded the host."""
+    sim = start_sim("--lockstep", "--start-paused", "--command-latency-s", "0.1", "--lockstep-fallback", "2",
+                    "--speedup", "20")
     gcs = gcs_factory(sim.address)
     assert gcs.set_rate(ATTITUDE, 200).result == 0
-    gcs.drain(0.1)
+    gcs.drain(0.2)
+    assert gcs.conn.recv_match(type="ATTITUDE", blocking=False) is None  # paused: no frame yet
     gcs.override(ch4=1500)
-    time.sleep(0.3)  # 6 s of vehicle time at speedup 20 if it ran free; 2 s of fallback not yet passed
-    frames = []
-    while (m := gcs.conn.recv_match(type="ATTITUDE", blocking=False)) is not None:
-        frames.append(m.time_boot_ms)
-    assert frames, "no frame at all"
-    # frames emitted while the override was on its way (a wall millisecond at most: 20 ms of vehicle time,
-    # 4 frames) and the one that waits for the next reply; free-running 0.1 s would be 20 more
-    assert frames[-1] - frames[0] < 60, frames
-    last = frames[-1]
-    assert gcs.recv("ATTITUDE", 0.3) is None, "vehicle time ran on without a reply"
+    first = gcs.recv("ATTITUDE", 1.0)
+    assert first is not None
+    # one frame, then the wait for its reply (the fallback is 2 s); running free through the 0.1 s delay
+    # would be 20 more frames
+    assert gcs.recv("ATTITUDE", 0.5) is None, "vehicle time ran on without a reply"
     gcs.override(ch4=1500)
     nxt = gcs.recv("ATTITUDE", 1.0)
-    assert nxt is not None and nxt.time_boot_ms - last == 5  # one reply, one frame
+    assert nxt is not None and nxt.time_boot_ms - first.time_boot_ms == 5  # one reply, one frame
