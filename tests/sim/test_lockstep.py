@@ -101,3 +101,27 @@ def test_frames_wait_for_the_reply(start_sim: Callable[..., SimProcess], gcs_fac
     gcs.drain()
     b = gcs.recv("ATTITUDE", 1.0)
     assert 300 < b.time_boot_ms - a.time_boot_ms < 900
+
+
+def test_lockstep_waits_from_the_first_override_under_an_uplink_delay(
+        start_sim: Callable[..., SimProcess], gcs_factory: Callable[..., Gcs]) -> None:
+    """contracts.md: lock-step runs while an override was *received* within RC_OVERRIDE_TIME. Under
+    --command-latency-s it is applied 0.1 s later; vehicle time must not run free in between (at --speedup 20
+    those 20 frames came in 5 ms of wall time and became a backlog the GCS answered late: the override echo
+    then read the uplink 5-90 ms long, test_tune_udp's echo test). --start-paused: vehicle time stands still
+    until the override arrives, so what follows it is counted exactly, however loaded the host."""
+    sim = start_sim("--lockstep", "--start-paused", "--command-latency-s", "0.1", "--lockstep-fallback", "2",
+                    "--speedup", "20")
+    gcs = gcs_factory(sim.address)
+    assert gcs.set_rate(ATTITUDE, 200).result == 0
+    gcs.drain(0.2)
+    assert gcs.conn.recv_match(type="ATTITUDE", blocking=False) is None  # paused: no frame yet
+    gcs.override(ch4=1500)
+    first = gcs.recv("ATTITUDE", 1.0)
+    assert first is not None
+    # one frame, then the wait for its reply (the fallback is 2 s); running free through the 0.1 s delay
+    # would be 20 more frames
+    assert gcs.recv("ATTITUDE", 0.5) is None, "vehicle time ran on without a reply"
+    gcs.override(ch4=1500)
+    nxt = gcs.recv("ATTITUDE", 1.0)
+    assert nxt is not None and nxt.time_boot_ms - first.time_boot_ms == 5  # one reply, one frame
