@@ -5,6 +5,7 @@
 
 =====================================  =========================================================================
 ``GET /``                              the page (``static/index.html``, ``{{CSRF_TOKEN}}`` replaced by the token)
+``GET /register_service``              BlueOS's sidebar entry (:mod:`selfosc_mav.service.blueos`)
 ``GET /api/status``                    link, vehicle, current run
 ``POST /api/runs``                     ``{"axis", "options"}`` → 202 ``{"id"}``; 409 a run is going, 422 bad
                                        axis or options, 503 no vehicle heartbeat
@@ -21,6 +22,9 @@
 Cross-site protection of every POST: the header ``X-Selfosc-Token`` must carry the per-process token the page
 was served with (another site's page cannot read it), and a request whose ``Origin`` is not this host or that a
 browser marks ``Sec-Fetch-Site: cross-site`` is refused (403).
+
+Every URL the page and the API hand out is relative (``api/runs/...``, ``static/...``), so the service also works
+under a reverse proxy's path prefix (BlueOS: ``/extensionv2/selfoscmav/``) without knowing the prefix.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from selfosc_mav.config import VehicleProfile
 from selfosc_mav.errors import ConfigError, LinkError, SelfOscError
+from selfosc_mav.service.blueos import registration
 from selfosc_mav.service.events import EventLog, format_sse
 from selfosc_mav.service.history import backup_path, list_backups, list_runs, run_detail, run_file, run_files
 from selfosc_mav.service.options import parse_request
@@ -125,10 +130,11 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
         if not given or not secrets.compare_digest(given.encode(), csrf.encode()):
             raise ApiError(403, f"missing or wrong {TOKEN_HEADER} header: reload the page")
         origin = request.headers.get("origin")
-        host = request.headers.get("host")
-        # behind a reverse proxy (BlueOS) the page's origin is the proxy's host, which it forwards
+        host = request.headers.get("host") or ""
+        # behind a reverse proxy the page's origin is the proxy's host, which it forwards (X-Forwarded-Host, or
+        # the Host itself: BlueOS's nginx route sets Host $host)
         forwarded = (request.headers.get("x-forwarded-host") or "").split(",")[0].strip()
-        if origin is not None and urlsplit(origin).netloc not in (host, forwarded or host):
+        if origin is not None and not any(_origin_is(origin, h) for h in (host, forwarded) if h):
             raise ApiError(403, f"cross-origin request from {origin!r} refused (this service is {host!r})")
         if request.headers.get("sec-fetch-site") == "cross-site":
             raise ApiError(403, "cross-site request refused (Sec-Fetch-Site: cross-site)")
@@ -140,6 +146,11 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
             raise ApiError(400, f"the request body is not JSON: {exc}") from None
 
     # -- the page ----------------------------------------------------------------------------------------------
+
+    @app.get("/register_service")
+    def register_service() -> dict[str, Any]:
+        """BlueOS's helper asks this to list the service in the sidebar (:mod:`selfosc_mav.service.blueos`)."""
+        return registration()
 
     @app.get("/", response_class=HTMLResponse)
     def index() -> HTMLResponse:
@@ -194,7 +205,7 @@ def create_app(link_factory: LinkFactory, out_dir: Path, profile: VehicleProfile
     @app.get("/api/runs/{run_id}")
     def run(run_id: str) -> dict[str, Any]:
         live = manager.get(run_id)
-        files = [{"name": f.name, "kind": f.kind, "url": f"/api/runs/{quote(run_id)}/files/{quote(f.name)}"}
+        files = [{"name": f.name, "kind": f.kind, "url": f"api/runs/{quote(run_id)}/files/{quote(f.name)}"}
                  for f in run_files(out_dir, run_id) or []]
         if live is not None:  # this process's run: its memory is the newest word
             return {**live.brief(), "report": live.report, "files": files, "notes": live.notes, "error": live.error}
@@ -276,6 +287,28 @@ def _restore(holder: LinkHolder, path: Path, name: str, out_dir: Path) -> dict[s
         raise ApiError(503, f"vehicle not ready: {exc}; nothing written") from None
     except SelfOscError as exc:  # a write or the read-back failed: it put back what it changed
         raise ApiError(502, f"restore of {name} failed: {exc}") from None
+
+
+def _origin_is(origin: str, host: str) -> bool:
+    """Whether a request's ``Origin`` is the site of the ``Host`` (or forwarded host) ``host``: the same name, and
+    the same port when ``host`` names one. A host without a port matches the name on any port, because nginx's
+    ``proxy_set_header Host $host`` (BlueOS's route to an extension, helper ``setup_nginx_route``) forwards the
+    name only: a page at http://localhost:8080/extensionv2/... (BlueOS through a tunnel) reaches the service
+    with ``Host: localhost``. The token, which only the page has, is the guard; this is the second one."""
+    try:
+        parts = urlsplit(origin)
+        origin_port = parts.port or {"http": 80, "https": 443}.get(parts.scheme)
+    except ValueError:  # a malformed port
+        return False
+    name = (parts.hostname or "").lower()
+    if not name or parts.scheme not in ("http", "https"):
+        return False  # "null" (a sandboxed frame, a file:// page) or another scheme: not this site
+    host_name = _host_name(host).lower()
+    port_text = host.rpartition("]")[2] if host.startswith("[") else host
+    port_text = port_text.rpartition(":")[2] if ":" in port_text else ""
+    if host_name != name:
+        return False
+    return not port_text or (port_text.isdigit() and int(port_text) == origin_port)
 
 
 def _host_name(host: str) -> str:

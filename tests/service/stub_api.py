@@ -128,7 +128,7 @@ class StubRun:
 
     def detail(self) -> dict[str, Any]:
         kinds = {".json": "report", ".png": "plot", ".parm": "backup"}
-        files = [{"name": n, "kind": kinds[Path(n).suffix], "url": f"/api/runs/{self.id}/files/{n}"}
+        files = [{"name": n, "kind": kinds[Path(n).suffix], "url": f"api/runs/{self.id}/files/{n}"}
                  for n in self.files]
         notes = self.report["notes"] if self.report else []
         return {"id": self.id, "axis": self.axis, "state": self.state, "report": self.report, "files": files,

@@ -1,5 +1,7 @@
 // selfosc-mav web page: status, tune, live view, result, history, restore. Plain JS, no build step, no CDN.
 // The API it speaks is README "Web page (selfosc-mav serve)"; every POST carries the page's token.
+// Every URL (API, event stream, files, static/) is relative to the page, never /api/...: behind BlueOS's proxy
+// the page is http://vehicle/extensionv2/selfoscmav/ and /api would be BlueOS's own (test_proxy_prefix.py).
 "use strict";
 
 const TOKEN = document.querySelector('meta[name="selfosc-token"]').content;
@@ -134,7 +136,7 @@ function updateStartButton() {
 }
 
 async function refreshStatus() {
-  const r = await api("GET", "/api/status");
+  const r = await api("GET", "api/status");
   state.status = r.ok ? r.data : null;
   renderStatus();
   const current = state.status && state.status.run;
@@ -178,7 +180,7 @@ async function startRun(event) {
   if (options.force && !options.dry_run && !window.confirm(
     "Force writes the design even if the stability check rejects it. Start anyway?")) return;
   $("start-button").disabled = true;
-  const r = await api("POST", "/api/runs", { axis, options });
+  const r = await api("POST", "api/runs", { axis, options });
   if (r.status === 202 && r.data && r.data.id) {
     attach(r.data.id, axis);
   } else {
@@ -190,7 +192,7 @@ async function startRun(event) {
 
 async function stopRun() {
   $("live-conn").textContent = "Stop asked: releasing the override…";
-  const r = await api("POST", "/api/runs/current/stop");
+  const r = await api("POST", "api/runs/current/stop");
   $("live-conn").textContent = r.ok
     ? r.data.stopped ? "Stopped: the override is released." : "Nothing was running."
     : `Stop failed (HTTP ${r.status}): ${r.data.error} — use the ground station or Ctrl-C.`;
@@ -225,7 +227,7 @@ function setRunState(runState) {
 
 function openStream(id) {
   const run = state.run;
-  const source = new EventSource(`/api/runs/${encodeURIComponent(id)}/events`);
+  const source = new EventSource(`api/runs/${encodeURIComponent(id)}/events`);
   run.source = source;
   const mine = () => state.run === run && run.source === source;
   source.addEventListener("open", () => {
@@ -318,7 +320,7 @@ function scheduleDraw() {
 }
 
 async function syncRun(id) {
-  const r = await api("GET", `/api/runs/${encodeURIComponent(id)}`);
+  const r = await api("GET", `api/runs/${encodeURIComponent(id)}`);
   if (!state.run || state.run.id !== id) return;
   if (r.status === 404) { // the service no longer knows the run (another out folder, files removed): let go
     state.run.finished = true;
@@ -343,7 +345,7 @@ async function finish(id) {
   if (run.source) run.source.close();
   clearTimeout(run.retry);
   clearTimeout(run.finishTimer);
-  const r = await api("GET", `/api/runs/${encodeURIComponent(id)}`);
+  const r = await api("GET", `api/runs/${encodeURIComponent(id)}`);
   const detail = r.ok ? r.data : null;
   if (detail && (detail.report || !run.result)) renderResult(detail);
   else if (run.result) renderResult({ ...run.result, files: (detail && detail.files) || [] });

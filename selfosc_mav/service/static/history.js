@@ -2,7 +2,7 @@
 "use strict";
 
 async function refreshHistory() {
-  const [runs, backups] = await Promise.all([api("GET", "/api/runs"), api("GET", "/api/backups")]);
+  const [runs, backups] = await Promise.all([api("GET", "api/runs"), api("GET", "api/backups")]);
   if (backups.ok) {
     state.backups = backups.data;
     renderBackups();
@@ -12,7 +12,7 @@ async function refreshHistory() {
   const rows = runs.data.map((run, i) => {
     const downloads = el("td", { class: "downloads" });
     if (i < MAX_DETAIL_FETCHES && TERMINAL.has(run.state)) {
-      api("GET", `/api/runs/${encodeURIComponent(run.id)}`).then((r) => {
+      api("GET", `api/runs/${encodeURIComponent(run.id)}`).then((r) => {
         if (!r.ok) return;
         downloads.replaceChildren(...(r.data.files || []).map((f) =>
           el("a", { href: f.url, download: f.name, title: f.name }, fileLabel(f))));
@@ -32,7 +32,7 @@ function fileLabel(file) {
 }
 
 async function showRun(id) {
-  const r = await api("GET", `/api/runs/${encodeURIComponent(id)}`);
+  const r = await api("GET", `api/runs/${encodeURIComponent(id)}`);
   if (r.ok) {
     renderResult(r.data);
     $("result-panel").scrollIntoView({ block: "start" });
@@ -67,7 +67,7 @@ async function restore(name) {
   const message = $("restore-message");
   message.textContent = `Restoring ${name}…`;
   message.dataset.state = "neutral";
-  const r = await api("POST", "/api/restore", { backup: name, confirm: true });
+  const r = await api("POST", "api/restore", { backup: name, confirm: true });
   message.textContent = r.ok ? `Restored ${name}: the vehicle has these parameters again.`
     : `Restore of ${name} refused (HTTP ${r.status}): ${(r.data && r.data.error) || "no reason given"}`;
   message.dataset.state = r.ok ? "good" : "bad";

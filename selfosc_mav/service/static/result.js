@@ -96,7 +96,7 @@ function backupUrl(name, files) {
   const file = (files || []).find((f) => baseName(f.name) === base);
   if (file) return file.url;
   const parts = String(name).split("/");
-  return parts.length === 2 ? `/api/runs/${encodeURIComponent(parts[0])}/files/${encodeURIComponent(parts[1])}` : null;
+  return parts.length === 2 ? `api/runs/${encodeURIComponent(parts[0])}/files/${encodeURIComponent(parts[1])}` : null;
 }
 
 async function backupValues(name, files) {
