@@ -13,14 +13,19 @@ The heading, depth and telemetry rates come from a subscription to the vehicle's
 one (:class:`~selfosc_mav.link.mavlink.MavlinkLink`), closed while a run holds the link (at hundreds of messages
 a second it would compete with the run's lock-step loop for the receive thread and the interpreter); during a
 run, and on any link, they come from the samples the run reads (the :class:`~selfosc_mav.service.tap.RunLink`
-tap feeds :meth:`LinkHolder.note_sample`).
+tap feeds :meth:`LinkHolder.note_sample`). A rate is measured as the companion's rate pre-check measures it
+(:meth:`~selfosc_mav.link.telemetry.TelemetryStreams.measure_rate`): one over the median spacing of the vehicle
+timestamps, so it is the vehicle's rate also under the simulator's ``--speedup`` (where messages arrive that
+many times faster on the host's clock) and random datagram loss does not lower it (:class:`StampRate`).
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import queue
+import statistics
 import threading
 import time
 from collections import deque
@@ -34,7 +39,7 @@ from selfosc_mav.errors import LinkError, ParameterTimeoutError, SelfOscError
 from selfosc_mav.link.base import Sample, VehicleLink
 from selfosc_mav.transaction import resolve_dialect
 
-__all__ = ["LinkFactory", "LinkHolder", "gain_names"]
+__all__ = ["LinkFactory", "LinkHolder", "StampRate", "gain_names"]
 
 log = logging.getLogger(__name__)
 
@@ -44,8 +49,10 @@ LinkFactory = Callable[[], VehicleLink]
 POLL_S = 0.5
 #: Wait between two failed connection attempts [s].
 RECONNECT_WAIT_S = 2.0
-#: Window of the received-rate count [s of host time].
+#: The rates are of the messages that arrived in this window [s of host time]: a stream that stops reads 0 after it.
 RATE_WINDOW_S = 2.0
+#: Most arrivals a rate keeps (2 s of a 200 Hz stream at the simulator's --speedup 10): bounds its memory.
+RATE_MAX_ARRIVALS = 4096
 #: The messages whose rates the status shows (the measurement messages, the echo, the heartbeat).
 WATCHED = ("ATTITUDE", "GLOBAL_POSITION_INT", "RC_CHANNELS", "HEARTBEAT")
 #: Vehicle time this far behind the newest seen [s] is a reboot (the link's own rule, link/connection.py).
@@ -57,6 +64,48 @@ USE_WAIT_S = 4 * GAINS_TIMEOUT_S
 
 _ARDUSUB_YAW = ["ATC_ANG_YAW_P", "ATC_RAT_YAW_P", "ATC_RAT_YAW_I", "ATC_RAT_YAW_D", "ATC_RAT_YAW_IMAX"]
 _ARDUSUB_DEPTH = ["depth_pos_p", "depth_vel_p", "depth_acc_p", "depth_acc_i", "depth_acc_d", "depth_acc_imax"]
+
+
+class StampRate:
+    """The rate a message is sent at, from the vehicle timestamps of its arrivals in the last
+    :data:`RATE_WINDOW_S` of host time: one over their median spacing [Hz] (the rate pre-check's rule,
+    ``TelemetryStreams.measure_rate``). A duplicated or reordered datagram (a stamp not newer than the last) is
+    counted once; a stamp :data:`REBOOT_BACKSTEP_S` behind the last (a reboot) starts the count again. A message
+    without a timestamp (HEARTBEAT) is stamped with its host arrival time: its rate is the wall-clock one."""
+
+    def __init__(self) -> None:
+        self._arrivals: deque[tuple[float, float]] = deque(maxlen=RATE_MAX_ARRIVALS)  # (host s, vehicle s)
+
+    def add(self, host_s: float, vehicle_s: float | None) -> None:
+        """One arrival at host time ``host_s`` [s] stamped ``vehicle_s`` [s] by the vehicle (None: unstamped)."""
+        stamp = host_s if vehicle_s is None else vehicle_s
+        if self._arrivals:
+            last = self._arrivals[-1][1]
+            if stamp < last - REBOOT_BACKSTEP_S:
+                self._arrivals.clear()
+            elif stamp <= last:
+                return
+        self._arrivals.append((host_s, stamp))
+
+    def rate_hz(self, now_s: float) -> float:
+        """The rate [Hz] at host time ``now_s``; 0.0 with fewer than two arrivals in the window."""
+        while self._arrivals and self._arrivals[0][0] < now_s - RATE_WINDOW_S:
+            self._arrivals.popleft()
+        if len(self._arrivals) < 2:
+            return 0.0
+        stamps = [stamp for _, stamp in self._arrivals]
+        spacing = statistics.median(b - a for a, b in itertools.pairwise(stamps))
+        return 1.0 / spacing if spacing > 0.0 else 0.0
+
+
+def _vehicle_time_s(msg: Any) -> float | None:
+    """A message's vehicle time [s] from ``time_boot_ms`` or ``time_usec`` (None if it has neither; the link's
+    own rule, link/telemetry.py)."""
+    t_ms = getattr(msg, "time_boot_ms", None)
+    if t_ms is not None:
+        return float(t_ms) / 1000.0
+    t_us = getattr(msg, "time_usec", None)
+    return float(t_us) / 1e6 if t_us is not None else None
 
 
 def gain_names(dialect: str) -> list[str]:
@@ -98,7 +147,7 @@ class LinkHolder:
         self._mode: int | None = None
         self._heading_deg: float | None = None
         self._depth_m: float | None = None
-        self._arrivals: dict[str, deque[float]] = {}
+        self._rates: dict[str, StampRate] = {}
         self._newest_vehicle_s: float | None = None
         self._rebooted = False
         self.dialect: str | None = None
@@ -159,7 +208,7 @@ class LinkHolder:
         """A sample a run read: the heading or depth of the status, and the rate of its message (any link, also
         one without subscriptions; during a run the status's subscription is closed)."""
         with self._lock:
-            self._arrivals.setdefault(spec(axis).measurement_message, deque()).append(time.monotonic())
+            self._rates.setdefault(spec(axis).measurement_message, StampRate()).add(time.monotonic(), sample.time_s)
             if axis == Axis.YAW:
                 self._heading_deg = math.degrees(sample.value) % 360.0
             else:
@@ -172,7 +221,7 @@ class LinkHolder:
         now = time.monotonic()
         with self._lock:
             connected = self._link is not None and not self._lost
-            rates = {m: round(self._rate(m, now), 1) for m in WATCHED if m in self._arrivals}
+            rates = {m: round(self._rates[m].rate_hz(now), 1) for m in WATCHED if m in self._rates}
             return {
                 "link": {"url": self.url, "connected": connected, "last_heartbeat_age_s": self._heartbeat_age,
                          "reconnects": self.reconnects, "error": None if connected else self.last_error},
@@ -180,12 +229,6 @@ class LinkHolder:
                             "heading_deg": self._heading_deg, "depth_m": self._depth_m, "telemetry_hz": rates,
                             "dialect": self.dialect, "gains": dict(self.gains)},
             }  # fmt: skip
-
-    def _rate(self, message: str, now: float) -> float:
-        times = self._arrivals[message]
-        while times and times[0] < now - RATE_WINDOW_S:
-            times.popleft()
-        return len(times) / RATE_WINDOW_S
 
     # -- the watch thread ------------------------------------------------------------------------------------
 
@@ -221,7 +264,7 @@ class LinkHolder:
         with self._lock:
             self._link, self._lost, self.last_error = link, True, None
             self._newest_vehicle_s, self._rebooted = None, False
-            self._arrivals = {}
+            self._rates = {}
         self._gains_wanted = True
         self._poll(link)  # the status has the heartbeat's state as soon as it says "connected"
         log.info("connected to system %d via %s", link.identity.system_id, self.url)
@@ -312,10 +355,9 @@ class LinkHolder:
         mtype = msg.get_type()
         now = time.monotonic()
         with self._lock:
-            self._arrivals.setdefault(mtype, deque()).append(now)
-            t_ms = getattr(msg, "time_boot_ms", None)
-            if t_ms is not None:
-                t = float(t_ms) / 1000.0
+            t = _vehicle_time_s(msg)
+            self._rates.setdefault(mtype, StampRate()).add(now, t)
+            if t is not None:
                 if self._newest_vehicle_s is not None and t < self._newest_vehicle_s - REBOOT_BACKSTEP_S:
                     self._rebooted = True
                 self._newest_vehicle_s = t if self._newest_vehicle_s is None else max(t, self._newest_vehicle_s)

@@ -122,6 +122,12 @@ def test_the_service_reconnects_when_the_vehicle_comes_back(selfosc_sim: SimFact
     with serve(f"udpout:{sim.address}", tmp_path / "runs", "falcon", tmp_path / "serve.log") as url, \
             httpx.Client(base_url=url, timeout=30.0) as client:
         wait_for(client, lambda s: bool(s["link"]["connected"]), 30.0)
+        wait_for(client, lambda s: "ATTITUDE" in s["vehicle"]["telemetry_hz"], 30.0)
+        time.sleep(2.5)  # a whole rate window of arrivals
+        rates = client.get("/api/status").json()["vehicle"]["telemetry_hz"]
+        # SR0_EXTRA1 10 (params/sim-defaults.parm): 10 Hz of vehicle time, which arrive at 50 Hz of the host's
+        # clock under --speedup 5; the status shows the vehicle's rate (median spacing of its time_boot_ms)
+        assert rates["ATTITUDE"] == pytest.approx(10.0, rel=0.02), rates
         sim.stop()  # the vehicle goes away (power cycle)
         wait_for(client, lambda s: not s["link"]["connected"], 30.0)
         refused = client.post("/api/runs", json={"axis": "yaw"}, headers=HEADERS)

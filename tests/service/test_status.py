@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from selfosc_mav.link.base import VehicleLink
-from selfosc_mav.service.status import LinkHolder, gain_names
+from selfosc_mav.service.status import RATE_WINDOW_S, LinkHolder, StampRate, gain_names
 from tests.support.fake_link import FakeLink
 
 
@@ -68,7 +68,8 @@ def test_heading_depth_rates_and_a_reboot() -> None:
         vehicle = holder.status()["vehicle"]
         assert vehicle["heading_deg"] == pytest.approx(270.0)
         assert vehicle["depth_m"] == pytest.approx(2.5)
-        assert vehicle["telemetry_hz"]["ATTITUDE"] == pytest.approx(10 / 2.0)  # 10 in the 2 s window
+        # stamped 10 ms apart, arrived at once: the vehicle's 100 Hz, not a count of arrivals per host second
+        assert vehicle["telemetry_hz"]["ATTITUDE"] == pytest.approx(100.0)
         assert holder.status()["link"]["reconnects"] == 0
         messages.put(Msg("ATTITUDE", yaw=0.0, time_boot_ms=900))  # vehicle time went back: it rebooted
         wait(lambda: holder.status()["link"]["reconnects"] == 1)
@@ -103,3 +104,31 @@ def test_gain_names_of_each_dialect() -> None:
     assert gain_names("ipd")[:2] == ["IPD_YAW_KI", "IPD_YAW_KP"] and "IPD_Z_KD" in gain_names("ipd")
     assert "PSC_D_ACC_P" in gain_names("ardusub-4.7") and "PSC_ACCZ_P" not in gain_names("ardusub-4.7")
     assert "PSC_ACCZ_P" in gain_names("ardusub-4.6") and "ATC_RAT_YAW_P" in gain_names("ardusub-4.6")
+
+
+def test_rate_is_measured_on_vehicle_time() -> None:
+    """ATTITUDE at 50 Hz of vehicle time (20 ms stamps) under the simulator's --speedup 20: it arrives every
+    1 ms of host time (1000 Hz on the wall clock); the rate shown is the vehicle's, as the rate pre-check's
+    median spacing of vehicle stamps (link/telemetry.py measure_rate) reads it."""
+    rate = StampRate()
+    for i in range(1000):  # 1 s of host time, 20 s of vehicle time
+        if i % 5 != 4:  # every fifth datagram lost: three spacings in four stay one send interval
+            rate.add(host_s=i * 0.001, vehicle_s=100.0 + 0.020 * i)
+    assert rate.rate_hz(now_s=1.0) == pytest.approx(50.0)
+    rate.add(host_s=1.0, vehicle_s=100.0 + 0.020 * 998)  # a duplicate: counted once
+    rate.add(host_s=1.0, vehicle_s=100.0 + 0.020 * 990)  # a late one (reordered): ignored
+    assert rate.rate_hz(now_s=1.0) == pytest.approx(50.0)
+    assert rate.rate_hz(now_s=1.0 + RATE_WINDOW_S + 0.01) == 0.0  # the stream stopped: nothing in the window
+
+
+def test_rate_after_a_reboot_and_of_unstamped_messages() -> None:
+    rate = StampRate()
+    for i in range(20):
+        rate.add(host_s=i * 0.01, vehicle_s=500.0 + 0.1 * i)  # 10 Hz
+    for i in range(20):
+        rate.add(host_s=0.2 + i * 0.01, vehicle_s=1.0 + 0.05 * i)  # rebooted (time back 500 s), now 20 Hz
+    assert rate.rate_hz(now_s=0.4) == pytest.approx(20.0)
+    heartbeat = StampRate()
+    for i in range(3):
+        heartbeat.add(host_s=10.0 + 0.5 * i, vehicle_s=None)  # HEARTBEAT has no stamp: host time, 2 Hz
+    assert heartbeat.rate_hz(now_s=11.0) == pytest.approx(2.0)
