@@ -336,7 +336,8 @@ def _finished_log(detail: dict[str, Any]) -> EventLog:
     log = EventLog()
     log.publish("state", {"state": detail.get("state")})
     log.publish("result", {"state": detail.get("state"), "report": detail.get("report"), "summary": None,
-                           "error": detail.get("error"), "exit": detail.get("exit"), "notes": detail.get("notes")})
+                           "error": detail.get("error"), "exit": detail.get("exit"), "verdict": detail.get("verdict"),
+                           "exit_code": detail.get("exit_code"), "notes": detail.get("notes")})
     log.close()
     return log
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from selfosc_mav.backup import read_backup
 from selfosc_mav.errors import ConfigError
-from selfosc_mav.service.runs import RUN_FILE, read_report, run_summary
+from selfosc_mav.service.runs import RUN_FILE, VERDICT_EXIT, read_report, report_verdict, run_summary
 
 __all__ = ["RunFile", "backup_path", "list_backups", "list_runs", "run_detail", "run_file", "run_files"]
 
@@ -75,18 +75,21 @@ def _service_runs(out_dir: Path) -> dict[str, Path]:
 
 def _cli_row(run_id: str, path: Path) -> dict[str, Any]:
     report = read_report(path)
-    exit_, summary = run_summary(report) if report is not None else ("error", "report unreadable")
+    verdict = report_verdict(report) if report is not None else None
+    exit_, summary = run_summary(report, verdict) if report is not None else ("error", "report unreadable")
     axis = str(report.get("axis")) if report is not None else run_id.split("-")[0]
     return {"id": run_id, "axis": "depth" if axis == "heave" else axis, "state": "done" if report else "failed",
             "started_utc": report.get("started_utc") if report else None, "finished_utc": _mtime_utc(path),
-            "exit": exit_, "summary": summary}
+            "exit": exit_, "verdict": None if verdict is None else verdict.value,
+            "exit_code": None if verdict is None else VERDICT_EXIT[verdict], "summary": summary}
 
 
 def _service_row(folder: Path) -> dict[str, Any] | None:
     data = read_report(folder / RUN_FILE)
     if data is None:
         return None
-    row = {k: data.get(k) for k in ("id", "axis", "state", "started_utc", "finished_utc", "exit", "summary")}
+    row = {k: data.get(k) for k in ("id", "axis", "state", "started_utc", "finished_utc", "exit", "verdict",
+                                    "exit_code", "summary")}
     row["id"] = folder.name
     if row["state"] not in ("done", "failed", "stopped"):
         row["state"] = "failed"  # an earlier service process ended during the run (this one has it in memory)

@@ -12,6 +12,12 @@ the run's :class:`~selfosc_mav.service.events.EventLog` (``sample``, ``progress`
 States: ``starting`` (waiting for the link, the dialect) → ``running`` (the relay experiments) → ``writing``
 (identification, design, parameters) → ``verifying`` (the step of ``verify``) → ``done`` | ``failed`` |
 ``stopped``.
+
+A run's outcome is the command line's: ``verdict`` is the :class:`~selfosc_mav.enums.Verdict` of
+:func:`selfosc_mav.tune.verdict_of` (``tuned``, ``kept_short``, ``unchanged``), ``exit_code`` what
+``tune-yaw`` / ``tune-depth`` would have exited with (README "Exit status": 0 tuned, 3 new gains kept, 4 nothing
+changed, 1 aborted or failed, 2 bad input, 130 stopped), ``exit`` the same in words. A design the stability check
+rejects is a verdict (nothing changed, exit 4), not a failure, as on the command line.
 """
 
 from __future__ import annotations
@@ -26,22 +32,34 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, cast
 
+from pydantic import ValidationError
+
 from selfosc_mav.axes import Axis, spec
+from selfosc_mav.cli_common import (
+    EXIT_INTERRUPTED,
+    EXIT_KEPT,
+    EXIT_OK,
+    EXIT_UNCHANGED,
+    EXIT_USAGE,
+    EXIT_VERDICT,
+)
 from selfosc_mav.config import VehicleProfile
-from selfosc_mav.errors import ConfigError, ExperimentAbort, SelfOscError
+from selfosc_mav.enums import Verdict
+from selfosc_mav.errors import ConfigError, ExperimentAbort, SelfOscError, UnstableDesignError
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.files import write_atomic
 from selfosc_mav.link.base import VehicleLink
 from selfosc_mav.report import human_summary
+from selfosc_mav.results import TuneResult, Verification
 from selfosc_mav.service.events import EventLog
 from selfosc_mav.service.feed import EventLogHandler, RunFeed
 from selfosc_mav.service.options import RunOptionsBase
 from selfosc_mav.service.status import LinkHolder
 from selfosc_mav.service.tap import RunLink, StopRequested
-from selfosc_mav.tune import TuneOptions, tune
+from selfosc_mav.tune import TuneOptions, tune, verdict_of
 
-__all__ = ["RUN_FILE", "TERMINAL", "Run", "RunConflict", "RunManager", "VehicleNotReady", "load_report", "read_report",
-           "run_summary"]
+__all__ = ["RUN_FILE", "TERMINAL", "VERDICT_EXIT", "VERDICT_WORDS", "Run", "RunConflict", "RunManager",
+           "VehicleNotReady", "load_report", "read_report", "report_verdict", "run_summary"]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +68,12 @@ RUN_FILE = "run.json"
 TERMINAL = frozenset({"done", "failed", "stopped"})
 
 TuneFunction = Callable[..., Any]
+
+#: The exit code of each verdict (as cli_tune's: README "Exit status").
+VERDICT_EXIT = {Verdict.TUNED: EXIT_OK, Verdict.KEPT_SHORT: EXIT_KEPT, Verdict.UNCHANGED: EXIT_UNCHANGED}
+#: Each verdict in the words of README "Exit status".
+VERDICT_WORDS = {Verdict.TUNED: "tuned", Verdict.KEPT_SHORT: "new gains kept",
+                 Verdict.UNCHANGED: "nothing changed"}
 
 
 class RunConflict(SelfOscError):
@@ -76,6 +100,11 @@ class Run:
     started_utc: str = field(default_factory=_now)
     finished_utc: str | None = None
     exit: str | None = None
+    """The outcome in words: a verdict's (VERDICT_WORDS), or "stopped", "aborted: REASON", "error"."""
+    verdict: Verdict | None = None
+    """What the tune left on the vehicle; None when it did not end with a report of its own (stopped, failed)."""
+    exit_code: int | None = None
+    """What ``tune-yaw`` / ``tune-depth`` would have exited with (module docstring)."""
     summary: str | None = None
     error: str | None = None
     notes: list[str] = field(default_factory=list)
@@ -93,7 +122,9 @@ class Run:
     def brief(self) -> dict[str, Any]:
         """The ``run`` of ``GET /api/status`` and one row of ``GET /api/runs``."""
         return {"id": self.id, "axis": self.api_axis, "state": self.state, "started_utc": self.started_utc,
-                "finished_utc": self.finished_utc, "exit": self.exit, "summary": self.summary}
+                "finished_utc": self.finished_utc, "exit": self.exit,
+                "verdict": None if self.verdict is None else self.verdict.value, "exit_code": self.exit_code,
+                "summary": self.summary}
 
     def record(self) -> dict[str, Any]:
         """What ``run.json`` holds."""
@@ -101,20 +132,43 @@ class Run:
                 "options": self.options.model_dump(mode="json")}
 
 
-def run_summary(report: Mapping[str, Any]) -> tuple[str, str]:
-    """The outcome of a finished tune in one word and one line, from its JSON report: (exit, summary)."""
+def report_verdict(report: Mapping[str, Any]) -> Verdict | None:
+    """The verdict of a saved JSON report: :func:`selfosc_mav.tune.verdict_of` of the report's ``written`` and
+    ``verification`` read back (the two fields the rule reads: a whole report does not read back as a
+    ``TuneResult``, whose dump leaves out what its fits started from); None when they do not read back (another
+    format, a damaged file: logged)."""
+    try:
+        raw = report.get("verification")
+        verification = None if raw is None else Verification.model_validate(raw)
+        written = report["written"]
+        if not isinstance(written, bool):
+            raise TypeError(f"written is {written!r}")
+    except (KeyError, TypeError, ValidationError) as exc:
+        log.warning("report of %s gives no verdict: %s", report.get("axis"), exc)
+        return None
+    fields: dict[str, Any] = {"written": written, "verification": verification}  # only what verdict_of reads
+    result = TuneResult.model_construct(**fields)
+    return verdict_of(result, dry_run=False)  # a dry run writes nothing: "not written" decides it alone
+
+
+def run_summary(report: Mapping[str, Any], verdict: Verdict | None = None) -> tuple[str, str]:
+    """The outcome of a finished tune in words and one line, from its JSON report and its verdict (default: the
+    report's, :func:`report_verdict`): (exit words, summary). The words are the verdict's (VERDICT_WORDS); a
+    dry run says so ("nothing changed (dry run)"), a kept or put-back result the NISE."""
+    verdict = report_verdict(report) if verdict is None else verdict
     params = report.get("params_written") or report.get("params_planned") or {}
     gains = ", ".join(f"{k} {v:.4g}" for k, v in params.items())
     stable = ((report.get("design") or {}).get("stability") or {}).get("stable")
     verification = report.get("verification") or None
-    if verification is not None and not verification.get("passed"):
-        exit_ = "verification failed"
-    elif report.get("written"):
-        exit_ = "tuned"
-    elif any(str(n).startswith("dry run") for n in report.get("notes") or []):
-        exit_ = "dry run"
-    else:
-        exit_ = "not written"
+    exit_ = VERDICT_WORDS[verdict] if verdict is not None else "report unreadable"
+    notes = [str(n) for n in report.get("notes") or []]
+    if verdict == Verdict.UNCHANGED:
+        if any(n.startswith("dry run") for n in notes):
+            exit_ += " (dry run)"
+        elif not stable:
+            exit_ += " (design rejected)"
+        elif verification is not None and not verification.get("passed"):
+            exit_ += " (previous gains put back)"
     line = f"{report.get('model')} model, design {'stable' if stable else 'UNSTABLE'}; {exit_}: {gains}"
     if verification is not None and verification.get("nise") is not None:
         line += f"; verification NISE {verification['nise']:.1%}"
@@ -220,19 +274,25 @@ class RunManager:
             if run.stop_requested is not None:  # asked while no sample was read (the parameter writes)
                 run.notes.append(f"the stop asked by {run.stop_requested} came when no sample was read any more "
                                  "(the parameter writes): the run ended as it would have")
+            run.verdict = outcome.verdict
             self._finish(run, "done", text=human_summary(outcome.report))
+        except UnstableDesignError as exc:  # a verdict, not a failure (cli_tune: exit 4): nothing was written
+            run.verdict = Verdict.UNCHANGED
+            self._finish(run, "done", text=f"design rejected: {exc}")
         except KeyboardInterrupt:  # StopRequested: the Ctrl-C path released the override, wrote nothing more
             by = run.stop_requested or "an interrupt"
             run.notes.append(f"stopped by {by}: {_release_outcome(run.folder)}, nothing more written")
-            self._finish(run, "stopped", exit_="stopped")
+            self._finish(run, "stopped", exit_="stopped", code=EXIT_INTERRUPTED)
         except ExperimentAbort as abort:
             stopped = run.stop_requested is not None and abort.reason == "interrupted"
             released = ("RC override released" if abort.release_confirmed is not False else
                         "RC override release NOT confirmed by the vehicle: check it now (send neutral or disarm)")
             self._finish(run, "stopped" if stopped else "failed", exit_=f"aborted: {abort.reason}",
-                         error=f"experiment aborted ({abort.reason}): {abort}; {released}, no parameter written")
+                         error=f"experiment aborted ({abort.reason}): {abort}; {released}, no parameter written",
+                         code=EXIT_INTERRUPTED if stopped else EXIT_VERDICT)
         except (SelfOscError, OSError, TimeoutError) as exc:
-            self._finish(run, "failed", exit_="error", error=str(exc))
+            self._finish(run, "failed", exit_="error", error=str(exc),
+                         code=EXIT_USAGE if isinstance(exc, ConfigError) else EXIT_VERDICT)
         except Exception as exc:  # a bug must still end the run visibly
             log.exception("run %s failed", run.id)
             self._finish(run, "failed", exit_="error", error=f"internal error: {exc!r}")
@@ -240,16 +300,22 @@ class RunManager:
             logging.getLogger("selfosc_mav").removeHandler(handler)
 
     def _finish(self, run: Run, state: str, *, exit_: str | None = None, error: str | None = None,
-                text: str | None = None) -> None:
+                text: str | None = None, code: int | None = None) -> None:
+        """End ``run``: ``exit_``/``code`` are the words and exit code of an end without a verdict (stopped,
+        aborted, failed); a run with ``run.verdict`` set takes its words and code from the verdict."""
         report = load_report(run.folder)
         run.report = report
         run.error = error
         if report is not None:
-            word, line = run_summary(report)
-            run.exit, run.summary = exit_ or word, line
+            words, line = run_summary(report, run.verdict)
+            run.summary = line
             run.notes = [*(report.get("notes") or []), *run.notes]
         else:
-            run.exit, run.summary = exit_, error
+            words, run.summary = None, error
+        if run.verdict is not None:
+            run.exit, run.exit_code = words, VERDICT_EXIT[run.verdict]
+        else:
+            run.exit, run.exit_code = exit_ or words, code
         run.finished_utc = _now()
         changed = run.state != state
         run.state = state
@@ -257,7 +323,8 @@ class RunManager:
         if changed:
             run.events.publish("state", {"state": state})
         run.events.publish("result", {"state": state, "report": run.report, "summary": text, "error": error,
-                                      "exit": run.exit, "notes": run.notes})
+                                      "exit": run.exit, "verdict": run.brief()["verdict"],
+                                      "exit_code": run.exit_code, "notes": run.notes})
         run.events.close()
         with self._lock:
             if self._current is run:

@@ -122,17 +122,24 @@ class StubRun:
         text = None
         if self.report is not None:
             text = f"{self.axis}: {self.report['model']} model, NISE {self.report['verification'] and 'checked'}"
+        verdict = code = words = None
+        if self.state == "done" and self.report is not None:  # tune.verdict_of, as the service says it
+            passed = (self.report.get("verification") or {}).get("passed", True)
+            verdict = "unchanged" if not self.report["written"] else "tuned" if passed else "kept_short"
+            code, words = {"tuned": (0, "tuned"), "kept_short": (3, "new gains kept"),
+                           "unchanged": (4, "nothing changed")}[verdict]
+        elif self.state in TERMINAL:
+            code, words = (130, "stopped") if self.state == "stopped" else (1, "error")
         return {"id": self.id, "axis": self.axis, "state": self.state, "started_utc": self.started_utc,
-                "finished_utc": self.finished_utc, "exit": None if self.state not in TERMINAL else
-                {"done": 0, "stopped": 130}.get(self.state, 1), "summary": text}
+                "finished_utc": self.finished_utc, "exit": words, "verdict": verdict, "exit_code": code,
+                "summary": text}
 
     def detail(self) -> dict[str, Any]:
         kinds = {".json": "report", ".png": "plot", ".parm": "backup"}
         files = [{"name": n, "kind": kinds[Path(n).suffix], "url": f"api/runs/{self.id}/files/{n}"}
                  for n in self.files]
         notes = self.report["notes"] if self.report else []
-        return {"id": self.id, "axis": self.axis, "state": self.state, "report": self.report, "files": files,
-                "notes": notes, "error": self.error}
+        return {**self.summary(), "report": self.report, "files": files, "notes": notes, "error": self.error}
 
 
 class StubService:

@@ -74,7 +74,8 @@ def test_a_dry_run_goes_to_done_with_its_report_files_and_events(service: Servic
     assert any(k == "log" and d["message"].startswith("experiment 2:") for k, d in events)
 
     detail = service.client.get(f"/api/runs/{run_id}").json()
-    assert detail["state"] == "done" and detail["exit"] == "dry run"
+    assert detail["state"] == "done" and detail["exit"] == "nothing changed (dry run)"
+    assert detail["verdict"] == "unchanged" and detail["exit_code"] == 4  # as tune-yaw --dry-run exits (README)
     assert detail["report"]["model"] == "linear"
     kinds_of = {f["kind"] for f in detail["files"]}
     assert kinds_of >= {"report", "plot", "tuned", "record"}

@@ -21,7 +21,9 @@ pytestmark = pytest.mark.integration  # starts a browser process
 @pytest.fixture
 def stub() -> Iterator[stub_api.StubServer]:
     require_browser()
-    server = stub_api.start(run_s=3.0)
+    # 10 s: the checks made while the first run goes must see it going on a loaded machine (load 20 on 2 cores
+    # ended a 3 s run before them)
+    server = stub_api.start(run_s=10.0)
     try:
         yield server
     finally:
@@ -44,7 +46,7 @@ def test_page_against_stub(stub: stub_api.StubServer, request: pytest.FixtureReq
         assert page.by_id("stop-button").is_enabled() and "13.8°" in page.text("pg-xm")
         page.shot("running")
         stub.drop_streams.set()  # the next batch closes the stream: EventSource reconnects, the page catches up
-        verdict = wait_result(page, run_id, timeout_s=15)
+        verdict = wait_result(page, run_id, timeout_s=40)
         assert verdict.startswith("Dry run"), verdict
         page.wait("Stop gone with the run", lambda: not page.visible("stop-button"))
         assert "linear model" in page.text("result-model")

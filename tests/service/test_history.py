@@ -14,7 +14,7 @@ def test_a_command_line_run_in_the_out_folder_is_in_the_history(service: Service
     (service.out / f"{run_id}0-exp1.record.json").write_text("{}", encoding="utf-8")  # not of this run
     rows = service.client.get("/api/runs").json()
     assert [r["id"] for r in rows] == [run_id]
-    assert rows[0]["axis"] == "yaw" and rows[0]["state"] == "done" and rows[0]["exit"] == "dry run"
+    assert rows[0]["axis"] == "yaw" and rows[0]["state"] == "done" and rows[0]["exit"] == "nothing changed (dry run)"
     detail = service.client.get(f"/api/runs/{run_id}").json()
     assert detail["report"]["model"] == "linear"
     names = {f["name"] for f in detail["files"]}

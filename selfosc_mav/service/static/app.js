@@ -260,7 +260,8 @@ function openStream(id) {
   on("log", (d) => addLog(d.level, d.message));
   on("result", (d) => {
     run.result = { id, axis: run.axis, state: d.state || run.state, report: d.report || null, files: [],
-      notes: d.notes || (d.report && d.report.notes) || [], error: d.error || null };
+      notes: d.notes || (d.report && d.report.notes) || [], error: d.error || null,
+      verdict: d.verdict ?? null, exit_code: d.exit_code ?? null, exit: d.exit ?? null };
     renderResult(run.result);
     finish(id);
   });

@@ -12,24 +12,42 @@ function baseName(path) {
   return path ? String(path).split(/[\\/]/).pop() : null;
 }
 
+// What the CLI's exit code says (README "Exit status"), for the pilot who also runs the command line.
+const EXIT_WORDS = { 0: "tuned", 1: "failed", 2: "bad input", 3: "new gains kept", 4: "nothing changed", 130: "stopped" };
+
+function exitNote(detail) {
+  const code = detail.exit_code;
+  return code == null ? "" : ` (tune-${detail.axis === "depth" ? "depth" : "yaw"} exit ${code}: ${EXIT_WORDS[code] || detail.exit})`;
+}
+
+// The verdict is the service's (tune.verdict_of, the CLI's exit code): the page words it, it does not decide it.
 function verdict(detail) {
+  const [kind, text] = verdictWords(detail);
+  return [kind, text + exitNote(detail)];
+}
+
+function verdictWords(detail) {
   const r = detail.report;
   if (detail.state === "failed") return ["bad", `The run failed: ${detail.error || "no reason given"}. Nothing more was written.`];
   if (detail.state === "stopped") return ["warn", "Stopped: the override was released; nothing more was written."];
   if (!r) return ["warn", `Run ${detail.state}; no report.`];
-  const written = Object.keys(r.params_written || {}).length > 0;
   const stable = r.design && r.design.stability ? r.design.stability.stable : true;
   const v = r.verification;
-  if (!stable && !written) return ["bad", "The design failed the stability check: nothing was written (Force writes it anyway)."];
-  if (!written) return ["neutral", "Dry run: the vehicle was identified and a controller designed; nothing was written."];
-  if (!v) return ["good", `New gains written${r.verified ? " and read back correctly" : ""} (no verification step asked).`];
-  const nise = `NISE ${fmt(v.nise * 100, 3)} % (limit ${fmt(v.threshold * 100, 3)} %)`;
-  if (v.passed) return ["good", `New gains written and verified: the step followed the model function, ${nise}.`];
-  if (v.reverted) {
-    const base = v.baseline_nise == null ? "" : `; the previous gains scored ${fmt(v.baseline_nise * 100, 3)} %`;
-    return ["warn", `The new gains missed the verification (${nise}): the previous gains were put back${base}.`];
+  const nise = v && v.nise != null ? `NISE ${fmt(v.nise * 100, 3)} % (limit ${fmt(v.threshold * 100, 3)} %)` : "";
+  const base = v && v.baseline_nise != null ? `; the previous gains scored ${fmt(v.baseline_nise * 100, 3)} %` : "";
+  switch (detail.verdict) {
+    case "tuned":
+      if (!v) return ["good", `New gains written${r.verified ? " and read back correctly" : ""} (no verification step asked).`];
+      return ["good", `New gains written and verified: the step followed the model function, ${nise}.`];
+    case "kept_short":
+      return ["warn", `The new gains missed the verification (${nise}) but did better than the previous ones: they stay${base}.`];
+    case "unchanged":
+      if (!stable) return ["bad", "The design failed the stability check: nothing was written (Force writes it anyway)."];
+      if (v) return ["warn", `The new gains missed the verification (${nise}): the previous gains were put back${base}.`];
+      return ["neutral", "Dry run: the vehicle was identified and a controller designed; nothing was written."];
+    default:
+      return ["warn", `Run ${detail.state}; its report gives no verdict.`];
   }
-  return ["warn", `The new gains missed the verification (${nise}) but did better than the previous ones: they stay.`];
 }
 
 function table(headers, rows) {
