@@ -8,7 +8,15 @@
 #  * the page is on the vehicle's port 9180 (SELFOSC_HTTP): http://192.168.2.2:9180/ and the BlueOS sidebar.
 #    Not 8088, the service's own default: on BlueOS that port is the terminal (ttyd, BlueOS core/compose).
 # Runs, reports, plots and backups live in the named volume selfosc-mav-data at /data (kept across updates).
-# Before publishing: OWNER and maintainer@example.com in the labels below are placeholders for your own.
+# BlueOS's sidebar finds the page by GET /register_service and frames it at /extensionv2/selfoscmav/.
+#
+# Who publishes the image is not known here, so what names it comes from build arguments, empty when not given
+# (never a made-up address); the labels stay valid JSON with them (no double quotes or backslashes in the values):
+#   docker build --build-arg PROJECT_URL=https://github.com/YOU/selfosc-mav
+#     --build-arg README_URL='https://raw.githubusercontent.com/YOU/selfosc-mav/{tag}/README.md'
+#     --build-arg MAINTAINER='Your Name' --build-arg MAINTAINER_EMAIL=you@example.org -t YOU/selfosc-mav:0.1.0 .
+# (one command line).
+# PROJECT_URL is also the page's "webpage" in BlueOS (SELFOSC_WEBPAGE).
 
 FROM python:3.11-slim AS build
 WORKDIR /src
@@ -27,9 +35,14 @@ RUN pip install --no-cache-dir "$(ls /wheels/selfosc_mav-*.whl)[plot]" && rm -rf
 USER selfosc
 WORKDIR /data
 VOLUME ["/data"]
+ARG PROJECT_URL=""
+ARG README_URL=""
+ARG MAINTAINER="selfosc-mav developers"
+ARG MAINTAINER_EMAIL=""
 ENV SELFOSC_CONNECT=udpin:127.0.0.1:14551 \
     SELFOSC_HTTP=0.0.0.0:9180 \
     SELFOSC_PROFILE=bluerov2_heavy \
+    SELFOSC_WEBPAGE="${PROJECT_URL}" \
     PYTHONUNBUFFERED=1
 EXPOSE 9180/tcp 14551/udp
 
@@ -46,27 +59,28 @@ LABEL permissions='{\
     "Memory": 536870912\
   }\
 }'
-LABEL authors='[\
+# double quotes, not single: Docker substitutes the build arguments only there
+LABEL authors="[\
   {\
-    "name": "selfosc-mav developers",\
-    "email": "maintainer@example.com"\
+    \"name\": \"${MAINTAINER}\",\
+    \"email\": \"${MAINTAINER_EMAIL}\"\
   }\
-]'
-LABEL company='{\
-  "about": "Self-oscillation identification and I-PD autotuning of heading and depth hold",\
-  "name": "selfosc-mav",\
-  "email": "maintainer@example.com"\
-}'
+]"
+LABEL company="{\
+  \"about\": \"Self-oscillation identification and I-PD autotuning of heading and depth hold\",\
+  \"name\": \"selfosc-mav\",\
+  \"email\": \"${MAINTAINER_EMAIL}\"\
+}"
 LABEL type="tool"
 LABEL tags='[\
   "control",\
   "tuning",\
   "navigation"\
 ]'
-LABEL readme="https://raw.githubusercontent.com/OWNER/selfosc-mav/{tag}/README.md"
-LABEL links='{\
-  "documentation": "https://github.com/OWNER/selfosc-mav#web-page-selfosc-mav-serve"\
-}'
+LABEL readme="${README_URL}"
+LABEL links="{\
+  \"website\": \"${PROJECT_URL}\"\
+}"
 LABEL requirements="core >= 1.1"
 
 # --allow-remote: the pilot's laptop reaches the page over the tether; every state change needs the page's

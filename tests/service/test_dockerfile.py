@@ -5,7 +5,9 @@ docs, development/extensions "Metadata (Dockerfile)": ``permissions`` valid JSON
 container-create shape, ``version`` SemVer, ``authors`` a list of {name, email}, ``company`` {about, name,
 email}, ``type`` one of device-integration/other/tool/example, ``tags`` lowercase with dashes, at most 10,
 ``readme`` a URL with ``{tag}``), a non-root user, the served port the one the permissions expose, and the
-README's manual-install "Custom settings" the same JSON as the label.
+README's manual-install "Custom settings" the same JSON as the label. What names the publisher (project URL,
+readme, maintainer) comes from build arguments: the labels are checked with a publisher's values and with the
+defaults, which must be valid too and hold no made-up placeholder.
 """
 
 from __future__ import annotations
@@ -35,10 +37,32 @@ def instructions() -> list[tuple[str, str]]:
     return out
 
 
-def labels() -> dict[str, str]:
+#: What a publisher passes (Dockerfile header): ``docker build --build-arg NAME=VALUE``.
+PUBLISHER = {"PROJECT_URL": "https://github.com/jane/selfosc-mav",
+             "README_URL": "https://raw.githubusercontent.com/jane/selfosc-mav/{tag}/README.md",
+             "MAINTAINER": "Jane Doe", "MAINTAINER_EMAIL": "jane@example.org"}
+
+
+def build_args() -> dict[str, str]:
+    """The ARGs of the Dockerfile with their defaults."""
+    found: dict[str, str] = {}
+    for word, rest in instructions():
+        if word == "ARG":
+            for pair in shlex.split(rest):
+                key, _, value = pair.partition("=")
+                found[key] = value
+    return found
+
+
+def labels(args: dict[str, str] | None = None) -> dict[str, str]:
+    """The LABELs as Docker sets them with the build arguments ``args`` (the rest at their defaults). Docker
+    substitutes ``${NAME}`` inside double quotes only; the single-quoted labels here name no variable, so the
+    substitution runs on the whole text before the quotes are taken off."""
+    values = {**build_args(), **(args or {})}
     found: dict[str, str] = {}
     for word, rest in instructions():
         if word == "LABEL":
+            rest = re.sub(r"\$\{(\w+)\}", lambda m: values[m.group(1)], rest)
             for pair in shlex.split(rest):
                 key, _, value = pair.partition("=")
                 found[key] = value
@@ -53,9 +77,9 @@ def env() -> dict[str, str]:
     return found
 
 
-def label_json(name: str) -> Any:
+def label_json(name: str, args: dict[str, str] | None = None) -> Any:
     try:
-        return json.loads(labels()[name])
+        return json.loads(labels(args)[name])
     except json.JSONDecodeError as exc:
         pytest.fail(f"LABEL {name} is not valid JSON: {exc}")
 
@@ -73,16 +97,36 @@ def test_permissions_expose_the_served_port_on_the_vehicle_network() -> None:
 
 
 def test_metadata_labels_have_the_shapes_blueos_reads() -> None:
-    found = labels()
+    found = labels(PUBLISHER)
     assert SEMVER.match(found["version"]), found["version"]
-    authors = label_json("authors")
-    assert authors and all(set(a) == {"name", "email"} for a in authors)
-    assert set(label_json("company")) == {"about", "name", "email"}
+    authors = label_json("authors", PUBLISHER)
+    assert authors == [{"name": "Jane Doe", "email": "jane@example.org"}]
+    company = label_json("company", PUBLISHER)
+    assert set(company) == {"about", "name", "email"} and company["email"] == "jane@example.org"
     assert found["type"] in {"device-integration", "other", "tool", "example"}
     tags = label_json("tags")
     assert 0 < len(tags) <= 10 and all(re.fullmatch(r"[a-z0-9-]+", t) for t in tags)
     assert found["readme"].startswith("https://") and "{tag}" in found["readme"]
-    assert isinstance(label_json("links"), dict)
+    assert label_json("links", PUBLISHER) == {"website": "https://github.com/jane/selfosc-mav"}
+
+
+def test_labels_without_build_arguments_name_no_one_made_up() -> None:
+    """A plain ``docker build .``: every JSON label still parses, and nothing stands in for a publisher."""
+    assert set(build_args()) == set(PUBLISHER)
+    found = labels()
+    for name in ("permissions", "authors", "company", "tags", "links"):
+        label_json(name)
+    text = json.dumps(found)
+    assert "OWNER" not in text and "example.com" not in text and "example.org" not in text
+    assert label_json("authors") == [{"name": "selfosc-mav developers", "email": ""}]
+    assert found["readme"] == "" and label_json("links") == {"website": ""}
+
+
+def test_the_project_url_is_blueos_webpage() -> None:
+    """PROJECT_URL reaches GET /register_service's "webpage" through the environment (service/blueos.py)."""
+    from selfosc_mav.service.blueos import WEBPAGE_ENV
+
+    assert env()[WEBPAGE_ENV] == "${PROJECT_URL}"
 
 
 def test_image_runs_the_service_as_a_user_on_what_the_labels_say() -> None:
@@ -119,7 +163,13 @@ def test_readme_custom_settings_are_the_permissions_label() -> None:
 
 
 def test_blueos_store_metadata() -> None:
-    """blueos/metadata.json: what a pull request to the BlueOS Extensions Repository carries."""
-    meta = json.loads((ROOT / "blueos" / "metadata.json").read_text())
+    """blueos/metadata.template.json: what a pull request to the BlueOS Extensions Repository carries
+    (repos/<company>/<extension>/metadata.json there), once the publisher's names replace the <...> fields."""
+    text = (ROOT / "blueos" / "metadata.template.json").read_text()
+    assert set(re.findall(r"<[a-z-]+>", text)) == {"<github-user>", "<docker-user>"}
+    meta = json.loads(text.replace("<github-user>", "jane").replace("<docker-user>", "jane"))
     assert set(meta) == {"name", "website", "docker", "description"}
-    assert "/" in meta["docker"] and meta["description"]
+    assert meta["docker"] == "jane/selfosc-mav" and meta["website"].startswith("https://") and meta["description"]
+    from selfosc_mav.service.blueos import NAME
+
+    assert meta["name"] == NAME  # the store's name is the sidebar's (GET /register_service)
