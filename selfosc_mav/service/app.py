@@ -10,7 +10,8 @@
 ``POST /api/runs``                     ``{"axis", "options"}`` → 202 ``{"id"}``; 409 a run is going, 422 bad
                                        axis or options, 503 no vehicle heartbeat
 ``GET /api/runs``                      every run in the out folder, newest first
-``GET /api/runs/{id}``                 state, report, files, notes, error
+``GET /api/runs/{id}``                 state, verdict, exit_code, exit, report, files (each with a page-relative
+                                       ``url``), notes, error
 ``GET /api/runs/{id}/events``          ``text/event-stream``: replay of what was missed, then live
 ``POST /api/runs/current/stop``        ``{"stopped": bool}`` (the Ctrl-C path; always 200)
 ``GET /api/runs/{id}/files/{name}``    a file the run produced (404 for any other name)

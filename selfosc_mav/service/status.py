@@ -71,7 +71,8 @@ class StampRate:
     :data:`RATE_WINDOW_S` of host time: one over their median spacing [Hz] (the rate pre-check's rule,
     ``TelemetryStreams.measure_rate``). A duplicated or reordered datagram (a stamp not newer than the last) is
     counted once; a stamp :data:`REBOOT_BACKSTEP_S` behind the last (a reboot) starts the count again. A message
-    without a timestamp (HEARTBEAT) is stamped with its host arrival time: its rate is the wall-clock one."""
+    without a vehicle timestamp (HEARTBEAT) is stamped by the caller with its receive time, else its host arrival
+    time: its rate is the wall-clock one."""
 
     def __init__(self) -> None:
         self._arrivals: deque[tuple[float, float]] = deque(maxlen=RATE_MAX_ARRIVALS)  # (host s, vehicle s)
@@ -356,7 +357,8 @@ class LinkHolder:
         now = time.monotonic()
         with self._lock:
             t = _vehicle_time_s(msg)
-            self._rates.setdefault(mtype, StampRate()).add(now, t)
+            stamp = t if t is not None else self._unstamped_time(msg)
+            self._rates.setdefault(mtype, StampRate()).add(now, stamp)
             if t is not None:
                 if self._newest_vehicle_s is not None and t < self._newest_vehicle_s - REBOOT_BACKSTEP_S:
                     self._rebooted = True
@@ -365,6 +367,16 @@ class LinkHolder:
                 self._heading_deg = math.degrees(float(msg.yaw)) % 360.0
             elif mtype == "GLOBAL_POSITION_INT":
                 self._depth_m = -float(msg.relative_alt) / 1000.0
+
+    def _unstamped_time(self, msg: Any) -> float | None:
+        """The time of a message without a vehicle stamp (HEARTBEAT) [s]: the newest vehicle time seen (the
+        stamped messages arrive in the same stream, so under the simulator's --speedup its rate is the vehicle's,
+        within one spacing of the stamped stream), else its receive time (pymavlink's ``_timestamp``) — never when
+        this thread drained it, where a backlog would read as a burst."""
+        if self._newest_vehicle_s is not None:
+            return self._newest_vehicle_s
+        received = getattr(msg, "_timestamp", None)
+        return float(received) if isinstance(received, int | float) else None
 
     def refresh_gains(self, link: VehicleLink) -> None:
         """Read the parameter dialect and the gains of both axes (logged, never raised: the status shows None)."""

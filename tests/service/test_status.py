@@ -132,3 +132,31 @@ def test_rate_after_a_reboot_and_of_unstamped_messages() -> None:
     for i in range(3):
         heartbeat.add(host_s=10.0 + 0.5 * i, vehicle_s=None)  # HEARTBEAT has no stamp: host time, 2 Hz
     assert heartbeat.rate_hz(now_s=11.0) == pytest.approx(2.0)
+
+
+def test_a_backlog_drained_at_once_keeps_its_rates() -> None:
+    """The watch thread drains its subscription after a pause: the stamped messages keep their vehicle spacing,
+    the unstamped HEARTBEAT the vehicle time it came at (the newest stamp before it), not a burst (on the
+    bluerov2_heavy sim a backlog read HEARTBEAT 16870 Hz when spaced by the drain), and not the host's clock (the
+    sim at --speedup 20 sends it 20 times a wall second)."""
+    links: list[SubscribedLink] = []
+
+    def factory() -> VehicleLink:
+        links.append(SubscribedLink(armed=True))
+        return links[-1]
+
+    holder = LinkHolder(factory, "fake:", gains=False)
+    holder.start()
+    try:
+        wait(lambda: holder.status()["link"]["connected"])
+        messages = links[0].transport.messages
+        for i in range(5):  # 5 s of a vehicle, delivered in one go
+            messages.put(Msg("HEARTBEAT", _timestamp=1000.0 + 0.05 * i))  # received 50 ms apart (20× speed)
+            for j in range(10):
+                messages.put(Msg("ATTITUDE", yaw=0.0, time_boot_ms=50_000 + 1000 * i + 100 * j))
+        wait(lambda: messages.empty())
+        time.sleep(0.3)  # the last batch taken
+        rates = holder.status()["vehicle"]["telemetry_hz"]
+        assert rates["HEARTBEAT"] == pytest.approx(1.0) and rates["ATTITUDE"] == pytest.approx(10.0), rates
+    finally:
+        holder.close()

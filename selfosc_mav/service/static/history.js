@@ -20,7 +20,7 @@ async function refreshHistory() {
     }
     return el("tr", { "data-run": run.id },
       el("td", {}, run.started_utc || "—"), el("td", {}, run.axis), el("td", { class: `state-${run.state}` }, run.state),
-      el("td", {}, run.summary || (run.exit != null ? `exit ${run.exit}` : "")), downloads,
+      el("td", {}, run.summary || (run.exit != null ? `${run.exit}${run.exit_code != null ? ` (exit ${run.exit_code})` : ""}` : "")), downloads,
       el("td", {}, el("button", { type: "button", class: "small", onclick: () => showRun(run.id) }, "View")));
   });
   body.replaceChildren(...rows);
