@@ -140,6 +140,7 @@ class LinkHolder:
         self._link: VehicleLink | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._gains_thread: threading.Thread | None = None
         self.reconnects = 0
         self.last_error: str | None = None
         self._lost = False
@@ -174,6 +175,8 @@ class LinkHolder:
             link, self._link = self._link, None
         if link is not None:
             link.close()
+        if self._gains_thread is not None:  # its reads end with the link
+            self._gains_thread.join(timeout=2.0)
 
     # -- use by a run or a restore ---------------------------------------------------------------------------
 
@@ -299,12 +302,22 @@ class LinkHolder:
                 return
             if self._gains_wanted and not gone and self._read_gains and self._use.acquire(blocking=False):
                 self.user = "gains"
-                try:
-                    self._gains_wanted = False
-                    self.refresh_gains(link)
-                finally:
-                    self.user = None
-                    self._use.release()
+                self._gains_wanted = False
+                self._gains_thread = threading.Thread(target=self._gains_then_release, args=(link,),
+                                                      name="selfosc-status-gains", daemon=True)
+                self._gains_thread.start()
+
+    def _gains_then_release(self, link: VehicleLink) -> None:
+        """The gains read, in a thread of its own: each probe may wait GAINS_TIMEOUT_S, and meanwhile the watch
+        keeps polling the heartbeat and taking the messages (it stalled 3-5 s after each connect on the
+        simulator, the status frozen and its rates at 0). Holds the link's use (no run, restore, reconnect)."""
+        try:
+            self.refresh_gains(link)
+        except Exception:  # a link closed under the read (shutdown): the status keeps its gains unknown
+            log.exception("gains read of the status failed")
+        finally:
+            self.user = None
+            self._use.release()
 
     def _poll(self, link: VehicleLink) -> None:
         try:

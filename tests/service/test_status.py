@@ -160,3 +160,33 @@ def test_a_backlog_drained_at_once_keeps_its_rates() -> None:
         assert rates["HEARTBEAT"] == pytest.approx(1.0) and rates["ATTITUDE"] == pytest.approx(10.0), rates
     finally:
         holder.close()
+
+
+class SlowGainsLink(SubscribedLink):
+    """A vehicle whose parameter reads take 1.5 s (a dialect probe waiting for an absent parameter)."""
+
+    def read_params(self, names: Iterable[str], timeout_s: float = 5.0) -> Any:
+        time.sleep(1.5)
+        return super().read_params(names, timeout_s)
+
+
+def test_the_status_keeps_moving_while_the_gains_are_read() -> None:
+    links: list[SlowGainsLink] = []
+
+    def factory() -> VehicleLink:
+        links.append(SlowGainsLink(armed=True))
+        return links[-1]
+
+    holder = LinkHolder(factory, "fake:", gains=True)
+    holder.start()
+    try:
+        wait(lambda: holder.user == "gains")
+        links[0].transport.messages.put(Msg("ATTITUDE", yaw=-math.pi / 2, time_boot_ms=10_000))
+        wait(lambda: holder.status()["vehicle"]["heading_deg"] is not None, timeout_s=1.0)
+        assert holder.user == "gains"  # taken during the read, not after it
+        wait(lambda: holder.dialect == "ipd")
+        assert holder.user is None and "IPD_YAW_KI" in holder.gains
+        with holder.using("run", timeout_s=1.0):  # the read gave the link back
+            pass
+    finally:
+        holder.close()
