@@ -246,6 +246,8 @@ class LinkHolder:
                 continue
             try:
                 if self.user == "run":  # no subscription while a run streams: nothing to slow its loop down
+                    with self._lock:  # from now on the run's samples give the rate of its message, and the
+                        self._rates = {}  # other messages are not seen: no stale "0 Hz" of them
                     self._watch_link(link, None)
                 else:
                     with self._subscription(link) as messages:

@@ -1,7 +1,7 @@
 """End to end in a real browser: the simulator, `selfosc-mav serve` on it, and the page in headless Chromium.
 
 A pilot's session on the FALCON simulator (lock-step, 20× speed-up): the status bar shows the link; a dry-run
-depth tune shows its live progress, survives a reload of the page and shows its result (nothing written); a
+heading tune shows its live progress, survives a reload of the page and shows its result (nothing written); a
 depth tune with the verification step writes, verifies and shows the parameters before → new with the run's
 plot; its backup is restored through the confirmation dialog (Cancel first, which must restore nothing).
 Screenshots of every state: tests/artifacts/browser/test_pilot_session_on_the_simulator/ (tests/service/
@@ -35,21 +35,21 @@ def service(selfosc_sim: SimFactory, tmp_path: Path) -> Iterator[str]:
         yield served.url
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(900)  # a depth tune is ~4 min of vehicle time; at load 20 on 2 cores the 20x sim runs ~1x
 def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureRequest) -> None:
     with chromium_page(service, request.node.name) as page:
         page.wait("the link up", lambda: "link up" in page.text("st-link"), timeout_s=30)
         page.wait("the depth shown", lambda: page.text("st-depth") != "depth —")
         page.shot("idle")
 
-        dry = start_tune(page, "depth", dry_run=True, verify=False)
+        dry = start_tune(page, "yaw", dry_run=True, verify=False)  # yaw: the shorter one (issue 13: <= 30 s)
         wait_progress(page, timeout_s=60)
         assert not page.by_id("start-button").is_enabled() and "a run is going" in page.text("start-reason")
         page.shot("dry-run-running")
         page.driver.refresh()  # a reload mid-run: the page finds the run again from /api/status, replay and all
         page.wait("re-attached after the reload", lambda: page.visible("live-panel") and page.text("live-id") == dry)
         wait_progress(page, timeout_s=60)
-        verdict = wait_result(page, dry, timeout_s=120)
+        verdict = wait_result(page, dry, timeout_s=240)
         assert verdict.startswith("Dry run"), verdict
         assert "Stable by condition" in page.text("result-stability")
         page.shot("dry-run-result")
@@ -57,7 +57,7 @@ def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureReq
         real = start_tune(page, "depth", dry_run=False, verify=True)
         wait_progress(page, timeout_s=60)
         page.shot("verify-run-running")
-        verdict = wait_result(page, real, timeout_s=150)
+        verdict = wait_result(page, real, timeout_s=480)
         assert verdict.startswith(("New gains written", "The new gains missed")), verdict
         params = page.text("result-params")
         assert params.startswith("Parameters written (before → new)"), params

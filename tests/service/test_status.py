@@ -11,7 +11,8 @@ from typing import Any
 
 import pytest
 
-from selfosc_mav.link.base import VehicleLink
+from selfosc_mav.axes import Axis
+from selfosc_mav.link.base import Sample, VehicleLink
 from selfosc_mav.service.status import RATE_WINDOW_S, LinkHolder, StampRate, gain_names
 from tests.support.fake_link import FakeLink
 
@@ -188,5 +189,30 @@ def test_the_status_keeps_moving_while_the_gains_are_read() -> None:
         assert holder.user is None and "IPD_YAW_KI" in holder.gains
         with holder.using("run", timeout_s=1.0):  # the read gave the link back
             pass
+    finally:
+        holder.close()
+
+
+def test_during_a_run_only_the_runs_message_has_a_rate() -> None:
+    """The subscription closes while a run holds the link: the status shows the rate of the run's samples
+    (depth: GLOBAL_POSITION_INT, in vehicle time) and no stale "ATTITUDE 0 Hz" of the messages it no longer sees."""
+    links: list[SubscribedLink] = []
+
+    def factory() -> VehicleLink:
+        links.append(SubscribedLink(armed=True))
+        return links[-1]
+
+    holder = LinkHolder(factory, "fake:", gains=False)
+    holder.start()
+    try:
+        wait(lambda: holder.status()["link"]["connected"])
+        for i in range(10):
+            links[0].transport.messages.put(Msg("ATTITUDE", yaw=0.0, time_boot_ms=1000 + 10 * i))
+        wait(lambda: holder.status()["vehicle"]["telemetry_hz"].get("ATTITUDE") == pytest.approx(100.0))
+        with holder.using("run"):
+            time.sleep(0.5)  # the watch sees the run and closes its subscription
+            for i in range(20):
+                holder.note_sample(Axis.HEAVE, Sample(time_s=5.0 + 0.005 * i, value=-2.0, rate=0.0))
+            assert holder.status()["vehicle"]["telemetry_hz"] == {"GLOBAL_POSITION_INT": pytest.approx(200.0)}
     finally:
         holder.close()
