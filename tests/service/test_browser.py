@@ -1,7 +1,7 @@
 """End to end in a real browser: the simulator, `selfosc-mav serve` on it, and the page in headless Chromium.
 
 A pilot's session on the FALCON simulator (lock-step, 20× speed-up): the status bar shows the link; a dry-run
-heading tune shows its live progress, survives a reload of the page and shows its result (nothing written); a
+depth tune shows its live progress, survives a reload of the page and shows its result (nothing written); a
 depth tune with the verification step writes, verifies and shows the parameters before → new with the run's
 plot; its backup is restored through the confirmation dialog (Cancel first, which must restore nothing).
 Screenshots of every state: tests/artifacts/browser/test_pilot_session_on_the_simulator/ (tests/service/
@@ -42,20 +42,22 @@ def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureReq
         page.wait("the depth shown", lambda: page.text("st-depth") != "depth —")
         page.shot("idle")
 
-        dry = start_tune(page, "yaw", dry_run=True, verify=False)  # yaw: the shorter one (issue 13: <= 30 s)
-        wait_progress(page, timeout_s=60)
+        # depth, not the shorter yaw: a yaw run leaves FALCON's depth unheld (it drifted to 58 m), and the depth
+        # run after it then spent its progress wait in the ALT_HOLD approach
+        dry = start_tune(page, "depth", dry_run=True, verify=False)
+        wait_progress(page, timeout_s=180)  # the depth approach (ALT_HOLD) comes first; slow at load 20
         assert not page.by_id("start-button").is_enabled() and "a run is going" in page.text("start-reason")
         page.shot("dry-run-running")
         page.driver.refresh()  # a reload mid-run: the page finds the run again from /api/status, replay and all
         page.wait("re-attached after the reload", lambda: page.visible("live-panel") and page.text("live-id") == dry)
-        wait_progress(page, timeout_s=60)
+        wait_progress(page, timeout_s=180)  # the depth approach (ALT_HOLD) comes first; slow at load 20
         verdict = wait_result(page, dry, timeout_s=240)
         assert verdict.startswith("Dry run"), verdict
         assert "Stable by condition" in page.text("result-stability")
         page.shot("dry-run-result")
 
         real = start_tune(page, "depth", dry_run=False, verify=True)
-        wait_progress(page, timeout_s=60)
+        wait_progress(page, timeout_s=180)  # the depth approach (ALT_HOLD) comes first; slow at load 20
         page.shot("verify-run-running")
         verdict = wait_result(page, real, timeout_s=480)
         assert verdict.startswith(("New gains written", "The new gains missed")), verdict
