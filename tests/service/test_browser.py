@@ -35,29 +35,31 @@ def service(selfosc_sim: SimFactory, tmp_path: Path) -> Iterator[str]:
         yield served.url
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(900)  # a depth tune is ~4 min of vehicle time; at load 20 on 2 cores the 20x sim runs ~1x
 def test_pilot_session_on_the_simulator(service: str, request: pytest.FixtureRequest) -> None:
     with chromium_page(service, request.node.name) as page:
         page.wait("the link up", lambda: "link up" in page.text("st-link"), timeout_s=30)
         page.wait("the depth shown", lambda: page.text("st-depth") != "depth —")
         page.shot("idle")
 
+        # depth, not the shorter yaw: a yaw run leaves FALCON's depth unheld (it drifted to 58 m), and the depth
+        # run after it then spent its progress wait in the ALT_HOLD approach
         dry = start_tune(page, "depth", dry_run=True, verify=False)
-        wait_progress(page, timeout_s=60)
+        wait_progress(page, timeout_s=180)  # the depth approach (ALT_HOLD) comes first; slow at load 20
         assert not page.by_id("start-button").is_enabled() and "a run is going" in page.text("start-reason")
         page.shot("dry-run-running")
         page.driver.refresh()  # a reload mid-run: the page finds the run again from /api/status, replay and all
         page.wait("re-attached after the reload", lambda: page.visible("live-panel") and page.text("live-id") == dry)
-        wait_progress(page, timeout_s=60)
-        verdict = wait_result(page, dry, timeout_s=120)
+        wait_progress(page, timeout_s=180)  # the depth approach (ALT_HOLD) comes first; slow at load 20
+        verdict = wait_result(page, dry, timeout_s=240)
         assert verdict.startswith("Dry run"), verdict
         assert "Stable by condition" in page.text("result-stability")
         page.shot("dry-run-result")
 
         real = start_tune(page, "depth", dry_run=False, verify=True)
-        wait_progress(page, timeout_s=60)
+        wait_progress(page, timeout_s=180)  # the depth approach (ALT_HOLD) comes first; slow at load 20
         page.shot("verify-run-running")
-        verdict = wait_result(page, real, timeout_s=150)
+        verdict = wait_result(page, real, timeout_s=480)
         assert verdict.startswith(("New gains written", "The new gains missed")), verdict
         params = page.text("result-params")
         assert params.startswith("Parameters written (before → new)"), params
