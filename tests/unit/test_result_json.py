@@ -110,8 +110,18 @@ def build() -> dict[str, Any]:
     return objects
 
 
+# Floats agree to CLOSE_REL / CLOSE_ABS (the gain mapping is an iterative fit too: 1e-8 relative between hosts),
+# except the output-error fits' (FIT_REL / FIT_ABS): on a 12 s synthetic record the
+# optimum is flat along α against the lag and delay, so where least_squares stops follows the CPU's BLAS kernels;
+# on an AMD EPYC host the lag came out 0.25 % and α 1.3e-5 off the golden made on another machine. This test pins
+# the JSON's shape and values; the fits' accuracy is tested against known plants elsewhere (tests/unit/test_refine*).
+CLOSE_REL, CLOSE_ABS = 1e-6, 1e-9
+FIT_REL, FIT_ABS = 1e-2, 1e-6
+FITTED = ("refined_affine_auto", "refined_linear_lag_on", "refined_nonlinear_fixed_delay")
+
+
 def _same(actual: Any, expected: Any, path: str) -> None:
-    """Same JSON shape (keys, types) and values (floats to 1e-12 relative: platforms' last bits)."""
+    """Same JSON shape (keys, types) and values (floats within the tolerances above)."""
     if isinstance(expected, dict):
         assert isinstance(actual, dict), path
         assert sorted(actual) == sorted(expected), path  # a computed field comes after the stored ones
@@ -124,7 +134,9 @@ def _same(actual: Any, expected: Any, path: str) -> None:
             _same(a, e, f"{path}[{i}]")
     elif isinstance(expected, float):
         assert type(actual) is float, (path, actual)
-        assert actual == pytest.approx(expected, rel=1e-12, abs=1e-15, nan_ok=True), path
+        fitted = path.startswith(FITTED)
+        rel, abs_ = (FIT_REL, FIT_ABS) if fitted else (CLOSE_REL, CLOSE_ABS)
+        assert actual == pytest.approx(expected, rel=rel, abs=abs_, nan_ok=True), path
     else:
         assert type(actual) is type(expected), (path, actual, expected)
         assert actual == expected, path
