@@ -21,11 +21,19 @@ linear mapping's gains and the simulation-chosen ones, each simulated on the TRU
 companion's cascade simulation, which the table above shows within a point of the simulator): what the choice
 gives before the thruster map is identified.
 
+``--e2e``: what a user gets, end to end, default options: per simulator profile, axis and firmware,
+``python -m sim --profile P --lockstep --speedup 20 [--autopilot ardusub --firmware F]`` and
+``python -m selfosc_mav --connect udpout:... --profile bluerov2_heavy tune-yaw|tune-depth --arm --verify --out DIR``
+(one at a time); from the report: ω0 and why, the cascade's predicted NISE (tuned and stock), the measured NISE, the
+stock gains' measured NISE when the new ones missed (``verification.baseline_nise``), the exit code. Firmware
+``ipd`` runs the simulator's native I-PD (no ``--autopilot``).
+
 Usage::
 
     python3 benchmarks/cascade.py                                 # both sim profiles, both axes
     python3 benchmarks/cascade.py --profiles ardusub_sitl_vectored --axes yaw --json cascade.json
     python3 benchmarks/cascade.py --identified
+    python3 benchmarks/cascade.py --e2e --profiles bluerov2_heavy --firmwares 4.6 4.7 ipd --out runs/e2e
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -143,6 +152,54 @@ def identified_cases() -> int:
     return 0
 
 
+def e2e_case(sim_profile: str, axis: str, firmware: str, out: Path, vehicle: str = "bluerov2_heavy",
+             speedup: float = 20.0) -> dict[str, Any]:  # fmt: skip
+    """One end-to-end tune with default options (module docstring, ``--e2e``): the report's figures."""
+    sim_args = ["--profile", sim_profile, "--lockstep", "--speedup", f"{speedup:g}"]
+    if firmware != "ipd":
+        sim_args += ["--autopilot", "ardusub", "--firmware", firmware]
+    command = "tune-yaw" if axis == "yaw" else "tune-depth"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with SimProcess(sim_args) as sim:
+        cli = [sys.executable, "-m", "selfosc_mav", "--connect", f"udpout:{sim.address}", "--profile", vehicle,
+               command, "--arm", "--verify", "--out", str(out)]  # fmt: skip
+        done = subprocess.run(cli, capture_output=True, text=True, timeout=3600.0, check=False)
+    (out / "cli-output.txt").write_text(done.stdout + "\n--- stderr ---\n" + done.stderr)
+    row: dict[str, Any] = {"sim_profile": sim_profile, "axis": axis, "firmware": firmware, "exit": done.returncode,
+                           "wall_s": time.perf_counter() - t0}  # fmt: skip
+    reports = sorted(out.glob("*.report.json"))
+    if reports:
+        report = json.loads(reports[-1].read_text())
+        design, mapping = report.get("design") or {}, report.get("dialect_mapping") or {}
+        verification, choice = report.get("verification") or {}, design.get("omega0_choice") or {}
+        row.update(omega0=(design.get("model") or {}).get("omega0"), limited_by=choice.get("limited_by"),
+                   reason=choice.get("reason"), predicted=mapping.get("nise_predicted"),
+                   stock_predicted=mapping.get("nise_defaults"), measured=verification.get("nise"),
+                   stock_measured=verification.get("baseline_nise"))  # fmt: skip
+    return row
+
+
+def e2e_cases(profiles: list[str], axes: list[str], firmwares: list[str], out: Path, vehicle: str) -> list[dict]:
+    """The ``--e2e`` table, one tune at a time."""
+    rows = []
+    print(f"{'sim profile':22} {'axis':5} {'fw':4} {'w0':>5} {'limit':10} {'pred':>7} {'meas':>7} {'stock p':>7} "
+          f"{'stock m':>7} exit")  # fmt: skip
+    for prof in profiles:
+        for axis in axes:
+            for fw in firmwares:
+                r = e2e_case(prof, axis, fw, out / f"{prof}-{axis}-{fw}", vehicle)
+                rows.append(r)
+
+                def pct(key: str, row: dict[str, Any] = r) -> str:
+                    return "-" if row.get(key) is None else f"{100 * row[key]:.2f}%"
+
+                print(f"{prof:22} {axis:5} {fw:4} {r.get('omega0') or 0:5.3g} {r.get('limited_by') or 'profile':10} "
+                      f"{pct('predicted'):>7} {pct('measured'):>7} {pct('stock_predicted'):>7} "
+                      f"{pct('stock_measured'):>7} {r['exit']}", flush=True)  # fmt: skip
+    return rows
+
+
 def _plan(axis: str, mf: ModelFunction, gains: Gains, settings: FirmwareSettings) -> tuple[float, float]:
     steps, window = verification_plan(axis, mf, [gains], settings)
     return float(steps[0]), window
@@ -156,9 +213,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--identified", action="store_true", help="the traces' identified plants, offline")
+    ap.add_argument("--e2e", action="store_true", help="end-to-end tunes with default options (module docstring)")
+    ap.add_argument("--firmwares", nargs="+", default=["4.6", "4.7"], help="--e2e: 4.6, 4.7 and/or ipd")
+    ap.add_argument("--out", type=Path, default=Path("runs/cascade-e2e"), help="--e2e: the runs' folders")
     args = ap.parse_args(argv)
     if args.identified:
         return identified_cases()
+    if args.e2e:
+        rows = e2e_cases(args.profiles, args.axes, args.firmwares, args.out, args.vehicle)
+        if args.json:
+            args.json.write_text(json.dumps(rows, indent=2))
+        return 0 if all(r["exit"] in (0, 3, 4) for r in rows) else 1
     rows = []
     print(f"{'sim profile':24} {'axis':5} {'gains':6} {'predicted':>9} {'measured':>9} {'diff pp':>8}  search")
     for prof in args.profiles:

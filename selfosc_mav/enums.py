@@ -67,6 +67,9 @@ class Omega0Limit(StrEnum):
     STABILITY = "stability"
     DELAY = "delay"
     RANGE = "range"
+    CASCADE = "cascade"
+    """Stock ArduSub dialects: among candidates within the limits, the one whose simulated firmware cascade follows
+    the model function best (or the fastest within a margin of the best)."""
 
 
 class Verdict(StrEnum):

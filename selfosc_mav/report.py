@@ -74,6 +74,9 @@ def human_summary(report: TuneResult) -> str:
             )
     d = report.design
     stab = d.stability
+    choice = d.omega0_choice
+    why = "as given (profile or --omega0)" if choice is None else f"chosen ({choice.limited_by}): {choice.reason}"
+    lines.append(f"  model function: {d.model.kind} ω0 {d.model.omega0_rad_s:.4g} rad/s, {why}")
     limit_text = f", |ẋ| limit {d.rate_limit:.4g}" if d.rate_limit is not None else ""
     lines.append(
         f"  I-PD: KI {d.KI:.4g}, KP {d.KP:.4g}, KD {d.KD:.4g}, k_nl {d.k_nl:.4g}{limit_text}; "

@@ -22,8 +22,14 @@ from pathlib import Path
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.backup import backup_parameters, read_backup
 from selfosc_mav.config import Dialect
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings
 from selfosc_mav.design.ardusub_cascade_loops import inv_sqrt_controller
-from selfosc_mav.design.dialects import DIALECT_PROBES, compensation_parameter_names, without_compensation
+from selfosc_mav.design.dialects import (
+    ARDUSUB_DIALECTS,
+    DIALECT_PROBES,
+    compensation_parameter_names,
+    without_compensation,
+)
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import AbortReason
 from selfosc_mav.errors import (
@@ -173,6 +179,33 @@ def drop_absent_compensation(link: VehicleLink, axis: Axis, planned: dict[str, f
     stale = ", ".join(f"{n}={now[n]:g}" for n in names)
     return {**planned, **identity}, (f"the vehicle's thruster-map compensation from an earlier tune ({stale}) is set "
                                      "back to linear: this design has no thruster map (its gains are in command units)")
+
+
+#: How long the read of the firmware settings the cascade simulation needs may take [s] (a firmware without one of
+#: them, which ignores unknown names, lets it run out; the recorded firmware's default is then used).
+SETTINGS_READ_S = 3.0
+
+
+def read_firmware_settings(link: VehicleLink, dialect: str, loop_delay_s: float = 0.0,
+                           timeout_s: float = SETTINGS_READ_S) -> tuple[FirmwareSettings, str | None]:
+    """The vehicle's own values of the cascade parameters the mapping does not write (PSC_ACCZ_FF, the filters, the
+    pilot limits, ...: :meth:`FirmwareSettings.parameter_names` of the dialect's era), read before the design so
+    the cascade simulation runs the vehicle's firmware, not the recorded defaults; and a note naming what was not
+    answered or differs from those defaults (None: nothing to say). ``ipd``: the defaults, no read."""
+    era = ARDUSUB_DIALECTS.get(dialect)
+    if era is None:
+        return FirmwareSettings(loop_delay_s=max(loop_delay_s, 0.0)), None
+    reads = link.read_params(FirmwareSettings.parameter_names(era), timeout_s=timeout_s)
+    settings = FirmwareSettings.from_params(reads.values, loop_delay_s)
+    parts = []
+    differ = settings.differing()
+    if differ:
+        parts.append("the cascade simulation uses the vehicle's " + ", ".join(
+            f"{name} {mine:g} (default {theirs:g})" for name, (mine, theirs) in differ.items()))  # fmt: skip
+    missing = [*reads.unanswered, *reads.errors]
+    if missing:
+        parts.append(f"{', '.join(missing)} not read from the vehicle: the recorded firmware's defaults are used")
+    return settings, "; ".join(parts) or None
 
 
 @dataclass(frozen=True)

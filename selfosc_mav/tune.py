@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Literal
@@ -28,10 +28,19 @@ from selfosc_mav.axes import Axis, spec
 from selfosc_mav.config import AxisProfile, Dialect, ModelFunctionKind, VehicleProfile
 from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.ardusub_cascade import FirmwareSettings
-from selfosc_mav.design.dialects import dialect_parameters
+from selfosc_mav.design.ardusub_cascade_map import SCREEN_PASSES
+from selfosc_mav.design.dialects import ARDUSUB_DIALECTS, dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
-from selfosc_mav.design.omega0 import advise_hysteresis, choose_omega0, loop_delay_s
+from selfosc_mav.design.omega0 import (
+    Omega0Choice,
+    advise_hysteresis,
+    cascade_candidates,
+    choose_by_cascade,
+    choose_omega0,
+    loop_delay_s,
+    step_forces,
+)
 from selfosc_mav.enums import AbortReason, Estimator, StopReason, Structure, Verdict
 from selfosc_mav.errors import (
     ConfigError,
@@ -45,15 +54,24 @@ from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
 from selfosc_mav.ident.limit_cycle import LimitCycle
+from selfosc_mav.ident.refine import RefinedFit
 from selfosc_mav.link.base import MODE_MANUAL, VehicleLink
 from selfosc_mav.policy import identify
 from selfosc_mav.report import plot_report, save_report
 from selfosc_mav.results import Design, ExperimentSummary, Identification, TuneResult
-from selfosc_mav.transaction import DIALECTS, GainTransaction, StepPlan, drop_absent_compensation, resolve_dialect
+from selfosc_mav.transaction import (
+    DIALECTS,
+    SETTINGS_READ_S,
+    GainTransaction,
+    StepPlan,
+    drop_absent_compensation,
+    read_firmware_settings,
+    resolve_dialect,
+)
 from selfosc_mav.verify import check_step_fits, step_guard
 from selfosc_mav.writeback import READ_DEADLINE_S, RESTORE_DEADLINE_S
 
-__all__ = ["TuneOptions", "TuneOutcome", "analyze_experiment", "design_for", "identify_and_design",
+__all__ = ["TuneOptions", "TuneOutcome", "analyze_experiment", "design_and_plan", "design_for", "identify_and_design",
            "planned_parameters", "planned_with_mapping", "tune", "verdict_of"]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -121,33 +139,97 @@ def design_for(identification: Identification, ax: AxisProfile, options: TuneOpt
     function is the user's or the axis profile's. ω0 ``auto`` is chosen for the identified plant
     (:func:`~selfosc_mav.design.omega0.choose_omega0`: the verification step, the thruster map, the loop delay
     the primary experiment measured), and the design's notes get the hysteresis advice from that experiment's
-    noise (the refined fit's rms residual) when ω0 is chosen or the hysteresis used is too small."""
-    kind = options.model_function or ax.model_function
+    noise (the refined fit's rms residual) when ω0 is chosen or the hysteresis used is too small. (The stock
+    ArduSub dialects choose ω0 on the simulated cascade: :func:`design_and_plan`.)"""
     omega0 = options.omega0_rad_s or ax.omega0_rad_s
-    p, s = identification.identified, spec(options.axis)
-    actuator = identification.actuator
+    choice = _omega0_ceiling(identification, ax, options, experiments) if omega0 == "auto" else None
+    if choice is not None:
+        log.info("%s", choice.reason)
+    return _design_at(identification, ax, options, experiments,
+                      choice.omega0_rad_s if choice is not None else float(omega0), choice)  # fmt: skip
+
+
+def _primary(identification: Identification, experiments: Sequence[ExperimentSummary]
+             ) -> tuple[ExperimentSummary | None, RefinedFit | None]:  # fmt: skip
     index = identification.primary_experiment
     primary = experiments[index] if 0 <= index < len(experiments) else None
     fit = primary.refined.get(identification.structure) if primary is not None and primary.refined else None
-    choice = None
-    if omega0 == "auto":
-        lag = fit.lag_s if fit is not None and fit.lag_s > 0.0 else (actuator.lag_s if actuator is not None else 0.0)
-        delay = (loop_delay_s(primary.delay_s, primary.delay_sampling_s, primary.delay_transport_s, lag)
-                 if primary is not None else options.extra_delay_s + lag)
-        step = (options.verify_step or s.default_verify_step_si) * s.measured_per_step
-        choice = choose_omega0(p.alpha, p.k_lin, p.k_quad, p.delta, identification.structure, kind, step,
-                               actuator=actuator, loop_delay_s=delay)
-        omega0 = choice.omega0_rad_s
-        log.info("%s", choice.reason)
-    mf = model_function(kind, omega0)
+    return primary, fit
+
+
+def _omega0_ceiling(identification: Identification, ax: AxisProfile, options: TuneOptions,
+                    experiments: Sequence[ExperimentSummary]) -> Omega0Choice:  # fmt: skip
+    """:func:`~selfosc_mav.design.omega0.choose_omega0` for the identified plant: the fastest ω0 the saturation,
+    stability and delay limits allow on the verification step."""
+    p, s, actuator = identification.identified, spec(options.axis), identification.actuator
+    primary, fit = _primary(identification, experiments)
+    lag = fit.lag_s if fit is not None and fit.lag_s > 0.0 else (actuator.lag_s if actuator is not None else 0.0)
+    delay = (loop_delay_s(primary.delay_s, primary.delay_sampling_s, primary.delay_transport_s, lag)
+             if primary is not None else options.extra_delay_s + lag)  # fmt: skip
+    step = (options.verify_step or s.default_verify_step_si) * s.measured_per_step
+    return choose_omega0(p.alpha, p.k_lin, p.k_quad, p.delta, identification.structure,
+                         options.model_function or ax.model_function, step, actuator=actuator,
+                         loop_delay_s=delay)  # fmt: skip
+
+
+def _design_at(identification: Identification, ax: AxisProfile, options: TuneOptions,
+               experiments: Sequence[ExperimentSummary], omega0: float, choice: Omega0Choice | None) -> Design:
+    """The design at ``omega0``, with the choice's reason and the hysteresis advice in its notes."""
+    p, s = identification.identified, spec(options.axis)
+    mf = model_function(options.model_function or ax.model_function, omega0)
     ipd = design_ipd(alpha=p.alpha, k_lin=p.k_lin, k_quad=p.k_quad, delta=p.delta,
-                     structure=identification.structure, model_fn=mf, actuator=actuator)
+                     structure=identification.structure, model_fn=mf, actuator=identification.actuator)
     notes = [choice.reason] if choice is not None else []
+    primary, fit = _primary(identification, experiments)
     if fit is not None and primary is not None:
         advice = advise_hysteresis(fit.rms_residual, primary.hysteresis, s.display_per_si, s.display_unit)
         notes += [advice.note] if choice is not None or advice.ok is False else []
     ipd = ipd.model_copy(update={"omega0_choice": choice, "notes": ipd.notes + tuple(notes)})
     return Design(ipd=ipd, model_function=mf)
+
+
+def design_and_plan(
+    axis: Axis, identification: Identification, ax: AxisProfile, options: TuneOptions,
+    experiments: Sequence[ExperimentSummary], dialect: str, settings: FirmwareSettings | None = None,
+) -> tuple[Design, dict[str, float], ArduSubMapping | None]:  # fmt: skip
+    """The design and what it writes in ``dialect``.
+
+    ``ipd``, or a ω0 the user gave (``--omega0`` a number): :func:`design_for` and :func:`planned_with_mapping`.
+    A stock ArduSub dialect with the profile's ω0 or ``auto``: ω0 is chosen on the simulated firmware cascade
+    (:func:`~selfosc_mav.design.omega0.choose_by_cascade`): the candidates of
+    :func:`~selfosc_mav.design.omega0.cascade_candidates` (the profile's ω0, the limits' ceiling, between and
+    below) are each designed and mapped with a cheaper search
+    (:data:`~selfosc_mav.design.ardusub_cascade_map.SCREEN_PASSES`), the one the prediction says the firmware
+    follows best (or the fastest within the margin) gets the full search. ``settings``: the vehicle's firmware
+    settings with the loop delay (default: the recorded firmware's, no delay).
+    """
+    settings = settings or FirmwareSettings()
+    user = options.omega0_rad_s
+    if dialect not in ARDUSUB_DIALECTS or (user is not None and user != "auto"):
+        design = design_for(identification, ax, options, experiments)
+        planned, mapping = planned_with_mapping(axis, dialect, design.ipd, settings=settings)
+        return design, planned, mapping
+    declared = user or ax.omega0_rad_s
+    profile = None if declared == "auto" else float(declared)
+    ceiling = _omega0_ceiling(identification, ax, options, experiments)
+    predicted = []
+    for omega0 in cascade_candidates(ceiling, profile):
+        candidate = _design_at(identification, ax, options, experiments, omega0, None)
+        _, screened = dialect_parameters(axis, dialect, candidate.ipd, settings=settings, passes=SCREEN_PASSES)
+        assert screened is not None  # an ArduSub dialect always maps
+        predicted.append((omega0, screened.nise_predicted))
+        log.info("omega0 candidate %.3g rad/s: predicted NISE %.2f%% on the simulated cascade", omega0,
+                 100.0 * screened.nise_predicted)
+    p, kind, s = identification.identified, options.model_function or ax.model_function, spec(axis)
+    step = (options.verify_step or s.default_verify_step_si) * s.measured_per_step
+    kx = p.k_lin if identification.structure != Structure.NONLINEAR else 0.0
+    kxx = p.k_quad if identification.structure != Structure.LINEAR else 0.0
+    choice = choose_by_cascade(ceiling, predicted, profile, peak_force=lambda w: step_forces(
+        p.alpha, kx, kxx, p.delta, model_function(kind, w), step))  # fmt: skip
+    log.info("%s", choice.reason)
+    design = _design_at(identification, ax, options, experiments, choice.omega0_rad_s, choice)
+    planned, mapping = planned_with_mapping(axis, dialect, design.ipd, settings=settings)
+    return design, planned, mapping
 
 
 def _identify(experiments: list[AnalyzedExperiment], options: TuneOptions) -> Identification:
@@ -178,13 +260,18 @@ def planned_parameters(axis: Axis, dialect: str, design: IPDDesign) -> dict[str,
     return planned_with_mapping(axis, dialect, design)[0]
 
 
-def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign, loop_delay_s: float = 0.0
+def planned_with_mapping(axis: Axis, dialect: str, design: IPDDesign, loop_delay_s: float | None = None,
+                         settings: FirmwareSettings | None = None
                          ) -> tuple[dict[str, float], ArduSubMapping | None]:  # fmt: skip
     """Parameters for ``dialect`` and, for the ArduSub dialects, the cascade mapping (poles, zeros, NISE);
-    ``loop_delay_s``: the transport delay the relay experiment measured, simulated inside the cascade's loop."""
+    ``settings``: the vehicle's firmware settings (default: the recorded firmware's); ``loop_delay_s``, when given,
+    replaces their loop delay (the transport delay the relay experiment measured, simulated inside the loop)."""
     if dialect not in DIALECTS:
         raise ConfigError(f"unknown dialect {dialect!r}; use one of {', '.join(DIALECTS)}")
-    return dialect_parameters(axis, dialect, design, settings=FirmwareSettings(loop_delay_s=max(loop_delay_s, 0.0)))
+    settings = settings or FirmwareSettings()
+    if loop_delay_s is not None:
+        settings = replace(settings, loop_delay_s=max(loop_delay_s, 0.0))
+    return dialect_parameters(axis, dialect, design, settings=settings)
 
 
 def analyze_experiment(record: RunRecord, ax: AxisProfile, record_path: Path | None, extra_delay_s: float,
@@ -283,9 +370,14 @@ def tune(
     experiments = _run_experiments(link, profile, options, stamp, record_paths, progress, on_experiment, notes)
     started = datetime.now(UTC).isoformat(timespec="seconds")
     identification = _identify(experiments, options)
-    design = design_for(identification, profile.for_axis(axis), options, [e.summary() for e in experiments])
     primary = experiments[identification.primary_experiment]
-    planned, mapping = planned_with_mapping(axis, dialect, design.ipd, primary.delay_transport_s)
+    # the vehicle's own cascade settings (filters, FF, pilot limits) and the measured transport delay, for the
+    # stock ArduSub dialects' cascade simulation (nothing is read for ipd)
+    settings, settings_note = read_firmware_settings(link, dialect, max(primary.delay_transport_s or 0.0, 0.0),
+                                                     min(SETTINGS_READ_S, options.read_deadline_s))  # fmt: skip
+    notes.extend([settings_note] if settings_note else [])
+    design, planned, mapping = design_and_plan(axis, identification, profile.for_axis(axis), options,
+                                               [e.summary() for e in experiments], dialect, settings)  # fmt: skip
     if mapping is not None:
         notes.extend(mapping.notes)
     if not options.dry_run:  # issue 13: an older vehicle without the thruster-map parameters gets the gains only

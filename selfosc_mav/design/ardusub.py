@@ -82,7 +82,7 @@ from selfosc_mav.design.ardusub_gains import (
     in_range,
 )
 from selfosc_mav.design.ardusub_loop import characteristic_polynomial, closed_loop, predicted_nise
-from selfosc_mav.design.ardusub_search import nearest_cascade, poly_error
+from selfosc_mav.design.ardusub_search import PASSES, nearest_cascade, poly_error
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.enums import Structure
@@ -193,6 +193,7 @@ def _bias_imax(cascade: Cascade, delta: float, era: Era) -> tuple[float, bool, s
 def map_design(
     axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_ref: float = 0.0, shape: bool = True,
     actuator: ThrusterMap | None = None, plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
+    passes: tuple[tuple[int, float], ...] = PASSES,
 ) -> ArduSubMapping:  # fmt: skip
     """Map an I-PD design (paper eqs. 10–14) to ArduSub's cascade gains for ``axis`` (see module docstring).
 
@@ -220,6 +221,8 @@ def map_design(
         depth gains far better than the linear mapping's, but yaw gains that were worse in the 3 runs of 7 at ω0 1).
     settings : FirmwareSettings, optional
         The vehicle's other cascade parameters (default: the firmware's defaults).
+    passes : tuple of (population, spread)
+        The simulation search's passes (:func:`~selfosc_mav.design.ardusub_cascade_map.choose_by_simulation`).
 
     Returns
     -------
@@ -271,7 +274,7 @@ def map_design(
     if actuator is not None or plant is not None:
         plant = plant or PlantModel(alpha, float(design.k_lin), float(design.k_quad), float(design.delta_ff))
         sim = choose_by_simulation(axis, cascade.sim_search, lambda x: cascade.sim_build(x, imax), chosen,
-                                   cascade.defaults, plant, actuator, mf, settings)  # fmt: skip
+                                   cascade.defaults, plant, actuator, mf, settings, passes=passes)  # fmt: skip
         exact = exact and sim.gains == chosen
         chosen, nise, nise_def = sim.gains, sim.nise, sim.nise_defaults
         criterion = (

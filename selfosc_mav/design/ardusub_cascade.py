@@ -58,6 +58,24 @@ CLAMP_TOLERANCE_M = 0.001
 SETTLE_S = 2.0
 
 
+#: Vehicle parameter → (FirmwareSettings field, factor to SI), both eras' names (FirmwareSettings.from_params).
+_SCALE: dict[str, tuple[str, float]] = {
+    "SCHED_LOOP_RATE": ("loop_hz", 1.0), "ATC_ACCEL_Y_MAX": ("accel_yaw_max", 0.01 * DEG),
+    "ATC_RATE_Y_MAX": ("rate_yaw_max", DEG), "ATC_SLEW_YAW": ("slew_yaw", 0.01 * DEG),
+    "INS_GYRO_FILTER": ("gyro_filter_hz", 1.0), "ATC_RAT_YAW_FF": ("rat_yaw_ff", 1.0),
+    "ATC_RAT_YAW_FLTT": ("rat_yaw_fltt_hz", 1.0), "ATC_RAT_YAW_FLTE": ("rat_yaw_flte_hz", 1.0),
+    "ATC_RAT_YAW_FLTD": ("rat_yaw_fltd_hz", 1.0), "PILOT_SPEED_UP": ("pilot_speed_up", 0.01),
+    "PILOT_SPEED_DN": ("pilot_speed_dn", 0.01), "PILOT_ACCEL_Z": ("pilot_accel_z", 0.01),
+    "PSC_VELZ_FLTE": ("vel_z_flte_hz", 1.0), "PSC_D_VEL_FLTE": ("vel_z_flte_hz", 1.0),
+    "PSC_ACCZ_FF": ("acc_z_ff", 0.1), "PSC_D_ACC_FF": ("acc_z_ff", 1.0),
+    "PSC_ACCZ_FLTE": ("acc_z_flte_hz", 1.0), "PSC_D_ACC_FLTE": ("acc_z_flte_hz", 1.0),
+}  # fmt: skip
+#: The names of :data:`_SCALE` (and ATC_RATE_FF_ENAB) that are the same in both eras.
+_SHARED_NAMES: tuple[str, ...] = (
+    *(n for n in _SCALE if not n.startswith("PSC_")), "ATC_RATE_FF_ENAB",
+)
+
+
 @dataclass(frozen=True)
 class FirmwareSettings:
     """The firmware's parameters the mapping does not write, in SI units; the defaults are the recorded firmware's
@@ -99,27 +117,32 @@ class FirmwareSettings:
     sensor latency put the gains the search chose at ω0 2.4 from a predicted 6 % to a measured 45 % without it."""
 
     @classmethod
-    def from_params(cls, params: Mapping[str, float]) -> FirmwareSettings:
-        """From a vehicle's parameters by name (either era; missing ones keep the defaults)."""
-        scale = {  # name → (field, factor to SI)
-            "SCHED_LOOP_RATE": ("loop_hz", 1.0), "ATC_ACCEL_Y_MAX": ("accel_yaw_max", 0.01 * DEG),
-            "ATC_RATE_Y_MAX": ("rate_yaw_max", DEG), "ATC_SLEW_YAW": ("slew_yaw", 0.01 * DEG),
-            "INS_GYRO_FILTER": ("gyro_filter_hz", 1.0), "ATC_RAT_YAW_FF": ("rat_yaw_ff", 1.0),
-            "ATC_RAT_YAW_FLTT": ("rat_yaw_fltt_hz", 1.0), "ATC_RAT_YAW_FLTE": ("rat_yaw_flte_hz", 1.0),
-            "ATC_RAT_YAW_FLTD": ("rat_yaw_fltd_hz", 1.0), "PILOT_SPEED_UP": ("pilot_speed_up", 0.01),
-            "PILOT_SPEED_DN": ("pilot_speed_dn", 0.01), "PILOT_ACCEL_Z": ("pilot_accel_z", 0.01),
-            "PSC_VELZ_FLTE": ("vel_z_flte_hz", 1.0), "PSC_D_VEL_FLTE": ("vel_z_flte_hz", 1.0),
-            "PSC_ACCZ_FF": ("acc_z_ff", 0.1), "PSC_D_ACC_FF": ("acc_z_ff", 1.0),
-            "PSC_ACCZ_FLTE": ("acc_z_flte_hz", 1.0), "PSC_D_ACC_FLTE": ("acc_z_flte_hz", 1.0),
-        }  # fmt: skip
-        values: dict[str, float | bool] = {}
-        for name, (field, factor) in scale.items():
+    def parameter_names(cls, era: str) -> tuple[str, ...]:
+        """The vehicle parameters :meth:`from_params` reads, in the names of ``era`` ("4.6": PSC_VELZ_/PSC_ACCZ_ in
+        cm units; "4.7": PSC_D_VEL_/PSC_D_ACC_ in metres; the yaw, pilot and scheduler names are shared)."""
+        depth = ("PSC_VELZ_FLTE", "PSC_ACCZ_FF", "PSC_ACCZ_FLTE") if era == "4.6" else (
+            "PSC_D_VEL_FLTE", "PSC_D_ACC_FF", "PSC_D_ACC_FLTE")  # fmt: skip
+        return (*_SHARED_NAMES, *depth)
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float], loop_delay_s: float = 0.0) -> FirmwareSettings:
+        """From a vehicle's parameters by name (either era; missing ones keep the defaults), with the loop's delay."""
+        values: dict[str, float | bool] = {"loop_delay_s": max(float(loop_delay_s), 0.0)}
+        for name, (field, factor) in _SCALE.items():
             if name in params and math.isfinite(params[name]):
                 values[field] = float(params[name]) * factor
         if "ATC_RATE_FF_ENAB" in params:
             values["rate_ff_enabled"] = params["ATC_RATE_FF_ENAB"] != 0.0
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in values.items() if k in known})  # type: ignore[arg-type]
+
+    def differing(self, other: FirmwareSettings | None = None) -> dict[str, tuple[float | bool, float | bool]]:
+        """The fields (but the loop delay) that differ from ``other`` (default: the recorded firmware's defaults) by
+        more than float32 rounding (a parameter's value and its unit conversion): name → (this, other)."""
+        other = other or FirmwareSettings()
+        return {f.name: (getattr(self, f.name), getattr(other, f.name)) for f in fields(self)
+                if f.name != "loop_delay_s"
+                and not math.isclose(getattr(self, f.name), getattr(other, f.name), rel_tol=1e-6)}  # fmt: skip
 
     @property
     def speed_down(self) -> float:

@@ -26,12 +26,12 @@ import numpy as np
 from selfosc_mav.axes import Axis
 from selfosc_mav.design.ardusub_cascade import FirmwareSettings, simulated_nise, verification_plan
 from selfosc_mav.design.ardusub_gains import Gains
-from selfosc_mav.design.ardusub_search import SearchVar, population_search
+from selfosc_mav.design.ardusub_search import PASSES, SearchVar, population_search
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.plant import PlantModel
 
-__all__ = ["SEARCH_LOOP_HZ", "SEARCH_SAMPLE_HZ", "SimulatedChoice", "choose_by_simulation"]
+__all__ = ["SCREEN_PASSES", "SEARCH_LOOP_HZ", "SEARCH_SAMPLE_HZ", "SimulatedChoice", "choose_by_simulation"]
 
 #: The search's loop rate [Hz] (the firmware's 400 Hz for the prediction) and its telemetry rate [Hz].
 SEARCH_LOOP_HZ = 200.0
@@ -44,6 +44,9 @@ VERIFY_SAMPLE_HZ = 100.0
 #: ATC_ANG_YAW_P rad/s. Unbounded, the search chose 0.05 on FALCON (a 20 s heading recovery behind a 1.2 %
 #: step NISE); held to at least half the model function's bandwidth the hold stays a hold.
 ANGLE_P_FLOOR_PER_OMEGA0 = 0.5
+#: A cheaper search (about 40 % of :data:`~selfosc_mav.design.ardusub_search.PASSES`' gain sets) that ranks the ω0
+#: candidates; the chosen ω0 then gets the full search.
+SCREEN_PASSES: tuple[tuple[int, float], ...] = ((64, 1.0), (48, 0.1), (32, 0.03))
 
 
 @dataclass(frozen=True)
@@ -67,7 +70,7 @@ class SimulatedChoice:
 def choose_by_simulation(
     axis: Axis, vars_: tuple[SearchVar, ...], gains_of: Callable[[list[float]], Gains], start: Gains,
     defaults: Gains, plant: PlantModel, actuator: ThrusterMap | None, mf: ModelFunction,
-    settings: FirmwareSettings | None = None, *, search: bool = True,
+    settings: FirmwareSettings | None = None, *, search: bool = True, passes: tuple[tuple[int, float], ...] = PASSES,
 ) -> SimulatedChoice:  # fmt: skip
     """The in-range gains whose simulated verification step is nearest the model function (module docstring).
 
@@ -92,6 +95,9 @@ def choose_by_simulation(
         The firmware's other parameters.
     search : bool
         False: only predict ``start`` (and ``defaults``).
+    passes : tuple of (population, spread)
+        The population search's passes (:data:`~selfosc_mav.design.ardusub_search.PASSES`; the ω0 candidates
+        of :func:`selfosc_mav.design.omega0.choose_by_cascade` are screened with :data:`SCREEN_PASSES`).
     """
     settings = settings or FirmwareSettings()
     coarse = replace(settings, loop_hz=SEARCH_LOOP_HZ)
@@ -106,7 +112,7 @@ def choose_by_simulation(
     candidates: list[Gains] = [start, defaults]
     if search:
         starts: Sequence[Sequence[float]] = [[_value(g, v) for v in vars_] for g in (start, defaults)]
-        ranked, _ = population_search(vars_, starts, gains_of, cost)
+        ranked, _ = population_search(vars_, starts, gains_of, cost, passes=passes)
         candidates += ranked
     fine, _ = simulated_nise(axis, candidates, plant, actuator, mf, settings=settings, sample_hz=VERIFY_SAMPLE_HZ)
     evaluated += len(candidates)

@@ -15,6 +15,7 @@ from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.ardusub import ArduSubMapping, map_design
 from selfosc_mav.design.ardusub_cascade import FirmwareSettings
 from selfosc_mav.design.ardusub_gains import Era
+from selfosc_mav.design.ardusub_search import PASSES
 from selfosc_mav.design.ipd import IPDDesign
 from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.plant import PlantModel
@@ -120,15 +121,19 @@ def without_compensation(axis: Axis | str, params: dict[str, float]) -> tuple[di
 def ardusub_mapping(
     axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None,
     plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
+    passes: tuple[tuple[int, float], ...] = PASSES,
 ) -> ArduSubMapping:  # fmt: skip
     """The ArduSub cascade for ``design`` in the era of ``dialect`` (``ardusub-4.6`` or ``ardusub-4.7``); with the
-    identified thruster map or plant, chosen on the simulated firmware cascade (:func:`map_design`)."""
-    return map_design(axis, design, ARDUSUB_DIALECTS[dialect], actuator=actuator, plant=plant, settings=settings)
+    identified thruster map or plant, chosen on the simulated firmware cascade (:func:`map_design`; ``passes``:
+    its search's)."""
+    return map_design(axis, design, ARDUSUB_DIALECTS[dialect], actuator=actuator, plant=plant, settings=settings,
+                      passes=passes)  # fmt: skip
 
 
 def dialect_parameters(
     axis: Axis | str, dialect: str, design: IPDDesign, *, actuator: ThrusterMap | None = None,
     plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
+    passes: tuple[tuple[int, float], ...] = PASSES,
 ) -> tuple[dict[str, float], ArduSubMapping | None]:  # fmt: skip
     """Parameter values of any dialect, with the ArduSub mapping (None for ``ipd``).
 
@@ -144,5 +149,5 @@ def dialect_parameters(
         return ipd_parameters(axis, design, actuator), None
     mapped = actuator if actuator is not None else design.actuator
     mapping = ardusub_mapping(axis, dialect, design, actuator=mapped, plant=plant if mapped is not None else None,
-                              settings=settings)  # fmt: skip
+                              settings=settings, passes=passes)  # fmt: skip
     return {k: float(v) for k, v in mapping.params.items()}, mapping

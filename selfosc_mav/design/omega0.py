@@ -20,12 +20,24 @@ The fastest model function G_m (paper eq. 10) the plant supports, under three li
 
 Searched on a log grid over [:data:`OMEGA0_AUTO_MIN_RAD_S`, :data:`OMEGA0_AUTO_MAX_RAD_S`], refined by
 bisection at the edge; the result names the limit that stops it. Also :func:`advise_hysteresis`: the relay's
-hysteresis from the measured noise. Pure: no I/O.
+hysteresis from the measured noise.
+
+**Stock ArduSub** (:func:`cascade_candidates`, :func:`choose_by_cascade`). The firmware's cascade is not an I-PD:
+how closely it can follow a model function depends on ω0 in a way the three limits above do not see (the
+sqrt controller, the input shaping, four gains for three coefficients, the u|u| thrusters behind a linear
+mixer). The cascade simulation (:mod:`selfosc_mav.design.ardusub_cascade`) predicts the verification step's
+NISE for any model function, so a few candidates are simulated — the profile's ω0, the automatic choice above
+(the ceiling of the limits) and points between and just below them — and the fastest whose prediction is within
+:data:`CASCADE_NISE_MARGIN` (absolute) or :data:`CASCADE_NISE_MARGIN_SHARE` (relative) of the best is taken.
+Measured on the bundled simulator (benchmarks/README.md, "cascade.py"): the BlueROV2 Heavy's yaw follows
+ω0 1 at 29 % but the automatic 2.43 at 3.7 %, while the recorded SITL vehicle's yaw follows ω0 1 at 1.5 % and
+its automatic choice at 5.1 %: neither end is right for both, the prediction ranks them as measured. Pure: no I/O.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
@@ -43,6 +55,8 @@ __all__ = [
     "Omega0Choice",
     "Omega0Limit",
     "advise_hysteresis",
+    "cascade_candidates",
+    "choose_by_cascade",
     "choose_omega0",
     "loop_delay_s",
     "step_forces",
@@ -60,6 +74,17 @@ OMEGA0_AUTO_MAX_RAD_S = 10.0
 #: Hysteresis advised per standard deviation of the measurement noise (4-6 σ: a noise spike of that size
 #: switching the relay early is rarer than once in 10⁴ samples).
 HYSTERESIS_PER_SIGMA = 5.0
+#: Stock ArduSub: a faster candidate is taken while its predicted NISE is within this (absolute) of the best, or
+#: within :data:`CASCADE_NISE_MARGIN_SHARE` of it: a faster hold rejects disturbances sooner, and differences of
+#: this size are within the prediction's error on the simulator (predicted 2.35 %, measured 3.65 %).
+CASCADE_NISE_MARGIN = 0.005
+CASCADE_NISE_MARGIN_SHARE = 0.25
+#: Candidates between the slower and the faster of (profile, automatic), both included; and one this factor below
+#: the slower ("around": a slower model function the cascade may follow better, if the stability margin allows).
+CASCADE_POINTS = 4
+CASCADE_BELOW = 0.8
+#: Without a profile ω0 (``auto``), the slowest candidate is the automatic ceiling over this factor.
+CASCADE_AUTO_SPAN = 2.5
 _GRID_POINTS = 240
 _SPAN = 30.0  # ω0·t of the unit trace: the 3rd-order families have settled well before
 
@@ -89,6 +114,12 @@ class Omega0Choice(BaseModel):
         τ the delay limit used [s].
     step : float
         The verification step, signed, in x (rad or m, up positive).
+    candidates : tuple of (float, float)
+        Stock ArduSub (:func:`choose_by_cascade`): each candidate ω0 [rad/s] with its predicted verification NISE
+        on the simulated firmware cascade; empty otherwise.
+    ceiling_rad_s : float or None
+        Stock ArduSub: the automatic choice of the three limits (:func:`choose_omega0`), whose ``limited_by`` and
+        reason are kept in ``ceiling_reason``.
     """
 
     model_config = ConfigDict(frozen=True)
@@ -105,6 +136,9 @@ class Omega0Choice(BaseModel):
     available_force: tuple[float, float]
     loop_delay_s: float
     step: float
+    candidates: tuple[tuple[float, float], ...] = ()
+    ceiling_rad_s: float | None = None
+    ceiling_reason: str | None = None
 
 
 @lru_cache(maxsize=8)
@@ -293,6 +327,82 @@ def _reason(
             "force and the delay limits: the fastest that keeps to those two is used"
         )
     return f"{head}, {why}"
+
+
+def cascade_candidates(ceiling: Omega0Choice, profile_rad_s: float | None) -> list[float]:
+    """The ω0 to simulate on the stock ArduSub cascade, ascending [rad/s] (module docstring).
+
+    ``ceiling``: :func:`choose_omega0`'s choice (the fastest the three limits allow); ``profile_rad_s``: the
+    profile's ω0 (None for ``auto``). :data:`CASCADE_POINTS` log-spaced from the slower to the faster of the two
+    (from ceiling/:data:`CASCADE_AUTO_SPAN` without a profile ω0), and one :data:`CASCADE_BELOW` times the slowest
+    when the stability condition's margin allows it there. The profile's ω0 is kept even above the ceiling: the
+    user declared it, and the simulation (which has the delay and the saturation in it) judges it.
+    """
+    top = ceiling.omega0_rad_s
+    lo, hi = (top / CASCADE_AUTO_SPAN, top) if profile_rad_s is None else sorted((profile_rad_s, top))
+    points = [float(w) for w in np.geomspace(lo, hi, CASCADE_POINTS)] if hi > lo * 1.01 else [lo]
+    below = CASCADE_BELOW * lo
+    if below >= OMEGA0_AUTO_MIN_RAD_S and (ceiling.stability_min_rad_s is None or below >= ceiling.stability_min_rad_s):
+        points.insert(0, below)
+    return points
+
+
+def choose_by_cascade(
+    ceiling: Omega0Choice, predicted: list[tuple[float, float]], profile_rad_s: float | None, *,
+    peak_force: Callable[[float], tuple[float, float]] | None = None,
+) -> Omega0Choice:  # fmt: skip
+    """The candidate the simulated cascade follows best, or the fastest within the margin of the best.
+
+    Parameters
+    ----------
+    ceiling : Omega0Choice
+        :func:`choose_omega0`'s choice (kept as ``ceiling_rad_s`` / ``ceiling_reason``).
+    predicted : list of (float, float)
+        Each candidate ω0 [rad/s] with its predicted verification NISE (∞: the simulated step diverged).
+    profile_rad_s : float or None
+        The profile's ω0 (None: ``auto``), named in the reason.
+    peak_force : callable, optional
+        The step's peak forces at an ω0 (:func:`step_forces` of the plant); default: the ceiling's.
+
+    Raises
+    ------
+    ConfigError
+        No candidates.
+    """
+    if not predicted:
+        raise ConfigError("choose_by_cascade needs at least one candidate")
+    ranked = sorted(predicted)
+    finite = [nise for _, nise in ranked if math.isfinite(nise)]
+    margin = 0.0
+    if finite:
+        best = min(finite)
+        margin = max(CASCADE_NISE_MARGIN, CASCADE_NISE_MARGIN_SHARE * best)
+        omega0, nise = max((w, n) for w, n in ranked if n <= best + margin)
+    else:  # every simulated step diverged: the limits' own choice, said so
+        best = math.inf
+        omega0, nise = ceiling.omega0_rad_s, math.inf
+    shown = ", ".join(f"{w:.3g} -> {n:.1%}" for w, n in ranked)
+    if profile_rad_s is not None and math.isclose(omega0, profile_rad_s):
+        source = "the profile's"
+    elif math.isclose(omega0, ceiling.omega0_rad_s):
+        source = "the limits' ceiling"
+    else:
+        source = "a candidate"
+    if math.isfinite(nise):
+        why = f"omega0 {omega0:.3g} rad/s ({source}) chosen on the simulated ArduSub cascade: predicted NISE {nise:.1%}"
+        if nise != best:
+            why += f", within {margin:.1%} of the best {best:.1%} and faster"
+    else:
+        why = f"omega0 {omega0:.3g} rad/s: every simulated ArduSub cascade step diverged, the limits' ceiling is kept"
+    profile = f"profile {profile_rad_s:.3g}" if profile_rad_s is not None else "profile auto"
+    reason = f"{why} (candidates omega0 -> NISE: {shown}; {profile}; ceiling: {ceiling.reason})"
+    peak = peak_force(omega0) if peak_force is not None and math.isfinite(omega0) else ceiling.peak_force
+    return ceiling.model_copy(update={
+        "omega0_rad_s": omega0, "limited_by": Omega0Limit.CASCADE,
+        "feasible": ceiling.feasible and omega0 <= ceiling.omega0_rad_s * (1.0 + 1e-9), "reason": reason,
+        "peak_force": peak, "candidates": tuple(ranked), "ceiling_rad_s": ceiling.omega0_rad_s,
+        "ceiling_reason": ceiling.reason,
+    })  # fmt: skip
 
 
 def loop_delay_s(delay_s: float, sampling_s: float | None, transport_s: float | None, lag_s: float) -> float:
