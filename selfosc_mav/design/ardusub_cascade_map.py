@@ -44,9 +44,9 @@ VERIFY_SAMPLE_HZ = 100.0
 #: ATC_ANG_YAW_P rad/s. Unbounded, the search chose 0.05 on FALCON (a 20 s heading recovery behind a 1.2 %
 #: step NISE); held to at least half the model function's bandwidth the hold stays a hold.
 ANGLE_P_FLOOR_PER_OMEGA0 = 0.5
-#: A cheaper search (about 40 % of :data:`~selfosc_mav.design.ardusub_search.PASSES`' gain sets) that ranks the ω0
-#: candidates; the chosen ω0 then gets the full search.
-SCREEN_PASSES: tuple[tuple[int, float], ...] = ((64, 1.0), (48, 0.1), (32, 0.03))
+#: A cheaper search (about a third of the gain sets of :data:`~selfosc_mav.design.ardusub_search.PASSES`) that
+#: ranks the ω0 candidates; the chosen ω0 then gets the full search.
+SCREEN_PASSES: tuple[tuple[int, float], ...] = ((48, 1.0), (32, 0.1), (24, 0.03))
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,7 @@ def _check_written(obs: Observer, report: dict[str, Any], expected: set[str]) ->
 
 
 @pytest.mark.parametrize("era", ERAS)
+@pytest.mark.timeout(600)  # the ArduSub design simulates the cascade for five ω0 candidates, then searches one
 def test_tune_yaw_writes_atc_gains_closer_to_the_model(era: str, start_sim: Callable[..., SimProcess],
                                                        observer: Callable[[str], Observer],
                                                        tmp_path: Path) -> None:
@@ -101,6 +102,7 @@ def test_tune_yaw_writes_atc_gains_closer_to_the_model(era: str, start_sim: Call
 
 
 @pytest.mark.parametrize("era", ERAS)
+@pytest.mark.timeout(600)  # the ArduSub design simulates the cascade for five ω0 candidates, then searches one
 def test_tune_depth_writes_psc_gains_closer_to_the_model(era: str, start_sim: Callable[..., SimProcess],
                                                          observer: Callable[[str], Observer],
                                                          tmp_path: Path) -> None:

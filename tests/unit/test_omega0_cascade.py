@@ -117,6 +117,7 @@ def _identification(plant_profile: str, axis: str) -> Identification:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # six cascade searches (five screens, one full) and one more for the fixed ω0
 @pytest.mark.parametrize(("sim_profile", "delay_s", "lo", "hi"), [
     # e2e on the simulator (benchmarks/README.md, cascade.py): the SITL vehicle's yaw verified 1.46 % at the
     # profile's ω0 1 and 5.12 % at the ceiling; the BlueROV2 Heavy's 29 % at ω0 1 and 3.65 % at 2.43

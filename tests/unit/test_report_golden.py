@@ -81,6 +81,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.timeout(600)  # the ArduSub case designs and simulates the cascade for five ω0 candidates
 def test_tune_report_is_unchanged(name: str, tmp_path: Path) -> None:
     outcome = tune(falcon_link(), load_profile("falcon"), TuneOptions(out_dir=tmp_path, **CASES[name]))  # type: ignore[arg-type]
     saved = json.loads(outcome.report_path.read_text())
