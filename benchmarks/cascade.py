@@ -76,16 +76,16 @@ RELEASED_S = 3.0  # vehicle seconds at neutral in MANUAL before the verification
 
 
 def measure(sim_profile: str, axis: str, gains: dict[str, float], mf: ModelFunction, step: float, window_s: float,
-            speedup: float) -> tuple[float, dict[str, float]]:  # fmt: skip
+            speedup: float, firmware: str = "4.6") -> tuple[float, dict[str, float]]:  # fmt: skip
     """The verification NISE on the simulator with ``gains`` written (none: its boot gains), and the parameters
-    read before the write."""
-    names = [*SETTINGS_NAMES, *(YAW_DEFAULTS if axis == "yaw" else DEPTH_DEFAULTS_46)]
-    with SimProcess(["--profile", sim_profile, "--autopilot", "ardusub", "--firmware", "4.6", "--lockstep",
+    read before the write (the ≤ 4.6 depth names: read them on a 4.6 simulator)."""
+    names = [*SETTINGS_NAMES, *(YAW_DEFAULTS if axis == "yaw" else DEPTH_DEFAULTS_46)] if firmware == "4.6" else []
+    with SimProcess(["--profile", sim_profile, "--autopilot", "ardusub", "--firmware", firmware, "--lockstep",
                      "--speedup", str(speedup)]) as sim:  # fmt: skip
         link = MavlinkLink.connect(f"udpout:{sim.address}", timeout_s=10.0)
         try:
             link.write_param("FS_GCS_ENABLE", 0.0)
-            params = link.read_params(names).values
+            params = link.read_params(names).values if names else {}
             for name, value in gains.items():
                 link.write_param(name, value)
             link.request_rate("ATTITUDE" if axis == "yaw" else "GLOBAL_POSITION_INT", 100.0)
@@ -153,8 +153,10 @@ def identified_cases() -> int:
 
 
 def e2e_case(sim_profile: str, axis: str, firmware: str, out: Path, vehicle: str = "bluerov2_heavy",
-             speedup: float = 20.0) -> dict[str, Any]:  # fmt: skip
-    """One end-to-end tune with default options (module docstring, ``--e2e``): the report's figures."""
+             speedup: float = 20.0, stock: bool = False) -> dict[str, Any]:  # fmt: skip
+    """One end-to-end tune with default options (module docstring, ``--e2e``): the report's figures; ``stock``:
+    also the stock gains' verification step at the chosen model function on a fresh simulator, where the tune did
+    not already give it (``stock_measured``)."""
     sim_args = ["--profile", sim_profile, "--lockstep", "--speedup", f"{speedup:g}"]
     if firmware != "ipd":
         sim_args += ["--autopilot", "ardusub", "--firmware", firmware]
@@ -177,10 +179,16 @@ def e2e_case(sim_profile: str, axis: str, firmware: str, out: Path, vehicle: str
                    reason=choice.get("reason"), predicted=mapping.get("nise_predicted"),
                    stock_predicted=mapping.get("nise_defaults"), measured=verification.get("nise"),
                    stock_measured=verification.get("baseline_nise"))  # fmt: skip
+        if stock and firmware != "ipd" and row["stock_measured"] is None and verification:
+            mf = model_function(design["model"]["kind"], design["model"]["omega0"])
+            row["stock_measured"] = measure(sim_profile, "yaw" if axis == "yaw" else "heave", {}, mf,
+                                            verification["step"], float(verification["time_s"][-1]), speedup,
+                                            firmware)[0]  # fmt: skip
     return row
 
 
-def e2e_cases(profiles: list[str], axes: list[str], firmwares: list[str], out: Path, vehicle: str) -> list[dict]:
+def e2e_cases(profiles: list[str], axes: list[str], firmwares: list[str], out: Path, vehicle: str,
+              stock: bool = False) -> list[dict[str, Any]]:  # fmt: skip
     """The ``--e2e`` table, one tune at a time."""
     rows = []
     print(f"{'sim profile':22} {'axis':5} {'fw':4} {'w0':>5} {'limit':10} {'pred':>7} {'meas':>7} {'stock p':>7} "
@@ -188,7 +196,7 @@ def e2e_cases(profiles: list[str], axes: list[str], firmwares: list[str], out: P
     for prof in profiles:
         for axis in axes:
             for fw in firmwares:
-                r = e2e_case(prof, axis, fw, out / f"{prof}-{axis}-{fw}", vehicle)
+                r = e2e_case(prof, axis, fw, out / f"{prof}-{axis}-{fw}", vehicle, stock=stock)
                 rows.append(r)
 
                 def pct(key: str, row: dict[str, Any] = r) -> str:
@@ -215,12 +223,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--identified", action="store_true", help="the traces' identified plants, offline")
     ap.add_argument("--e2e", action="store_true", help="end-to-end tunes with default options (module docstring)")
     ap.add_argument("--firmwares", nargs="+", default=["4.6", "4.7"], help="--e2e: 4.6, 4.7 and/or ipd")
+    ap.add_argument("--stock", action="store_true", help="--e2e: also measure the stock gains' step")
     ap.add_argument("--out", type=Path, default=Path("runs/cascade-e2e"), help="--e2e: the runs' folders")
     args = ap.parse_args(argv)
     if args.identified:
         return identified_cases()
     if args.e2e:
-        rows = e2e_cases(args.profiles, args.axes, args.firmwares, args.out, args.vehicle)
+        rows = e2e_cases(args.profiles, args.axes, args.firmwares, args.out, args.vehicle, args.stock)
         if args.json:
             args.json.write_text(json.dumps(rows, indent=2))
         return 0 if all(r["exit"] in (0, 3, 4) for r in rows) else 1
