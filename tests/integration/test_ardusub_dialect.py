@@ -67,7 +67,8 @@ def _default_nise(address: str, axis: str) -> float:
 def _tune(sim: SimProcess, command: str, out: Path, *extra: str) -> dict[str, Any]:
     report_path = out / f"{command}.json"
     run = run_cli("--connect", f"udpout:{sim.address}", "--profile", PROFILE, command, "--arm", "--quiet",
-                  "--verify", "--nise-threshold", "10", "--out", str(out), "--json", str(report_path), *extra)
+                  "--verify", "--nise-threshold", "10", "--out", str(out), "--json", str(report_path), *extra,
+                  timeout_s=540.0)  # the ArduSub design screens five ω0 on the simulated cascade (under 600 s mark)
     assert run.code == 0, run.stderr + run.stdout
     report: dict[str, Any] = json.loads(report_path.read_text())
     return report
