@@ -67,7 +67,8 @@ def _default_nise(address: str, axis: str) -> float:
 def _tune(sim: SimProcess, command: str, out: Path, *extra: str) -> dict[str, Any]:
     report_path = out / f"{command}.json"
     run = run_cli("--connect", f"udpout:{sim.address}", "--profile", PROFILE, command, "--arm", "--quiet",
-                  "--verify", "--nise-threshold", "10", "--out", str(out), "--json", str(report_path), *extra)
+                  "--verify", "--nise-threshold", "10", "--out", str(out), "--json", str(report_path), *extra,
+                  timeout_s=540.0)  # the ArduSub design screens five ω0 on the simulated cascade (under 600 s mark)
     assert run.code == 0, run.stderr + run.stdout
     report: dict[str, Any] = json.loads(report_path.read_text())
     return report
@@ -82,6 +83,7 @@ def _check_written(obs: Observer, report: dict[str, Any], expected: set[str]) ->
 
 
 @pytest.mark.parametrize("era", ERAS)
+@pytest.mark.timeout(600)  # the ArduSub design simulates the cascade for five ω0 candidates, then searches one
 def test_tune_yaw_writes_atc_gains_closer_to_the_model(era: str, start_sim: Callable[..., SimProcess],
                                                        observer: Callable[[str], Observer],
                                                        tmp_path: Path) -> None:
@@ -101,6 +103,7 @@ def test_tune_yaw_writes_atc_gains_closer_to_the_model(era: str, start_sim: Call
 
 
 @pytest.mark.parametrize("era", ERAS)
+@pytest.mark.timeout(600)  # the ArduSub design simulates the cascade for five ω0 candidates, then searches one
 def test_tune_depth_writes_psc_gains_closer_to_the_model(era: str, start_sim: Callable[..., SimProcess],
                                                          observer: Callable[[str], Observer],
                                                          tmp_path: Path) -> None:
