@@ -122,9 +122,11 @@ def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool,
     if isinstance(ax, HeaveProfile):
         envelope = Envelope(min_depth_m=ax.min_depth_m, max_depth_m=ax.max_depth_m)
         setpoint = -ax.setpoint_depth_m if ax.setpoint_depth_m is not None else None
+        depth_start = ax.depth_start
     else:
         envelope = Envelope(max_excursion_rad=ax.max_excursion_rad)
         setpoint = None
+        depth_start = "setpoint"  # no depth on this axis (unused)
     plans = []
     for spec in ax.experiments:
         relay = RelaySettings(hysteresis=ax.hysteresis_si(spec), amplitude=ax.relay_amplitude(spec))
@@ -134,6 +136,7 @@ def experiment_plans(profile: VehicleProfile, axis: Axis, arm: bool,
                 channel=ax.channel,
                 relay=relay,
                 setpoint=setpoint,
+                depth_start=depth_start,
                 settle_s=ax.settle_s,
                 max_duration_s=ax.max_duration_s,
                 min_cycles=ax.min_cycles,

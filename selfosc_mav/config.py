@@ -103,8 +103,12 @@ class AxisProfile(_Strict):
     min_cycles: int = Field(default=4, ge=2, le=100)
     discard_cycles: int = Field(default=1, ge=0, le=20)
     steady_tol: float = Field(default=0.05, gt=0, lt=1)
-    evidence_min_cycles: int | None = Field(default=3, ge=2, le=100)
+    evidence_min_cycles: int | None = Field(default=2, ge=2, le=100)
     """Stop an experiment by evidence after this many analysed cycles (None: only when steady)."""
+    chain_experiments: bool = True
+    """Run the experiments one after the other in flight: the relay takes the next one's hysteresis and
+    amplitude at a switch, with no release, neutral or settle between (issue 13's time target; the transient
+    cycle is discarded). False: each experiment from rest, released and settled (depth: approached) again."""
     evidence_rel_std: float = Field(default=0.01, gt=0, lt=1)
     """Relative standard error of α̃ and the drags below which the evidence is enough."""
     max_cycles: int | None = Field(default=6, ge=2, le=1000)
@@ -160,7 +164,19 @@ class HeaveProfile(AxisProfile):
     min_depth_m: float = Field(default=0.5, ge=0, le=MAX_DEPTH_LIMIT_M)
     max_depth_m: float = Field(default=20.0, gt=0, le=MAX_DEPTH_LIMIT_M)
     setpoint_depth_m: float | None = Field(default=None, ge=0, le=MAX_DEPTH_LIMIT_M)
-    """Depth to oscillate about; None = the depth found when the experiment starts."""
+    """Depth the verification step starts at, and (``depth_start = "setpoint"``) the relay oscillates about;
+    None = the depth found when the experiment starts."""
+    max_cycles: int | None = Field(default=2, ge=2, le=1000)
+    """As the axis's (AxisProfile.max_cycles), two by default on heave (issue 13: tune-depth <= 45 s): the heave
+    periods of the bundled vehicles are 4.5-7 s, and at 20 Hz the per-cycle describing-function estimates of
+    the slower one scatter by the sample interval (1-2 %, more than the evidence rule's 1 %), so without a cap
+    the second experiment ran to the steady rule's four. Two cycles past the discarded one, 3-3.5 periods
+    per experiment; the refinement fits the whole record (transient included). A drifting cycle still holds
+    the stop (``extend_while_drifting``)."""
+    depth_start: Literal["band", "setpoint"] = "band"
+    """Where the relay oscillates. ``"band"`` (default, issue 13's time target): about the depth the vehicle is
+    at when that is inside the envelope less the expected excursion, else the depth hold first takes it just
+    inside that band; ``"setpoint"``: at ``setpoint_depth_m``, reached in the depth hold (ALT_HOLD) first."""
 
     @model_validator(mode="after")
     def _envelope(self) -> HeaveProfile:

@@ -217,11 +217,23 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
     notes, each naming its experiment, go to ``notes``)."""
     axis, ax = Axis(options.axis), profile.for_axis(options.axis)
     analyzed: list[AnalyzedExperiment] = []
-    for number, plan in enumerate(experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz), start=1):
-        record_path = options.out_dir / f"{axis}-{stamp}-exp{number}.record.json"
-        record_paths.append(record_path)
-        log.info("experiment %d: x_a %.4g, C %.3g", number, plan.relay.hysteresis, plan.relay.amplitude)
-        result = RelayExperiment(link, plan, record_path, progress).run()
+    plans = experiment_plans(profile, axis, options.arm, options.telemetry_rate_hz)
+    paths = [options.out_dir / f"{axis}-{stamp}-exp{number}.record.json" for number in range(1, len(plans) + 1)]
+    if ax.chain_experiments:  # one flight, the relay's settings changed at a switch (RelayExperiment.run_chain)
+        record_paths.extend(paths)
+        log.info("experiments %s chained", ", ".join(f"x_a {p.relay.hysteresis:.4g} C {p.relay.amplitude:.3g}"
+                                                     for p in plans))
+        results = RelayExperiment(link, plans[0], paths[0], progress).run_chain(list(zip(plans[1:], paths[1:],
+                                                                                        strict=True)))
+    else:
+        results = []
+    for number, plan in enumerate(plans, start=1):
+        record_path = paths[number - 1]
+        if not ax.chain_experiments:
+            record_paths.append(record_path)
+            log.info("experiment %d: x_a %.4g, C %.3g", number, plan.relay.hysteresis, plan.relay.amplitude)
+            results.append(RelayExperiment(link, plan, record_path, progress).run())
+        result = results[number - 1]
         if result.release_confirmed is False:
             # the vehicle may still apply the last relay command: nothing more is done to it, nothing written
             raise ExperimentAbort(AbortReason.RELEASE_UNCONFIRMED, f"experiment {number}: {result.record.message}",

@@ -19,7 +19,7 @@ released before MANUAL; nothing is recorded as relay data (the thrust is the veh
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from selfosc_mav.axes import spec
 from selfosc_mav.enums import AbortReason
@@ -31,7 +31,7 @@ from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, VehicleLink
 from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.verify_guard import GuardedStep, StepGuard, VerificationAbort
 
-__all__ = ["APPROACH_TOL_M", "Approach", "approach_setpoint", "start_at_setpoint"]
+__all__ = ["APPROACH_TOL_M", "Approach", "approach_setpoint", "safe_band", "start_at_setpoint", "start_in_band"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,16 @@ APPROACH_BASE_S = 5.0
 APPROACH_MIN_SPEED_M_S = 0.25
 #: Depth targets are re-sent this often [s of vehicle time] (no ACK exists; a lost one must not stall us).
 APPROACH_RESEND_S = 1.0
+#: The relay's excursion from its centre as planned before anything is measured: this many hystereses ...
+#: (X_m/x_a is 1.19–1.40 in the paper's Tables 2 and 4 and 1.76 in Table 6; the first, transient cycle from
+#: rest overshoots less than the limit cycle, as the relay starts half a cycle late) ...
+BAND_MARGIN_HYSTERESES = 3.0
+#: ... and at least this [m] (a small hysteresis does not make a small oscillation on a slow vehicle).
+BAND_MARGIN_MIN_M = 1.0
+#: A vehicle this near [m] the safe band is driven in by the relay itself (its transit, a second or two at the
+#: relay's thrust, is the first cycle that is discarded anyway); farther, by the depth hold. An untuned depth hold
+#: takes 10-25 s to settle within APPROACH_TOL_M of a target 2 m away (FALCON in the simulator).
+RELAY_TRANSIT_M = 2.0
 #: LOCAL_POSITION_NED rate asked for, to know ArduSub's home-vs-origin depth offset [Hz].
 APPROACH_FRAME_RATE_HZ = 10.0
 
@@ -158,6 +168,70 @@ def start_at_setpoint(link: VehicleLink, plan: ExperimentPlan, record: RunRecord
                               f"the vehicle refused MANUAL after the depth approach (it holds its depth): {exc}"
                               ) from exc
     return True
+
+
+def safe_band(plan: ExperimentPlan) -> tuple[float, float, float]:
+    """The depths [m, down positive] a heave relay may oscillate about, and the margin [m] that made them.
+
+    The envelope less the expected excursion on either side: max(BAND_MARGIN_MIN_M, BAND_MARGIN_HYSTERESES · x_a).
+    An envelope narrower than two margins gives its middle (the relay's own envelope guard still aborts a
+    cycle that leaves the envelope).
+    """
+    env = plan.envelope
+    margin = max(BAND_MARGIN_MIN_M, BAND_MARGIN_HYSTERESES * plan.relay.hysteresis)
+    low, high = env.min_depth_m + margin, env.max_depth_m - margin
+    if low > high:
+        low = high = 0.5 * (env.min_depth_m + env.max_depth_m)
+    return low, high, margin
+
+
+def start_in_band(link: VehicleLink, plan: ExperimentPlan, record: RunRecord) -> float | None:
+    """Where a heave relay oscillates under ``depth_start = "band"`` (issue 13), with the reason in ``record``.
+
+    The vehicle inside the safe band (:func:`safe_band`): nothing moves it, the relay oscillates about the depth
+    it settles at (returns None, the settle phase's rule). Outside it: the depth hold takes it in
+    (:func:`approach_setpoint`, to APPROACH_TOL_M inside the nearer edge, so that "reached" ends in the band), then
+    MANUAL; returns None when it got there, else that target's height [m, up positive] for the relay to drive
+    to. The profile's setpoint depth is not approached: a start 25 m from it cannot transit within the
+    experiment's time at ArduSub's pilot speeds (0.5 m/s by default), and the plant does not depend on depth.
+    ExperimentAbort as :func:`start_at_setpoint`.
+    """
+    link.flush_samples(plan.axis)
+    try:
+        first = link.next_sample(plan.axis, plan.link_timeout_s)
+    except LinkError as exc:
+        raise ExperimentAbort(AbortReason.LINK_LOST, f"depth start: telemetry lost ({exc})") from exc
+    start = -first.value
+    low, high, margin = safe_band(plan)
+    band = (f"the safe band [{low:.2f}, {high:.2f}] m (the envelope [{plan.envelope.min_depth_m:g}, "
+            f"{plan.envelope.max_depth_m:g}] m less {margin:.2f} m of expected excursion)")
+    if low <= start <= high:
+        text = f"the relay oscillates about the depth the vehicle is at ({start:.2f} m), inside {band}"
+        log.info("%s", text)
+        record.notes.append(text)
+        return None
+    middle = 0.5 * (low + high)
+    target = min(max(start, min(low + APPROACH_TOL_M, middle)), max(high - APPROACH_TOL_M, middle))
+    if abs(target - start) <= RELAY_TRANSIT_M:
+        text = (f"the vehicle was at {start:.2f} m, outside {band}: the relay drives it to {target:.2f} m and "
+                "oscillates there (nearer than the depth hold would settle)")
+        log.info("%s", text)
+        record.notes.append(text)
+        return -target
+    record.notes.append(f"the vehicle was at {start:.2f} m, outside {band}: the depth hold takes it to "
+                        f"{target:.2f} m")
+    approach = approach_setpoint(link, replace(plan, setpoint=-target), record.notes,
+                                 then="the relay drives it the rest of the way")
+    if approach is None:  # it came within the tolerance and was still by the time we looked again
+        return None
+    record.approach_s = approach.duration_s
+    try:
+        link.set_mode(MODE_MANUAL)
+    except CommandRejectedError as exc:
+        raise ExperimentAbort(AbortReason.MODE_CHANGED,
+                              f"the vehicle refused MANUAL after the depth approach (it holds its depth): {exc}"
+                              ) from exc
+    return None if approach.reached else -target
 
 
 def _done(notes: list[str], approach: Approach, then: str) -> Approach:

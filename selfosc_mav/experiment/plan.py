@@ -9,6 +9,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from selfosc_mav.axes import Axis
 from selfosc_mav.enums import StopReason
@@ -37,6 +38,11 @@ class ExperimentPlan:
     relay: RelaySettings
     setpoint: float | None = None
     """Heading [rad] or height [m] (= −depth) to oscillate about; None = where the vehicle is after settling."""
+    depth_start: Literal["setpoint", "band"] = "setpoint"
+    """Heave: where the relay oscillates. ``"setpoint"``: at ``setpoint``, reached in ALT_HOLD first;
+    ``"band"``: where the vehicle is when that lies in the safe band (the envelope less the expected excursion,
+    :func:`~selfosc_mav.experiment.approach.safe_band`), else at the band's nearer edge, reached in ALT_HOLD
+    (issue 13: a start 25 m from the setpoint cannot transit within the experiment's time)."""
     settle_s: float = 2.0
     max_duration_s: float = 60.0
     min_cycles: int = 4

@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 
 from selfosc_mav.axes import spec
 from selfosc_mav.enums import AbortReason, StopReason
 from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, IdentificationError, LinkError
-from selfosc_mav.experiment.approach import start_at_setpoint
+from selfosc_mav.experiment.approach import start_at_setpoint, start_in_band
 from selfosc_mav.experiment.echo import EchoMonitor
 from selfosc_mav.experiment.guards import SampleGuard
 from selfosc_mav.experiment.plan import ExperimentPlan, ExperimentResult, Progress, ProgressCallback
@@ -46,6 +48,9 @@ RATE_ATTEMPTS = 2
 #: How long the measurement stream may stay too slow during the run before it aborts [s of vehicle time]
 #: (or three oscillation periods, if longer): time for a few re-requests (RateWatch, every 1 s).
 RATE_GRACE_S = 3.0
+#: A chained experiment's record begins with this much of the one before [s of vehicle time]: the command history
+#: the output-error fit reads before its first sample (delays and a thruster lag, well under a second).
+CHAIN_HISTORY_S = 1.0
 
 
 class RelayExperiment:
@@ -67,9 +72,31 @@ class RelayExperiment:
         self._session: OverrideSession | None = None
         self._mode_before: int | None = None
         self._rate: RateWatch | None = None
+        self._relay_setpoint: float | None = plan.setpoint
+        """Where the relay oscillates (None: where the settle phase ends); heave may move it (start_in_band)."""
 
     def run(self) -> ExperimentResult:
+        """Run the plan (module docstring); the experiment's result."""
+        return self.run_chain()[0]
+
+    def run_chain(self, then: Sequence[tuple[ExperimentPlan, Path | None]] = ()) -> list[ExperimentResult]:
+        """Run the plan, then each plan of ``then`` chained to it in flight (issue 13: the tune's time).
+
+        A chained experiment starts at the switch where the one before it stopped, with no release, no neutral
+        and no settle: the relay takes the next plan's hysteresis and amplitude at once, keeps its output's sign
+        and the same setpoint, and the first cycle after the change (the transient to the new limit cycle) is
+        discarded as the first cycle from rest is (``discard_cycles``). Each experiment keeps its own record;
+        a chained one begins with the last :data:`CHAIN_HISTORY_S` of the one before (the input history the fit
+        reads, as a settle phase is) and says so in its notes; its relay phase (``relay_start_index``) starts one
+        sample before the switch the one before stopped at, so that switch opens its first, discarded cycle.
+        The plans of ``then`` must be of the same axis and channel. An abort in any experiment
+        ends the chain: the records before it stay complete, its own is marked aborted, and the abort is
+        raised as :meth:`run` raises it.
+        """
         plan, link = self._plan, self._link
+        for other, _ in then:
+            if (other.axis, other.channel) != (plan.axis, plan.channel):
+                raise ValueError("chained experiments must be of the same axis and channel")
         record = RunRecord(
             axis=plan.axis,
             vehicle_system_id=link.identity.system_id,
@@ -80,44 +107,88 @@ class RelayExperiment:
             started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
         )
         rec = Recorder(record, self._record_path)
+        recs = [rec]
+        finished: list[tuple[Recorder, LimitCycle, StopReason]] = []
         reason_aborted: str | None = None
         try:
             self._precheck(rec)
-            if start_at_setpoint(link, plan, rec.record):  # depth: to the setpoint in ALT_HOLD first (issue 13)
+            if plan.depth_start == "band" and not spec(plan.axis).wrapped:  # depth: where it is, if safe
+                self._relay_setpoint = start_in_band(link, plan, rec.record)
+                if self._relay_setpoint is not None:  # the envelope guard's approach rule is about this setpoint
+                    self._guard = SampleGuard(link, replace(plan, setpoint=self._relay_setpoint))
+                rec.journal("approach_s", "notes")
+            elif start_at_setpoint(link, plan, rec.record):  # depth: to the setpoint in ALT_HOLD first (issue 13)
                 rec.journal("approach_s", "notes")
             with OverrideSession(link, [plan.channel]) as session:
                 self._session = session
                 self._settle(rec)
-                cycle, reason = self._relay(rec)
-            record.outcome = "complete"
-            record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}, stopped by {reason}"
-            self._note_release(record)
-            return ExperimentResult(
-                record=record,
-                record_path=self._record_path,
-                limit_cycle=cycle,
-                stop_reason=reason,
-                release_confirmed=record.release_confirmed,
-            )
+                sign = +1
+                for number, (next_plan, next_path) in enumerate([(plan, self._record_path), *then]):
+                    if number > 0:
+                        self._plan = next_plan
+                        rec = self._chained(rec, next_plan, next_path)
+                        recs.append(rec)
+                    cycle, reason, sign = self._relay(rec, sign)
+                    rec.record.outcome = "complete"
+                    rec.record.message = f"{cycle.cycles_used} cycles, steady={cycle.steady}, stopped by {reason}"
+                    finished.append((rec, cycle, reason))
+            results = []
+            for done, cycle, reason in finished:
+                self._note_release(done.record)
+                results.append(ExperimentResult(record=done.record, record_path=done.path, limit_cycle=cycle,
+                                                stop_reason=reason, release_confirmed=done.record.release_confirmed))
+            return results
         except ExperimentAbort as abort:
             reason_aborted = abort.reason
-            self._mark_aborted(record, abort.reason, str(abort))
-            abort.args = (record.message,)  # with the release outcome when it was not confirmed
-            abort.release_confirmed = record.release_confirmed
+            self._mark_aborted(rec.record, abort.reason, str(abort))
+            abort.args = (rec.record.message,)  # with the release outcome when it was not confirmed
+            abort.release_confirmed = rec.record.release_confirmed
             raise
         except KeyboardInterrupt:
-            self._mark_aborted(record, AbortReason.INTERRUPTED, "interrupted by the user (Ctrl-C or SIGTERM)")
+            self._mark_aborted(rec.record, AbortReason.INTERRUPTED, "interrupted by the user (Ctrl-C or SIGTERM)")
             raise
         except LinkError as exc:
-            self._mark_aborted(record, AbortReason.LINK_LOST, f"link lost during the {plan.axis} experiment: {exc}")
-            raise ExperimentAbort(AbortReason.LINK_LOST, record.message, record.release_confirmed) from exc
+            self._mark_aborted(rec.record, AbortReason.LINK_LOST,
+                               f"link lost during the {plan.axis} experiment: {exc}")
+            raise ExperimentAbort(AbortReason.LINK_LOST, rec.record.message, rec.record.release_confirmed) from exc
         finally:
             if self._session is not None:
                 self._session.release()  # idempotent; the session's exit already did it on every path
             if reason_aborted != AbortReason.PILOT:  # the pilot has the vehicle: leave its mode alone
                 self._restore_mode(self._mode_before)
-            self._close_rate_watch(rec)
-            rec.save()
+            self._close_rate_watch(recs)
+            for each in recs:
+                if each is not rec and each.record.release_confirmed is None:
+                    self._note_release(each.record)  # a chain ended by a later abort: the earlier ones' release
+                each.save()
+
+    def _chained(self, before: Recorder, plan: ExperimentPlan, path: Path | None) -> Recorder:
+        """The record of an experiment chained to ``before`` (:meth:`run_chain`), its history copied in."""
+        prev = before.record
+        record = RunRecord(
+            axis=plan.axis, vehicle_system_id=prev.vehicle_system_id, hysteresis=plan.relay.hysteresis,
+            relay_amplitude=plan.relay.amplitude, relay_offset=plan.relay.offset, setpoint=prev.setpoint,
+            started_utc=datetime.now(UTC).isoformat(timespec="seconds"), telemetry_rate_hz=prev.telemetry_rate_hz,
+            echo_channel=prev.echo_channel, pilot_watch=prev.pilot_watch,
+        )  # fmt: skip
+        rec = Recorder(record, path)
+        t_end = prev.time_s[-1]
+        first = next(i for i, t in enumerate(prev.time_s) if t >= t_end - CHAIN_HISTORY_S)
+        for i in range(first, len(prev.time_s)):
+            rec.sample(prev.time_s[i], prev.value[i], prev.rate[i], prev.error[i], prev.command[i])
+        # The switch the previous experiment stopped at (its last sample) opens this one's first, discarded cycle:
+        # the relay phase starts one sample before it, so no half period is lost waiting for a switch of our own.
+        level = [u - prev.relay_offset for u in prev.command[-2:]]
+        handover = len(level) == 2 and level[0] * level[1] < 0.0
+        record.relay_start_index = len(record.time_s) - (2 if handover else 0)
+        text = (f"chained to the experiment before it in flight (x_a {prev.hysteresis:.4g} → "
+                f"{plan.relay.hysteresis:.4g}, C {prev.relay_amplitude:.3g} → {plan.relay.amplitude:.3g}, same "
+                f"setpoint): the samples before the relay start are that experiment's last "
+                f"{t_end - prev.time_s[first]:.2f} s")
+        log.info("%s", text)
+        record.notes.append(text)
+        rec.journal("setpoint", "relay_start_index", "echo_channel", "telemetry_rate_hz", "pilot_watch", "notes")
+        return rec
 
     # -- phases ---------------------------------------------------------------------------------------
 
@@ -186,19 +257,21 @@ class RelayExperiment:
             if elapsed >= plan.settle_s:
                 break
             sample = self._guard.next_sample()
-        if plan.setpoint is None:
-            record.setpoint = sample.value
+        record.setpoint = sample.value if self._relay_setpoint is None else self._relay_setpoint
         record.relay_start_index = len(record.time_s)
         rec.journal("setpoint", "relay_start_index", "echo_channel", "telemetry_rate_hz", "pilot_watch")
 
-    def _relay(self, rec: Recorder) -> tuple[LimitCycle, StopReason]:
-        """The relay on the error about the setpoint, until a stop rule holds (ExperimentPlan)."""
+    def _relay(self, rec: Recorder, sign: int = +1) -> tuple[LimitCycle, StopReason, int]:
+        """The relay on the error about the setpoint, until a stop rule holds (ExperimentPlan); the limit cycle,
+        why it stopped, and the relay's output sign at the end (``sign``: at the start, for a chain)."""
         plan, record = self._plan, rec.record
         axis = spec(plan.axis)
-        relay = HysteresisRelay(plan.relay)
+        relay = HysteresisRelay(plan.relay, initial_sign=sign)
         tracker = LimitCycleTracker(plan.relay, plan.min_cycles, plan.steady_tol, plan.discard_cycles,
                                     extend_while_drifting=plan.extend_while_drifting)  # fmt: skip
         setpoint = record.setpoint
+        for i in range(record.relay_start_index, len(record.time_s)):  # a chain's handover switch (_chained)
+            tracker.add(record.time_s[i], record.error[i], record.command[i])
         start: float | None = None
         if self._rate is not None:
             self._rate.phase = "relay"
@@ -232,15 +305,15 @@ class RelayExperiment:
                 if tracker.steady:
                     cycle = self._analyze(record)
                     if cycle is not None and cycle.steady:
-                        return cycle, StopReason.STEADY
+                        return cycle, StopReason.STEADY, relay.sign
                 if self._evidence_enough(record, tracker.cycles):
                     cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles)
                     if cycle is not None:
-                        return cycle, StopReason.EVIDENCE
+                        return cycle, StopReason.EVIDENCE, relay.sign
                 if plan.max_cycles is not None and tracker.cycles >= plan.discard_cycles + plan.max_cycles:
                     cycle = self._analyze(record, min_cycles=min(plan.min_cycles, plan.max_cycles))
                     if cycle is not None:
-                        return cycle, StopReason.MAX_CYCLES
+                        return cycle, StopReason.MAX_CYCLES, relay.sign
             if elapsed >= plan.max_duration_s:
                 limit_cycle = self._analyze(record)
                 if limit_cycle is None:
@@ -256,7 +329,7 @@ class RelayExperiment:
                 if drift_note is not None:  # issue 13: it never became stationary
                     log.warning("%s", drift_note)
                     record.notes.append(drift_note)
-                return limit_cycle, StopReason.TIME_LIMIT
+                return limit_cycle, StopReason.TIME_LIMIT, relay.sign
 
     # -- helpers --------------------------------------------------------------------------------------
 
@@ -289,25 +362,31 @@ class RelayExperiment:
         if status == "lost":
             raise ExperimentAbort(AbortReason.TELEMETRY_RATE, watch.lost_message())
 
-    def _close_rate_watch(self, rec: Recorder) -> None:
-        """Put the rate episodes in the record; each in the relay phase also in its notes (it shaped the data)."""
-        watch, record = self._rate, rec.record
+    def _close_rate_watch(self, recs: Sequence[Recorder]) -> None:
+        """Put the rate episodes in the records (a chain's: each the episodes overlapping its time, the first also
+        those before it); each in the relay phase also in its notes (it shaped the data)."""
+        watch = self._rate
         if watch is None:
             return
-        record.rate_episodes = list(watch.close())
-        t0 = record.time_s[0] if record.time_s else 0.0
-        for ep in record.rate_episodes:
-            if ep.phase != "relay":
-                continue
-            back = "never came back" if ep.end_s is None else f"back after {ep.end_s - ep.start_s:.2f} s"
-            record.notes.append(
-                f"{ep.message} came too slowly in the relay phase: a {ep.longest_gap_s:.2f} s gap at t = "
-                f"{ep.start_s - t0:.1f} s ({ep.lowest_hz:.1f} Hz, {ep.rate_before_hz:.0f} Hz before), {back} "
-                f"({ep.requests} request(s)); the cycles around it have fewer samples. Another ground station or "
-                "a router is probably resetting the stream rates (README: Tuning a real vehicle)"
-            )
-        if record.rate_episodes:
-            rec.journal("rate_episodes", "notes")
+        episodes = list(watch.close())
+        for number, rec in enumerate(recs):
+            record = rec.record
+            t0 = record.time_s[0] if record.time_s else 0.0
+            t1 = record.time_s[-1] if record.time_s else math.inf
+            record.rate_episodes = [ep for ep in episodes if len(recs) == 1 or (
+                ep.start_s <= t1 and (number == 0 or ep.end_s is None or ep.end_s >= t0))]
+            for ep in record.rate_episodes:
+                if ep.phase != "relay":
+                    continue
+                back = "never came back" if ep.end_s is None else f"back after {ep.end_s - ep.start_s:.2f} s"
+                record.notes.append(
+                    f"{ep.message} came too slowly in the relay phase: a {ep.longest_gap_s:.2f} s gap at t = "
+                    f"{ep.start_s - t0:.1f} s ({ep.lowest_hz:.1f} Hz, {ep.rate_before_hz:.0f} Hz before), {back} "
+                    f"({ep.requests} request(s)); the cycles around it have fewer samples. Another ground station "
+                    "or a router is probably resetting the stream rates (README: Tuning a real vehicle)"
+                )
+            if record.rate_episodes:
+                rec.journal("rate_episodes", "notes")
 
     def _analyze(self, record: RunRecord, min_cycles: int | None = None) -> LimitCycle | None:
         i0 = record.relay_start_index
