@@ -6,7 +6,8 @@ Per case the bundled simulator (lock-step, speedup 20) runs the sim profile of t
 profile, with the start changed in a temporary copy (``initial_depth_m`` or ``initial_heading_deg``), and the
 real command line runs ``tune-yaw|tune-depth --arm --verify --telemetry-rate HZ`` against it. Vehicle time is
 read from the records: each experiment's depth approach in ALT_HOLD (``approach_s``) plus its recorded time
-(settle + relay, transitions included), summed over the experiments. Time the simulator runs free between
+(settle + relay, transitions included; a chained experiment's copy of the one before's last second counted
+once), summed over the experiments. Time the simulator runs free between
 phases (no override held: the companion connecting, analysing, writing) and the verification step are not
 counted; the verification's NISE is shown.
 
@@ -86,13 +87,15 @@ def run(case: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
         records = [json.loads(p.read_text()) for p in sorted((tmp / "out").glob("*.record.json"))]
         report = json.loads((tmp / "report.json").read_text()) if (tmp / "report.json").exists() else {}
     per = []
+    end = -math.inf  # a chained record begins with the last second of the one before: counted once
     for r in records:
         t = r["time_s"]
-        per.append({"approach_s": r.get("approach_s") or 0.0, "recorded_s": t[-1] - t[0] if t else 0.0,
+        per.append({"approach_s": r.get("approach_s") or 0.0, "recorded_s": t[-1] - max(t[0], end) if t else 0.0,
                     "relay_s": t[-1] - t[r["relay_start_index"]] if len(t) > r["relay_start_index"] else 0.0,
                     "at": -r["setpoint"] if axis == "depth" and r.get("setpoint") is not None else None,
                     "stop": r.get("message", "").rsplit("stopped by ", 1)[-1] if r.get("outcome") == "complete"
                     else r.get("abort_reason")})
+        end = t[-1] if t else end
     ver = report.get("verification") or {}
     return {**case, "start_value": value, "code": proc.returncode, "experiments": per,
             "vehicle_s": sum(e["approach_s"] + e["recorded_s"] for e in per),

@@ -96,7 +96,7 @@ class AxisProfile(_Strict):
     model_function: ModelFunctionKind = "bessel"
     omega0_rad_s: Annotated[float, Field(gt=0, le=OMEGA0_MAX_RAD_S)] | Literal["auto"]
     """Model function frequency [rad/s], or "auto": chosen for the identified plant (selfosc_mav.design.omega0)."""
-    settle_s: float = Field(default=2.0, ge=0, le=600)
+    settle_s: float = Field(default=1.0, ge=0, le=600)
     """Seconds of settling before each relay experiment (at most 10 min)."""
     max_duration_s: float = Field(default=60.0, gt=0, le=MAX_DURATION_LIMIT_S)
     """Time limit of one relay experiment [s] (at most 1 h: the relay must not run unattended for longer)."""

@@ -55,10 +55,11 @@ APPROACH_RESEND_S = 1.0
 BAND_MARGIN_HYSTERESES = 3.0
 #: ... and at least this [m] (a small hysteresis does not make a small oscillation on a slow vehicle).
 BAND_MARGIN_MIN_M = 1.0
-#: A vehicle this near [m] the safe band is driven in by the relay itself (its transit, a second or two at the
-#: relay's thrust, is the first cycle that is discarded anyway); farther, by the depth hold. An untuned depth hold
-#: takes 10-25 s to settle within APPROACH_TOL_M of a target 2 m away (FALCON in the simulator).
-RELAY_TRANSIT_M = 2.0
+#: A vehicle this near [m] the safe band (any start inside the bundled envelopes, or a vehicle floating at the
+#: surface) is driven in by the relay itself: its transit, a few seconds at the relay's thrust, falls in the first
+#: cycle, which is discarded anyway. Farther, the depth hold takes it: an untuned hold took 12-25 s to settle within
+#: APPROACH_TOL_M of a target 2 m away (FALCON and BlueROV2 in the simulator).
+RELAY_TRANSIT_M = 3.0
 #: LOCAL_POSITION_NED rate asked for, to know ArduSub's home-vs-origin depth offset [Hz].
 APPROACH_FRAME_RATE_HZ = 10.0
 

@@ -122,7 +122,9 @@ class RelayExperiment:
             with OverrideSession(link, [plan.channel]) as session:
                 self._session = session
                 self._settle(rec)
-                sign = +1
+                # low first: the first switch is then the one to high that opens a cycle (cycles run high → high,
+                # limit_cycle), so no half period passes before the discarded cycle begins (issue 13's time)
+                sign = -1
                 for number, (next_plan, next_path) in enumerate([(plan, self._record_path), *then]):
                     if number > 0:
                         self._plan = next_plan
@@ -261,7 +263,7 @@ class RelayExperiment:
         record.relay_start_index = len(record.time_s)
         rec.journal("setpoint", "relay_start_index", "echo_channel", "telemetry_rate_hz", "pilot_watch")
 
-    def _relay(self, rec: Recorder, sign: int = +1) -> tuple[LimitCycle, StopReason, int]:
+    def _relay(self, rec: Recorder, sign: int = -1) -> tuple[LimitCycle, StopReason, int]:
         """The relay on the error about the setpoint, until a stop rule holds (ExperimentPlan); the limit cycle,
         why it stopped, and the relay's output sign at the end (``sign``: at the start, for a chain)."""
         plan, record = self._plan, rec.record
@@ -388,7 +390,8 @@ class RelayExperiment:
             if record.rate_episodes:
                 rec.journal("rate_episodes", "notes")
 
-    def _analyze(self, record: RunRecord, min_cycles: int | None = None) -> LimitCycle | None:
+    def _analyze(self, record: RunRecord, min_cycles: int | None = None,
+                 discard: int | None = None) -> LimitCycle | None:  # fmt: skip
         i0 = record.relay_start_index
         try:
             return analyze_limit_cycle(
@@ -396,14 +399,14 @@ class RelayExperiment:
                 record.error[i0:],
                 record.command[i0:],
                 settings=self._plan.relay,
-                discard_cycles=self._plan.discard_cycles,
+                discard_cycles=self._plan.discard_cycles if discard is None else discard,
                 min_cycles=min_cycles or self._plan.min_cycles,
                 steady_tol=self._plan.steady_tol,
             )
         except IdentificationError:
             return None
 
-    def _evidence_enough(self, record: RunRecord, cycles: int) -> bool:
+    def _evidence_enough(self, record: RunRecord, cycles: int, discard: int | None = None) -> bool:
         """Whether the estimates are already confident enough to stop (see ExperimentPlan.evidence_*).
 
         The relative standard error of the mean of the per-cycle describing-function estimates (eqs. 3–5)
@@ -411,9 +414,10 @@ class RelayExperiment:
         """
         plan = self._plan
         n_min = plan.evidence_min_cycles
-        if n_min is None or cycles < plan.discard_cycles + n_min:
+        discard = plan.discard_cycles if discard is None else discard
+        if n_min is None or cycles < discard + n_min:
             return False
-        cycle = self._analyze(record, min_cycles=n_min)
+        cycle = self._analyze(record, min_cycles=n_min, discard=discard)
         if cycle is None:
             return False
         try:
