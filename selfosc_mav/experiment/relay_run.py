@@ -128,6 +128,8 @@ class RelayExperiment:
                 for number, (next_plan, next_path) in enumerate([(plan, self._record_path), *then]):
                     if number > 0:
                         self._plan = next_plan
+                        # its own envelope, about the setpoint in use (the one before's inside it)
+                        self._guard = SampleGuard(link, replace(next_plan, setpoint=rec.record.setpoint))
                         rec = self._chained(rec, next_plan, next_path)
                         recs.append(rec)
                     cycle, reason, sign = self._relay(rec, sign)
