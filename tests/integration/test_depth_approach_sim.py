@@ -4,6 +4,7 @@ the vehicle's own ALT_HOLD (issue 13), then runs its relay from the setpoint in 
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -26,7 +27,9 @@ def test_falcon_heave_starts_its_relay_at_the_setpoint(selfosc_sim: SimFactory, 
     sim = selfosc_sim("--profile", str(tmp_path / "falcon-deep.toml"), lockstep=True, speedup=20)
     link = MavlinkLink.connect(f"udpout:{sim.address}", timeout_s=10.0)
     try:
-        plan = experiment_plans(load_profile("falcon"), "heave", arm=True)[0]  # type: ignore[arg-type]
+        # the profile's default start ("band") would oscillate at 10 m: the setpoint policy is what is tested here
+        plan = replace(experiment_plans(load_profile("falcon"), "heave", arm=True)[0],  # type: ignore[arg-type]
+                       depth_start="setpoint")
         record = RelayExperiment(link, plan, tmp_path / "exp1.record.json").run().record
         mode = link.status().custom_mode
     finally:

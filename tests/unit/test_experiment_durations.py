@@ -103,7 +103,7 @@ def test_an_abort_in_the_chained_experiment_keeps_the_first_record_complete(tmp_
     # the second relay's excursion (about 24°) is beyond its envelope's 15°: it aborts
     second = replace(first, relay=RelaySettings(math.radians(20.0), 0.5),
                      envelope=Envelope(max_excursion_rad=math.radians(15.0)))
-    with pytest.raises(Exception, match="excursion|heading"):
+    with pytest.raises(Exception, match=r"excursion|heading"):
         RelayExperiment(link, first, tmp_path / "1.json").run_chain([(second, tmp_path / "2.json")])
     r1, r2 = (RunRecord.load(tmp_path / f"{n}.json") for n in (1, 2))
     assert (r1.outcome, r2.outcome, r2.abort_reason) == ("complete", "aborted", "excursion")

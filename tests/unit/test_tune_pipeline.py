@@ -133,17 +133,22 @@ def test_aborted_experiment_writes_nothing(tmp_path: Path) -> None:
     assert records, "the record of the aborted run must be saved"
 
 
-def test_unconfirmed_release_stops_the_tune_before_anything_is_written(tmp_path: Path) -> None:
-    # the vehicle may still apply the last relay command: no second experiment, no write, the record kept
+@pytest.mark.parametrize("chained", [True, False])
+def test_unconfirmed_release_stops_the_tune_before_anything_is_written(tmp_path: Path, chained: bool) -> None:
+    # the vehicle may still apply the last relay command: nothing more is done to it (unchained: no second
+    # experiment; chained: the one release came after both), no write, the records kept
     link = falcon_link()
     link.inject_release_unconfirmed()
+    profile = load_profile("falcon")
+    profile = profile.model_copy(update={"yaw": profile.yaw.model_copy(update={"chain_experiments": chained})})
     with pytest.raises(ExperimentAbort) as caught:
-        tune(link, load_profile("falcon"), TuneOptions(axis="yaw", out_dir=tmp_path))
+        tune(link, profile, TuneOptions(axis="yaw", out_dir=tmp_path))
     assert caught.value.reason == "release_unconfirmed" and caught.value.release_confirmed is False
     assert "override release NOT confirmed" in str(caught.value)
     assert link.param_writes == []
-    [record] = sorted(tmp_path.glob("*-exp*.record.json"))
-    assert json.loads(record.read_text())["release_confirmed"] is False
+    records = sorted(tmp_path.glob("*-exp*.record.json"))
+    assert len(records) == (2 if chained else 1)
+    assert all(json.loads(r.read_text())["release_confirmed"] is False for r in records)
 
 
 def test_restore_puts_backup_back(tmp_path: Path) -> None:
