@@ -55,11 +55,12 @@ APPROACH_RESEND_S = 1.0
 BAND_MARGIN_HYSTERESES = 3.0
 #: ... and at least this [m] (a small hysteresis does not make a small oscillation on a slow vehicle).
 BAND_MARGIN_MIN_M = 1.0
-#: A vehicle this near [m] the safe band (any start inside the bundled envelopes, or a vehicle floating at the
-#: surface) is driven in by the relay itself: its transit, a few seconds at the relay's thrust, falls in the first
-#: cycle, which is discarded anyway. Farther, the depth hold takes it: an untuned hold took 12-25 s to settle within
-#: APPROACH_TOL_M of a target 2 m away (FALCON and BlueROV2 in the simulator).
-RELAY_TRANSIT_M = 3.0
+#: A vehicle this near [m] the safe band (any start inside the bundled envelopes, after the drift of a vehicle
+#: left at neutral while the companion connects, or one floating at the surface) is driven to the band's edge by
+#: the relay itself: its transit, a few seconds at the relay's thrust (FALCON heave at C = 200 N: about 1 m/s),
+#: falls in the first cycle, which is discarded anyway. Farther, the depth hold takes it: an untuned hold took
+#: 12-25 s to settle within APPROACH_TOL_M of a target 2-3 m away (FALCON and BlueROV2 in the simulator).
+RELAY_TRANSIT_M = 5.0
 #: LOCAL_POSITION_NED rate asked for, to know ArduSub's home-vs-origin depth offset [Hz].
 APPROACH_FRAME_RATE_HZ = 10.0
 
@@ -85,11 +86,14 @@ def approach_timeout_s(distance_m: float, max_duration_s: float) -> float:
 
 
 def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str],
-                      then: str = "the relay starts from there") -> Approach | None:  # fmt: skip
+                      then: str = "the relay starts from there",
+                      within: tuple[float, float] | None = None) -> Approach | None:  # fmt: skip
     """Take a heave experiment's vehicle to its setpoint depth in ALT_HOLD (module docstring).
 
     None when there is nothing to do: a yaw plan, no setpoint depth, or the vehicle already there and still.
-    ``then``: what starts from where the vehicle is when it does not get there (for the note).
+    ``then``: what starts from where the vehicle is when it does not get there (for the note). ``within``: depths
+    [m] (low, high) where the approach is done once the vehicle is slow, instead of APPROACH_TOL_M about the
+    setpoint (the safe band of :func:`start_in_band`: no need to wait for an untuned hold to settle).
     Leaves the vehicle in ALT_HOLD (the caller switches to MANUAL). Raises ExperimentAbort (the reasons of
     the verification step's guards) when the pilot takes over, the link or its rate is lost, or the vehicle
     leaves the envelope.
@@ -140,7 +144,9 @@ def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str],
                 if sample.time_s - sent_at >= APPROACH_RESEND_S:
                     link.set_depth_target(target)
                     sent_at = sample.time_s
-                close = abs(-sample.value - target) <= APPROACH_TOL_M and abs(sample.rate) <= APPROACH_SPEED_M_S
+                near = (abs(-sample.value - target) <= APPROACH_TOL_M if within is None
+                        else within[0] <= -sample.value <= within[1])
+                close = near and abs(sample.rate) <= APPROACH_SPEED_M_S
                 still_since = (still_since if still_since is not None else sample.time_s) if close else None
                 elapsed = sample.time_s - t0
                 if still_since is not None and sample.time_s - still_since >= APPROACH_STILL_S:
@@ -213,16 +219,17 @@ def start_in_band(link: VehicleLink, plan: ExperimentPlan, record: RunRecord) ->
         return None
     middle = 0.5 * (low + high)
     target = min(max(start, min(low + APPROACH_TOL_M, middle)), max(high - APPROACH_TOL_M, middle))
-    if abs(target - start) <= RELAY_TRANSIT_M:
-        text = (f"the vehicle was at {start:.2f} m, outside {band}: the relay drives it to {target:.2f} m and "
-                "oscillates there (nearer than the depth hold would settle)")
+    edge = min(max(start, low), high)  # the relay goes where it is sent: no tolerance needed
+    if abs(edge - start) <= RELAY_TRANSIT_M:
+        text = (f"the vehicle was at {start:.2f} m, outside {band}: the relay drives it to {edge:.2f} m and "
+                "oscillates there (sooner than the depth hold would settle)")
         log.info("%s", text)
         record.notes.append(text)
-        return -target
+        return -edge
     record.notes.append(f"the vehicle was at {start:.2f} m, outside {band}: the depth hold takes it to "
                         f"{target:.2f} m")
     approach = approach_setpoint(link, replace(plan, setpoint=-target), record.notes,
-                                 then="the relay drives it the rest of the way")
+                                 then="the relay drives it the rest of the way", within=(low, high))
     if approach is None:  # it came within the tolerance and was still by the time we looked again
         return None
     record.approach_s = approach.duration_s

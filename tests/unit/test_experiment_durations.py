@@ -49,20 +49,22 @@ def test_inside_the_band_the_relay_oscillates_where_the_vehicle_is(tmp_path: Pat
 
 
 def test_near_the_band_the_relay_drives_the_vehicle_in() -> None:
-    link = HoldingFake(depth_m=29.8)  # below the band's 28.5 m, 1.8 m from its inner target
+    link = HoldingFake(depth_m=30.3)  # 1.8 m below the band's 28.5 m (outside the envelope, within 0.5 m of it)
     record = RelayExperiment(link, heave_plan()).run().record
     assert record.outcome == "complete" and record.approach_s is None and not link.targets
-    assert -record.setpoint == pytest.approx(28.5 - 0.5)  # APPROACH_TOL_M inside the band's edge
-    assert "the relay drives it to 28.00 m" in record.notes[0]
+    assert -record.setpoint == pytest.approx(28.5)  # the band's edge
+    assert "the relay drives it to 28.50 m" in record.notes[0]
 
 
 def test_far_from_the_band_the_depth_hold_takes_it_in() -> None:
-    link = HoldingFake(depth_m=35.0)  # 7 m below the band (outside the envelope: may come in)
+    link = HoldingFake(depth_m=35.0)  # 6.5 m below the band (outside the envelope: may come in)
     record = RelayExperiment(link, heave_plan()).run().record
     assert record.outcome == "complete"
     assert record.approach_s is not None and record.approach_s > 0.0
     assert {value for _, kind, value in link.targets if kind == "depth_m"} == {28.0}
     assert "depth hold takes it to 28.00 m" in record.notes[0]
+    # done once inside the band and slow, not when settled within APPROACH_TOL_M of 28 m
+    assert -record.value[0] == pytest.approx(28.5, abs=0.3)
     assert link.mode == MODE_MANUAL
 
 
