@@ -96,8 +96,16 @@ def run(case: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
                     "stop": r.get("message", "").rsplit("stopped by ", 1)[-1] if r.get("outcome") == "complete"
                     else r.get("abort_reason")})
         end = t[-1] if t else end
+    # where the tune found the vehicle (the simulator runs free at 20x while the companion connects: a heavy
+    # vehicle may have sunk far from its start by then)
+    found = None
+    for note in records[0]["notes"] if records and axis == "depth" else []:
+        m = re.search(r"the vehicle (?:was at|is at \() ?([0-9.]+) m", note)
+        if m:
+            found = float(m.group(1))
+            break
     ver = report.get("verification") or {}
-    return {**case, "start_value": value, "code": proc.returncode, "experiments": per,
+    return {**case, "start_value": value, "found_m": found, "code": proc.returncode, "experiments": per,
             "vehicle_s": sum(e["approach_s"] + e["recorded_s"] for e in per),
             "nise": ver.get("nise", math.nan), "wall_s": time.monotonic() - t_wall,
             "stderr": proc.stderr[-2000:] if proc.returncode not in (0, 1) else ""}
@@ -124,9 +132,10 @@ def main() -> None:
              for p in args.profiles for a in args.axes
              for s in (args.starts or (DEPTH_STARTS if a == "depth" else YAW_STARTS))
              if s in (DEPTH_STARTS if a == "depth" else YAW_STARTS) for r in args.rates]
-    print("| profile | axis | start | Hz | exit | per experiment: [at m] approach + recorded (relay) [s], stop | "
-          "vehicle s | NISE | wall s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| profile | axis | start | found at | Hz | exit | per experiment: [at m] approach + recorded (relay) [s], "
+          "stop "
+          "| vehicle s | NISE | wall s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     with ThreadPoolExecutor(max_workers=max(args.jobs, 1)) as pool:
         for res in pool.map(lambda c: run(c, args), cases):
@@ -136,7 +145,8 @@ def main() -> None:
                             for e in res["experiments"])
             unit = "m" if res["axis"] == "depth" else "°"
             flag = "" if res["vehicle_s"] <= TARGET_S[res["axis"]] else " **over**"
-            print(f"| {res['profile']} | {res['axis']} | {res['start']} ({res['start_value']:g} {unit}) | "
+            found = f"{res['found_m']:.1f} m" if res["found_m"] is not None else "—"
+            print(f"| {res['profile']} | {res['axis']} | {res['start']} ({res['start_value']:g} {unit}) | {found} | "
                   f"{res['rate']:g} | {res['code']} | {per} | {res['vehicle_s']:.1f}{flag} | "
                   f"{100 * res['nise']:.2f} % | {res['wall_s']:.0f} |", flush=True)
             if res["stderr"]:
