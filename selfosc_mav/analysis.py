@@ -177,8 +177,15 @@ def record_echo_delay(record: RunRecord) -> EchoDelay | None:
     if record.echo_channel is None or not record.echo_time_s:
         return None
     pwm = [command_to_pwm(u) for u in record.command]
-    return echo_delay(switch_times(record.time_s, pwm, record.relay_start_index), record.echo_time_s,
-                      record.echo_pwm_us)
+    # A chained record's relay phase opens with the experiment before's switch, then this one's amplitude at the
+    # next sample (RelayExperiment.run_chain): the old level lasts one sample, too short to be echoed, and
+    # locating it would give a delay of the next reported change. Switches count from this record's own level on.
+    i0, n = record.relay_start_index, len(record.command)
+    tol = 2.5 / 400.0  # PWM rounding (1 µs of the 400 µs half range) with room
+    own = next((i for i in range(i0, n)
+                if abs(abs(record.command[i] - record.relay_offset) - record.relay_amplitude) <= tol), i0)
+    start = own + 1 if own > i0 else i0
+    return echo_delay(switch_times(record.time_s, pwm, start), record.echo_time_s, record.echo_pwm_us)
 
 
 def declared_map(profile_axis: AxisProfile) -> ThrusterMap | None:
