@@ -106,9 +106,33 @@ def _simulator(command: list[str]) -> Iterator[str | None]:
         sim.kill()  # a no-op once it has exited
 
 
-def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str, Any]:
-    """One simulator (this checkout) with the current, one tune by the companion in ``code_root``."""
-    tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-drift-{case.label}-"))
+def analysis_wall_s(out_dir: Path, profile: str, code_root: Path, timeout_s: float = 1800.0) -> float | None:
+    """Wall seconds of ``selfosc-mav analyze`` on the run's records: what the user waits for after the relay.
+
+    The tune itself interleaves the analysis with the lock-stepped experiments, so its own wall time mixes both;
+    the offline re-analysis of the same records is the analysis alone (same code, same records).
+    """
+    records = sorted(out_dir.glob("*.record.json"))
+    if not records:
+        return None
+    started = time.monotonic()
+    try:
+        subprocess.run([sys.executable, "-m", "selfosc_mav", "--profile", profile, "analyze", *map(str, records)],
+                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(code_root)},
+                       cwd=code_root, timeout=timeout_s, check=False)  # fmt: skip
+    except subprocess.TimeoutExpired:
+        return None
+    return time.monotonic() - started
+
+
+def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path | None = None) -> dict[str, Any]:
+    """One simulator (this checkout) with the current, one tune by the companion in ``code_root``.
+
+    ``keep``: a folder under which the run's files (records, report) stay, one sub-folder per case and code.
+    """
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-drift-{case.label}-{Path(code_root).name}-", dir=keep))
     sim_data = tomllib.loads((ROOT / "params" / "sim" / f"{case.profile}.toml").read_text())
     amp = current_amplitude(sim_data, case.axis, relay_amplitude(case.profile, case.axis), case.fraction)
     profile_path = tmp / "sim.toml"
@@ -136,6 +160,7 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str
             row["error"] = f"timeout after {timeout_s:.0f} s (files in {tmp})"
             return row
         row["wall_s"] = time.monotonic() - started
+    row["dir"] = str(tmp)
     if not report_path.exists():
         row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]} (files in {tmp})"
         return row
@@ -151,8 +176,11 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str
         vehicle_s=sum(e["duration_s"] for e in report["experiments"]),
         warned=_warned(tmp / "out", report),
         estimator=report.get("estimator"),
+        exit=done.returncode,
+        analysis_s=analysis_wall_s(tmp / "out", case.profile, code_root),
     )
-    shutil.rmtree(tmp, ignore_errors=True)
+    if keep is None:
+        shutil.rmtree(tmp, ignore_errors=True)
     return row
 
 
@@ -161,17 +189,18 @@ def _pct(v: float | None) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = "| case | code | α | drag | τ ms | stops | vehicle s | warned | estimator |"
+    head = "| case | code | α | drag | τ ms | stops | relay s | warned | estimator | exit | analysis s |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         c: DriftCase = r["case"]
         code = "this" if Path(r["root"]) == ROOT else Path(r["root"]).name
         if "error" in r:
-            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | |")
+            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | | | |")
             continue
         lines.append(
             f"| {c.label} | {code} | {_pct(r['alpha'])} | {100 * r['drag']:.1f}% | {r['delay_ms']:.0f} | "
-            f"{r['stops']} | {r['vehicle_s']:.1f} | {'yes' if r['warned'] else 'no'} | {r['estimator']} |"
+            f"{r['stops']} | {r['vehicle_s']:.1f} | {'yes' if r['warned'] else 'no'} | {r['estimator']} | "
+            f"{r['exit']} | {'—' if r['analysis_s'] is None else format(r['analysis_s'], '.1f')} |"
         )
     ours = [r for r in rows if "error" not in r and Path(r["root"]) == ROOT]
     if ours:
@@ -195,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare-root", type=Path, default=None, help="another checkout run as 'without'")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
+    p.add_argument("--keep", type=Path, default=None, help="keep each run's records and report under this folder")
     args = p.parse_args(argv)
     roots = [ROOT] + ([args.compare_root.resolve()] if args.compare_root else [])
     cases = [DriftCase(prof, axis, seed, args.fraction, args.period)
@@ -203,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} runs, {args.jobs} in parallel", file=sys.stderr, flush=True)
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        rows = list(pool.map(lambda j: run(*j), jobs))
+        rows = list(pool.map(lambda j: run(*j, keep=args.keep), jobs))
     print(table(rows))
     print(f"\n{len(jobs)} runs in {time.monotonic() - started:.0f} s wall")
     if args.json is not None:
