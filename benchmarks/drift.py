@@ -160,6 +160,9 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path 
             row["error"] = f"timeout after {timeout_s:.0f} s (files in {tmp})"
             return row
         row["wall_s"] = time.monotonic() - started
+        if keep is not None:  # what the user saw, for reading the run afterwards
+            (tmp / "tune.stderr").write_text(done.stderr)
+            (tmp / "tune.stdout").write_text(done.stdout)
     row["dir"] = str(tmp)
     if not report_path.exists():
         row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]} (files in {tmp})"
