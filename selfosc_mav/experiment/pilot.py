@@ -16,7 +16,12 @@ segment S of value v began before τ and either
   whatever left S in force has to have been sent within the command path's delay), or
 * no newer segment has yet shown in an echo stamped before τ and S ended less than ``max_stale_s`` before
   τ (the vehicle has not received our newer value yet: a command path slower than W, before its delay is
-  known).
+  known), or
+* S is our newest segment: it is what we command now (the link's keep-alive holds it), however long ago we
+  last answered a sample with it. Vehicle time runs on while the companion is busy (a simulator paced by
+  ``--speedup`` until our override is active, a slow host): a gap of seconds between two of our samples,
+  seen in the first echo after it, is no one else's input (FALCON yaw under a drifting current: 3.6 s of
+  vehicle time between the settle phase's first two samples after a long analysis, taken for a pilot).
 
 W is the larger of ``window_s`` and 1.5 × the longest delay measured so far from switch to echo (plus two
 echo intervals), capped at ``max_stale_s``. Before our first command the vehicle may show anything (what it
@@ -158,7 +163,8 @@ class PilotWatch:
                 age = tau - seg.t_end
                 # what the vehicle had before us ends for good once one of our values showed
                 recent = age <= window and seg.value is not None
-                if recent or (newer_confirmed >= tau and age <= self.max_stale_s):
+                newest = seg is self._segments[-1] and seg.value is not None
+                if recent or newest or (newer_confirmed >= tau and age <= self.max_stale_s):
                     self._confirm(seg, tau)
                     return None
             if seg.confirmed_s is not None:

@@ -286,3 +286,21 @@ def test_refused_echo_allowed_to_run_blind_is_noted(tmp_path: Path) -> None:
     assert result.record.outcome == record.outcome == "complete"
     assert record.pilot_watch is False and record.echo_channel is None
     assert "pilot input on RC4 is NOT watched: the vehicle refused RC_CHANNELS" in record.notes[0]
+
+
+def test_our_newest_value_is_ours_however_long_since_we_last_answered_a_sample() -> None:
+    # FALCON yaw under a drifting current (benchmarks/drift.py, seed 1, before this fix): after a long analysis
+    # the settle phase answered the sample at 4575.825 s with 1500 and the next one only 3.6 s of vehicle time
+    # later (the simulator free-runs at --speedup until our override is active); the echo at 4579.430 s showing
+    # our 1500 was taken for a pilot. Our newest value is what we command now: no staleness bound on it ...
+    watch = PilotWatch(4, window_s=0.5, mismatches=1)
+    watch.sent(4575.825, 1500)
+    assert watch.check([ChannelEcho(4579.430, 1500)]) is None
+    # ... while a value we never sent is still the pilot's, and so is an older value once a newer one showed
+    assert watch.check([ChannelEcho(4579.435, 1620)]) is not None
+    watch2 = PilotWatch(4, window_s=0.5, mismatches=1)
+    watch2.sent(10.0, 1500)
+    watch2.sent(10.005, 1700)
+    assert watch2.check([ChannelEcho(10.05, 1700)]) is None
+    found = watch2.check([ChannelEcho(20.0, 1500)])
+    assert found is not None and found.sent_us == ()
