@@ -106,23 +106,32 @@ def _simulator(command: list[str]) -> Iterator[str | None]:
         sim.kill()  # a no-op once it has exited
 
 
-def analysis_wall_s(out_dir: Path, profile: str, code_root: Path, timeout_s: float = 1800.0) -> float | None:
-    """Wall seconds of ``selfosc-mav analyze`` on the run's records: what the user waits for after the relay.
+def analysis_time_s(out_dir: Path, profile: str, code_root: Path, timeout_s: float = 1800.0
+                    ) -> tuple[float | None, float | None]:  # fmt: skip
+    """(wall, CPU) seconds of ``selfosc-mav analyze`` on the run's records: what the user waits for after the relay.
 
     The tune itself interleaves the analysis with the lock-stepped experiments, so its own wall time mixes both;
-    the offline re-analysis of the same records is the analysis alone (same code, same records).
+    the offline re-analysis of the same records is the analysis alone (same code, same records). CPU seconds
+    (user + system of the child) are the figure that does not depend on how loaded the machine is.
     """
     records = sorted(out_dir.glob("*.record.json"))
     if not records:
-        return None
+        return None, None
     started = time.monotonic()
-    try:
-        subprocess.run([sys.executable, "-m", "selfosc_mav", "--profile", profile, "analyze", *map(str, records)],
-                       capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(code_root)},
-                       cwd=code_root, timeout=timeout_s, check=False)  # fmt: skip
-    except subprocess.TimeoutExpired:
-        return None
-    return time.monotonic() - started
+    child = subprocess.Popen([sys.executable, "-m", "selfosc_mav", "--profile", profile, "analyze", *map(str, records)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=code_root,
+                             env={**os.environ, "PYTHONPATH": str(code_root)})  # fmt: skip
+    deadline = started + timeout_s
+    while True:
+        pid, _status, usage = os.wait4(child.pid, os.WNOHANG)
+        if pid == child.pid:
+            child.returncode = 0  # reaped here: keep Popen from waiting again
+            return time.monotonic() - started, usage.ru_utime + usage.ru_stime
+        if time.monotonic() > deadline:
+            child.kill()
+            child.wait()
+            return None, None
+        time.sleep(0.2)
 
 
 def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path | None = None) -> dict[str, Any]:
@@ -165,7 +174,10 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path 
             (tmp / "tune.stdout").write_text(done.stdout)
     row["dir"] = str(tmp)
     if not report_path.exists():
-        row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]} (files in {tmp})"
+        ends = [f"{d.get('outcome')}/{d.get('abort_reason')}"
+                for d in (json.loads(f.read_text()) for f in sorted((tmp / "out").glob("*.record.json")))]
+        row["error"] = (f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]}; records "
+                        f"{', '.join(ends) or 'none'} (files in {tmp})")  # fmt: skip
         return row
     report = json.loads(report_path.read_text())
     primary = report["experiments"][report["primary_experiment"]]
@@ -180,11 +192,15 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path 
         warned=_warned(tmp / "out", report),
         estimator=report.get("estimator"),
         exit=done.returncode,
-        analysis_s=analysis_wall_s(tmp / "out", case.profile, code_root),
     )
+    row["analysis_s"], row["analysis_cpu_s"] = analysis_time_s(tmp / "out", case.profile, code_root)
     if keep is None:
         shutil.rmtree(tmp, ignore_errors=True)
     return row
+
+
+def _num(v: float | None) -> str:
+    return "—" if v is None else f"{v:.1f}"
 
 
 def _pct(v: float | None) -> str:
@@ -192,18 +208,18 @@ def _pct(v: float | None) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = "| case | code | α | drag | τ ms | stops | relay s | warned | estimator | exit | analysis s |"
+    head = "| case | code | α | drag | τ ms | stops | relay s | warned | estimator | exit | analysis wall s | CPU s |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         c: DriftCase = r["case"]
         code = "this" if Path(r["root"]) == ROOT else Path(r["root"]).name
         if "error" in r:
-            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | | | |")
+            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | | | | |")
             continue
         lines.append(
             f"| {c.label} | {code} | {_pct(r['alpha'])} | {100 * r['drag']:.1f}% | {r['delay_ms']:.0f} | "
             f"{r['stops']} | {r['vehicle_s']:.1f} | {'yes' if r['warned'] else 'no'} | {r['estimator']} | "
-            f"{r['exit']} | {'—' if r['analysis_s'] is None else format(r['analysis_s'], '.1f')} |"
+            f"{r['exit']} | {_num(r['analysis_s'])} | {_num(r['analysis_cpu_s'])} |"
         )
     ours = [r for r in rows if "error" not in r and Path(r["root"]) == ROOT]
     if ours:

@@ -8,15 +8,24 @@ at spacings of the whole record (a linear trend) and of 4, 2 and 1 oscillation p
 period apart have no content at the oscillation's frequency and its harmonics (their spectrum is a sinc²
 with zeros at k/T), so the bias takes the slow part of the record and leaves the limit cycle to the plant.
 
-The rule (:func:`fit_with_varying_bias`):
+The rule (:func:`fit_with_varying_bias`, and :func:`fit_drifting` as the refinement uses it):
 
 1. Gate: the per-cycle δ of eq. (6), read from the recorded command's switches, drifts beyond tolerance and
    noise (:func:`selfosc_mav.ident.drift.assess_drift`). A stationary record keeps today's constant-δ fit,
    bit for bit, at no cost.
-2. Evidence: each spacing, coarse to fine, is fitted (lag and delay as the constant fit chose) and replaces
-   the best so far only if its F statistic ΔSSR/Δp / (SSR/dof) ≥ :data:`BIAS_MIN_F` *and* it lowers the sum
-   of squared residuals by at least :data:`BIAS_MIN_GAIN` (the samples are correlated, so the F statistic
-   alone overstates the evidence).
+2. Evidence: each spacing, coarse to fine, is fitted and replaces the best so far only if its F statistic
+   ΔSSR/Δp / (SSR/dof) ≥ :data:`BIAS_MIN_F` *and* it lowers the sum of squared residuals by at least
+   :data:`BIAS_MIN_GAIN` (the samples are correlated, so the F statistic alone overstates the evidence).
+
+On a record the gate calls drifting, :func:`fit_drifting` fits δ(t) *first*, with the actuator lag and the
+delay decided on that model, and the constant-δ fit only as the evidence's reference (pure delay, one
+Levenberg–Marquardt run from the describing function). The full constant-δ search (the lag's three starts
+and the restarts) is run only if the evidence rejects δ(t). Why: under a constant δ the drift reads as
+delay (issue 13: 30–260 ms where there is none), so the lag search of every structure ran on a phantom and
+cost most of the analysis (FALCON yaw, 30 % current: 757 of 832 CPU s of one record's analysis), for a fit
+that the varying bias then replaced. The reference is a worse optimum than the full search's at most (fewer
+evaluations, no lag), so its SSR can only be higher: the F test is then easier to pass than against the
+full search, which the gate (a smooth drift of δ beyond 6 σ of noise) has already made the likely outcome.
 
 Pure.
 """
@@ -38,8 +47,9 @@ from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, RecordSegment, oscillation_period, prepare_segment
 
-__all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "command_cycles", "command_drift", "drifting_output_error",
-           "fit_with_varying_bias", "knots_for"]
+__all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "bias_evidence", "command_cycles", "command_drift",
+           "drifting_output_error", "fit_drifting", "fit_with_varying_bias", "is_drifting", "knots_for",
+           "knotted"]
 
 BiasMode = Literal["auto", "off", "on"]
 #: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
@@ -133,6 +143,72 @@ def _ssr(fit: RefinedFit) -> float:
 
 def _params(fit: RefinedFit) -> int:
     return len(fit.covariance) if fit.covariance is not None else 0
+
+
+def is_drifting(prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:
+    """Whether the varying bias is to be tried: the gate of rule 1 (``"on"``: always; ``"off"``: never)."""
+    if mode not in BIAS_MODES:
+        raise ConfigError(f"bias mode must be one of {BIAS_MODES}, got {mode!r}")
+    if mode == "off" or not prepared:
+        return False
+    return mode == "on" or any(command_drift(p).state == DriftState.DRIFTING for p in prepared)
+
+
+def knotted(prepared: Sequence[PreparedSegment], spacing_periods: float | None = KNOT_PERIODS[0]
+            ) -> list[PreparedSegment]:  # fmt: skip
+    """The records with bias knots ``spacing_periods`` oscillation periods apart (None: one interval), their
+    coefficients started at the per-cycle δ of eq. (6) (:func:`knots_for`)."""
+    period = oscillation_period(list(prepared))
+    spacing = None if spacing_periods is None else spacing_periods * period
+    return [replace(p, bias_knots=knots_for(p, spacing, command_cycles(p)[0])) for p in prepared]
+
+
+def bias_evidence(reference: RefinedFit, candidate: RefinedFit) -> float | None:
+    """Rule 2: the F statistic of ``candidate`` (more parameters) over ``reference`` if it passes, else None."""
+    extra = _params(candidate) - _params(reference)
+    dof = max(candidate.samples - _params(candidate), 1)
+    ssr_ref, ssr_new = _ssr(reference), _ssr(candidate)
+    f_stat = (ssr_ref - ssr_new) / max(extra, 1) / max(ssr_new / dof, 1e-300)
+    if not math.isfinite(f_stat) or f_stat < BIAS_MIN_F or ssr_new > (1.0 - BIAS_MIN_GAIN) * ssr_ref:
+        return None
+    return f_stat
+
+
+def fit_drifting(
+    prepared: Sequence[PreparedSegment], varying: Callable[[list[PreparedSegment]], RefinedFit],
+    reference: Callable[[], RefinedFit], full_constant: Callable[[], RefinedFit],
+) -> RefinedFit:  # fmt: skip
+    """On a drifting record: the δ(t) fit if the evidence keeps it, else the full constant-δ fit (module docstring).
+
+    Parameters
+    ----------
+    prepared : sequence of PreparedSegment
+        The records (without knots).
+    varying : callable
+        ``varying(knotted_records)`` → the δ(t) fit, lag and delay decided on it.
+    reference : callable
+        The cheap constant-δ fit the evidence compares against.
+    full_constant : callable
+        The constant-δ fit as on a stationary record (only called if the evidence rejects δ(t)).
+    """
+    records = knotted(prepared)
+    counts = "+".join(str(p.bias_knots.count) for p in records if p.bias_knots is not None)
+    try:
+        candidate = varying(records)
+    except IdentificationError:
+        return full_constant()  # a failed candidate is no evidence
+    try:
+        ref = reference()
+    except IdentificationError:
+        ref = None
+    f_stat = bias_evidence(ref, candidate) if ref is not None else None
+    if f_stat is None:
+        return full_constant()
+    evaluations = candidate.evaluations + (ref.evaluations if ref is not None else 0)
+    return candidate.model_copy(update={
+        "message": f"{candidate.message}; varying bias: knots every {KNOT_PERIODS[0]:g} periods ({counts} "
+                   f"coefficients, F = {f_stat:.0f} against the constant δ)",
+        "evaluations": evaluations})  # fmt: skip
 
 
 def fit_with_varying_bias(

@@ -35,7 +35,7 @@ from typing import Any, Literal
 
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
-from selfosc_mav.ident.bias import BiasMode, fit_with_varying_bias
+from selfosc_mav.ident.bias import BiasMode, fit_drifting, is_drifting, knotted
 from selfosc_mav.ident.forward_model import simulate_response
 from selfosc_mav.ident.output_error import fit_output_error
 from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
@@ -174,6 +174,7 @@ def refine(
              "lag_s": lag_s}  # fmt: skip
     common = (fit_delay, tau_max, period, h_max, max_evaluations, lag,
               delay_s if known_delay_s is None else known_delay_s)  # fmt: skip
+    drifting = is_drifting(prepared, bias)
     if structure == Structure.AFFINE and staged:
         # Start the affine fit where the better single-drag fit ended: the describing-function values each
         # explain the whole drag, and a start between them can end in a local minimum.
@@ -182,7 +183,8 @@ def refine(
             if (k_lin0 if single == Structure.LINEAR else k_quad0) <= 0.0:
                 continue
             try:
-                singles.append(_fit_lag_mode(prepared, single, start, *common))
+                # on a drifting record the singles carry δ(t) too (their constant-δ fits would chase the drift)
+                singles.append(_fit_lag_mode(knotted(prepared) if drifting else prepared, single, start, *common))
             except IdentificationError:
                 continue
         if singles:
@@ -190,11 +192,14 @@ def refine(
             start = {n: best.value(n) for n in PARAMETER_NAMES}
             if not fit_delay:
                 start["delay_s"] = delay_s
-    fit = _fit_lag_mode(prepared, structure, start, *common)
-    # issue 13: a varying bias, with the lag and delay as this fit chose them (ident.bias)
-    varying = partial(fit_output_error, structure=structure, fit_delay=fit_delay, tau_max=tau_max, period=period,
-                      h_max=h_max, max_evaluations=max_evaluations, fit_lag=fit.fitted_lag)  # fmt: skip
-    return fit_with_varying_bias(prepared, fit, lambda pp, st: varying(pp, start=st), bias, start)
+    if drifting:
+        # issue 13: δ(t) first, the lag and delay decided with it; the constant δ as the evidence's reference
+        # (ident.bias.fit_drifting: under a constant δ the drift reads as delay and the lag search is wasted)
+        reference = partial(fit_output_error, prepared, structure, {**start, "lag_s": 0.0}, fit_delay, tau_max,
+                            period, h_max, max_evaluations, max_restarts=1)  # fmt: skip
+        return fit_drifting(prepared, lambda records: _fit_lag_mode(records, structure, start, *common), reference,
+                            lambda: _fit_lag_mode(prepared, structure, start, *common))  # fmt: skip
+    return _fit_lag_mode(prepared, structure, start, *common)
 
 
 def _fit_lag_mode(
