@@ -19,13 +19,14 @@ The rule (:func:`fit_with_varying_bias`, and :func:`fit_drifting` as the refinem
 
 On a record the gate calls drifting, :func:`fit_drifting` fits δ(t) *first*, with the actuator lag and the
 delay decided on that model, and the constant-δ fit only as the evidence's reference (pure delay, one
-Levenberg–Marquardt run from the describing function). The full constant-δ search (the lag's three starts
-and the restarts) is run only if the evidence rejects δ(t). Why: under a constant δ the drift reads as
-delay (issue 13: 30–260 ms where there is none), so the lag search of every structure ran on a phantom and
-cost most of the analysis (FALCON yaw, 30 % current: 757 of 832 CPU s of one record's analysis), for a fit
-that the varying bias then replaced. The reference is a worse optimum than the full search's at most (fewer
-evaluations, no lag), so its SSR can only be higher: the F test is then easier to pass than against the
-full search, which the gate (a smooth drift of δ beyond 6 σ of noise) has already made the likely outcome.
+Levenberg–Marquardt run from the describing function, a small budget of evaluations:
+:data:`selfosc_mav.ident.refine.REFERENCE_EVALUATIONS`, named in the kept fit's message). The full constant-δ
+search (the lag's three starts and the restarts) is run only if the evidence rejects δ(t). Why: under a
+constant δ the drift reads as delay (issue 13: 30–260 ms where there is none), so the lag search of every
+structure ran on a phantom and cost most of the analysis (FALCON yaw, 30 % current, one record: 757 of 832 s
+profiled; 56.7 CPU s before, 11.6 after), for a fit that the varying bias then replaced. A truncated reference
+can only have a higher SSR than its optimum: the F test is then easier to pass than against the full search,
+which the gate (a smooth drift of δ beyond 6 σ of noise) has already made the likely outcome.
 
 Pure.
 """
@@ -207,7 +208,8 @@ def fit_drifting(
     evaluations = candidate.evaluations + (ref.evaluations if ref is not None else 0)
     return candidate.model_copy(update={
         "message": f"{candidate.message}; varying bias: knots every {KNOT_PERIODS[0]:g} periods ({counts} "
-                   f"coefficients, F = {f_stat:.0f} against the constant δ)",
+                   f"coefficients, F = {f_stat:.0f} against the constant δ of {ref.evaluations if ref else 0} "
+                   "evaluations)",
         "evaluations": evaluations})  # fmt: skip
 
 

@@ -70,6 +70,14 @@ LAG_MIN_SIGMA = 3.0
 LAG_MIN_DELAY_FRACTION = 0.005
 
 
+#: Budget of residual evaluations (Levenberg–Marquardt iterations, each with its Jacobian) of the constant-δ
+#: reference on a drifting record (:func:`selfosc_mav.ident.bias.fit_drifting`). Under the drift the constant
+#: fit creeps along its valley for the whole default budget (FALCON yaw, 30 % current: 264 Jacobians, 89 of
+#: 111 CPU s of the record's analysis, profiled) for an SSR that stays several times the varying bias's; a
+#: truncated reference can only have a higher SSR than its optimum, which the evidence rule states.
+REFERENCE_EVALUATIONS = 30
+
+
 def refine(
     segments: RecordSegment | Sequence[RecordSegment],
     *,
@@ -196,7 +204,7 @@ def refine(
         # issue 13: δ(t) first, the lag and delay decided with it; the constant δ as the evidence's reference
         # (ident.bias.fit_drifting: under a constant δ the drift reads as delay and the lag search is wasted)
         reference = partial(fit_output_error, prepared, structure, {**start, "lag_s": 0.0}, fit_delay, tau_max,
-                            period, h_max, max_evaluations, max_restarts=1)  # fmt: skip
+                            period, h_max, min(max_evaluations, REFERENCE_EVALUATIONS), max_restarts=1)  # fmt: skip
         return fit_drifting(prepared, lambda records: _fit_lag_mode(records, structure, start, *common), reference,
                             lambda: _fit_lag_mode(prepared, structure, start, *common))  # fmt: skip
     return _fit_lag_mode(prepared, structure, start, *common)

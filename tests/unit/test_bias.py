@@ -109,3 +109,40 @@ def test_output_error_on_equal_terms_under_a_drift() -> None:
     assert true < 0.2 * wrong  # the truth reproduces the drifting record once the bias is fitted too
     t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=20.0)
     assert drifting_output_error(RecordSegment(t, y, u, i0), a, kl, kq, 0.02, 0.0) is None  # stationary
+
+
+def _fit(rms: float, n_params: int, samples: int = 1000, message: str = "lm") -> object:
+    from selfosc_mav.ident.refined_fit import FitStd, RefinedFit
+
+    zero = FitStd(alpha=0.0, k_lin=0.0, k_quad=0.0, delta=0.0, delay_s=0.0, lag_s=0.0)
+    return RefinedFit(structure="linear", alpha=0.13, k_lin=0.5, k_quad=0.0, delta=0.0, delay_s=0.0, std=zero,
+                      rms_residual=rms, relative_residual=rms, samples=samples, initial_states=((0.0, 0.0),),
+                      success=True, message=message, evaluations=10,
+                      covariance=tuple((0.0,) * n_params for _ in range(n_params)))  # fmt: skip
+
+
+def test_a_drifting_record_runs_the_full_constant_search_only_when_the_evidence_rejects_the_varying_bias() -> None:
+    from selfosc_mav.ident.bias import bias_evidence, fit_drifting
+
+    p = prepare_segment(_drifting_loop(25.0))
+    full = _fit(0.02, 5, message="full constant search")
+
+    def never() -> object:
+        raise AssertionError("the full constant-δ search must not run when δ(t) is kept")
+
+    # δ(t) with 8 more parameters halves the RMS residual: F ≫ 25 and SSR −75 % (rule 2): kept, full search skipped
+    varying = _fit(0.01, 13)
+    kept = fit_drifting([p], lambda records: varying, lambda: _fit(0.02, 5), never)  # type: ignore[arg-type,return-value]
+    assert "varying bias: knots every 4 periods" in kept.message and kept.evaluations == 20
+    assert bias_evidence(_fit(0.02, 5), varying) == pytest.approx((4.0 - 1.0) / 8 / (1.0 / (1000 - 13)), rel=1e-9)  # type: ignore[arg-type]
+    # a δ(t) that lowers the SSR by only 10 % is no evidence (BIAS_MIN_GAIN 20 %): the full constant search decides
+    weak = _fit(0.02 * math.sqrt(0.9), 13)
+    assert fit_drifting([p], lambda records: weak, lambda: _fit(0.02, 5), lambda: full) is full  # type: ignore[arg-type,return-value]
+
+    # a failed δ(t) fit is no evidence either
+    def fails(records: object) -> object:
+        from selfosc_mav.errors import IdentificationError
+
+        raise IdentificationError("diverged")
+
+    assert fit_drifting([p], fails, never, lambda: full) is full  # type: ignore[arg-type,return-value]
