@@ -5,7 +5,9 @@ latency) with a sinusoidal current on the tuned axis, δ(t) = δ + A·sin(2πt/T
 whose amplitude A is a fraction of the relay's force (``--fraction`` 0.3 = 30 % of fs·(f(C) − f(−C))/2 at the
 profile's smallest relay amplitude C), runs ``selfosc-mav tune-yaw``/``tune-depth`` against it and compares the
 report's identified α and drag curve with the simulator's truth (:func:`benchmarks.accuracy.truth`, in
-normalized command units; drag as the RMS curve error over one oscillation, :func:`benchmarks.accuracy.drag_error`).
+normalized command units, or :func:`~benchmarks.accuracy.truth_force_units` when the report's thruster map is
+non-linear and its estimates are in the map's force units, as :func:`benchmarks.accuracy.evaluate` does; drag
+as the RMS curve error over one oscillation, :func:`benchmarks.accuracy.drag_error`).
 
 "with" runs the companion of this checkout; ``--compare-root PATH`` also runs the companion of another
 checkout (e.g. ``/work/main``, without the drift handling) against the same simulator, seed and current, for
@@ -44,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import Case, _dump_toml, drag_error, thruster_map, truth
+from accuracy import Case, _dump_toml, drag_error, mapped, thruster_map, truth, truth_force_units
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = ("falcon", "bluerov2_heavy")
@@ -181,7 +183,11 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path 
         return row
     report = json.loads(report_path.read_text())
     primary = report["experiments"][report["primary_experiment"]]
-    true = truth(Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed), sim_data, primary["relay_amplitude"])
+    bench_case = Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed)
+    # a non-linear thruster map puts the estimates in its force units (accuracy.evaluate): the truth in those too
+    in_force = mapped(report.get("actuator"))
+    true = truth_force_units(bench_case, sim_data) if in_force else truth(bench_case, sim_data,
+                                                                          primary["relay_amplitude"])  # fmt: skip
     est = report["identified"]
     row.update(
         alpha=est["alpha"] / true["alpha"] - 1.0,
