@@ -23,6 +23,7 @@ from selfosc_mav.analysis import (
     analyze_record,
     clear_of_rate_episodes,
     experiment_plans,
+    record_segment,
 )
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.config import AxisProfile, Dialect, ModelFunctionKind, VehicleProfile
@@ -44,6 +45,7 @@ from selfosc_mav.experiment.approach import approach_setpoint
 from selfosc_mav.experiment.plan import ProgressCallback
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import RelayExperiment
+from selfosc_mav.ident.bias import record_drift_note
 from selfosc_mav.ident.limit_cycle import LimitCycle
 from selfosc_mav.link.base import MODE_MANUAL, VehicleLink
 from selfosc_mav.policy import identify
@@ -195,6 +197,10 @@ def analyze_experiment(record: RunRecord, ax: AxisProfile, record_path: Path | N
     ``cycle``: the limit cycle the experiment found, used when nothing was cut.
     """
     notes.extend(f"{label}: {note}" for note in record.notes)
+    # issue 13: a drift the live test no longer saw when the experiment stopped (helper "drift")
+    drift = record_drift_note(record_segment(record), f"the {record.axis} limit cycle", record.notes)
+    if drift is not None:
+        notes.append(f"{label}: {drift}")
     clear, cut = clear_of_rate_episodes(record)
     if cut is not None:
         try:

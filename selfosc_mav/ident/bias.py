@@ -42,7 +42,14 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from selfosc_mav.errors import ConfigError, IdentificationError
-from selfosc_mav.ident.drift import CycleSeries, DriftState, DriftVerdict, assess_drift, measurement_noise
+from selfosc_mav.ident.drift import (
+    CycleSeries,
+    DriftState,
+    DriftVerdict,
+    assess_drift,
+    is_drift_note,
+    measurement_noise,
+)
 from selfosc_mav.ident.forward_model import hermite, simulate_nodes
 from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
 from selfosc_mav.ident.relay import RelaySettings
@@ -50,7 +57,7 @@ from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, RecordSegment,
 
 __all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "bias_evidence", "command_cycles", "command_drift",
            "drifting_output_error", "fit_drifting", "fit_with_varying_bias", "is_drifting", "knots_for",
-           "knotted"]
+           "knotted", "record_drift_note"]
 
 BiasMode = Literal["auto", "off", "on"]
 #: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
@@ -144,6 +151,22 @@ def _ssr(fit: RefinedFit) -> float:
 
 def _params(fit: RefinedFit) -> int:
     return len(fit.covariance) if fit.covariance is not None else 0
+
+
+def record_drift_note(segment: RecordSegment, what: str, notes: Sequence[str]) -> str | None:
+    """The drift warning of the offline gate (:func:`command_drift`) for a record whose notes carry none.
+
+    The live test warns only when the last window it looked at still drifted; an experiment stopped by its
+    steady test or its cycle cap while a window before drifted is warned of here (BlueROV2 heave under a 45 s
+    current: exp 2 stopped by max_cycles, δ of eq. (6) from −0.014 to −0.144 and back, no warning, α +13 %).
+    """
+    if any(is_drift_note(n) for n in notes):
+        return None
+    try:
+        verdict = command_drift(prepare_segment(segment))
+    except IdentificationError:
+        return None
+    return verdict.note(what)
 
 
 def is_drifting(prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:

@@ -146,3 +146,14 @@ def test_a_drifting_record_runs_the_full_constant_search_only_when_the_evidence_
         raise IdentificationError("diverged")
 
     assert fit_drifting([p], fails, never, lambda: full) is full  # type: ignore[arg-type,return-value]
+
+
+def test_the_offline_gate_warns_of_a_drift_the_record_does_not_carry() -> None:
+    from selfosc_mav.ident.bias import record_drift_note
+
+    drifting = _drifting_loop(25.0)
+    note = record_drift_note(drifting, "the yaw limit cycle", ["a note about something else"])
+    assert note is not None and note.startswith("the yaw limit cycle was not stationary")
+    assert record_drift_note(drifting, "the yaw limit cycle", [note]) is None  # the record's own warning stands
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=20.0, noise=0.001)
+    assert record_drift_note(RecordSegment(t, y, u, i0), "the yaw limit cycle", []) is None  # stationary
