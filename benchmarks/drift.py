@@ -5,7 +5,9 @@ latency) with a sinusoidal current on the tuned axis, δ(t) = δ + A·sin(2πt/T
 whose amplitude A is a fraction of the relay's force (``--fraction`` 0.3 = 30 % of fs·(f(C) − f(−C))/2 at the
 profile's smallest relay amplitude C), runs ``selfosc-mav tune-yaw``/``tune-depth`` against it and compares the
 report's identified α and drag curve with the simulator's truth (:func:`benchmarks.accuracy.truth`, in
-normalized command units; drag as the RMS curve error over one oscillation, :func:`benchmarks.accuracy.drag_error`).
+normalized command units, or :func:`~benchmarks.accuracy.truth_force_units` when the report's thruster map is
+non-linear and its estimates are in the map's force units, as :func:`benchmarks.accuracy.evaluate` does; drag
+as the RMS curve error over one oscillation, :func:`benchmarks.accuracy.drag_error`).
 
 "with" runs the companion of this checkout; ``--compare-root PATH`` also runs the companion of another
 checkout (e.g. ``/work/main``, without the drift handling) against the same simulator, seed and current, for
@@ -44,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import Case, _dump_toml, drag_error, thruster_map, truth
+from accuracy import Case, _dump_toml, drag_error, mapped, thruster_map, truth, truth_force_units
 
 ROOT = Path(__file__).resolve().parents[1]
 PROFILES = ("falcon", "bluerov2_heavy")
@@ -106,9 +108,42 @@ def _simulator(command: list[str]) -> Iterator[str | None]:
         sim.kill()  # a no-op once it has exited
 
 
-def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str, Any]:
-    """One simulator (this checkout) with the current, one tune by the companion in ``code_root``."""
-    tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-drift-{case.label}-"))
+def analysis_time_s(out_dir: Path, profile: str, code_root: Path, timeout_s: float = 1800.0
+                    ) -> tuple[float | None, float | None]:  # fmt: skip
+    """(wall, CPU) seconds of ``selfosc-mav analyze`` on the run's records: what the user waits for after the relay.
+
+    The tune itself interleaves the analysis with the lock-stepped experiments, so its own wall time mixes both;
+    the offline re-analysis of the same records is the analysis alone (same code, same records). CPU seconds
+    (user + system of the child) are the figure that does not depend on how loaded the machine is.
+    """
+    records = sorted(out_dir.glob("*.record.json"))
+    if not records:
+        return None, None
+    started = time.monotonic()
+    child = subprocess.Popen([sys.executable, "-m", "selfosc_mav", "--profile", profile, "analyze", *map(str, records)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=code_root,
+                             env={**os.environ, "PYTHONPATH": str(code_root)})  # fmt: skip
+    deadline = started + timeout_s
+    while True:
+        pid, _status, usage = os.wait4(child.pid, os.WNOHANG)
+        if pid == child.pid:
+            child.returncode = 0  # reaped here: keep Popen from waiting again
+            return time.monotonic() - started, usage.ru_utime + usage.ru_stime
+        if time.monotonic() > deadline:
+            child.kill()
+            child.wait()
+            return None, None
+        time.sleep(0.2)
+
+
+def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0, keep: Path | None = None) -> dict[str, Any]:
+    """One simulator (this checkout) with the current, one tune by the companion in ``code_root``.
+
+    ``keep``: a folder under which the run's files (records, report) stay, one sub-folder per case and code.
+    """
+    if keep is not None:
+        keep.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"selfosc-drift-{case.label}-{Path(code_root).name}-", dir=keep))
     sim_data = tomllib.loads((ROOT / "params" / "sim" / f"{case.profile}.toml").read_text())
     amp = current_amplitude(sim_data, case.axis, relay_amplitude(case.profile, case.axis), case.fraction)
     profile_path = tmp / "sim.toml"
@@ -136,12 +171,23 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str
             row["error"] = f"timeout after {timeout_s:.0f} s (files in {tmp})"
             return row
         row["wall_s"] = time.monotonic() - started
+        if keep is not None:  # what the user saw, for reading the run afterwards
+            (tmp / "tune.stderr").write_text(done.stderr)
+            (tmp / "tune.stdout").write_text(done.stdout)
+    row["dir"] = str(tmp)
     if not report_path.exists():
-        row["error"] = f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]} (files in {tmp})"
+        ends = [f"{d.get('outcome')}/{d.get('abort_reason')}"
+                for d in (json.loads(f.read_text()) for f in sorted((tmp / "out").glob("*.record.json")))]
+        row["error"] = (f"exit {done.returncode}: {done.stderr.strip().splitlines()[-1:]}; records "
+                        f"{', '.join(ends) or 'none'} (files in {tmp})")  # fmt: skip
         return row
     report = json.loads(report_path.read_text())
     primary = report["experiments"][report["primary_experiment"]]
-    true = truth(Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed), sim_data, primary["relay_amplitude"])
+    bench_case = Case(case.profile, case.axis, 0.0, 0, 0.0, "on", case.seed)
+    # a non-linear thruster map puts the estimates in its force units (accuracy.evaluate): the truth in those too
+    in_force = mapped(report.get("actuator"))
+    true = truth_force_units(bench_case, sim_data) if in_force else truth(bench_case, sim_data,
+                                                                          primary["relay_amplitude"])  # fmt: skip
     est = report["identified"]
     row.update(
         alpha=est["alpha"] / true["alpha"] - 1.0,
@@ -151,9 +197,16 @@ def run(case: DriftCase, code_root: Path, timeout_s: float = 1800.0) -> dict[str
         vehicle_s=sum(e["duration_s"] for e in report["experiments"]),
         warned=_warned(tmp / "out", report),
         estimator=report.get("estimator"),
+        exit=done.returncode,
     )
-    shutil.rmtree(tmp, ignore_errors=True)
+    row["analysis_s"], row["analysis_cpu_s"] = analysis_time_s(tmp / "out", case.profile, code_root)
+    if keep is None:
+        shutil.rmtree(tmp, ignore_errors=True)
     return row
+
+
+def _num(v: float | None) -> str:
+    return "—" if v is None else f"{v:.1f}"
 
 
 def _pct(v: float | None) -> str:
@@ -161,17 +214,18 @@ def _pct(v: float | None) -> str:
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    head = "| case | code | α | drag | τ ms | stops | vehicle s | warned | estimator |"
+    head = "| case | code | α | drag | τ ms | stops | relay s | warned | estimator | exit | analysis wall s | CPU s |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         c: DriftCase = r["case"]
         code = "this" if Path(r["root"]) == ROOT else Path(r["root"]).name
         if "error" in r:
-            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | |")
+            lines.append(f"| {c.label} | {code} | error: {r['error']} | | | | | | | | | |")
             continue
         lines.append(
             f"| {c.label} | {code} | {_pct(r['alpha'])} | {100 * r['drag']:.1f}% | {r['delay_ms']:.0f} | "
-            f"{r['stops']} | {r['vehicle_s']:.1f} | {'yes' if r['warned'] else 'no'} | {r['estimator']} |"
+            f"{r['stops']} | {r['vehicle_s']:.1f} | {'yes' if r['warned'] else 'no'} | {r['estimator']} | "
+            f"{r['exit']} | {_num(r['analysis_s'])} | {_num(r['analysis_cpu_s'])} |"
         )
     ours = [r for r in rows if "error" not in r and Path(r["root"]) == ROOT]
     if ours:
@@ -195,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare-root", type=Path, default=None, help="another checkout run as 'without'")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON here")
+    p.add_argument("--keep", type=Path, default=None, help="keep each run's records and report under this folder")
     args = p.parse_args(argv)
     roots = [ROOT] + ([args.compare_root.resolve()] if args.compare_root else [])
     cases = [DriftCase(prof, axis, seed, args.fraction, args.period)
@@ -203,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} runs, {args.jobs} in parallel", file=sys.stderr, flush=True)
     started = time.monotonic()
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        rows = list(pool.map(lambda j: run(*j), jobs))
+        rows = list(pool.map(lambda j: run(*j, keep=args.keep), jobs))
     print(table(rows))
     print(f"\n{len(jobs)} runs in {time.monotonic() - started:.0f} s wall")
     if args.json is not None:

@@ -35,7 +35,7 @@ from typing import Any, Literal
 
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
-from selfosc_mav.ident.bias import BiasMode, fit_with_varying_bias
+from selfosc_mav.ident.bias import BiasMode, fit_drifting, is_drifting, knotted
 from selfosc_mav.ident.forward_model import simulate_response
 from selfosc_mav.ident.output_error import fit_output_error
 from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
@@ -68,6 +68,14 @@ LAG_MIN_SIGMA = 3.0
 #: The lag fit is tried only if the pure-delay fit's τ exceeds the given delay by 3 σ and this fraction of
 #: the oscillation period (a lag is absorbed there as apparent delay).
 LAG_MIN_DELAY_FRACTION = 0.005
+
+
+#: Budget of residual evaluations (Levenberg–Marquardt iterations, each with its Jacobian) of the constant-δ
+#: reference on a drifting record (:func:`selfosc_mav.ident.bias.fit_drifting`). Under the drift the constant
+#: fit creeps along its valley for the whole default budget (FALCON yaw, 30 % current: 264 Jacobians, 89 of
+#: 111 CPU s of the record's analysis, profiled) for an SSR that stays several times the varying bias's; a
+#: truncated reference can only have a higher SSR than its optimum, which the evidence rule states.
+REFERENCE_EVALUATIONS = 30
 
 
 def refine(
@@ -174,6 +182,7 @@ def refine(
              "lag_s": lag_s}  # fmt: skip
     common = (fit_delay, tau_max, period, h_max, max_evaluations, lag,
               delay_s if known_delay_s is None else known_delay_s)  # fmt: skip
+    drifting = is_drifting(prepared, bias)
     if structure == Structure.AFFINE and staged:
         # Start the affine fit where the better single-drag fit ended: the describing-function values each
         # explain the whole drag, and a start between them can end in a local minimum.
@@ -182,7 +191,8 @@ def refine(
             if (k_lin0 if single == Structure.LINEAR else k_quad0) <= 0.0:
                 continue
             try:
-                singles.append(_fit_lag_mode(prepared, single, start, *common))
+                # on a drifting record the singles carry δ(t) too (their constant-δ fits would chase the drift)
+                singles.append(_fit_lag_mode(knotted(prepared) if drifting else prepared, single, start, *common))
             except IdentificationError:
                 continue
         if singles:
@@ -190,11 +200,14 @@ def refine(
             start = {n: best.value(n) for n in PARAMETER_NAMES}
             if not fit_delay:
                 start["delay_s"] = delay_s
-    fit = _fit_lag_mode(prepared, structure, start, *common)
-    # issue 13: a varying bias, with the lag and delay as this fit chose them (ident.bias)
-    varying = partial(fit_output_error, structure=structure, fit_delay=fit_delay, tau_max=tau_max, period=period,
-                      h_max=h_max, max_evaluations=max_evaluations, fit_lag=fit.fitted_lag)  # fmt: skip
-    return fit_with_varying_bias(prepared, fit, lambda pp, st: varying(pp, start=st), bias, start)
+    if drifting:
+        # issue 13: δ(t) first, the lag and delay decided with it; the constant δ as the evidence's reference
+        # (ident.bias.fit_drifting: under a constant δ the drift reads as delay and the lag search is wasted)
+        reference = partial(fit_output_error, prepared, structure, {**start, "lag_s": 0.0}, fit_delay, tau_max,
+                            period, h_max, min(max_evaluations, REFERENCE_EVALUATIONS), max_restarts=1)  # fmt: skip
+        return fit_drifting(prepared, lambda records: _fit_lag_mode(records, structure, start, *common), reference,
+                            lambda: _fit_lag_mode(prepared, structure, start, *common))  # fmt: skip
+    return _fit_lag_mode(prepared, structure, start, *common)
 
 
 def _fit_lag_mode(
