@@ -115,7 +115,7 @@ class _ProgressPrinter:
         self.axis = axis
         self.enabled = enabled
         self.tty = sys.stderr.isatty()
-        self._last_key: tuple[str, int] | None = None
+        self._last_key: tuple[int, str, int] | None = None
         self._last_draw = 0.0
 
     def __call__(self, p: Progress) -> None:
@@ -124,9 +124,9 @@ class _ProgressPrinter:
         unit, scale = spec(self.axis).display_unit, spec(self.axis).display_per_si
         amp = f"X_m {p.amplitude * scale:.3g}{unit}" if p.amplitude is not None else "X_m —"
         per = f"T {p.period_s:.2f} s" if p.period_s is not None else "T —"
-        line = (f"  {p.phase:<6} t {p.elapsed_s:6.1f} s  cycles {p.cycles:2d}  {amp}  {per}  "
+        line = (f"  exp {p.experiment} {p.phase:<6} t {p.elapsed_s:6.1f} s  cycles {p.cycles:2d}  {amp}  {per}  "
                 f"time left {p.time_left_s:5.1f} s")
-        key = (p.phase, p.cycles)
+        key = (p.experiment, p.phase, p.cycles)
         now = time.monotonic()
         if self.tty:
             if now - self._last_draw > 0.1 or key != self._last_key:

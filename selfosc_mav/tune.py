@@ -325,7 +325,7 @@ def _run_experiments(link: VehicleLink, profile: VehicleProfile, options: TuneOp
         if not ax.chain_experiments:
             record_paths.append(record_path)
             log.info("experiment %d: x_a %.4g, C %.3g", number, plan.relay.hysteresis, plan.relay.amplitude)
-            results.append(RelayExperiment(link, plan, record_path, progress).run())
+            results.append(RelayExperiment(link, plan, record_path, progress, number).run())
         result = results[number - 1]
         if result.release_confirmed is False:
             # the vehicle may still apply the last relay command: nothing more is done to it, nothing written

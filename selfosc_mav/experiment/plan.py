@@ -95,6 +95,9 @@ class Progress:
     amplitude: float | None
     period_s: float | None
     time_left_s: float
+    experiment: int = 1
+    """The experiment's number in the tune (1-based): in a chained run (RelayExperiment.run_chain) the one in
+    flight, which the tune's per-experiment hook only learns when the whole chain has ended."""
 
 
 ProgressCallback = Callable[[Progress], None]

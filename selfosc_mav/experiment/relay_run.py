@@ -17,6 +17,7 @@ the end (``*.record.json``); see :mod:`selfosc_mav.experiment.record`. The plan 
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from collections.abc import Sequence
@@ -62,9 +63,11 @@ class RelayExperiment:
         plan: ExperimentPlan,
         record_path: Path | None = None,
         progress: ProgressCallback | None = None,
+        number: int = 1,
     ) -> None:
         self._link = link
         self._plan = plan
+        self._number = number  # the experiment's number in the tune, for Progress (a chain counts on from it)
         self._record_path = record_path
         self._progress = progress or (lambda _p: None)
         self._guard = SampleGuard(link, plan)
@@ -128,6 +131,7 @@ class RelayExperiment:
                 for number, (next_plan, next_path) in enumerate([(plan, self._record_path), *then]):
                     if number > 0:
                         self._plan = next_plan
+                        self._number += 1
                         # its own envelope, about the setpoint in use (the one before's inside it)
                         self._guard = SampleGuard(link, replace(next_plan, setpoint=rec.record.setpoint))
                         rec = self._chained(rec, next_plan, next_path)
@@ -257,7 +261,8 @@ class RelayExperiment:
             self._send(sample, command_to_pwm(0.0))
             rec.sample(sample.time_s, sample.value, sample.rate, 0.0, 0.0)
             elapsed = sample.time_s - start
-            self._progress(Progress("settle", elapsed, 0, None, None, max(plan.settle_s - elapsed, 0.0)))
+            self._progress(Progress("settle", elapsed, 0, None, None, max(plan.settle_s - elapsed, 0.0),
+                                    self._number))
             if elapsed >= plan.settle_s:
                 break
             sample = self._guard.next_sample()
@@ -301,21 +306,23 @@ class RelayExperiment:
                     tracker.amplitudes[-1] if tracker.cycles else None,
                     tracker.periods[-1] if tracker.cycles else None,
                     max(plan.max_duration_s - elapsed, 0.0),
+                    self._number,
                 )
             )
             # The tracker's cheap test says when a full analysis is worth running; the analysis decides.
             # A drifting cycle (issue 13) holds every stop but the time limit.
-            if switched and not tracker.hold_stop:
+            # Only cycles clear of telemetry gaps count towards a stop (the identification leaves the others out).
+            if switched and not tracker.hold_stop and (clear := self._clear_from(record)) is not None:
                 if tracker.steady:
-                    cycle = self._analyze(record)
+                    cycle = self._analyze(record, start=clear)
                     if cycle is not None and cycle.steady:
                         return cycle, StopReason.STEADY, relay.sign
-                if self._evidence_enough(record, tracker.cycles):
-                    cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles)
+                if self._evidence_enough(record, tracker.cycles, start=clear):
+                    cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles, start=clear)
                     if cycle is not None:
                         return cycle, StopReason.EVIDENCE, relay.sign
                 if plan.max_cycles is not None and tracker.cycles >= plan.discard_cycles + plan.max_cycles:
-                    cycle = self._analyze(record, min_cycles=min(plan.min_cycles, plan.max_cycles))
+                    cycle = self._analyze(record, min_cycles=min(plan.min_cycles, plan.max_cycles), start=clear)
                     if cycle is not None:
                         return cycle, StopReason.MAX_CYCLES, relay.sign
             if elapsed >= plan.max_duration_s:
@@ -392,9 +399,26 @@ class RelayExperiment:
             if record.rate_episodes:
                 rec.journal("rate_episodes", "notes")
 
-    def _analyze(self, record: RunRecord, min_cycles: int | None = None,
-                 discard: int | None = None) -> LimitCycle | None:  # fmt: skip
+    def _clear_from(self, record: RunRecord) -> int | None:
+        """Where the stop rules' analysis starts: the relay start, or the first sample after the last telemetry
+        gap in the relay phase, whose cycles the identification leaves out (analysis.clear_of_rate_episodes), so
+        a stop must not count them; None while the telemetry is coming too slowly."""
         i0 = record.relay_start_index
+        watch = self._rate
+        if watch is None or not record.time_s:
+            return i0
+        if watch.episode_open:
+            return None
+        t_relay = record.time_s[i0]
+        ends = [ep.end_s for ep in watch.episodes if ep.end_s is not None and ep.end_s > t_relay]
+        if not ends:
+            return i0
+        i = bisect.bisect_left(record.time_s, max(ends), lo=i0)
+        return i if i < len(record.time_s) else None
+
+    def _analyze(self, record: RunRecord, min_cycles: int | None = None,
+                 discard: int | None = None, start: int | None = None) -> LimitCycle | None:  # fmt: skip
+        i0 = record.relay_start_index if start is None else start
         try:
             return analyze_limit_cycle(
                 record.time_s[i0:],
@@ -408,7 +432,8 @@ class RelayExperiment:
         except IdentificationError:
             return None
 
-    def _evidence_enough(self, record: RunRecord, cycles: int, discard: int | None = None) -> bool:
+    def _evidence_enough(self, record: RunRecord, cycles: int, discard: int | None = None,
+                         start: int | None = None) -> bool:
         """Whether the estimates are already confident enough to stop (see ExperimentPlan.evidence_*).
 
         The relative standard error of the mean of the per-cycle describing-function estimates (eqs. 3–5)
@@ -419,7 +444,7 @@ class RelayExperiment:
         discard = plan.discard_cycles if discard is None else discard
         if n_min is None or cycles < discard + n_min:
             return False
-        cycle = self._analyze(record, min_cycles=n_min, discard=discard)
+        cycle = self._analyze(record, min_cycles=n_min, discard=discard, start=start)
         if cycle is None:
             return False
         try:

@@ -253,6 +253,11 @@ class RateWatch:
         if self._open is not None:
             self._open.requests += 1
 
+    @property
+    def episode_open(self) -> bool:
+        """Whether the message is coming too slowly now (an episode begun and not yet over)."""
+        return self._open is not None
+
     def restart(self) -> None:
         """Samples were dropped on purpose (a backlog flushed): forget the last one, so that the spacing to the
         next is not taken for the stream's (an open episode goes on)."""

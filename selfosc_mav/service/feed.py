@@ -87,6 +87,7 @@ class RunFeed:
         run = self.run
         if run.state == "starting":
             self._set_state(run, "running")
+        self.experiment = p.experiment  # a chained run's second experiment flies before on_experiment(1) comes
         now = time.monotonic()
         key = (p.phase, p.cycles)
         if key == self._progress_key and now - self._last_progress < PROGRESS_PERIOD_S:

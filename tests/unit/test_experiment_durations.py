@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from selfosc_mav.experiment.approach import safe_band
-from selfosc_mav.experiment.plan import Envelope, ExperimentPlan
+from selfosc_mav.experiment.plan import Envelope, ExperimentPlan, Progress
 from selfosc_mav.experiment.record import RunRecord
 from selfosc_mav.experiment.relay_run import CHAIN_HISTORY_S, RelayExperiment
 from selfosc_mav.ident.relay import RelaySettings
@@ -74,9 +74,15 @@ def test_chained_experiments_share_one_flight_and_keep_their_own_records(tmp_pat
     first = ExperimentPlan(axis="yaw", channel=4, relay=RelaySettings(math.radians(10.0), 0.5), settle_s=0.5,
                            telemetry_rate_hz=200.0)
     second = replace(first, relay=RelaySettings(math.radians(20.0), 0.5))
-    results = RelayExperiment(link, first, tmp_path / "1.json").run_chain([(second, tmp_path / "2.json")])
+    progress: list[Progress] = []
+    results = RelayExperiment(link, first, tmp_path / "1.json", progress.append).run_chain(
+        [(second, tmp_path / "2.json")])
     r1, r2 = (RunRecord.load(tmp_path / f"{n}.json") for n in (1, 2))
     assert [r.outcome for r in (r1, r2)] == ["complete", "complete"]
+    # the progress names the experiment in flight: settle and relay of 1, then relay of 2 (no settle of its own)
+    assert [(p.experiment, p.phase) for i, p in enumerate(progress)
+            if i == 0 or (progress[i - 1].experiment, progress[i - 1].phase) != (p.experiment, p.phase)] == [
+        (1, "settle"), (1, "relay"), (2, "relay")]
     assert r2.setpoint == r1.setpoint and r2.hysteresis == pytest.approx(math.radians(20.0))
     # the second record begins with the first's last second, and its relay phase one sample before the switch
     # the first stopped at: that switch opens its first (discarded) cycle

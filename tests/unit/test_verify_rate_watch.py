@@ -69,7 +69,7 @@ def test_without_a_rate_the_step_does_not_watch_it() -> None:
 
 def test_a_gap_in_the_relay_phase_is_left_out_of_the_identification_and_named_in_the_report(tmp_path: Path) -> None:
     # FALCON yaw (paper Tables 1 and 3 behind 600 N·m) at 200 Hz; the router resets the rates to 4 Hz at 3.4 s of
-    # vehicle time: early in the relay phase of the first experiment (after the 1 s rate check and the 2 s
+    # vehicle time: early in the relay phase of the first experiment (after the 1 s rate check and the 1 s
     # settle), asked again at once; the clear stretch after it holds enough cycles for the identification
     link = RouterFake(reset_at_s=3.4, yaw=FakePlant(alpha=80.0, k_lin=300.0, k_quad=10.0, full_scale=600.0),
                       sample_rate_hz=200.0, armed=True)
@@ -78,7 +78,8 @@ def test_a_gap_in_the_relay_phase_is_left_out_of_the_identification_and_named_in
     relay_note = [n for n in notes if n.startswith("experiment 1: ATTITUDE came too slowly in the relay phase")]
     cut_note = [n for n in notes if n.startswith("experiment 1: 1 telemetry gap(s) in the relay phase")]
     assert relay_note and cut_note, notes
-    assert not any(n.startswith("experiment 2:") for n in notes)  # the second experiment ran undisturbed
+    # the second experiment ran undisturbed: its only note says it was chained to the first in flight
+    assert [n for n in notes if n.startswith("experiment 2:") and "chained" not in n] == [], notes
     record = RunRecord.load(outcome.records[0])
     (episode,) = record.rate_episodes
     used = outcome.report.experiments[0]
