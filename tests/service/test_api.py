@@ -69,7 +69,7 @@ def test_a_dry_run_goes_to_done_with_its_report_files_and_events(service: Servic
     assert all(set(s) == {"t", "x", "u", "experiment"} for s in samples)
     progress = [d for k, d in events if k == "progress"]
     assert {p["phase"] for p in progress} == {"settle", "relay"}
-    assert max(p["cycles"] for p in progress) >= 4
+    assert max(p["cycles"] for p in progress) >= 3  # the discarded cycle and two analysed (evidence_min_cycles)
     assert any(p["x_m"] is not None and p["period_s"] is not None for p in progress)
     assert any(k == "log" and d["message"].startswith("experiment 2:") for k, d in events)
 

@@ -8,12 +8,20 @@ The same page against the real service and the simulator: tests/service/test_bro
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 
 import pytest
 
 from tests.service import stub_api
 from tests.service.browser import chromium_page, require_browser, restore_backup, start_tune, wait_progress, wait_result
+
+
+def stub_golden_kp() -> float:
+    """IPD_YAW_KP as the golden report the stub serves has it written."""
+    report = json.loads(stub_api.GOLDEN.read_text())
+    return float(report["params_planned"]["IPD_YAW_KP"])
+
 
 pytestmark = pytest.mark.integration  # starts a browser process
 
@@ -52,7 +60,9 @@ def test_page_against_stub(stub: stub_api.StubServer, request: pytest.FixtureReq
         assert "linear model" in page.text("result-model")
         assert "Stable by condition (23)" in page.text("result-stability")
         # before (from the run's backup file) → new (written) → read back
-        page.wait("the values before", lambda: "IPD_YAW_KP 0.5 0.7372 0.7372" in page.text("result-params"))
+        # the new KP is the golden report's that the stub serves (tests/unit/golden/yaw-falcon-verify.json)
+        kp = f"{stub_golden_kp():.4g}"
+        page.wait("the values before", lambda: f"IPD_YAW_KP 0.5 {kp} {kp}" in page.text("result-params"))
         page.wait("the run's plot", lambda: page.by_id("result-png").get_attribute("naturalWidth") == "64")
         page.shot("result")
         page.wait("downloads in the history", lambda: {a.text for a in page.css("td.downloads a")} >=
