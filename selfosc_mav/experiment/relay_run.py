@@ -311,18 +311,22 @@ class RelayExperiment:
             )
             # The tracker's cheap test says when a full analysis is worth running; the analysis decides.
             # A drifting cycle (issue 13) holds every stop but the time limit.
-            # Only cycles clear of telemetry gaps count towards a stop (the identification leaves the others out).
-            if switched and not tracker.hold_stop and (clear := self._clear_from(record)) is not None:
+            # The short stops (evidence, max_cycles: two or three cycles) count only cycles clear of telemetry
+            # gaps, which the identification leaves out; the steady rule's min_cycles over the whole relay phase
+            # stays, so a router resetting the rates every few seconds still lets the experiment end.
+            if switched and not tracker.hold_stop:
                 if tracker.steady:
-                    cycle = self._analyze(record, start=clear)
+                    cycle = self._analyze(record)
                     if cycle is not None and cycle.steady:
                         return cycle, StopReason.STEADY, relay.sign
-                if self._evidence_enough(record, tracker.cycles, start=clear):
-                    cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles, start=clear)
+                clear = self._clear_span(record)
+                if clear is not None and self._evidence_enough(record, tracker.cycles, span=clear):
+                    cycle = self._analyze(record, min_cycles=plan.evidence_min_cycles, span=clear)
                     if cycle is not None:
                         return cycle, StopReason.EVIDENCE, relay.sign
-                if plan.max_cycles is not None and tracker.cycles >= plan.discard_cycles + plan.max_cycles:
-                    cycle = self._analyze(record, min_cycles=min(plan.min_cycles, plan.max_cycles), start=clear)
+                if (clear is not None and plan.max_cycles is not None
+                        and tracker.cycles >= plan.discard_cycles + plan.max_cycles):
+                    cycle = self._analyze(record, min_cycles=min(plan.min_cycles, plan.max_cycles), span=clear)
                     if cycle is not None:
                         return cycle, StopReason.MAX_CYCLES, relay.sign
             if elapsed >= plan.max_duration_s:
@@ -399,31 +403,42 @@ class RelayExperiment:
             if record.rate_episodes:
                 rec.journal("rate_episodes", "notes")
 
-    def _clear_from(self, record: RunRecord) -> int | None:
-        """Where the stop rules' analysis starts: the relay start, or the first sample after the last telemetry
-        gap in the relay phase, whose cycles the identification leaves out (analysis.clear_of_rate_episodes), so
-        a stop must not count them; None while the telemetry is coming too slowly."""
-        i0 = record.relay_start_index
+    def _clear_span(self, record: RunRecord) -> tuple[int, int] | None:
+        """The samples the short stop rules analyse, ``record`` indices [start, end): the relay phase, or its longest
+        stretch clear of telemetry gaps, the one the identification keeps (analysis.clear_of_rate_episodes), so
+        that a stop never counts cycles the identification leaves out; None while the telemetry is coming too
+        slowly."""
+        i0, n = record.relay_start_index, len(record.time_s)
         watch = self._rate
-        if watch is None or not record.time_s:
-            return i0
+        if watch is None or n <= i0:
+            return i0, n
         if watch.episode_open:
             return None
-        t_relay = record.time_s[i0]
-        ends = [ep.end_s for ep in watch.episodes if ep.end_s is not None and ep.end_s > t_relay]
-        if not ends:
-            return i0
-        i = bisect.bisect_left(record.time_s, max(ends), lo=i0)
-        return i if i < len(record.time_s) else None
+        t_relay, t_end = record.time_s[i0], record.time_s[-1]
+        gaps = sorted((ep.start_s, ep.end_s) for ep in watch.episodes
+                      if ep.end_s is not None and ep.end_s > t_relay and ep.start_s < t_end)
+        if not gaps:
+            return i0, n
+        stretches, begin = [], t_relay
+        for start, end in gaps:
+            if start > begin:
+                stretches.append((begin, start))
+            begin = max(begin, end)
+        if begin < t_end:
+            stretches.append((begin, t_end))
+        if not stretches:
+            return None
+        a, b = max(stretches, key=lambda s: s[1] - s[0])
+        return bisect.bisect_left(record.time_s, a, lo=i0), bisect.bisect_right(record.time_s, b, lo=i0)
 
     def _analyze(self, record: RunRecord, min_cycles: int | None = None,
-                 discard: int | None = None, start: int | None = None) -> LimitCycle | None:  # fmt: skip
-        i0 = record.relay_start_index if start is None else start
+                 discard: int | None = None, span: tuple[int, int] | None = None) -> LimitCycle | None:  # fmt: skip
+        i0, i1 = (record.relay_start_index, len(record.time_s)) if span is None else span
         try:
             return analyze_limit_cycle(
-                record.time_s[i0:],
-                record.error[i0:],
-                record.command[i0:],
+                record.time_s[i0:i1],
+                record.error[i0:i1],
+                record.command[i0:i1],
                 settings=self._plan.relay,
                 discard_cycles=self._plan.discard_cycles if discard is None else discard,
                 min_cycles=min_cycles or self._plan.min_cycles,
@@ -433,7 +448,7 @@ class RelayExperiment:
             return None
 
     def _evidence_enough(self, record: RunRecord, cycles: int, discard: int | None = None,
-                         start: int | None = None) -> bool:
+                         span: tuple[int, int] | None = None) -> bool:
         """Whether the estimates are already confident enough to stop (see ExperimentPlan.evidence_*).
 
         The relative standard error of the mean of the per-cycle describing-function estimates (eqs. 3–5)
@@ -444,7 +459,7 @@ class RelayExperiment:
         discard = plan.discard_cycles if discard is None else discard
         if n_min is None or cycles < discard + n_min:
             return False
-        cycle = self._analyze(record, min_cycles=n_min, discard=discard, start=start)
+        cycle = self._analyze(record, min_cycles=n_min, discard=discard, span=span)
         if cycle is None:
             return False
         try:
