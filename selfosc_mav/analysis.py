@@ -26,6 +26,7 @@ from selfosc_mav.ident.limit_cycle import LimitCycle, analyze_limit_cycle
 from selfosc_mav.ident.refine import RecordSegment, RefinedFit, refine_structures
 from selfosc_mav.ident.relay import RelaySettings
 from selfosc_mav.link.base import command_to_pwm
+from selfosc_mav.link.rate_watch import longest_clear_stretch
 from selfosc_mav.results import ExperimentSummary, ModelParameters
 
 log = logging.getLogger(__name__)
@@ -279,20 +280,13 @@ def clear_of_rate_episodes(record: RunRecord) -> tuple[RunRecord, str | None]:
     if record.relay_samples < 2:
         return record, None
     t_relay, t_end = record.time_s[i0], record.time_s[-1]
-    gaps = sorted((ep.start_s, ep.end_s if ep.end_s is not None else math.inf) for ep in record.rate_episodes
-                  if (ep.end_s is None or ep.end_s > t_relay) and ep.start_s < t_end)
+    gaps = [ep for ep in record.rate_episodes if (ep.end_s is None or ep.end_s > t_relay) and ep.start_s < t_end]
     if not gaps:
         return record, None
-    stretches, begin = [], t_relay
-    for start, end in gaps:
-        if start > begin:
-            stretches.append((begin, start))
-        begin = max(begin, end)
-    if begin < t_end:
-        stretches.append((begin, t_end))
-    if not stretches:
+    clear = longest_clear_stretch(gaps, t_relay, t_end)
+    if clear is None:
         return record, None  # gaps all along: nothing clear to keep (the analysis says whether it can go on)
-    a, b = max(stretches, key=lambda s: s[1] - s[0])
+    a, b = clear
     first = next(i for i in range(i0, len(record.time_s)) if record.time_s[i] >= a)
     last = max(i for i in range(first, len(record.time_s)) if record.time_s[i] <= b)
     cut = record.model_copy(deep=True)

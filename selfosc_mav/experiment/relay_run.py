@@ -38,7 +38,7 @@ from selfosc_mav.ident.limit_cycle import LimitCycle, LimitCycleTracker, analyze
 from selfosc_mav.ident.relay import HysteresisRelay
 from selfosc_mav.link.base import MODE_MANUAL, Sample, VehicleLink, command_to_pwm, pwm_to_command
 from selfosc_mav.link.override import OverrideSession
-from selfosc_mav.link.rate_watch import ROUTER_HINT, RateWatch
+from selfosc_mav.link.rate_watch import ROUTER_HINT, RateWatch, longest_clear_stretch
 
 __all__ = ["RelayExperiment"]
 
@@ -414,21 +414,11 @@ class RelayExperiment:
             return i0, n
         if watch.episode_open:
             return None
-        t_relay, t_end = record.time_s[i0], record.time_s[-1]
-        gaps = sorted((ep.start_s, ep.end_s) for ep in watch.episodes
-                      if ep.end_s is not None and ep.end_s > t_relay and ep.start_s < t_end)
-        if not gaps:
-            return i0, n
-        stretches, begin = [], t_relay
-        for start, end in gaps:
-            if start > begin:
-                stretches.append((begin, start))
-            begin = max(begin, end)
-        if begin < t_end:
-            stretches.append((begin, t_end))
-        if not stretches:
+        episodes = [ep for ep in watch.episodes if ep.end_s is not None]
+        clear = longest_clear_stretch(episodes, record.time_s[i0], record.time_s[-1])
+        if clear is None:
             return None
-        a, b = max(stretches, key=lambda s: s[1] - s[0])
+        a, b = clear
         return bisect.bisect_left(record.time_s, a, lo=i0), bisect.bisect_right(record.time_s, b, lo=i0)
 
     def _analyze(self, record: RunRecord, min_cycles: int | None = None,

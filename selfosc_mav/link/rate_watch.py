@@ -26,7 +26,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Literal, Protocol
 
 import numpy as np
@@ -79,6 +79,23 @@ class RateEpisode(BaseModel):
     """How many times the rate was asked for again in the episode."""
     phase: str = ""
     """What the run was doing when it began (e.g. ``"settle"``, ``"relay"``)."""
+
+
+def longest_clear_stretch(episodes: Sequence[RateEpisode], t_start: float, t_end: float
+                          ) -> tuple[float, float] | None:
+    """The longest stretch of [``t_start``, ``t_end``] clear of the episodes (an open one, ``end_s`` None,
+    runs to the end), as (begin, end) in vehicle seconds; None when episodes cover it all. No episode in it:
+    the whole span."""
+    gaps = sorted((ep.start_s, ep.end_s if ep.end_s is not None else math.inf) for ep in episodes
+                  if (ep.end_s is None or ep.end_s > t_start) and ep.start_s < t_end)
+    stretches, begin = [], t_start
+    for start, end in gaps:
+        if start > begin:
+            stretches.append((begin, start))
+        begin = max(begin, end)
+    if begin < t_end:
+        stretches.append((begin, t_end))
+    return max(stretches, key=lambda s: s[1] - s[0]) if stretches else None
 
 
 class RateWatch:
