@@ -168,13 +168,19 @@ def start_at_setpoint(link: VehicleLink, plan: ExperimentPlan, record: RunRecord
     if approach is None:
         return False
     record.approach_s = approach.duration_s
+    _back_to_manual(link)
+    return True
+
+
+def _back_to_manual(link: VehicleLink) -> None:
+    """MANUAL again for the relay after a depth approach; ``mode_changed`` if the vehicle refuses (it then
+    holds its depth)."""
     try:
         link.set_mode(MODE_MANUAL)
     except CommandRejectedError as exc:
         raise ExperimentAbort(AbortReason.MODE_CHANGED,
                               f"the vehicle refused MANUAL after the depth approach (it holds its depth): {exc}"
                               ) from exc
-    return True
 
 
 def safe_band(plan: ExperimentPlan) -> tuple[float, float, float]:
@@ -233,12 +239,7 @@ def start_in_band(link: VehicleLink, plan: ExperimentPlan, record: RunRecord) ->
     if approach is None:  # it came within the tolerance and was still by the time we looked again
         return None
     record.approach_s = approach.duration_s
-    try:
-        link.set_mode(MODE_MANUAL)
-    except CommandRejectedError as exc:
-        raise ExperimentAbort(AbortReason.MODE_CHANGED,
-                              f"the vehicle refused MANUAL after the depth approach (it holds its depth): {exc}"
-                              ) from exc
+    _back_to_manual(link)
     return None if approach.reached else -target
 
 
