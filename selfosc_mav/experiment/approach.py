@@ -27,7 +27,7 @@ from selfosc_mav.errors import CommandRejectedError, ExperimentAbort, LinkError
 from selfosc_mav.experiment.guards import APPROACH_MARGIN_M
 from selfosc_mav.experiment.plan import ExperimentPlan
 from selfosc_mav.experiment.record import RunRecord
-from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, VehicleLink
+from selfosc_mav.link.base import MODE_ALT_HOLD, MODE_MANUAL, Sample, VehicleLink
 from selfosc_mav.link.override import OverrideSession
 from selfosc_mav.verify_guard import GuardedStep, StepGuard, VerificationAbort
 
@@ -103,11 +103,7 @@ def approach_setpoint(link: VehicleLink, plan: ExperimentPlan, notes: list[str],
         return None
     target = -plan.setpoint  # depth, down positive [m]
     env = plan.envelope
-    link.flush_samples(plan.axis)
-    try:
-        first = link.next_sample(plan.axis, plan.link_timeout_s)
-    except LinkError as exc:
-        raise ExperimentAbort(AbortReason.LINK_LOST, f"depth approach: telemetry lost ({exc})") from exc
+    first = _fresh_sample(link, plan, "depth approach")
     start = -first.value
     if abs(start - target) <= APPROACH_TOL_M and abs(first.rate) <= APPROACH_SPEED_M_S:
         return None
@@ -172,6 +168,15 @@ def start_at_setpoint(link: VehicleLink, plan: ExperimentPlan, record: RunRecord
     return True
 
 
+def _fresh_sample(link: VehicleLink, plan: ExperimentPlan, what: str) -> Sample:
+    """The first sample after the queued ones (where the vehicle is now); ``link_lost`` named by ``what``."""
+    link.flush_samples(plan.axis)
+    try:
+        return link.next_sample(plan.axis, plan.link_timeout_s)
+    except LinkError as exc:
+        raise ExperimentAbort(AbortReason.LINK_LOST, f"{what}: telemetry lost ({exc})") from exc
+
+
 def _back_to_manual(link: VehicleLink) -> None:
     """MANUAL again for the relay after a depth approach; ``mode_changed`` if the vehicle refuses (it then
     holds its depth)."""
@@ -209,11 +214,7 @@ def start_in_band(link: VehicleLink, plan: ExperimentPlan, record: RunRecord) ->
     experiment's time at ArduSub's pilot speeds (0.5 m/s by default), and the plant does not depend on depth.
     ExperimentAbort as :func:`start_at_setpoint`.
     """
-    link.flush_samples(plan.axis)
-    try:
-        first = link.next_sample(plan.axis, plan.link_timeout_s)
-    except LinkError as exc:
-        raise ExperimentAbort(AbortReason.LINK_LOST, f"depth start: telemetry lost ({exc})") from exc
+    first = _fresh_sample(link, plan, "depth start")
     start = -first.value
     low, high, margin = safe_band(plan)
     band = (f"the safe band [{low:.2f}, {high:.2f}] m (the envelope [{plan.envelope.min_depth_m:g}, "
