@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import queue
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -43,6 +43,23 @@ class SubscribedLink(FakeLink):
         self.transport = Transport()
 
 
+@contextmanager
+def holding(make: Callable[[], FakeLink], gains: bool = False) -> Iterator[tuple[LinkHolder, list[Any]]]:
+    """A started LinkHolder over links from ``make`` (every one it connects, in ``links``), closed at the end."""
+    links: list[Any] = []
+
+    def factory() -> VehicleLink:
+        links.append(make())
+        return links[-1]
+
+    holder = LinkHolder(factory, "fake:", gains=gains)
+    holder.start()
+    try:
+        yield holder, links
+    finally:
+        holder.close()
+
+
 def wait(check: Any, timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while not check():
@@ -51,15 +68,7 @@ def wait(check: Any, timeout_s: float = 30.0) -> None:
 
 
 def test_heading_depth_rates_and_a_reboot() -> None:
-    links: list[SubscribedLink] = []
-
-    def factory() -> VehicleLink:
-        links.append(SubscribedLink(armed=True))
-        return links[-1]
-
-    holder = LinkHolder(factory, "fake:", gains=False)
-    holder.start()
-    try:
+    with holding(lambda: SubscribedLink(armed=True)) as (holder, links):
         wait(lambda: holder.status()["link"]["connected"])
         messages = links[0].transport.messages
         for i in range(10):
@@ -76,20 +85,10 @@ def test_heading_depth_rates_and_a_reboot() -> None:
         wait(lambda: holder.status()["link"]["reconnects"] == 1)
         wait(lambda: holder.status()["link"]["connected"])
         assert len(links) == 2 and links[0].link_dropped is False  # closed by us, not dropped
-    finally:
-        holder.close()
 
 
 def test_no_reconnect_while_a_run_holds_the_link() -> None:
-    links: list[FakeLink] = []
-
-    def factory() -> VehicleLink:
-        links.append(FakeLink(armed=True))
-        return links[-1]
-
-    holder = LinkHolder(factory, "fake:", gains=False)
-    holder.start()
-    try:
+    with holding(lambda: FakeLink(armed=True)) as (holder, links):
         wait(lambda: holder.status()["link"]["connected"])
         with holder.using("run"):
             links[0].inject_link_drop()
@@ -97,8 +96,6 @@ def test_no_reconnect_while_a_run_holds_the_link() -> None:
             time.sleep(1.2)  # two polls
             assert len(links) == 1 and holder.status()["link"]["reconnects"] == 0
         wait(lambda: holder.status()["link"]["reconnects"] == 1)
-    finally:
-        holder.close()
 
 
 def test_gain_names_of_each_dialect() -> None:
@@ -140,15 +137,7 @@ def test_a_backlog_drained_at_once_keeps_its_rates() -> None:
     the unstamped HEARTBEAT the vehicle time it came at (the newest stamp before it), not a burst (on the
     bluerov2_heavy sim a backlog read HEARTBEAT 16870 Hz when spaced by the drain), and not the host's clock (the
     sim at --speedup 20 sends it 20 times a wall second)."""
-    links: list[SubscribedLink] = []
-
-    def factory() -> VehicleLink:
-        links.append(SubscribedLink(armed=True))
-        return links[-1]
-
-    holder = LinkHolder(factory, "fake:", gains=False)
-    holder.start()
-    try:
+    with holding(lambda: SubscribedLink(armed=True)) as (holder, links):
         wait(lambda: holder.status()["link"]["connected"])
         messages = links[0].transport.messages
         for i in range(5):  # 5 s of a vehicle, delivered in one go
@@ -159,8 +148,6 @@ def test_a_backlog_drained_at_once_keeps_its_rates() -> None:
         time.sleep(0.3)  # the last batch taken
         rates = holder.status()["vehicle"]["telemetry_hz"]
         assert rates["HEARTBEAT"] == pytest.approx(1.0) and rates["ATTITUDE"] == pytest.approx(10.0), rates
-    finally:
-        holder.close()
 
 
 class SlowGainsLink(SubscribedLink):
@@ -172,15 +159,7 @@ class SlowGainsLink(SubscribedLink):
 
 
 def test_the_status_keeps_moving_while_the_gains_are_read() -> None:
-    links: list[SlowGainsLink] = []
-
-    def factory() -> VehicleLink:
-        links.append(SlowGainsLink(armed=True))
-        return links[-1]
-
-    holder = LinkHolder(factory, "fake:", gains=True)
-    holder.start()
-    try:
+    with holding(lambda: SlowGainsLink(armed=True), gains=True) as (holder, links):
         wait(lambda: holder.user == "gains")
         links[0].transport.messages.put(Msg("ATTITUDE", yaw=-math.pi / 2, time_boot_ms=10_000))
         wait(lambda: holder.status()["vehicle"]["heading_deg"] is not None, timeout_s=1.0)
@@ -189,22 +168,12 @@ def test_the_status_keeps_moving_while_the_gains_are_read() -> None:
         assert holder.user is None and "IPD_YAW_KI" in holder.gains
         with holder.using("run", timeout_s=1.0):  # the read gave the link back
             pass
-    finally:
-        holder.close()
 
 
 def test_during_a_run_only_the_runs_message_has_a_rate() -> None:
     """The subscription closes while a run holds the link: the status shows the rate of the run's samples
     (depth: GLOBAL_POSITION_INT, in vehicle time) and no stale "ATTITUDE 0 Hz" of the messages it no longer sees."""
-    links: list[SubscribedLink] = []
-
-    def factory() -> VehicleLink:
-        links.append(SubscribedLink(armed=True))
-        return links[-1]
-
-    holder = LinkHolder(factory, "fake:", gains=False)
-    holder.start()
-    try:
+    with holding(lambda: SubscribedLink(armed=True)) as (holder, links):
         wait(lambda: holder.status()["link"]["connected"])
         for i in range(10):
             links[0].transport.messages.put(Msg("ATTITUDE", yaw=0.0, time_boot_ms=1000 + 10 * i))
@@ -214,5 +183,3 @@ def test_during_a_run_only_the_runs_message_has_a_rate() -> None:
             for i in range(20):
                 holder.note_sample(Axis.HEAVE, Sample(time_s=5.0 + 0.005 * i, value=-2.0, rate=0.0))
             assert holder.status()["vehicle"]["telemetry_hz"] == {"GLOBAL_POSITION_INT": pytest.approx(200.0)}
-    finally:
-        holder.close()
