@@ -17,7 +17,8 @@ counted; the verification's NISE is shown.
     python benchmarks/durations.py --noise 1 --latency 50 --json rows.json
 
 Starts: depth ``shallow`` / ``deep`` = 0.5 m inside the companion profile's envelope ends, ``setpoint`` = the
-profile's setpoint depth; yaw: headings ``0``, ``90``, ``179`` degrees (179: the relay oscillates across ±180°).
+profile's setpoint depth, or a depth in metres (``--starts 10``: 5 m below the bundled profiles' setpoint); yaw:
+headings ``0``, ``90``, ``179`` degrees (179: the relay oscillates across ±180°).
 """
 
 from __future__ import annotations
@@ -54,8 +55,9 @@ def start_value(profile: str, axis: str, start: str) -> float:
     if axis == "yaw":
         return float(start)
     heave = tomllib.loads((ROOT / "params" / "vehicles" / f"{profile}.toml").read_text())["heave"]
-    return {"shallow": heave["min_depth_m"] + 0.5, "deep": heave["max_depth_m"] - 0.5,
-            "setpoint": heave.get("setpoint_depth_m", 5.0)}[start]
+    named = {"shallow": heave["min_depth_m"] + 0.5, "deep": heave["max_depth_m"] - 0.5,
+             "setpoint": heave.get("setpoint_depth_m", 5.0)}
+    return named[start] if start in named else float(start)  # else a depth [m]
 
 
 def run(case: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
