@@ -29,8 +29,9 @@ from selfosc_mav.transaction import read_firmware_settings
 from selfosc_mav.tune import TuneOptions, design_and_plan
 from tests.support.fake_link import FakeLink
 from tests.support.sim_truth import true_plant
+from tests.support.traces import TRACES, traces_dir
 
-TRACE_PARAMS = Path(__file__).resolve().parents[3] / "shared" / "ardusub-sitl-traces" / "params"
+TRACE_PARAMS = TRACES / "params"
 
 
 def _ceiling(omega0: float, stability_min: float | None = None) -> Omega0Choice:
@@ -85,16 +86,21 @@ def test_firmware_settings_from_the_vehicle_in_either_era() -> None:
     assert "PSC_ACCZ_FF" in FirmwareSettings.parameter_names("4.6")
     assert "PSC_D_ACC_FF" in FirmwareSettings.parameter_names("4.7")
     assert not {"PSC_D_ACC_FF", "PSC_D_VEL_FLTE"} & set(FirmwareSettings.parameter_names("4.6"))
-    # the recorded firmware's dump (cm era names): PSC_ACCZ_FF 0.75 is the default 0.075 throttle per m/s²
-    dump = dict(line.split()[:2] for line in (TRACE_PARAMS / "ardusub-4.7.0-dev-2598e9d4-vectored-defaults.parm")
-                .read_text().splitlines() if line.strip() and not line.startswith("#"))  # fmt: skip
-    values = {name: float(dump[name]) for name in FirmwareSettings.parameter_names("4.6") if name in dump}
-    assert FirmwareSettings.from_params(values).differing() == {}
     # a vehicle with its own values: 4.7 metre units
     mine = FirmwareSettings.from_params({"PSC_D_ACC_FF": 0.0, "PILOT_ACCEL_Z": 100.0, "ATC_RATE_FF_ENAB": 0.0}, 0.02)
     assert mine.acc_z_ff == 0.0 and mine.pilot_accel_z == 1.0 and not mine.rate_ff_enabled
     assert mine.loop_delay_s == 0.02
     assert set(mine.differing()) == {"acc_z_ff", "pilot_accel_z", "rate_ff_enabled"}
+
+
+
+@pytest.mark.skipif(traces_dir() is None, reason=f"recorded firmware traces not found at {TRACES}")
+def test_the_recorded_firmware_dump_has_the_default_settings() -> None:
+    # the recorded firmware's dump (cm era names): PSC_ACCZ_FF 0.75 is the default 0.075 throttle per m/s²
+    dump = dict(line.split()[:2] for line in (TRACE_PARAMS / "ardusub-4.7.0-dev-2598e9d4-vectored-defaults.parm")
+                .read_text().splitlines() if line.strip() and not line.startswith("#"))  # fmt: skip
+    values = {name: float(dump[name]) for name in FirmwareSettings.parameter_names("4.6") if name in dump}
+    assert FirmwareSettings.from_params(values).differing() == {}
 
 
 def test_read_firmware_settings_reads_the_vehicle_not_the_defaults() -> None:
