@@ -208,7 +208,8 @@ def _weigh_refined_evidence(s: _State) -> Decision:
 def _actuator(s: _State) -> Decision:
     gain = measure_exponent(s.experiments)
     s.model_choice.input_gain = gain
-    thrusters, why = choose_map(gain, s.declared, measured_biases(s.experiments))
+    bias_varied = any(fit.varying_bias for e in s.experiments for fit in e.refined.values())
+    thrusters, why = choose_map(gain, s.declared, measured_biases(s.experiments), bias_varied=bias_varied)
     if thrusters.linear:
         s.actuator = thrusters
         return Decision(rule=Rule.ACTUATOR, outcome="linear", reason=why)
@@ -248,11 +249,23 @@ def _estimator(s: _State) -> Decision:
     return Decision(rule=Rule.ESTIMATOR, outcome=s.requested_estimator, reason=c.estimator_reason)
 
 
+#: The note of a refined fit that kept a slowly varying bias δ(t) (:mod:`selfosc_mav.ident.bias`).
+VARYING_BIAS_NOTE = (
+    "the bias drifted during the experiments (a current): the refinement fitted a slowly varying δ(t) with the "
+    "plant, kept by evidence over a constant δ, and δ is its mean; the describing function's estimates are "
+    "biased by it. Repeat in calmer water to confirm, or with a larger relay amplitude"
+)
+
+
 def _refined_sanity(s: _State) -> Decision:
     c = s.candidate
     assert c is not None
     if not c.trusted:
         return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator, reason=c.evidence, note=c.evidence)
+    if c.estimator is Estimator.REFINED and c.fit is not None and c.fit.varying_bias:
+        # issue 13: the user is told that the water moved, and what the estimates rest on
+        note = (f"{c.evidence}; {VARYING_BIAS_NOTE}")
+        return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator, reason=note, note=note)
     return Decision(rule=Rule.REFINED_SANITY, outcome=c.estimator, reason=c.evidence)
 
 

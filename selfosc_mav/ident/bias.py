@@ -12,7 +12,8 @@ The rule (:func:`fit_with_varying_bias`, and :func:`fit_drifting` as the refinem
 
 1. Gate: the per-cycle δ of eq. (6), read from the recorded command's switches, drifts beyond tolerance and
    noise (:func:`selfosc_mav.ident.drift.assess_drift`). A stationary record keeps today's constant-δ fit,
-   bit for bit, at no cost.
+   bit for bit, at no cost. A record too short for that test (two analysed cycles) is tried with δ(t) after
+   its constant fit only if that fit leaves more than the noise unexplained (:func:`poor_and_unjudged`).
 2. Evidence: each spacing, coarse to fine, is fitted and replaces the best so far only if its F statistic
    ΔSSR/Δp / (SSR/dof) ≥ :data:`BIAS_MIN_F` *and* it lowers the sum of squared residuals by at least
    :data:`BIAS_MIN_GAIN` (the samples are correlated, so the F statistic alone overstates the evidence).
@@ -57,7 +58,7 @@ from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, RecordSegment,
 
 __all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "bias_evidence", "command_cycles", "command_drift",
            "drifting_output_error", "fit_drifting", "fit_with_varying_bias", "is_drifting", "knots_for",
-           "knotted", "record_drift_note"]
+           "knotted", "poor_and_unjudged", "record_drift_note", "unjudged"]
 
 BiasMode = Literal["auto", "off", "on"]
 #: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
@@ -74,6 +75,12 @@ BIAS_MIN_F = 25.0
 BIAS_MIN_GAIN = 0.2
 #: A constant fit with a relative residual above this is no start for the varying-bias fits.
 POOR_FIT = 0.1
+
+#: A constant-δ fit of a record too short for the drift test is challenged by δ(t) (:func:`poor_and_unjudged`)
+#: when its RMS residual exceeds this many σ of the measurement noise ...
+UNEXPLAINED_NOISE = 3.0
+#: ... and this fraction of the signal's RMS (noise-free records: the forward model's own error stays below).
+UNEXPLAINED_MIN = 0.01
 
 FitFunction = Callable[[list[PreparedSegment], dict[str, float]], RefinedFit]
 
@@ -94,14 +101,27 @@ def knots_for(p: PreparedSegment, spacing_s: float | None, cycles: CycleSeries |
     return BiasKnots(t0, t1, k, tuple(float(c) for c in coeffs))
 
 
+def _relay_levels(p: PreparedSegment) -> tuple[float, float]:
+    """The relay's high and low command of the fitted part: the medians of the command changes above and below
+    their middle. Not the extremes: a chained record (RelayExperiment.run_chain) opens with the experiment
+    before's level for a sample, and FALCON heave's 0.25 relay after a 0.5 one then read as no cycle at all."""
+    u = p.change_u[p.change_t >= p.t[0]]
+    if u.size == 0:
+        return 0.0, 0.0
+    middle = 0.5 * (float(np.max(u)) + float(np.min(u)))
+    upper, lower = u[u > middle], u[u < middle]
+    return (float(np.median(upper)) if upper.size else middle), (float(np.median(lower)) if lower.size else middle)
+
+
 def command_cycles(p: PreparedSegment) -> tuple[CycleSeries, RelaySettings]:
     """Per-cycle δ (eq. 6) from the command's switches and x's peaks, and the relay the command shows.
 
-    The relay's two levels are the command's extremes (C half their difference, the offset their mean); a
-    cycle is a high phase and the low phase after it; the first cycle (start-up transient) is left out.
+    The relay's two levels are those the command takes most in the fitted part (:func:`_relay_levels`; C
+    half their difference, the offset their mean); a cycle is a high phase and the low phase after it; the
+    first cycle (start-up transient) is left out.
     Switch times are the samples the command changed at: the noise model's sampling term covers their jitter.
     """
-    hi, lo = (float(np.max(p.change_u)), float(np.min(p.change_u))) if p.change_u.size else (0.0, 0.0)
+    hi, lo = _relay_levels(p)
     # x_a is not in a prepared record; it only enters the noise model's slope (floored at 0.1 X_m there)
     settings = RelaySettings(hysteresis=1e-12, amplitude=max(0.5 * (hi - lo), 1e-12), offset=0.5 * (hi + lo))
     levels = np.where(p.change_u >= settings.offset + 0.5 * settings.amplitude, 1,
@@ -169,6 +189,29 @@ def record_drift_note(segment: RecordSegment, what: str, notes: Sequence[str]) -
     return verdict.note(what)
 
 
+def unjudged(prepared: Sequence[PreparedSegment]) -> bool:
+    """Whether some record has too few cycles for the drift test (rule 1 cannot decide: :func:`poor_and_unjudged`)."""
+    return any(command_drift(p).state == DriftState.TOO_FEW_CYCLES for p in prepared)
+
+
+def poor_and_unjudged(constant: RefinedFit, prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:
+    """Whether a constant-δ fit is to be challenged by δ(t) although the gate of rule 1 did not open.
+
+    A record of two analysed cycles (the short stops of issue 13's time target) is too short for the per-cycle
+    test; a current then shows only in the fit: a constant δ leaves more unexplained than the measurement noise
+    (:data:`UNEXPLAINED_NOISE` σ of :func:`~selfosc_mav.ident.drift.measurement_noise`) and than
+    :data:`UNEXPLAINED_MIN` of the signal (FALCON and BlueROV2 under a 45 s current at 30 % of the relay:
+    2–43 % of the signal, where a stationary record's fit leaves its noise). The evidence rule still decides.
+    Only there: on the longer records of the real firmware (../shared/ardusub-sitl-traces/companion, still
+    water) a constant δ leaves 2–33 % unexplained by unmodelled dynamics, which a δ(t) would then absorb (the
+    disturbed yaw record's α −38 %, the heave runs' reverse ratio lost).
+    """
+    if mode != "auto" or constant.relative_residual <= UNEXPLAINED_MIN or not unjudged(prepared):
+        return False
+    noise = max(measurement_noise(p.t, p.y).std for p in prepared)
+    return constant.rms_residual > UNEXPLAINED_NOISE * noise
+
+
 def is_drifting(prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:
     """Whether the varying bias is to be tried: the gate of rule 1 (``"on"``: always; ``"off"``: never)."""
     if mode not in BIAS_MODES:
@@ -230,6 +273,7 @@ def fit_drifting(
         return full_constant()
     evaluations = candidate.evaluations + (ref.evaluations if ref is not None else 0)
     return candidate.model_copy(update={
+        "varying_bias": True,
         "message": f"{candidate.message}; varying bias: knots every {KNOT_PERIODS[0]:g} periods ({counts} "
                    f"coefficients, F = {f_stat:.0f} against the constant δ of {ref.evaluations if ref else 0} "
                    "evaluations)",
@@ -304,21 +348,23 @@ def fit_with_varying_bias(
         best, best_label = candidate, f"{label} ({'+'.join(map(str, counts))} coefficients, F = {f_stat:.0f})"
     if best is constant:
         return constant
-    return best.model_copy(update={"message": f"{best.message}; varying bias: {best_label}",
+    return best.model_copy(update={"varying_bias": True, "message": f"{best.message}; varying bias: {best_label}",
                                    "evaluations": evaluations})  # fmt: skip
 
 
 def drifting_output_error(segment: RecordSegment, alpha: float, k_lin: float, k_quad: float, delta: float,
-                          delay_s: float, lag_s: float = 0.0) -> float | None:  # fmt: skip
+                          delay_s: float, lag_s: float = 0.0, *, varying: bool = False) -> float | None:  # fmt: skip
     """RMS output error of fixed α and drag with the initial state *and* the whole bias δ(t) fitted (δ₀ from
     ``delta`` on).
 
     For comparing two parameter sets on equal terms on a drifting record (the refined fit against the
     describing function, :mod:`selfosc_mav.ident.fit_choice`): with a constant δ both are swamped by the
-    drift. None when the record does not drift (:func:`command_drift`): the caller's constant-δ error holds.
+    drift. None when the record does not drift (:func:`command_drift`) and ``varying`` is False (the fit
+    compared kept a δ(t) on a record too short for that test, :func:`poor_and_unjudged`): the caller's
+    constant-δ error holds.
     """
     p = prepare_segment(segment)
-    if command_drift(p).state != DriftState.DRIFTING:
+    if not varying and command_drift(p).state != DriftState.DRIFTING:
         return None
     period = oscillation_period([p])
     knots = knots_for(p, KNOT_PERIODS[0] * period if KNOT_PERIODS[0] is not None else None, command_cycles(p)[0])

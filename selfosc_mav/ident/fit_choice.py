@@ -104,7 +104,8 @@ class FitChoice:
     """The experiment whose refined fit is used (the primary unless rule 6 moved to the other one)."""
 
 
-def output_error(segment: RecordSegment, p: Parameters, delay_s: float, lag_s: float = 0.0) -> float:
+def output_error(segment: RecordSegment, p: Parameters, delay_s: float, lag_s: float = 0.0, *,
+                 varying_bias: bool = False) -> float:
     """RMS of measured − simulated position for fixed parameters, the initial state (x₀, ẋ₀) fitted [units of x].
 
     Parameters
@@ -115,6 +116,8 @@ def output_error(segment: RecordSegment, p: Parameters, delay_s: float, lag_s: f
         α, k_x, k_xx, δ (normalized command units per unit of x and its derivatives).
     delay_s, lag_s : float
         Transport delay τ and actuator lag T_a [s].
+    varying_bias : bool
+        Fit δ(t) too even where the record is too short for the drift test (the refined fit compared kept one).
     """
     prepared = prepare_segment(segment)
     y = prepared.y
@@ -130,7 +133,8 @@ def output_error(segment: RecordSegment, p: Parameters, delay_s: float, lag_s: f
         raise IdentificationError(f"α {p.alpha:.4g} ≤ 0 cannot be simulated")
     # on a drifting record both candidates are swamped by the drift under a constant δ: compare them with δ(t)
     # fitted too (None on a stationary record, where the constant-δ error below holds)
-    drifting = drifting_output_error(segment, p.alpha, p.k_lin, p.k_quad, p.delta, delay_s, lag_s)
+    drifting = drifting_output_error(segment, p.alpha, p.k_lin, p.k_quad, p.delta, delay_s, lag_s,
+                                     varying=varying_bias)
     if drifting is not None:
         return drifting
     result = least_squares(residual, [prepared.x0, prepared.v0], max_nfev=60, x_scale="jac")
@@ -189,9 +193,10 @@ def choose_fit(experiments: Sequence[FitRecord], primary: int, structure: Struct
         record = experiments[source]
     df_alpha = _df_alpha(df, fit)
     try:
-        refined_error = output_error(record.segment(), fit, fit.delay_s, fit.lag_s)
+        # both on the same footing: with δ(t) fitted when the refined fit needed one
+        refined_error = output_error(record.segment(), fit, fit.delay_s, fit.lag_s, varying_bias=fit.varying_bias)
         df_error = output_error(record.segment(), df_parameters(df, structure),
-                                record.delay_s - record.delay_sampling_s)
+                                record.delay_s - record.delay_sampling_s, varying_bias=fit.varying_bias)
     except IdentificationError as exc:
         return FitChoice(Estimator.REFINED, fit, f"{note}refined α {fit.alpha:.4g}{df_alpha}; the describing "
                                                  f"function could not be simulated ({exc})", source)

@@ -23,7 +23,13 @@ C^(−Δp) (about 6 % per 0.05 at C = 0.3), so run-to-run stability needs a rule
 3. otherwise the measured p is used, and the disagreement is said (a declared curve the measurement
    contradicts keeps only its dead band, and the measured p snaps to a law as in rule 2);
 4. a well-determined measured r (std below :data:`REVERSE_MAX_STD`) replaces the declared (or default) one
-   only if it agrees neither with it nor with a symmetric thruster (r = 1).
+   only if it agrees neither with it nor with a symmetric thruster (r = 1);
+5. when the bias varied during the experiments (a current: the refinement kept a δ(t),
+   :mod:`selfosc_mav.ident.bias`), neither is measured: the biases of the two experiments differ by the
+   current, not by r, and the two-point exponent amplifies α̃'s error by 1/ln(C₂/C₁) (about 2 at C 0.25 and
+   0.4: a 10 % error in α̃ moves p by 0.2). A declared curve is used as declared, else the law (linear or
+   u|u|) nearest the measured p (issue 13: BlueROV2 under a 45 s current measured p 2.51 and r 1.34 for the
+   T200's 2 and 0.8, α +32 %).
 
 Pure: no I/O.
 """
@@ -172,7 +178,7 @@ def _measured(gain: InputGain) -> str:
 
 
 def choose_map(gain: InputGain | None, declared: ThrusterMap | None,
-               biases: Biases | None = None) -> tuple[ThrusterMap, str]:
+               biases: Biases | None = None, *, bias_varied: bool = False) -> tuple[ThrusterMap, str]:
     """The thruster map of the rules in the module docstring, and why (with the numbers).
 
     Parameters
@@ -183,7 +189,11 @@ def choose_map(gain: InputGain | None, declared: ThrusterMap | None,
         The curve the vehicle profile declares (None: none declared).
     biases : (amplitudes, deltas, delta_stds), optional
         The experiments' command-unit biases, for the reverse ratio (:func:`measure_reverse_ratio`).
+    bias_varied : bool
+        Whether a fit of the experiments kept a varying bias δ(t) (rule 5).
     """
+    if bias_varied and gain is not None:
+        return _under_current(gain, declared)
     chosen, why = _exponent(gain, declared)
     if gain is None or biases is None:
         return chosen, why
@@ -220,3 +230,17 @@ def _exponent(gain: InputGain | None, declared: ThrusterMap | None) -> tuple[Thr
     return base.model_copy(update={"exponent": exponent, "source": "identified"}), (
         f"{measured}{contradiction}, neither linear nor u|u| (beyond ±{tolerance:.2f}): p {exponent:.2f} is used; "
         f"{dead_band}")
+
+
+def _under_current(gain: InputGain, declared: ThrusterMap | None) -> tuple[ThrusterMap, str]:
+    """Rule 5: the map when the bias varied during the experiments."""
+    why = (f"the bias varied during the experiments (a current), so their α̃ and biases do not measure the map "
+           f"({_measured(gain)}; the reverse ratio is not measured)")
+    if declared is not None:
+        return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band {declared.dead_band:.3g}, "
+                          f"reverse {declared.reverse_ratio:g}): {why}")
+    law = min(LAWS, key=lambda p: abs(gain.exponent - p))
+    if law == 1.0:
+        return ThrusterMap(), f"assumed linear, the law nearest the measured p: {why}"
+    return ThrusterMap().model_copy(update={"exponent": law, "source": "identified"}), (
+        f"thrust ∝ u|u| (p {law:g}), the law nearest the measured p: {why}; no dead band declared (0 assumed)")

@@ -76,13 +76,26 @@ def fit_output_error(
         scale += [amp, max(vel, abs(p.v0))]
     # a slowly varying bias (PreparedSegment.bias_knots, ident.bias): its coefficients come after all initial
     # states, so those keep their places; each record's own columns are bias_cols[i]
+    # Each record's knots have zero mean over it (BiasKnots), so a joint fit's shared δ would force the same mean
+    # bias on records taken at different times; under a current that varied each knotted record after the first
+    # gets its own mean offset from δ (its last column, bias_offset[i]; δ stays the first record's mean).
     bias_cols: list[list[int]] = []
+    offset_cols: list[int | None] = []
+    first_knotted = next((i for i, p in enumerate(prepared) if p.bias_knots is not None), None)
     for i, p in enumerate(prepared):
         k = p.bias_knots.count if p.bias_knots is not None else 0
         bias_cols.append(list(range(len(names), len(names) + k)))
         names += [f"bias[{i}][{j}]" for j in range(1, k + 1)]
         theta0 += list(p.bias_knots.start) if p.bias_knots is not None and p.bias_knots.start else [0.0] * k
         scale += [max(abs(start["delta"]), 0.1 * u_amp)] * k
+        if p.bias_knots is not None and i != first_knotted:
+            offset_cols.append(len(names))
+            bias_cols[i].append(len(names))
+            names.append(f"bias_offset[{i}]")
+            theta0.append(0.0)
+            scale.append(max(abs(start["delta"]), 0.1 * u_amp))
+        else:
+            offset_cols.append(None)
     index = {n: i for i, n in enumerate(names)}
     tau_col = index.get("delay_s", -1)
     n_samples = sum(p.t.size for p in prepared)
@@ -107,7 +120,11 @@ def fit_output_error(
         x0 = float(theta[n_plant + 2 * i])
         v0 = float(theta[n_plant + 2 * i + 1])
         knots = p.bias_knots
-        bias = knots.function([float(theta[c]) for c in bias_cols[i]]) if knots is not None else None
+        own = offset_cols[i]
+        coefficients = [float(theta[c]) for c in bias_cols[i] if c != own]
+        bias = knots.function(coefficients) if knots is not None else None
+        if own is not None:
+            d += float(theta[own])
         with np.errstate(all="ignore"):
             try:
                 nt, nx, nv = simulate_nodes(p, a, kl, kq, d, tau, x0, v0, h_max, max(lag, 0.0), bias)

@@ -44,7 +44,8 @@ class RefinedFit(BaseModel):
     """Result of the output-error fit.
 
     JSON: structure, the values of :data:`PARAMETER_NAMES`, ``std``, ``ci95`` (each parameter's 95 %
-    interval), the residuals, ``samples``, ``success``, ``fitted_delay``, ``fitted_lag`` and ``lag_choice``.
+    interval), the residuals, ``samples``, ``success``, ``fitted_delay``, ``fitted_lag``, ``lag_choice`` and
+    ``varying_bias``.
 
     Attributes
     ----------
@@ -58,6 +59,9 @@ class RefinedFit(BaseModel):
         command and the plant (0 when the lag is not fitted or was rejected, see ``lag_choice``).
     fitted_lag : bool
         Whether T_a was fitted (and kept) in this result.
+    varying_bias : bool
+        Whether δ varied in time in this fit (:mod:`selfosc_mav.ident.bias`: a current that drifted during the
+        record, kept by evidence); ``delta`` is then its mean over the record.
     lag_choice : str
         How the lag was decided: ``"off"`` (not tried), ``"on"`` (always fitted), ``"auto: lag"`` /
         ``"auto: delay"`` (the rule of :data:`LAG_MIN_F` and :data:`LAG_MIN_SIGMA` kept / rejected it).
@@ -103,6 +107,7 @@ class RefinedFit(BaseModel):
     lag_s: float = 0.0
     fitted_lag: bool = False
     lag_choice: str = "off"
+    varying_bias: bool = False
     covariance: tuple[tuple[float, ...], ...] | None = Field(default=None, exclude=True, repr=False)
 
     def value(self, name: str) -> float:

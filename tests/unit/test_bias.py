@@ -77,7 +77,7 @@ def test_knots_start_from_the_per_cycle_bias() -> None:
     assert knots_for(p, None).intervals == 1
 
 
-def _drifting_loop(seconds: float) -> RecordSegment:
+def _drifting_loop(seconds: float, phase: float = 1.0) -> RecordSegment:
     """FALCON yaw under a current of 30 % of C, period 45 s: a 50 Hz sampled relay, 1 ms Euler-free RK4 substeps."""
     from selfosc_mav.ident.plant import PlantModel
     from selfosc_mav.ident.relay import HysteresisRelay
@@ -92,7 +92,7 @@ def _drifting_loop(seconds: float) -> RecordSegment:
         ys.append(x)
         us.append(u)
         for j in range(20):
-            d = 0.15 * math.sin(2 * math.pi * (t + (j + 0.5) / 1000.0) / 45.0 + 1.0)
+            d = 0.15 * math.sin(2 * math.pi * (t + (j + 0.5) / 1000.0) / 45.0 + phase)
             xs, vs, _ = PlantModel(*FALCON_YAW[:3], d).trajectory(x, v, u, 1e-3, 1)
             x, v = xs[-1], vs[-1]
     return RecordSegment(ts, ys, us, next(i for i, t in enumerate(ts) if t >= 0.5))
@@ -157,3 +157,51 @@ def test_the_offline_gate_warns_of_a_drift_the_record_does_not_carry() -> None:
     assert record_drift_note(drifting, "the yaw limit cycle", [note]) is None  # the record's own warning stands
     t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=20.0, noise=0.001)
     assert record_drift_note(RecordSegment(t, y, u, i0), "the yaw limit cycle", []) is None  # stationary
+
+
+def test_a_record_too_short_for_the_drift_test_gets_the_varying_bias_when_the_constant_fit_is_poor() -> None:
+    from selfosc_mav.ident.refine import refine
+
+    a, kl, _, _ = FALCON_YAW
+    # three cycles (a 2-cycle stop of issue 13's time target): the per-cycle test cannot judge
+    drifting = _drifting_loop(6.0)
+    assert command_drift(prepare_segment(drifting)).state == DriftState.TOO_FEW_CYCLES
+    auto = refine(drifting, structure="linear", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=0.0)
+    constant = refine(drifting, structure="linear", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=0.0, bias="off")
+    assert auto.varying_bias and not constant.varying_bias
+    assert auto.alpha == pytest.approx(a, rel=0.01)  # +0.1 % measured
+    assert abs(constant.alpha / a - 1.0) > 0.03  # −5.7 % measured: what a constant δ makes of the current
+    assert auto.rms_residual < 0.1 * constant.rms_residual
+    # a stationary record of the same length: its fit leaves only the noise, the constant fit stands
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, RELAY, rate_hz=50.0, t_end_s=6.0, noise=0.001)
+    still = RecordSegment(t, y, u, i0)
+    fit = refine(still, structure="linear", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=0.0)
+    assert not fit.varying_bias
+    assert fit == refine(still, structure="linear", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=0.0, bias="off")
+
+
+def test_a_joint_fit_under_a_current_gives_each_record_its_own_mean_bias() -> None:
+    from selfosc_mav.ident.refine import refine
+
+    a, kl, kq, _ = FALCON_YAW
+    # two records half a current period apart: mean biases of about +0.13 and −0.13 (the current's ±0.15)
+    records = [_drifting_loop(8.0, phase=1.5), _drifting_loop(8.0, phase=1.5 + math.pi)]
+    fit = refine(records, structure="affine", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=kq, bias="on")
+    assert fit.varying_bias
+    # measured: α, k_x within 0.03 %, k_xx +1.2 %; with one mean bias for both, α −40 % and k_x +281 %
+    assert fit.alpha == pytest.approx(a, rel=0.005) and fit.k_lin == pytest.approx(kl, rel=0.005)
+    assert fit.k_quad == pytest.approx(kq, rel=0.05)
+
+
+def test_a_chained_record_reads_its_own_relay_levels() -> None:
+    # RelayExperiment.run_chain: the record opens with the experiment before's level (C 0.5) for a sample; the
+    # per-cycle δ is read of this one's C 0.25 (the extremes gave C 0.5 and no cycle at all)
+    relay = RelaySettings(hysteresis=math.radians(10.0), amplitude=0.25)
+    t, y, u, i0, _ = sampled_relay_loop(*FALCON_YAW, relay, rate_hz=50.0, t_end_s=25.0)
+    u = u.copy()
+    u[:i0] = -0.5
+    u[i0] = 0.5
+    series, settings = command_cycles(prepare_segment(RecordSegment(t, y, u, max(i0 - 10, 0))))
+    assert settings.amplitude == pytest.approx(0.25, abs=1e-9) and settings.offset == pytest.approx(0.0, abs=1e-9)
+    assert len(series.delta) >= 4
+    assert_allclose(series.delta, 0.02, atol=0.02)  # the plant's δ (FALCON_YAW), as on an unchained record

@@ -200,3 +200,23 @@ def test_a_reverse_ratio_no_thruster_has_is_a_changed_bias_and_leaves_the_defaul
     gain = _gain({c: ALPHA / c for c in (0.25, 0.4)})
     chosen, why = choose_map(gain, None, (amplitudes, deltas, stds))
     assert chosen.reverse_ratio == 1.0 and "not a thruster's" in why
+
+
+def test_under_a_current_the_declared_curve_stands_and_no_reverse_ratio_is_measured() -> None:
+    # issue 13, BlueROV2 heave under a 45 s current (benchmarks/drift.py, seed 1): the experiments' α̃ gave
+    # p 2.51 ± 0.05 and their biases r 1.34 for the T200's 2 and 0.8, α +32 %; with δ(t) fitted they are not used
+    gain = _gain({0.25: 0.9028, 0.4: 0.4443})
+    assert gain is not None and gain.exponent == pytest.approx(2.51, abs=0.01)
+    symmetric = _biases(ThrusterMap(exponent=2.0), delta=-0.0061)
+    assert choose_map(gain, T200, symmetric)[0].exponent == pytest.approx(2.51, abs=0.01)  # still water: measured
+    chosen, why = choose_map(gain, T200, symmetric, bias_varied=True)
+    assert chosen == T200 and "current" in why and "reverse ratio is not measured" in why
+
+
+@pytest.mark.parametrize(("measured_p", "law"), [(1.56, 2.0), (1.3, 1.0), (2.6, 2.0)])
+def test_under_a_current_without_a_declaration_the_nearest_law_is_used(measured_p: float, law: float) -> None:
+    gain = _gain({c: ALPHA * c ** (1.0 - measured_p) for c in (0.3, 0.45)})
+    assert gain is not None and gain.exponent == pytest.approx(measured_p, abs=1e-9)
+    chosen, why = choose_map(gain, None, bias_varied=True)
+    assert chosen.exponent == law and chosen.reverse_ratio == 1.0 and chosen.dead_band == 0.0
+    assert chosen.linear == (law == 1.0) and "nearest" in why
