@@ -12,8 +12,9 @@ The rule (:func:`fit_with_varying_bias`, and :func:`fit_drifting` as the refinem
 
 1. Gate: the per-cycle δ of eq. (6), read from the recorded command's switches, drifts beyond tolerance and
    noise (:func:`selfosc_mav.ident.drift.assess_drift`). A stationary record keeps today's constant-δ fit,
-   bit for bit, at no cost. A record too short for that test (two analysed cycles) is tried with δ(t) after
-   its constant fit only if that fit leaves more than the noise unexplained (:func:`poor_and_unjudged`).
+   bit for bit, at no cost. A record too short for that test to clear (under four analysed cycles) is tried
+   with δ(t) after its constant fit only if that fit leaves more than the noise unexplained, and slowly
+   (:func:`poor_and_uncleared`).
 2. Evidence: each spacing, coarse to fine, is fitted and replaces the best so far only if its F statistic
    ΔSSR/Δp / (SSR/dof) ≥ :data:`BIAS_MIN_F` *and* it lowers the sum of squared residuals by at least
    :data:`BIAS_MIN_GAIN` (the samples are correlated, so the F statistic alone overstates the evidence).
@@ -58,7 +59,7 @@ from selfosc_mav.ident.segment import BiasKnots, PreparedSegment, RecordSegment,
 
 __all__ = ["BIAS_MODES", "BiasKnots", "BiasMode", "bias_evidence", "command_cycles", "command_drift",
            "drifting_output_error", "fit_drifting", "fit_with_varying_bias", "is_drifting", "knots_for",
-           "knotted", "poor_and_unjudged", "record_drift_note", "unjudged"]
+           "knotted", "poor_and_uncleared", "record_drift_note", "slow_share", "uncleared"]
 
 BiasMode = Literal["auto", "off", "on"]
 #: ``"auto"``: the rule of this module; ``"off"``: constant δ always; ``"on"``: skip the gate (the evidence rule
@@ -76,11 +77,14 @@ BIAS_MIN_GAIN = 0.2
 #: A constant fit with a relative residual above this is no start for the varying-bias fits.
 POOR_FIT = 0.1
 
-#: A constant-δ fit of a record too short for the drift test is challenged by δ(t) (:func:`poor_and_unjudged`)
+#: A constant-δ fit of a record too short for the drift test is challenged by δ(t) (:func:`poor_and_uncleared`)
 #: when its RMS residual exceeds this many σ of the measurement noise ...
 UNEXPLAINED_NOISE = 3.0
-#: ... and this fraction of the signal's RMS (noise-free records: the forward model's own error stays below).
+#: ... and this fraction of the signal's RMS (noise-free records: the forward model's own error stays below),
 UNEXPLAINED_MIN = 0.01
+#: ... and a record's residual is slow: more than this share of it survives the average over one period
+#: (:func:`slow_share`).
+SLOW_SHARE = 0.3
 
 FitFunction = Callable[[list[PreparedSegment], dict[str, float]], RefinedFit]
 
@@ -189,27 +193,66 @@ def record_drift_note(segment: RecordSegment, what: str, notes: Sequence[str]) -
     return verdict.note(what)
 
 
-def unjudged(prepared: Sequence[PreparedSegment]) -> bool:
-    """Whether some record has too few cycles for the drift test (rule 1 cannot decide: :func:`poor_and_unjudged`)."""
-    return any(command_drift(p).state == DriftState.TOO_FEW_CYCLES for p in prepared)
+#: Fewest analysed cycles on which the drift test clears a record as stationary: on three it judges by a strict
+#: rule made not to raise false alarms (:data:`selfosc_mav.ident.drift.MIN_CYCLES`), not to vouch for a record
+#: (BlueROV2 yaw under a 45 s current near its peak: three cycles within 1.3 % of C, yet δ(t) explained 93 %
+#: of the constant fit's residual, and the run's α went from −71 % to −0.1 %).
+CLEAR_CYCLES = 4
 
 
-def poor_and_unjudged(constant: RefinedFit, prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:
+def uncleared(prepared: Sequence[PreparedSegment]) -> bool:
+    """Whether some record is too short for the drift test to clear it (:data:`CLEAR_CYCLES`)."""
+    return any(command_drift(p).cycles < CLEAR_CYCLES for p in prepared)
+
+
+def poor_and_uncleared(constant: RefinedFit, prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:
     """Whether a constant-δ fit is to be challenged by δ(t) although the gate of rule 1 did not open.
 
-    A record of two analysed cycles (the short stops of issue 13's time target) is too short for the per-cycle
-    test; a current then shows only in the fit: a constant δ leaves more unexplained than the measurement noise
-    (:data:`UNEXPLAINED_NOISE` σ of :func:`~selfosc_mav.ident.drift.measurement_noise`) and than
-    :data:`UNEXPLAINED_MIN` of the signal (FALCON and BlueROV2 under a 45 s current at 30 % of the relay:
-    2–43 % of the signal, where a stationary record's fit leaves its noise). The evidence rule still decides.
-    Only there: on the longer records of the real firmware (../shared/ardusub-sitl-traces/companion, still
-    water) a constant δ leaves 2–33 % unexplained by unmodelled dynamics, which a δ(t) would then absorb (the
-    disturbed yaw record's α −38 %, the heave runs' reverse ratio lost).
+    A record of two or three analysed cycles (the short stops of issue 13's time target) is too short for the
+    per-cycle test to clear (:func:`uncleared`); a current then shows only in the fit: a constant δ leaves
+    more unexplained than the measurement noise (:data:`UNEXPLAINED_NOISE` σ of
+    :func:`~selfosc_mav.ident.drift.measurement_noise`) and than :data:`UNEXPLAINED_MIN` of the signal
+    (FALCON and BlueROV2 under a 45 s current at 30 % of the relay: 2–43 % of the signal, where a stationary
+    record's fit leaves its noise), and what it leaves is slow (:func:`slow_share`: a misfit of the drag law
+    repeats every period). The evidence rule still decides. Only there: on the longer records of the real
+    firmware (../shared/ardusub-sitl-traces/companion, still water) a constant δ leaves 2–33 % unexplained by
+    unmodelled dynamics, which a δ(t) would then absorb (the disturbed yaw record's α −38 %, the heave runs'
+    reverse ratio lost).
     """
-    if mode != "auto" or constant.relative_residual <= UNEXPLAINED_MIN or not unjudged(prepared):
+    if mode != "auto" or constant.relative_residual <= UNEXPLAINED_MIN or not uncleared(prepared):
         return False
     noise = max(measurement_noise(p.t, p.y).std for p in prepared)
-    return constant.rms_residual > UNEXPLAINED_NOISE * noise
+    if not constant.rms_residual > UNEXPLAINED_NOISE * noise:
+        return False
+    period = oscillation_period(list(prepared))
+    return any(slow_share(p, constant, i, period) > SLOW_SHARE for i, p in enumerate(prepared))
+
+
+def slow_share(p: PreparedSegment, fit: RefinedFit, index: int = 0, period: float | None = None) -> float:
+    """RMS of a fit's residual averaged over one oscillation period, over the residual's RMS, on record ``index``.
+
+    A current is slow: what a constant δ leaves of it survives the average over a period. A misfit of the plant
+    (a drag law the record does not follow, a delay) repeats every period and averages out (FALCON yaw, a
+    quadratic-only fit of its affine plant in still water: 0.14; the drift benchmark's short records under a
+    45 s current: 0.57–0.84; white noise: about √(Δt/T)).
+    """
+    period = oscillation_period([p]) if period is None else period
+    x0, v0 = fit.initial_states[index]
+    with np.errstate(all="ignore"):
+        nt, nx, nv = simulate_nodes(p, fit.alpha, fit.k_lin, fit.k_quad, fit.delta, fit.delay_s, x0, v0,
+                                    max(period / 50.0, 1e-4), fit.lag_s)  # fmt: skip
+        r = hermite(nt, nx, nv, p.t) - p.y
+    if not np.all(np.isfinite(r)):
+        return 0.0
+    # running mean over [t − T/2, t + T/2] from the trapezoid integral of r
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * np.diff(p.t))])
+    inside = (p.t - 0.5 * period >= p.t[0]) & (p.t + 0.5 * period <= p.t[-1])
+    if not np.any(inside):
+        return 0.0
+    t = p.t[inside]
+    averaged = (np.interp(t + 0.5 * period, p.t, integral) - np.interp(t - 0.5 * period, p.t, integral)) / period
+    total = float(np.sqrt(np.mean(np.square(r[inside]))))
+    return float(np.sqrt(np.mean(np.square(averaged)))) / total if total > 0.0 else 0.0
 
 
 def is_drifting(prepared: Sequence[PreparedSegment], mode: BiasMode = "auto") -> bool:
@@ -360,7 +403,7 @@ def drifting_output_error(segment: RecordSegment, alpha: float, k_lin: float, k_
     For comparing two parameter sets on equal terms on a drifting record (the refined fit against the
     describing function, :mod:`selfosc_mav.ident.fit_choice`): with a constant δ both are swamped by the
     drift. None when the record does not drift (:func:`command_drift`) and ``varying`` is False (the fit
-    compared kept a δ(t) on a record too short for that test, :func:`poor_and_unjudged`): the caller's
+    compared kept a δ(t) on a record too short for that test, :func:`poor_and_uncleared`): the caller's
     constant-δ error holds.
     """
     p = prepare_segment(segment)

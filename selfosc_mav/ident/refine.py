@@ -35,7 +35,7 @@ from typing import Any, Literal
 
 from selfosc_mav.enums import Structure
 from selfosc_mav.errors import ConfigError, IdentificationError
-from selfosc_mav.ident.bias import BiasMode, fit_drifting, is_drifting, knotted, poor_and_unjudged
+from selfosc_mav.ident.bias import BiasMode, fit_drifting, is_drifting, knotted, poor_and_uncleared
 from selfosc_mav.ident.forward_model import simulate_response
 from selfosc_mav.ident.output_error import fit_output_error
 from selfosc_mav.ident.refined_fit import PARAMETER_NAMES, RefinedFit
@@ -208,7 +208,7 @@ def refine(
         return fit_drifting(prepared, lambda records: _fit_lag_mode(records, structure, start, *common), reference,
                             lambda: _fit_lag_mode(prepared, structure, start, *common))  # fmt: skip
     constant = _fit_lag_mode(prepared, structure, start, *common)
-    if poor_and_unjudged(constant, prepared, bias):
+    if poor_and_uncleared(constant, prepared, bias):
         # a record too short for the per-cycle drift test, and a poor constant-δ fit: δ(t) against it by evidence
         return fit_drifting(prepared, lambda records: _fit_lag_mode(records, structure, start, *common),
                             lambda: constant, lambda: constant)  # fmt: skip

@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from selfosc_mav.errors import ConfigError
-from selfosc_mav.ident.bias import command_cycles, command_drift, fit_with_varying_bias, knots_for
+from selfosc_mav.ident.bias import command_cycles, command_drift, fit_with_varying_bias, knots_for, slow_share
 from selfosc_mav.ident.drift import DriftState
 from selfosc_mav.ident.forward_model import simulate_nodes
 from selfosc_mav.ident.refine import RecordSegment
@@ -178,6 +178,12 @@ def test_a_record_too_short_for_the_drift_test_gets_the_varying_bias_when_the_co
     fit = refine(still, structure="linear", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=0.0)
     assert not fit.varying_bias
     assert fit == refine(still, structure="linear", alpha=1.1 * a, k_lin=0.9 * kl, k_quad=0.0, bias="off")
+    # a drag law the record does not follow (quadratic only, for FALCON's mostly linear drag) leaves 2 % of the
+    # signal, but a residual that repeats every period, not a current's slow one: no δ(t) is tried
+    misfit = refine(still, structure="nonlinear", alpha=a, k_lin=0.0, k_quad=0.6)
+    assert misfit.relative_residual > 0.01 and slow_share(prepare_segment(still), misfit) < 0.2  # 0.14 measured
+    assert not misfit.varying_bias
+    assert slow_share(prepare_segment(drifting), constant) > 0.5  # 0.73 measured
 
 
 def test_a_joint_fit_under_a_current_gives_each_record_its_own_mean_bias() -> None:
