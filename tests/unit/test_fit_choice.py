@@ -146,3 +146,14 @@ def test_a_wrong_refined_fit_falls_back_to_the_describing_function(
     assert expected in reason and "not trusted" in reason
     assert ident.identified == ident.identified_df
     assert reason in ident.notes
+
+
+def test_a_fit_that_kept_a_varying_bias_is_said_in_the_report(falcon_yaw: list[AnalyzedExperiment]) -> None:
+    from selfosc_mav.policy import VARYING_BIAS_NOTE
+
+    primary = identify(falcon_yaw, structure="linear").primary_experiment
+    assert VARYING_BIAS_NOTE not in " ".join(identify(falcon_yaw, structure="linear").notes)
+    ident = identify(_with_fit(falcon_yaw, primary, "linear", varying_bias=True), structure="linear")
+    # the δ(t) fit is compared with the describing function with δ(t) fitted for both, and still wins
+    assert ident.estimator is Estimator.REFINED
+    assert any(VARYING_BIAS_NOTE in n for n in ident.notes)
