@@ -75,10 +75,10 @@ def fit_output_error(
         theta0 += [p.x0, p.v0]
         scale += [amp, max(vel, abs(p.v0))]
     # a slowly varying bias (PreparedSegment.bias_knots, ident.bias): its coefficients come after all initial
-    # states, so those keep their places; each record's own columns are bias_cols[i]
-    # Each record's knots have zero mean over it (BiasKnots), so a joint fit's shared δ would force the same mean
-    # bias on records taken at different times; under a current that varied each knotted record after the first
-    # gets its own mean offset from δ (its last column, bias_offset[i]; δ stays the first record's mean).
+    # states, so those keep their places; each record's own columns are bias_cols[i]. Each record's knots have
+    # zero mean over it (BiasKnots), so a joint fit's shared δ would force one mean bias on records taken at
+    # different times: under a current that varied, each knotted record after the first gets its own mean offset
+    # from δ (its last column, bias_offset[i]; δ stays the first knotted record's mean).
     bias_cols: list[list[int]] = []
     offset_cols: list[int | None] = []
     first_knotted = next((i for i, p in enumerate(prepared) if p.bias_knots is not None), None)

@@ -209,7 +209,8 @@ def refine(
                             lambda: _fit_lag_mode(prepared, structure, start, *common))  # fmt: skip
     constant = _fit_lag_mode(prepared, structure, start, *common)
     if poor_and_uncleared(constant, prepared, bias):
-        # a record too short for the per-cycle drift test, and a poor constant-δ fit: δ(t) against it by evidence
+        # a record too short for the drift test to clear, a constant-δ fit that leaves a slow residual beyond the
+        # noise: δ(t) against it by evidence (ident.bias.poor_and_uncleared)
         return fit_drifting(prepared, lambda records: _fit_lag_mode(records, structure, start, *common),
                             lambda: constant, lambda: constant)  # fmt: skip
     return constant

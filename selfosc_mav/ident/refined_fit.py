@@ -61,7 +61,8 @@ class RefinedFit(BaseModel):
         Whether T_a was fitted (and kept) in this result.
     varying_bias : bool
         Whether δ varied in time in this fit (:mod:`selfosc_mav.ident.bias`: a current that drifted during the
-        record, kept by evidence); ``delta`` is then its mean over the record.
+        record, kept by evidence); ``delta`` is then its mean over the record (a joint fit: over the first
+        record with a varying bias; the others have their own mean).
     lag_choice : str
         How the lag was decided: ``"off"`` (not tried), ``"on"`` (always fitted), ``"auto: lag"`` /
         ``"auto: delay"`` (the rule of :data:`LAG_MIN_F` and :data:`LAG_MIN_SIGMA` kept / rejected it).
