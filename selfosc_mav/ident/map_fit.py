@@ -20,8 +20,10 @@ C^(−Δp) (about 6 % per 0.05 at C = 0.3), so run-to-run stability needs a rule
    (the datasheet's curve over the whole range beats a two-point extrapolation);
 2. without a declaration, a measured p within the tolerance of 1 (linear) or 2 (thrust ∝ u|u|, a propeller's
    thrust ∝ n² at a speed ∝ command) is taken as that law;
-3. otherwise the measured p is used, and the disagreement is said (a declared curve the measurement
-   contradicts keeps only its dead band, and the measured p snaps to a law as in rule 2);
+3. otherwise a measured p within the tolerance of the other law overrules the declaration (which keeps only
+   its dead band), and the disagreement is said; a measured p near neither law leaves a declared curve as
+   declared (a two-point extrapolation of disturbed α̃ is no evidence against the datasheet) and, without a
+   declaration, is used as measured;
 4. a well-determined measured r (std below :data:`REVERSE_MAX_STD`) replaces the declared (or default) one
    only if it agrees neither with it nor with a symmetric thruster (r = 1);
 5. when the bias varied during the experiments (a current: the refinement kept a δ(t),
@@ -226,6 +228,13 @@ def _exponent(gain: InputGain | None, declared: ThrusterMap | None) -> tuple[Thr
         what = "linear" if law == 1.0 else "thrust ∝ u|u|"
         return base.model_copy(update={"exponent": law, "source": "identified"}), (
             f"{what} (p {law:g}): {measured}{contradiction}; {dead_band}")
+    if declared is not None:
+        # only another law overrules the datasheet: a number between (or beyond) the laws is what a two-point
+        # extrapolation of disturbed α̃ gives (benchmarks/accuracy.py --preset full, BlueROV2 yaw with its T200s:
+        # p 1.46–1.63 and 2.96 measured, α +75 to +100 % and −68 % with them)
+        return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band "
+                          f"{declared.dead_band:.3g}, reverse {declared.reverse_ratio:g}): the experiments measure "
+                          f"{measured}, neither linear nor u|u| (beyond ±{tolerance:.2f}), which does not overrule it")
     exponent = min(max(gain.exponent, 0.2), 4.0)
     return base.model_copy(update={"exponent": exponent, "source": "identified"}), (
         f"{measured}{contradiction}, neither linear nor u|u| (beyond ±{tolerance:.2f}): p {exponent:.2f} is used; "

@@ -208,7 +208,8 @@ def test_under_a_current_the_declared_curve_stands_and_no_reverse_ratio_is_measu
     gain = _gain({0.25: 0.9028, 0.4: 0.4443})
     assert gain is not None and gain.exponent == pytest.approx(2.51, abs=0.01)
     symmetric = _biases(ThrusterMap(exponent=2.0), delta=-0.0061)
-    assert choose_map(gain, T200, symmetric)[0].exponent == pytest.approx(2.51, abs=0.01)  # still water: measured
+    still = choose_map(gain, T200, symmetric)[0]  # still water: the biases measure r (a symmetric vehicle's 1)
+    assert still.exponent == 2.0 and still.reverse_ratio == 1.0
     chosen, why = choose_map(gain, T200, symmetric, bias_varied=True)
     assert chosen == T200 and "current" in why and "reverse ratio is not measured" in why
 
@@ -220,3 +221,14 @@ def test_under_a_current_without_a_declaration_the_nearest_law_is_used(measured_
     chosen, why = choose_map(gain, None, bias_varied=True)
     assert chosen.exponent == law and chosen.reverse_ratio == 1.0 and chosen.dead_band == 0.0
     assert chosen.linear == (law == 1.0) and "nearest" in why
+
+
+@pytest.mark.parametrize("measured_p", [1.46, 1.63, 2.96])
+def test_a_measured_exponent_between_the_laws_does_not_overrule_the_declared_curve(measured_p: float) -> None:
+    # benchmarks/accuracy.py --preset full, BlueROV2 yaw (T200s, noise 0.2-0.5° or 150 ms): these p were measured
+    gain = _gain({c: ALPHA * c ** (1.0 - measured_p) for c in (0.3, 0.45)}, rel_std=0.005)
+    assert gain is not None and gain.exponent == pytest.approx(measured_p, abs=1e-9)
+    chosen, why = choose_map(gain, T200)
+    assert chosen == T200 and "does not overrule" in why
+    # without a declaration the measurement is all there is
+    assert choose_map(gain, None)[0].exponent == pytest.approx(measured_p, abs=1e-9)
