@@ -8,6 +8,7 @@ to remember.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,15 @@ PLUGIN_NAME = "selfosc_sim"
 #: The fixtures that start the simulator process (sim/pytest_plugin.py); every simulator fixture builds on them.
 SIM_FIXTURES = frozenset({"selfosc_sim", "selfosc_sim_module"})
 INTEGRATION_DIR = Path(__file__).parent / "integration"
+
+# One BLAS thread in the processes the run starts: xdist's workers (started after this file is read) and the
+# simulator and CLI processes the tests start inherit the environment. The suite's matrices are tiny and three
+# workers already share two cores: OpenBLAS's own threads only spin against them. Measured on this 2-core
+# machine: the FALCON yaw ArduSub dry run (tests/unit/test_report_golden.py) 19.2 s with the default threads,
+# 13.2 s with one (L-BFGS-B's setulb in design.ardusub_search.nearest_cascade: 2.3 ms a call, 0.1 ms with one).
+# The results are the same (the goldens pass either way). setdefault: a developer's own setting stands.
+for _blas_threads in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_blas_threads, "1")
 
 
 def pytest_configure(config: pytest.Config) -> None:
