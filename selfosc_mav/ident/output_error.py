@@ -116,10 +116,23 @@ def fit_output_error(
             out = hermite(nt, nx, nv, p.t) - p.y
         return np.where(np.isfinite(out), out, big)
 
+    # The residuals at the last point asked for, by record. Levenberg–Marquardt (MINPACK lmder) asks for the
+    # Jacobian only at the point whose residuals it just accepted, so its base simulation is this one: reused, it
+    # is one simulation of the 7–10 a Jacobian column set costs per record fewer (the same numbers: same θ, same
+    # arithmetic). The evaluations are counted as before (RefinedFit.evaluations is the fit's cost as asked).
+    last: list[tuple[FloatArray, list[FloatArray]]] = []
+
     def residuals(theta: FloatArray) -> FloatArray:
         nonlocal evaluations
         evaluations += len(prepared)
-        return np.concatenate([simulate(i, theta) for i in range(len(prepared))])
+        outs = [simulate(i, theta) for i in range(len(prepared))]
+        last[:] = [(theta.copy(), outs)]
+        return np.concatenate(outs)
+
+    def base_of(i: int, theta: FloatArray) -> FloatArray:
+        if last and np.array_equal(last[0][0], theta):
+            return last[0][1][i]
+        return simulate(i, theta)
 
     def jacobian(theta: FloatArray) -> FloatArray:
         """Forward differences, one plain-float simulation per column (the fast path)."""
@@ -127,7 +140,7 @@ def fit_output_error(
         jac = np.zeros((n_samples, theta.size))
         for i in range(len(prepared)):
             rows = slice(int(offsets[i]), int(offsets[i + 1]))
-            base = simulate(i, theta)
+            base = base_of(i, theta)
             evaluations += 1
             for col in [*range(n_plant), n_plant + 2 * i, n_plant + 2 * i + 1, *bias_cols[i]]:
                 if col == tau_col:
