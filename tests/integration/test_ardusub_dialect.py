@@ -103,7 +103,7 @@ def test_tune_yaw_writes_atc_gains_closer_to_the_model(era: str, start_sim: Call
 
 
 @pytest.mark.parametrize("era", ERAS)
-@pytest.mark.timeout(600)  # the ArduSub design simulates the cascade for five ω0 candidates, then searches one
+@pytest.mark.timeout(600)  # the full cascade search at the profile's ω0 (the yaw test above screens five candidates)
 def test_tune_depth_writes_psc_gains_closer_to_the_model(era: str, start_sim: Callable[..., SimProcess],
                                                          observer: Callable[[str], Observer],
                                                          tmp_path: Path) -> None:
@@ -113,7 +113,11 @@ def test_tune_depth_writes_psc_gains_closer_to_the_model(era: str, start_sim: Ca
     nise_default = _default_nise(sim.address, "heave")
     # The cascade is linear (no |ż|ż channel): the linear I-PD design is what it can represent (the affine
     # controller the two-experiment rule picks for this vehicle needs the quadratic channel).
-    report = _tune(sim, "tune-depth", tmp_path, "--structure", "linear")
+    # --omega0 0.8 (the profile's): the design maps that model function with the full cascade search and skips the
+    # screening of five ω0 on the simulated cascade (alone on this 2-core machine: 41 s → 29 s, CPU 44 s → 28 s).
+    # It verifies closer to the model function than the screened choice did (NISE 0.02 vs 0.075). The screening's
+    # path through the CLI is the yaw test's above; its choice is tests/unit/test_omega0_cascade.py's.
+    report = _tune(sim, "tune-depth", tmp_path, "--structure", "linear", "--omega0", "0.8")
     assert report["dialect"] == f"ardusub-{era}"
     names = ({"PSC_POSZ_P", "PSC_VELZ_P", "PSC_ACCZ_P", "PSC_ACCZ_I", "PSC_ACCZ_D"} if era == "4.6" else
              {"PSC_D_POS_P", "PSC_D_VEL_P", "PSC_D_ACC_P", "PSC_D_ACC_I", "PSC_D_ACC_D"})
