@@ -18,8 +18,14 @@ from selfosc_mav.tune import TuneOptions, tune
 from tests.unit.test_tune_pipeline import falcon_link
 
 COMPANION = Path(__file__).resolve().parents[2] / ".." / "shared" / "ardusub-sitl-traces" / "companion"
-YAW_RUNS = ("yaw_default_sr", "yaw_default_sr2", "yaw_w2_sr", "yaw_w3_sr", "yaw_w4_sr")
-HEAVE_RUNS = ("depth_default_mpx4", "depth_default_sr", "depth_w05_sr", "depth_w12_sr")
+# The default run analyses two records of each axis, ``-m slow`` the others (each run's analysis is 3–9 s alone on
+# this 2-core machine, 53 s for all nine; all five yaw runs were the suite's longest item, 65 s with three workers):
+# yaw_default_sr is the one whose primary record is disturbed, yaw_w2_sr a clean one (the cheapest);
+# depth_default_mpx4 has the 4 Hz stretch mid-run, depth_w12_sr is clean (traces README, "companion" runs).
+YAW_RUNS = ("yaw_default_sr", "yaw_w2_sr")
+YAW_RUNS_SLOW = ("yaw_default_sr2", "yaw_w3_sr", "yaw_w4_sr")
+HEAVE_RUNS = ("depth_default_mpx4", "depth_w12_sr")
+HEAVE_RUNS_SLOW = ("depth_default_sr", "depth_w05_sr")
 # Truth of ArduPilot SITL's vectored submarine (traces README "Yaw plant in MANUAL", "Heave plant in MANUAL"):
 # ψ̈ = 192·u|u| − 26.4·ψ̇|ψ̇|, z̈ = 9.81·u|u| + 0.06 − 6.57·ż|ż|, symmetric thrusters. In the force units of a
 # u|u| map (f(1) = 1): yaw α = 1/192, k_xx = 26.4/192; heave α = 1/9.81, k_xx = 6.57/9.81, δ = −0.06/9.81 (x up,
@@ -48,19 +54,10 @@ def _sanity(ident: Identification) -> str:
     return next(d.reason for d in ident.decisions if d.rule is Rule.REFINED_SANITY)
 
 
-@pytest.fixture(scope="module")
-def yaw_runs() -> dict[str, Identification]:
-    return {run: identify(_analysed(run)) for run in YAW_RUNS}
-
-
-# Five long firmware records; the joint affine refinement of yaw_default_sr alone takes 30–80 s on a loaded
-# 2-core machine, beyond the default 120 s budget with the other runs.
-@pytest.mark.timeout(600)
-def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth(
-        yaw_runs: dict[str, Identification]) -> None:
-    choices = {run: (ident.structure, ident.estimator) for run, ident in yaw_runs.items()}
+def _check_yaw(runs: dict[str, Identification]) -> None:
+    choices = {run: (ident.structure, ident.estimator) for run, ident in runs.items()}
     assert set(choices.values()) == {(Structure.NONLINEAR, Estimator.REFINED)}, choices
-    for run, ident in yaw_runs.items():
+    for run, ident in runs.items():
         got = ident.identified
         assert got.alpha == pytest.approx(YAW_TRUTH["alpha"], rel=0.15), (run, _sanity(ident))
         assert got.k_quad == pytest.approx(YAW_TRUTH["k_quad"], rel=0.15), (run, _sanity(ident))
@@ -69,19 +66,32 @@ def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth(
         # one relay amplitude: the profile's T200 curve, the same in every run
         assert ident.actuator is not None and ident.actuator.source == "profile", run
         assert (ident.actuator.exponent, ident.actuator.reverse_ratio) == (2.0, 0.8), run
+
+
+# Long firmware records; the joint affine refinement of yaw_default_sr alone takes 30–80 s on a loaded 2-core
+# machine, beyond the default 120 s budget with the other run.
+@pytest.mark.timeout(600)
+def test_the_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth() -> None:
+    runs = {run: identify(_analysed(run)) for run in YAW_RUNS}
+    _check_yaw(runs)
     # yaw_default_sr's primary record is disturbed (relative residual 0.33, α −60 %): the other experiment's
     # fit, at the same relay amplitude, is used, and the decision says so
-    assert "experiment 1's fit is used" in _sanity(yaw_runs["yaw_default_sr"])
+    assert "experiment 1's fit is used" in _sanity(runs["yaw_default_sr"])
 
 
-@pytest.mark.timeout(300)
-def test_the_recorded_heave_runs_identify_the_u_abs_u_map_and_the_quadratic_drag_in_force_units() -> None:
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_the_other_recorded_yaw_runs_choose_the_refined_nonlinear_fit_near_the_truth() -> None:
+    _check_yaw({run: identify(_analysed(run)) for run in YAW_RUNS_SLOW})
+
+
+def _check_heave(runs: tuple[str, ...]) -> None:
     # Two relay amplitudes (0.4, 0.25) measure thrust ∝ |u|^1.9–2.2 (the profile's p 2) and, from the biases,
     # a symmetric thruster (r 0.95–0.99: SITL's, not the T200's 0.8). In the map's force units the two
     # experiments are one plant: the paper's rule, the residuals and the fit choice agree on quadratic drag in
     # every run (before the map: a linear model with the DF, the linear fit's α −55 % off).
     outcomes = {}
-    for run in HEAVE_RUNS:
+    for run in runs:
         ident = identify(_analysed(run))
         outcomes[run] = ident.structure
         assert ident.actuator is not None, run
@@ -93,6 +103,16 @@ def test_the_recorded_heave_runs_identify_the_u_abs_u_map_and_the_quadratic_drag
         assert got.k_quad == pytest.approx(HEAVE_FORCE_TRUTH["k_quad"], rel=0.2), (run, _sanity(ident))
         assert got.delta == pytest.approx(HEAVE_FORCE_TRUTH["delta"], rel=0.25), (run, _sanity(ident))
     assert set(outcomes.values()) == {Structure.NONLINEAR}, outcomes
+
+
+def test_the_recorded_heave_runs_identify_the_u_abs_u_map_and_the_quadratic_drag_in_force_units() -> None:
+    _check_heave(HEAVE_RUNS)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_the_other_recorded_heave_runs_identify_the_u_abs_u_map_and_the_quadratic_drag_in_force_units() -> None:
+    _check_heave(HEAVE_RUNS_SLOW)
 
 
 # -- synthetic failures: the refined fit is clearly wrong, the describing function is used --------------------
