@@ -112,6 +112,48 @@ class PlantModel:
         g = g_mid = g_end = force - delta
         xs: list[float] = []
         vs: list[float] = []
+        # The step is the refinement's inner loop (millions per fit, plain floats): a single-drag plant (models 1
+        # and 2, two of the three structures fitted) leaves out the other drag's multiply and subtract, a sixth of
+        # the step's arithmetic. Its term is ±0 (x − ±0 is x) or NaN where ẋ is not finite, and there the step
+        # below gives NaN as well: the same numbers.
+        if k_lin == 0.0:
+            for _ in range(substeps):
+                if lagged:
+                    g = force + r - delta
+                    g_mid = force + r * e_half - delta
+                    r *= e_full
+                    g_end = force + r - delta
+                k1 = (g - k_quad * abs(v) * v) * inv_a
+                v2 = v + hh * k1
+                k2 = (g_mid - k_quad * abs(v2) * v2) * inv_a
+                v3 = v + hh * k2
+                k3 = (g_mid - k_quad * abs(v3) * v3) * inv_a
+                v4 = v + h * k3
+                k4 = (g_end - k_quad * abs(v4) * v4) * inv_a
+                x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                xs.append(x)
+                vs.append(v)
+            return xs, vs, force + r
+        if k_quad == 0.0:
+            for _ in range(substeps):
+                if lagged:
+                    g = force + r - delta
+                    g_mid = force + r * e_half - delta
+                    r *= e_full
+                    g_end = force + r - delta
+                k1 = (g - k_lin * v) * inv_a
+                v2 = v + hh * k1
+                k2 = (g_mid - k_lin * v2) * inv_a
+                v3 = v + hh * k2
+                k3 = (g_mid - k_lin * v3) * inv_a
+                v4 = v + h * k3
+                k4 = (g_end - k_lin * v4) * inv_a
+                x += h / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
+                v += h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+                xs.append(x)
+                vs.append(v)
+            return xs, vs, force + r
         for _ in range(substeps):
             if lagged:
                 g = force + r - delta
