@@ -60,13 +60,17 @@ def simulate_nodes(
     k = int(np.searchsorted(shifted, t_start, side="right"))
     u = p.u_before if k == 0 else float(p.change_u[k - 1])
     inside = np.flatnonzero((shifted > t_start) & (shifted < t_end))
-    bounds = [t_start, *(float(v) for v in shifted[inside]), t_end]
-    forces = [u, *(float(v) for v in p.change_u[inside])]
+    bounds = [t_start, *shifted[inside].tolist(), t_end]
+    forces = [u, *p.change_u[inside].tolist()]
     f = lagged_start(p, shifted, k, t_start, lag) if lag > 0.0 else u
     plant = PlantModel(alpha=alpha, k_lin=k_lin, k_quad=k_quad, delta=delta)
-    ts = [t_start]
     xs = [x0]
     vs = [v0]
+    # each span's first node time a, step h, step count n and end b: the node times are made at the end, below
+    starts: list[float] = []
+    steps: list[float] = []
+    counts: list[int] = []
+    ends: list[float] = []
     for j in range(len(forces)):
         a, b = bounds[j], bounds[j + 1]
         span = b - a
@@ -79,11 +83,28 @@ def simulate_nodes(
             seg_x, seg_v, f = plant.trajectory(xs[-1], vs[-1], uj, span, n, lag_s=lag, lag_output=f)
         else:
             seg_x, seg_v, f = _biased_span(plant, bias, a, h, n, xs[-1], vs[-1], uj, lag, f)
-        ts += [a + i * h for i in range(1, n)]
-        ts.append(b)  # exact breakpoint, no accumulated rounding
+        starts.append(a)
+        steps.append(h)
+        counts.append(n)
+        ends.append(b)
         xs += seg_x
         vs += seg_v
-    return np.asarray(ts), np.asarray(xs), np.asarray(vs)
+    return _node_times(t_start, starts, steps, counts, ends), np.asarray(xs), np.asarray(vs)
+
+
+def _node_times(t_start: float, starts: list[float], steps: list[float], counts: list[int],
+                ends: list[float]) -> FloatArray:  # fmt: skip
+    """t_start, then per span a + i·h for i = 1..n−1 and its end b exactly (no accumulated rounding).
+
+    Elementwise in arrays, the same numbers as ``a + i * h`` in floats (i·h first, then + a: each one rounding),
+    at a tenth of the cost of building the list span by span (a record's simulation has hundreds of nodes).
+    """
+    n = np.asarray(counts, dtype=np.intp)
+    last = np.cumsum(n) - 1  # each span's last node: its end
+    i = np.arange(1, int(last[-1]) + 2 if n.size else 1, dtype=np.float64) - np.repeat(last - n + 1, n)
+    times = np.repeat(np.asarray(starts), n) + i * np.repeat(np.asarray(steps), n)
+    times[last] = ends
+    return np.concatenate(([t_start], times))
 
 
 def _biased_span(
