@@ -30,7 +30,7 @@ from selfosc_mav.config import AxisProfile, Dialect, ModelFunctionKind, VehicleP
 from selfosc_mav.design.ardusub import ArduSubMapping
 from selfosc_mav.design.ardusub_cascade import FirmwareSettings
 from selfosc_mav.design.ardusub_cascade_map import SCREEN_PASSES
-from selfosc_mav.design.dialects import ARDUSUB_DIALECTS, dialect_parameters
+from selfosc_mav.design.dialects import ARDUSUB_DIALECTS, ardusub_mappings, dialect_parameters
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import ModelFunction, model_function
 from selfosc_mav.design.omega0 import (
@@ -214,11 +214,12 @@ def design_and_plan(
     declared = user or ax.omega0_rad_s
     profile = None if declared == "auto" else float(declared)
     ceiling = _omega0_ceiling(identification, ax, options, experiments)
+    omegas = cascade_candidates(ceiling, profile)
+    candidates = [_design_at(identification, ax, options, experiments, omega0, None).ipd for omega0 in omegas]
+    # the candidates' searches in lock-step: one simulation per pass for all of them (the same predictions)
     predicted = []
-    for omega0 in cascade_candidates(ceiling, profile):
-        candidate = _design_at(identification, ax, options, experiments, omega0, None)
-        _, screened = dialect_parameters(axis, dialect, candidate.ipd, settings=settings, passes=SCREEN_PASSES)
-        assert screened is not None  # an ArduSub dialect always maps
+    for omega0, screened in zip(omegas, ardusub_mappings(axis, dialect, candidates, settings=settings,
+                                                         passes=SCREEN_PASSES), strict=True):  # fmt: skip
         predicted.append((omega0, screened.nise_predicted))
         log.info("omega0 candidate %.3g rad/s: predicted NISE %.2f%% on the simulated cascade", omega0,
                  100.0 * screened.nise_predicted)

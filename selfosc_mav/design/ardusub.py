@@ -64,13 +64,15 @@ What differs from a true I-PD
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 
 import numpy as np
+from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, computed_field, field_serializer
 
 from selfosc_mav.axes import Axis, spec
 from selfosc_mav.design.ardusub_cascade import FirmwareSettings
-from selfosc_mav.design.ardusub_cascade_map import choose_by_simulation
+from selfosc_mav.design.ardusub_cascade_map import NiseRequest, run_steps, simulation_steps
 from selfosc_mav.design.ardusub_cascade_spec import CASCADES, Cascade
 from selfosc_mav.design.ardusub_gains import (
     DepthGains,
@@ -89,7 +91,9 @@ from selfosc_mav.enums import Structure
 from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.plant import PlantModel
 
-__all__ = ["ArduSubMapping", "map_design"]
+FloatArray = NDArray[np.float64]
+
+__all__ = ["ArduSubMapping", "map_design", "map_design_steps"]
 
 
 class ArduSubMapping(BaseModel):
@@ -229,6 +233,19 @@ def map_design(
     ArduSubMapping
         Never with a value outside the documented ranges.
     """
+    [mapping] = run_steps([map_design_steps(axis, design, era, speed_ref=speed_ref, shape=shape, actuator=actuator,
+                                            plant=plant, settings=settings, passes=passes)])  # fmt: skip
+    return mapping
+
+
+def map_design_steps(
+    axis: Axis | str, design: IPDDesign, era: Era = "4.6", *, speed_ref: float = 0.0, shape: bool = True,
+    actuator: ThrusterMap | None = None, plant: PlantModel | None = None, settings: FirmwareSettings | None = None,
+    passes: tuple[tuple[int, float], ...] = PASSES,
+) -> Generator[NiseRequest, FloatArray, ArduSubMapping]:  # fmt: skip
+    """:func:`map_design` as steps: the simulations of its cascade search yielded
+    (:func:`~selfosc_mav.design.ardusub_cascade_map.simulation_steps`), so that several designs' searches share them
+    (:func:`~selfosc_mav.design.ardusub_cascade_map.run_steps`; none without a map or plant)."""
     axis = spec(axis).axis
     cascade = CASCADES[axis]
     mf = design.model
@@ -273,8 +290,8 @@ def map_design(
     nise_def = predicted_nise(cascade.defaults, alpha, eps, mf)[0]
     if actuator is not None or plant is not None:
         plant = plant or PlantModel(alpha, float(design.k_lin), float(design.k_quad), float(design.delta_ff))
-        sim = choose_by_simulation(axis, cascade.sim_search, lambda x: cascade.sim_build(x, imax), chosen,
-                                   cascade.defaults, plant, actuator, mf, settings, passes=passes)  # fmt: skip
+        sim = yield from simulation_steps(axis, cascade.sim_search, lambda x: cascade.sim_build(x, imax), chosen,
+                                          cascade.defaults, plant, actuator, mf, settings, passes=passes)  # fmt: skip
         exact = exact and sim.gains == chosen
         chosen, nise, nise_def = sim.gains, sim.nise, sim.nise_defaults
         criterion = (

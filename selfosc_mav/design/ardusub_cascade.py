@@ -42,7 +42,8 @@ from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.ident.actuator import LINEAR, ThrusterMap
 from selfosc_mav.ident.plant import PlantModel
 
-__all__ = ["FirmwareSettings", "SimulatedSteps", "simulate_steps", "simulated_nise", "verification_plan"]
+__all__ = ["FirmwareSettings", "SimulatedSteps", "simulate_steps", "simulated_nise", "simulated_nise_many",
+           "verification_plan"]
 
 FloatArray = NDArray[np.float64]
 
@@ -266,8 +267,40 @@ def simulated_nise(
     steps, window = verification_plan(axis, mf, gains, settings, step, duration_s)
     sim = simulate_steps(axis, gains, plant, actuator, step=steps, duration_s=window, settings=settings,
                          sample_hz=sample_hz)  # fmt: skip
-    keep = sim.t <= window + 1e-9
-    t, y = sim.t[keep], sim.y[:, keep]
+    return _nise(sim.t, sim.y, mf, window), sim
+
+
+def simulated_nise_many(
+    axis: Axis | str, requests: Sequence[tuple[Sequence[Gains], ModelFunction]], plant: PlantModel,
+    actuator: ThrusterMap | None, *, settings: FirmwareSettings | None = None, sample_hz: float = 100.0,
+) -> list[FloatArray]:  # fmt: skip
+    """:func:`simulated_nise` of several (gain sets, model function) pairs on one plant, map and firmware, from one
+    simulation of all their sets over the longest window (each request's NISE over its own).
+
+    The same numbers as one call each: a set's simulation is elementwise its own (no array operation mixes sets)
+    and causal, so the longer window only adds samples after the ones a request keeps. The cost of the
+    simulation is the number of loop periods, not of sets (a few µs of numpy dispatch each, arrays of hundreds
+    of elements cost hardly more than one): the ω0 candidates' screening (tune.design_and_plan) runs their
+    searches' passes together.
+    """
+    settings = settings or FirmwareSettings()
+    plans = [verification_plan(axis, mf, gains, settings) for gains, mf in requests]
+    every = [g for gains, _ in requests for g in gains]
+    steps = np.concatenate([s for s, _ in plans])
+    sim = simulate_steps(axis, every, plant, actuator, step=steps, duration_s=max(w for _, w in plans),
+                         settings=settings, sample_hz=sample_hz)  # fmt: skip
+    out = []
+    row = 0
+    for (gains, mf), (_, window) in zip(requests, plans, strict=True):
+        out.append(_nise(sim.t, sim.y[row:row + len(gains)], mf, window))
+        row += len(gains)
+    return out
+
+
+def _nise(t_all: FloatArray, y_all: FloatArray, mf: ModelFunction, window: float) -> FloatArray:
+    """NISE of each row of ``y_all`` (normalized steps at ``t_all``) against ``mf`` over ``window`` (∞: diverged)."""
+    keep = t_all <= window + 1e-9
+    t, y = t_all[keep], y_all[:, keep]
     ym = np.asarray(mf.step_response(t), dtype=float)
     err = np.trapezoid((y - ym) ** 2, t, axis=1) / float(np.trapezoid((1.0 - ym) ** 2, t))
-    return np.where(np.all(np.isfinite(y), axis=1), err, math.inf), sim
+    return np.where(np.all(np.isfinite(y), axis=1), err, math.inf)

@@ -18,20 +18,27 @@ mapping does not write are taken at their defaults (:class:`~selfosc_mav.design.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, replace
+from typing import TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from selfosc_mav.axes import Axis
-from selfosc_mav.design.ardusub_cascade import FirmwareSettings, simulated_nise, verification_plan
+from selfosc_mav.design.ardusub_cascade import FirmwareSettings, simulated_nise_many, verification_plan
 from selfosc_mav.design.ardusub_gains import Gains
-from selfosc_mav.design.ardusub_search import PASSES, SearchVar, population_search
+from selfosc_mav.design.ardusub_search import PASSES, SearchVar, population_steps
 from selfosc_mav.design.model_function import ModelFunction
 from selfosc_mav.ident.actuator import ThrusterMap
 from selfosc_mav.ident.plant import PlantModel
 
-__all__ = ["SCREEN_PASSES", "SEARCH_LOOP_HZ", "SEARCH_SAMPLE_HZ", "SimulatedChoice", "choose_by_simulation"]
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "SCREEN_PASSES", "SEARCH_LOOP_HZ", "SEARCH_SAMPLE_HZ", "NiseRequest", "SimulatedChoice", "choose_by_simulation",
+    "run_steps", "simulation_steps",
+]
 
 #: The search's loop rate [Hz] (the firmware's 400 Hz for the prediction) and its telemetry rate [Hz].
 SEARCH_LOOP_HZ = 200.0
@@ -47,6 +54,28 @@ ANGLE_P_FLOOR_PER_OMEGA0 = 0.5
 #: A cheaper search (about a third of the gain sets of :data:`~selfosc_mav.design.ardusub_search.PASSES`) that
 #: ranks the ω0 candidates; the chosen ω0 then gets the full search.
 SCREEN_PASSES: tuple[tuple[int, float], ...] = ((48, 1.0), (32, 0.1), (24, 0.03))
+
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class NiseRequest:
+    """The simulated verification NISEs a search step asks for (:func:`simulated_nise_many`'s arguments)."""
+
+    axis: Axis
+    gains: list[Gains]
+    plant: PlantModel
+    actuator: ThrusterMap | None
+    mf: ModelFunction
+    settings: FirmwareSettings
+    sample_hz: float
+
+    def shares_simulation(self, other: NiseRequest) -> bool:
+        """Whether both can be simulated at once: one axis, plant, map, firmware and rate (the sets and the model
+        function may differ)."""
+        return (self.axis, self.plant, self.actuator, self.settings, self.sample_hz) == (
+            other.axis, other.plant, other.actuator, other.settings, other.sample_hz)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -99,22 +128,36 @@ def choose_by_simulation(
         The population search's passes (:data:`~selfosc_mav.design.ardusub_search.PASSES`; the ω0 candidates
         of :func:`selfosc_mav.design.omega0.choose_by_cascade` are screened with :data:`SCREEN_PASSES`).
     """
+    [choice] = run_steps([simulation_steps(axis, vars_, gains_of, start, defaults, plant, actuator, mf, settings,
+                                           search=search, passes=passes)])  # fmt: skip
+    return choice
+
+
+def simulation_steps(
+    axis: Axis, vars_: tuple[SearchVar, ...], gains_of: Callable[[list[float]], Gains], start: Gains,
+    defaults: Gains, plant: PlantModel, actuator: ThrusterMap | None, mf: ModelFunction,
+    settings: FirmwareSettings | None = None, *, search: bool = True, passes: tuple[tuple[int, float], ...] = PASSES,
+) -> Generator[NiseRequest, FloatArray, SimulatedChoice]:  # fmt: skip
+    """:func:`choose_by_simulation` as steps: yields each simulation it needs (:class:`NiseRequest`), is sent the
+    NISEs, returns the choice (:func:`run_steps` runs several at once)."""
     settings = settings or FirmwareSettings()
     coarse = replace(settings, loop_hz=SEARCH_LOOP_HZ)
     vars_ = tuple(_with_floor(v, mf) for v in vars_)
     evaluated = 0
-
-    def cost(gains: list[Gains]) -> np.ndarray:
-        nonlocal evaluated
-        evaluated += len(gains)
-        return simulated_nise(axis, gains, plant, actuator, mf, settings=coarse, sample_hz=SEARCH_SAMPLE_HZ)[0]
-
     candidates: list[Gains] = [start, defaults]
     if search:
         starts: Sequence[Sequence[float]] = [[_value(g, v) for v in vars_] for g in (start, defaults)]
-        ranked, _ = population_search(vars_, starts, gains_of, cost, passes=passes)
+        passes_run = population_steps(vars_, starts, gains_of, passes=passes)
+        try:
+            population = next(passes_run)
+            while True:
+                evaluated += len(population)
+                costs = yield NiseRequest(axis, population, plant, actuator, mf, coarse, SEARCH_SAMPLE_HZ)
+                population = passes_run.send(costs)
+        except StopIteration as done:
+            ranked, _ = done.value
         candidates += ranked
-    fine, _ = simulated_nise(axis, candidates, plant, actuator, mf, settings=settings, sample_hz=VERIFY_SAMPLE_HZ)
+    fine = yield NiseRequest(axis, candidates, plant, actuator, mf, settings, VERIFY_SAMPLE_HZ)
     evaluated += len(candidates)
     # never the defaults themselves unless they are also a searched set: they are the reference, not a design
     pick = 0 if not search else 2 + int(np.argmin(fine[2:]))
@@ -124,6 +167,43 @@ def choose_by_simulation(
     return SimulatedChoice(gains=candidates[pick], nise=float(fine[pick]), nise_start=float(fine[0]),
                            nise_defaults=float(fine[1]), step=float(steps[0]), window_s=window,
                            evaluated=evaluated)  # fmt: skip
+
+
+def run_steps(searches: Sequence[Generator[NiseRequest, FloatArray, T]]) -> list[T]:
+    """Run step generators (:func:`simulation_steps`, and what is built on them) in lock-step, their results in
+    order: each round, every pending request is answered, those that share a simulation
+    (:meth:`NiseRequest.shares_simulation`) by one (:func:`simulated_nise_many`). The results are the ones each
+    would give alone."""
+    results: dict[int, T] = {}
+    pending: dict[int, NiseRequest] = {}
+
+    def advance(i: int, answer: FloatArray | None) -> None:
+        try:
+            pending[i] = searches[i].send(answer)  # type: ignore[arg-type]  # None starts a generator
+        except StopIteration as done:
+            pending.pop(i, None)
+            results[i] = done.value
+
+    for i in range(len(searches)):
+        advance(i, None)
+    while pending:
+        order = sorted(pending)
+        groups: list[list[int]] = []
+        for i in order:
+            group = next((g for g in groups if pending[g[0]].shares_simulation(pending[i])), None)
+            if group is None:
+                groups.append([i])
+            else:
+                group.append(i)
+        answers: dict[int, FloatArray] = {}
+        for group in groups:
+            first = pending[group[0]]
+            nises = simulated_nise_many(first.axis, [(pending[i].gains, pending[i].mf) for i in group], first.plant,
+                                        first.actuator, settings=first.settings, sample_hz=first.sample_hz)  # fmt: skip
+            answers.update(zip(group, nises, strict=True))
+        for i in order:
+            advance(i, answers[i])
+    return [results[i] for i in range(len(searches))]
 
 
 def _with_floor(var: SearchVar, mf: ModelFunction) -> SearchVar:

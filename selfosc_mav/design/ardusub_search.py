@@ -15,7 +15,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +26,7 @@ from selfosc_mav.design.ardusub_gains import Gains
 from selfosc_mav.design.ardusub_loop import characteristic_polynomial, predicted_nise
 from selfosc_mav.design.model_function import ModelFunction
 
-__all__ = ["SearchVar", "nearest_cascade", "poly_error", "population_search"]
+__all__ = ["SearchVar", "nearest_cascade", "poly_error", "population_search", "population_steps"]
 
 
 @dataclass(frozen=True)
@@ -137,6 +137,23 @@ def population_search(
     gains, costs
         Every distinct set evaluated in the last pass and the best of earlier passes, best first.
     """
+    steps = population_steps(vars_, starts, gains_of, seed=seed, passes=passes)
+    try:
+        population = next(steps)
+        while True:
+            population = steps.send(np.asarray(cost(population), dtype=float))
+    except StopIteration as done:
+        ranked: tuple[list[Gains], NDArray[np.float64]] = done.value
+        return ranked
+
+
+def population_steps(
+    vars_: tuple[SearchVar, ...], starts: Sequence[Sequence[float]], gains_of: Callable[[list[float]], Gains], *,
+    seed: int = 0, passes: tuple[tuple[int, float], ...] = PASSES,
+) -> Generator[list[Gains], NDArray[np.float64], tuple[list[Gains], NDArray[np.float64]]]:  # fmt: skip
+    """:func:`population_search` a pass at a time: yields each pass's population, is sent its costs, returns the
+    ranked sets. Several searches can so share one simulation per pass
+    (:func:`selfosc_mav.design.ardusub_cascade_map.run_steps`)."""
     rng = np.random.default_rng(seed)
     d = len(vars_)
     z_starts = [_encode(vars_, [float(v) for v in s]) for s in starts]
@@ -152,7 +169,7 @@ def population_search(
             cloud = centre + spread * rng.standard_normal((size, d))
             pop = np.clip(np.vstack([np.asarray(best_z[:4]), axes, cloud]), 0.0, 1.0)
         gains = [gains_of(_decode(vars_, z)) for z in pop]
-        costs = np.asarray(cost(gains), dtype=float)
+        costs = np.asarray((yield gains), dtype=float)
         order = np.argsort(costs, kind="stable")
         best_z = [pop[i] for i in order[:8]]
         best_c = [float(costs[i]) for i in order[:8]]

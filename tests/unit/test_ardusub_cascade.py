@@ -21,7 +21,7 @@ from selfosc_mav.design.ardusub_cascade_loops import SqrtController, drift_speed
 from selfosc_mav.design.ardusub_gains import DepthGains, YawGains, in_range
 from selfosc_mav.design.ardusub_loop import closed_loop, predicted_nise
 from selfosc_mav.design.ardusub_search import SearchVar, population_search
-from selfosc_mav.design.dialects import ardusub_mapping
+from selfosc_mav.design.dialects import ardusub_mapping, ardusub_mappings
 from selfosc_mav.design.ipd import IPDDesign, design_ipd
 from selfosc_mav.design.model_function import model_function
 from selfosc_mav.ident.actuator import ThrusterMap
@@ -186,6 +186,22 @@ def test_map_design_on_the_nonlinear_plant_minimises_the_simulated_step(axis: st
     assert any("predicted NISE" in n for n in m.notes)
     # the same inputs give the same gains (a seeded search)
     assert map_design(axis, design, "4.6", plant=plant, actuator=SITL_MAP).params == m.params
+
+
+def test_designs_mapped_in_lock_step_are_the_ones_mapped_one_by_one() -> None:
+    # The ω0 candidates' screening (tune.design_and_plan) runs their cascade searches together, one simulation per
+    # pass for all of them (dialects.ardusub_mappings, ardusub_cascade_map.run_steps): each mapping must be the one
+    # its own search gives, number for number, with windows of 20 s and 15 s (12/ω0, at least 15 s) in one
+    # simulation and depth steps cut per set to its own clamp. Small passes: the sharing, not the search, is tested.
+    designs = [design_ipd(alpha=SITL_HEAVE.alpha, k_lin=0.0, k_quad=SITL_HEAVE.k_quad, delta=SITL_HEAVE.delta,
+                          structure="nonlinear", model_fn=model_function("bessel", w), actuator=SITL_MAP)
+               for w in (0.6, 1.2)]  # fmt: skip
+    passes = ((12, 1.0),)
+    together = ardusub_mappings("heave", "ardusub-4.6", designs, passes=passes)
+    alone = [ardusub_mapping("heave", "ardusub-4.6", d, actuator=SITL_MAP, passes=passes) for d in designs]
+    assert [m.model_dump() for m in together] == [m.model_dump() for m in alone]
+    assert together[0].nise_predicted != together[1].nise_predicted  # two searches, not one answer twice
+    assert all("simulated verification step" in m.criterion for m in together)
 
 
 def test_an_unstable_set_costs_much_and_quietly() -> None:
