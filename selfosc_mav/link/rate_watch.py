@@ -27,6 +27,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Mapping, Sequence
+from itertools import pairwise
 from typing import Literal, Protocol
 
 import numpy as np
@@ -96,6 +97,15 @@ def longest_clear_stretch(episodes: Sequence[RateEpisode], t_start: float, t_end
     if begin < t_end:
         stretches.append((begin, t_end))
     return max(stretches, key=lambda s: s[1] - s[0]) if stretches else None
+
+
+def _median(values: Sequence[float]) -> float:
+    """np.median of a few finite floats, number for number (the middle one, or the mean (a + b) / 2 of the two
+    middle ones), in plain Python: :meth:`RateWatch.check` asks for the window's median twice per sample, and
+    numpy's took 45 µs of dispatch for some 50 spacings (a fifth of a FakeLink depth tune's CPU, profiled)."""
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else (ordered[mid - 1] + ordered[mid]) / 2.0
 
 
 class RateWatch:
@@ -171,9 +181,10 @@ class RateWatch:
     @property
     def measured_hz(self) -> float:
         """One over the median spacing in the window [Hz] (nan before two samples)."""
-        if len(self._times) < 2:
+        times = self._times
+        if len(times) < 2:
             return math.nan
-        spacing = float(np.median(np.diff(np.asarray(self._times))))
+        spacing = _median([b - a for a, b in pairwise(times)])
         return 1.0 / spacing if spacing > 0 else math.nan
 
     # ------------------------------------------------------------------ feeding
@@ -234,7 +245,7 @@ class RateWatch:
             episode.longest_gap_s = spacing
             episode.lowest_hz = 1.0 / spacing
         recent = self._since_open[-RECOVERY_SPACINGS:]
-        if len(self._since_open) > RECOVERY_SPACINGS and float(np.median(recent)) <= 1.0 / self.floor_hz:
+        if len(self._since_open) > RECOVERY_SPACINGS and _median(recent) <= 1.0 / self.floor_hz:
             episode.end_s = t
             self.episodes.append(episode)
             self._open = None
