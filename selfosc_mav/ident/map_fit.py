@@ -206,24 +206,32 @@ def choose_map(gain: InputGain | None, declared: ThrusterMap | None,
     return chosen, f"{why}; {r_why}"
 
 
+def _declared(curve: ThrusterMap) -> str:
+    """How a declared curve is named in the map's reason."""
+    return (f"the profile's thruster curve (p {curve.exponent:g}, dead band {curve.dead_band:.3g}, "
+            f"reverse {curve.reverse_ratio:g})")
+
+
+def _nearest_law(exponent: float) -> float:
+    """The law of :data:`LAWS` (linear or u|u|) nearest a measured exponent."""
+    return min(LAWS, key=lambda p: abs(exponent - p))
+
+
 def _exponent(gain: InputGain | None, declared: ThrusterMap | None) -> tuple[ThrusterMap, str]:
     """Rules 1–3 of the module docstring."""
     if gain is None:
         if declared is not None:
-            return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band "
-                              f"{declared.dead_band:.3g}, reverse {declared.reverse_ratio:g}); the experiments "
-                              "cannot measure it (one relay amplitude)")
+            return declared, f"{_declared(declared)}; the experiments cannot measure it (one relay amplitude)"
         return ThrusterMap(), "assumed linear: the experiments cannot measure the map (one relay amplitude)"
     tolerance = exponent_tolerance(gain)
     measured = _measured(gain)
     if declared is not None and abs(gain.exponent - declared.exponent) <= tolerance:
-        return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band {declared.dead_band:.3g}, "
-                          f"reverse {declared.reverse_ratio:g}): the experiments agree, {measured}")
+        return declared, f"{_declared(declared)}: the experiments agree, {measured}"
     base = ThrusterMap() if declared is None else declared
     contradiction = "" if declared is None else f", not the profile's p {declared.exponent:g}"
     dead_band = ("no dead band declared (0 assumed: the relay cannot see one)" if declared is None else
                  "the profile's dead band is kept")
-    law = min(LAWS, key=lambda p: abs(gain.exponent - p))
+    law = _nearest_law(gain.exponent)
     if abs(gain.exponent - law) <= tolerance:
         what = "linear" if law == 1.0 else "thrust ∝ u|u|"
         return base.model_copy(update={"exponent": law, "source": "identified"}), (
@@ -232,9 +240,8 @@ def _exponent(gain: InputGain | None, declared: ThrusterMap | None) -> tuple[Thr
         # only another law overrules the datasheet: a number between (or beyond) the laws is what a two-point
         # extrapolation of disturbed α̃ gives (benchmarks/accuracy.py --preset full, BlueROV2 yaw with its T200s:
         # p 1.46–1.63 and 2.96 measured, α +75 to +100 % and −68 % with them)
-        return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band "
-                          f"{declared.dead_band:.3g}, reverse {declared.reverse_ratio:g}): the experiments measure "
-                          f"{measured}, neither linear nor u|u| (beyond ±{tolerance:.2f}), which does not overrule it")
+        return declared, (f"{_declared(declared)}: the experiments measure {measured}, neither linear nor u|u| "
+                          f"(beyond ±{tolerance:.2f}), which does not overrule it")
     exponent = min(max(gain.exponent, 0.2), 4.0)
     return base.model_copy(update={"exponent": exponent, "source": "identified"}), (
         f"{measured}{contradiction}, neither linear nor u|u| (beyond ±{tolerance:.2f}): p {exponent:.2f} is used; "
@@ -246,9 +253,8 @@ def _under_current(gain: InputGain, declared: ThrusterMap | None) -> tuple[Thrus
     why = (f"the bias varied during the experiments (a current), so their α̃ and biases do not measure the map "
            f"({_measured(gain)}; the reverse ratio is not measured)")
     if declared is not None:
-        return declared, (f"the profile's thruster curve (p {declared.exponent:g}, dead band {declared.dead_band:.3g}, "
-                          f"reverse {declared.reverse_ratio:g}): {why}")
-    law = min(LAWS, key=lambda p: abs(gain.exponent - p))
+        return declared, f"{_declared(declared)}: {why}"
+    law = _nearest_law(gain.exponent)
     if law == 1.0:
         return ThrusterMap(), f"assumed linear, the law nearest the measured p: {why}"
     return ThrusterMap().model_copy(update={"exponent": law, "source": "identified"}), (
